@@ -1,0 +1,1 @@
+"""Deep Modality Blending Networks in JAX."""

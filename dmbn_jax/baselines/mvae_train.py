@@ -1,0 +1,487 @@
+"""`train_and_evaluate(config, workdir)` for the MVAE baseline (config.model.name = 'mvae').
+
+Same conventions as DMBN training (dmbn_jax.training.train): config checks, then the workdir's
+config (resume), then the dataset, and only then compile; TensorBoard + JSONL metrics, the last N
+checkpoints plus the best by validation loss, automatic resume, a non-finite step stops the run
+with the state unchanged.
+
+The run's "params" (what checkpoints and `restore` hold) are {'net': Flax params, 'stats':
+global min/max per modality}; the optimizer leaves 'stats' untouched.
+
+Batches: one epoch is a permutation of every (episode, t) with t + 1 valid; step s takes slots
+[b B, (b + 1) B) of epoch s // steps_per_epoch (the last batch wraps around), so a resumed run
+draws the same pairs. Pairs are gathered, normalised and corrupted inside the jitted step.
+
+Evaluation (DMBN's protocol, dmbn_jax.training.evaluate): condition on the step before contact
+with each modality alone and with all, roll out forward and backward over the whole trajectory,
+'<cond>/<modality>_mse' per pixel value in [0, 1] / per vector value in raw units; 'loss' is the
+mean over conditioning sets of the whole-trajectory MSE in normalised units (best checkpoint).
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import time
+import warnings
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+from absl import logging
+
+from dmbn_jax.baselines import mvae
+from dmbn_jax.training import checkpoint as ckpt_lib
+from dmbn_jax.training import data_source
+from dmbn_jax.training.evaluate import (
+    _squared_error,
+    condition_sets,
+    eval_conditioning_steps,
+    evaluate_trajectories,
+)
+from dmbn_jax.training.logging import MetricLogger
+from dmbn_jax.training.sampler import TrajectoryData
+from dmbn_jax.training.train import (
+    NonFiniteLossError,
+    TrainResult,
+    _fits_on_device,
+    check_resume_config,
+)
+from dmbn_jax.training.train_state import TrainState, create_train_state
+from dmbn_jax.training.validation import CONDITION_RULES
+
+Params = dict  # {'net': flax params, 'stats': mvae.Stats}
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def _require(cond: bool, message: str) -> None:
+    if not cond:
+        raise ValueError(f"invalid config: {message}")
+
+
+def _int_at_least(section, key: str, minimum: int) -> int:
+    value = section.get(key)
+    ok = isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+    _require(ok, f"{key} must be an int >= {minimum}, got {value!r}")
+    return value
+
+
+def validate_config(config: ml_collections.ConfigDict) -> tuple[mvae.ModalitySpec, ...]:
+    """Check every section the MVAE run reads; returns the modality specs (model order)."""
+    for section in ("model", "data", "train", "eval"):
+        _require(section in config, f"missing section config.{section}")
+    name = config.model.get("name")
+    _require(name == "mvae", f"model.name must be 'mvae', got {name!r}")
+    for key in ("sample_latent", "clip"):
+        _require(isinstance(config.model.get(key), bool), f"model.{key} must be a bool")
+    _require(isinstance(config.train.get("amsgrad"), bool), "train.amsgrad must be a bool")
+    specs = mvae.modality_specs(config.model)
+    _int_at_least(config.model, "feature_dim", 1)
+    _int_at_least(config.model, "latent_dim", 1)
+    _require(float(config.model.kl_weight) >= 0, "model.kl_weight must be >= 0")
+    t = config.train
+    for key in ("num_epochs", "steps"):
+        _int_at_least(t, key, 0)
+    _require(t.steps > 0 or t.num_epochs > 0, "train.steps or train.num_epochs must be > 0")
+    for key in ("batch_size", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints"):
+        _int_at_least(t, key, 1)
+    _require(float(t.learning_rate) > 0, f"train.learning_rate must be > 0: {t.learning_rate}")
+    probs = np.asarray(t.half_mask_probs, np.float64)
+    _require(
+        probs.shape == (3,) and np.all(probs >= 0) and abs(probs.sum() - 1.0) < 1e-6,
+        f"train.half_mask_probs must be 3 probabilities (none, t, t+1) summing to 1: {probs}",
+    )
+    _require(0.0 <= float(t.drop_prob) < 1.0, f"train.drop_prob must be in [0, 1): {t.drop_prob}")
+    _validate_eval(config.eval, {sp.name: sp for sp in specs})
+    return specs
+
+
+def _validate_eval(ev, specs: dict[str, mvae.ModalitySpec]) -> None:
+    """The eval section, as DMBN's (training.validation) but with MVAE's metric names."""
+    _require(
+        ev.condition_rule in CONDITION_RULES,
+        f"eval.condition_rule must be one of {CONDITION_RULES}, got {ev.condition_rule!r}",
+    )
+    _require(0.0 <= float(ev.condition_fraction) <= 1.0, "eval.condition_fraction not in [0, 1]")
+    _require(float(ev.motion_threshold) > 0, "eval.motion_threshold must be > 0")
+    _require(int(ev.chunk_episodes) >= 1, "eval.chunk_episodes must be >= 1")
+    _require(int(ev.max_episodes) >= 0, "eval.max_episodes must be >= 0 (0 = all)")
+    hand, index = ev.get("hand_modality", ""), int(ev.get("hand_index", -1))
+    if hand and index >= 0:
+        _require(
+            hand in specs and specs[hand].kind == "vector" and index < specs[hand].shape[-1],
+            f"eval.hand_modality/hand_index {hand!r}[{index}] is not a vector modality entry",
+        )
+    metrics = {"loss"}
+    for cond in condition_sets(tuple(specs)):
+        metrics |= {f"{cond}/loss"} | {f"{cond}/{n}_mse" for n in specs}
+    _require(
+        ev.best_metric in metrics,
+        f"eval.best_metric {ev.best_metric!r} is not one of {sorted(metrics)}",
+    )
+
+
+def make_optimizer(train_config: ml_collections.ConfigDict) -> optax.GradientTransformation:
+    """Adam or AMSGrad on 'net'; 'stats' (normalisation) never changes."""
+    lr = float(train_config.learning_rate)
+    net_tx = optax.amsgrad(lr) if train_config.amsgrad else optax.adam(lr)
+    return optax.multi_transform({"net": net_tx, "stats": optax.set_to_zero()}, _labels)
+
+
+def _labels(params: Params) -> dict:
+    return {k: jax.tree.map(lambda _, label=k: label, v) for k, v in params.items()}
+
+
+# ----------------------------------------------------------------------------- pairs
+
+
+def pair_index(lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every (episode, t) with t + 1 < length: (episode int32 [P], t int32 [P])."""
+    lengths = np.asarray(lengths, np.int64)
+    episode = np.repeat(np.arange(lengths.size), np.maximum(lengths - 1, 0))
+    t = np.concatenate([np.arange(n - 1) for n in lengths]) if lengths.size else np.zeros(0)
+    if episode.size == 0:
+        raise ValueError("no (t, t+1) pairs: every training episode has a single step")
+    return episode.astype(np.int32), t.astype(np.int32)
+
+
+def batch_slots(rng: jax.Array, step: jax.Array, num_pairs: int, batch_size: int) -> jax.Array:
+    """Pair indices int32 [B] of training step `step` (epoch-wise permutations, see module doc)."""
+    steps_per_epoch = math.ceil(num_pairs / batch_size)
+    epoch, b = step // steps_per_epoch, step % steps_per_epoch
+    perm = jax.random.permutation(jax.random.fold_in(rng, epoch), num_pairs)
+    return perm[(b * batch_size + jnp.arange(batch_size)) % num_pairs]
+
+
+def gather_steps(data: TrajectoryData, episode, t, names) -> tuple[dict, dict]:
+    """(x_t, x_(t+1)): name -> [B, *shape] in stored units (numpy or jax indexing)."""
+    return (
+        {n: data.arrays[n][episode, t] for n in names},
+        {n: data.arrays[n][episode, t + 1] for n in names},
+    )
+
+
+def normalized_pairs(specs, stats: mvae.Stats, x_t: dict, x_t1: dict) -> dict:
+    """Stored-unit steps -> normalised pairs name -> [B, *pair_shape] in [-1, 1]."""
+    a, b = mvae.normalize(specs, stats, x_t), mvae.normalize(specs, stats, x_t1)
+    return {s.name: mvae.make_pair(a[s.name], b[s.name]) for s in specs}
+
+
+# ----------------------------------------------------------------------------- train step
+
+
+def make_loss_fn(model: mvae.MVAE, config: ml_collections.ConfigDict) -> Callable:
+    """loss_fn(params, pairs normalised, key) -> (loss, {'mse_<m>', 'kl'})."""
+    mc, tc = config.model, config.train
+    kl_weight = float(mc.kl_weight)
+
+    def loss_fn(params: Params, target: dict, key: jax.Array):
+        k_corrupt, k_sample = jax.random.split(key)
+        noisy, _ = mvae.corrupt(
+            k_corrupt,
+            target,
+            half_probs=tuple(float(p) for p in tc.half_mask_probs),
+            drop_prob=float(tc.drop_prob),
+            mask_value=float(mc.mask_value),
+            drop_value=float(mc.drop_value),
+        )
+        sample_key = k_sample if mc.sample_latent else None
+        recon, mu, logstd = model.apply({"params": params["net"]}, noisy, sample_key)
+        loss, per = mvae.reconstruction_loss(model.specs, recon, target)
+        kl = mvae.kl_to_standard_normal(mu, logstd)
+        aux = {f"mse_{n}": v for n, v in per.items()}
+        aux["kl"] = kl
+        return loss + kl_weight * kl, aux
+
+    return loss_fn
+
+
+def train_step(state: TrainState, target: dict, loss_fn: Callable) -> tuple[TrainState, dict]:
+    """One update on normalised pairs; a non-finite loss or gradient leaves the state unchanged."""
+    key = jax.random.fold_in(jax.random.fold_in(state.rng, state.step), 1)
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, target, key)
+    grad_norm = optax.tree.norm(grads["net"])
+    finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
+    updated = state.apply_gradients(grads=grads)
+    new_state = jax.tree.map(lambda new, old: jnp.where(finite, new, old), updated, state)
+    metrics = {"loss": loss, "grad_norm": grad_norm, "finite": finite.astype(jnp.float32), **aux}
+    return new_state, metrics
+
+
+def make_steps(model: mvae.MVAE, config, num_pairs: int):
+    """(fused_step(state, data, pair_ep, pair_t), batch_step(state, x_t, x_t1), slots(rng, step)).
+
+    fused: gathers the step's pairs from a device-resident TrajectoryData; batch: takes the two
+    steps in stored units gathered on the host. Both jitted, state donated. The loss never reads
+    params['stats'], so its gradient there is zero (and the optimizer ignores it anyway).
+    """
+    specs, names = model.specs, tuple(s.name for s in model.specs)
+    batch_size = int(config.train.batch_size)
+    loss_fn = make_loss_fn(model, config)
+
+    def slots(rng, step):
+        return batch_slots(rng, step, num_pairs, batch_size)
+
+    def from_steps(state, x_t, x_t1):
+        target = normalized_pairs(specs, state.params["stats"], x_t, x_t1)
+        return train_step(state, target, loss_fn)
+
+    def fused(state, data, pair_ep, pair_t):
+        idx = slots(state.rng, state.step)
+        return from_steps(state, *gather_steps(data, pair_ep[idx], pair_t[idx], names))
+
+    return (
+        jax.jit(fused, donate_argnums=0),
+        jax.jit(from_steps, donate_argnums=0),
+        jax.jit(slots),
+    )
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+def make_eval_chunk(model: mvae.MVAE, config) -> Callable:
+    """Jitted (params, data chunk, cond [E]) -> per-episode values [E] (see module doc)."""
+    specs = model.specs
+    spec_of = {s.name: s for s in specs}
+    names = tuple(spec_of)
+    sets = condition_sets(names)
+    kwargs = dict(
+        mask_value=float(config.model.mask_value),
+        drop_value=float(config.model.drop_value),
+        clip=bool(config.model.clip),
+    )
+
+    # Availability of every modality per conditioning set: [S, M] (each alone, then all).
+    set_names = tuple(sets)
+    set_avail = np.stack([sets[c] > 0 for c in set_names])
+
+    def chunk(params: Params, data: TrajectoryData, cond: jax.Array) -> dict:
+        e, tmax = data.t.shape
+        rows = jnp.arange(e)
+        mask = jnp.arange(tmax)[None, :] < data.lengths[:, None]
+        count = jnp.maximum(jnp.sum(mask, axis=1), 1)
+        cond_obs = {n: data.arrays[n][rows, cond] for n in names}
+        truth = mvae.normalize(specs, params["stats"], data.arrays)
+        avail = {
+            n: jnp.broadcast_to(set_avail[:, i, None], (len(set_names), e))
+            for i, n in enumerate(names)
+        }
+
+        def one(obs, c, av):
+            return mvae.rollout(model, params["net"], params["stats"], obs, c, tmax, av, **kwargs)
+
+        # One traced rollout for all sets x episodes: pred name -> [S, E, T, *shape].
+        per_set = jax.vmap(jax.vmap(one), in_axes=(None, None, 0))
+        pred = per_set(cond_obs, cond, avail)
+        norm_pred = mvae.normalize_model_units(specs, params["stats"], pred)
+        out = {}
+        for k, cname in enumerate(set_names):
+            loss = 0.0
+            for n in names:
+                mse = _squared_error(spec_of[n], n, pred[n][k], data.arrays[n])
+                out[f"{cname}/{n}_mse"] = jnp.sum(jnp.where(mask, mse, 0.0), axis=1) / count
+                sq = jnp.square(norm_pred[n][k] - truth[n]).reshape(e, tmax, -1).mean(axis=-1)
+                loss = loss + spec_of[n].loss_weight * jnp.sum(jnp.where(mask, sq, 0.0), 1) / count
+            out[f"{cname}/loss"] = loss / len(names)
+        return out
+
+    return jax.jit(chunk)
+
+
+def evaluate(eval_chunk: Callable, params: Params, data, cond, chunk_episodes: int) -> dict:
+    """Episode means of every eval_chunk metric; 'loss' = mean of the '<cond>/loss' values."""
+    with warnings.catch_warnings():  # evaluate_trajectories averages '/nll' keys; MVAE has none
+        warnings.simplefilter("ignore", RuntimeWarning)
+        metrics = evaluate_trajectories(eval_chunk, params, data, cond, chunk_episodes)
+    metrics["loss"] = float(np.mean([v for k, v in metrics.items() if k.endswith("/loss")]))
+    return metrics
+
+
+# ----------------------------------------------------------------------------- state and restore
+
+
+def build(config: ml_collections.ConfigDict) -> mvae.MVAE:
+    """The MVAE module of a run's full config."""
+    return mvae.build_model(config.model)
+
+
+def initial_state(model: mvae.MVAE, config, stats: mvae.Stats) -> TrainState:
+    """Fresh parameters (seeded by config.train.seed) and optimizer state at step 0."""
+    init_key, run_key = jax.random.split(jax.random.PRNGKey(int(config.train.seed)))
+    params = {"net": mvae.init_params(model, init_key), "stats": stats}
+    return create_train_state(params, model.apply, make_optimizer(config.train), run_key)
+
+
+def params_template(model: mvae.MVAE) -> Params:
+    """Shapes/dtypes of the run's params, for restoring."""
+    net = jax.eval_shape(lambda: mvae.init_params(model, jax.random.PRNGKey(0)))
+    scalar = jax.ShapeDtypeStruct((), jnp.float32)
+    stats = {s.name: {"min": scalar, "max": scalar} for s in model.specs}
+    return {"net": net, "stats": stats}
+
+
+def restore(workdir, which: str = "best") -> tuple[ml_collections.ConfigDict, Params]:
+    """(config, params) of an MVAE workdir; params = {'net', 'stats'}; which: 'best' | 'latest'."""
+    config = ckpt_lib.load_config(workdir)
+    if config.model.get("name") != "mvae":
+        raise ValueError(f"{workdir} holds a {config.model.get('name')!r} run, not an MVAE")
+    model = build(config)
+    checkpointer = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
+    try:
+        _, params = checkpointer.restore_params(params_template(model), which=which)
+    finally:
+        checkpointer.close()
+    return config, params
+
+
+# ----------------------------------------------------------------------------- the run
+
+
+def _check_metrics(step: int, metrics: dict, ckpt) -> dict:
+    """Host copy of a step's metrics; NonFiniteLossError if that step was not finite."""
+    metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+    if metrics["finite"] >= 1.0:
+        return metrics
+    bad = [k[4:] for k, v in metrics.items() if k.startswith("mse_") and not np.isfinite(v)]
+    what = f"modalities {bad}" if bad else "the gradient (all losses finite)"
+    last = ckpt.latest_step()
+    kept = f"last good checkpoint: step {last}" if last is not None else "no checkpoint saved"
+    raise NonFiniteLossError(
+        f"non-finite MVAE loss at training step {step} in {what}; training stopped, the state "
+        f"was not updated and nothing was saved after it ({kept})"
+    )
+
+
+def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> TrainResult:
+    """Train the MVAE per `config` in `workdir` (resuming if it holds a run). See module doc."""
+    workdir = pathlib.Path(workdir)
+    specs = validate_config(config)
+    spec_map = {s.name: s for s in specs}
+    resuming = check_resume_config(workdir, config)
+    dataset = data_source.resolve_dataset(config.data, workdir)
+    data_source.check_dataset(dataset, spec_map, (config.data.train_split, config.data.eval_split))
+    train_data, _ = data_source.load_trajectories(dataset, config.data.train_split, spec_map)
+    eval_data, extras = data_source.load_trajectories(
+        dataset,
+        config.data.eval_split,
+        spec_map,
+        extras=("object_pos",),
+        max_episodes=int(config.eval.max_episodes),
+    )
+    cond = eval_conditioning_steps(config.eval, eval_data, extras)
+    pair_ep, pair_t = pair_index(train_data.lengths)
+    mask = np.arange(train_data.t.shape[1])[None, :] < np.asarray(train_data.lengths)[:, None]
+    stats = mvae.compute_stats(specs, train_data.arrays, mask)
+
+    model = build(config)
+    ckpt = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
+    state = initial_state(model, config, stats)
+    if resuming and ckpt.latest_step() is not None:
+        state = ckpt.restore(state)
+        logging.info("resumed %s at step %d", workdir, int(state.step))
+    ckpt_lib.save_config(workdir, config)
+
+    run = _Run(config, model, ckpt, pair_ep, pair_t, train_data, eval_data, cond)
+    logger = MetricLogger(workdir)
+    try:
+        return run.loop(state, logger, workdir)
+    finally:
+        logger.close()
+        ckpt.close()
+
+
+def total_steps(train_config, num_pairs: int) -> int:
+    """train.steps, or num_epochs * ceil(num_pairs / batch_size) when steps is 0."""
+    if int(train_config.steps) > 0:
+        return int(train_config.steps)
+    return int(train_config.num_epochs) * math.ceil(num_pairs / int(train_config.batch_size))
+
+
+class _Run:
+    """The compiled pieces and data of one run; `loop` trains."""
+
+    def __init__(self, config, model, ckpt, pair_ep, pair_t, train_data, eval_data, cond):
+        self.config, self.model, self.ckpt = config, model, ckpt
+        self.names = tuple(s.name for s in model.specs)
+        self.eval_data, self.cond = eval_data, cond
+        self.fused, self.batch_step, self.slots = make_steps(model, config, pair_ep.size)
+        self.eval_chunk = make_eval_chunk(model, config)
+        self.total = total_steps(config.train, pair_ep.size)
+        self.on_device = _fits_on_device(train_data, config)
+        if self.on_device:
+            self.data = jax.device_put(train_data)
+            self.pair_ep, self.pair_t = jax.device_put(pair_ep), jax.device_put(pair_t)
+        else:
+            self.data, self.pair_ep, self.pair_t = train_data, pair_ep, pair_t
+
+    def step(self, state):
+        if self.on_device:
+            return self.fused(state, self.data, self.pair_ep, self.pair_t)
+        idx = np.asarray(self.slots(state.rng, state.step))
+        x_t, x_t1 = gather_steps(self.data, self.pair_ep[idx], self.pair_t[idx], self.names)
+        return self.batch_step(state, jax.device_put(x_t), jax.device_put(x_t1))
+
+    def evaluate(self, params) -> dict:
+        chunk = int(self.config.eval.chunk_episodes)
+        return evaluate(self.eval_chunk, params, self.eval_data, self.cond, chunk)
+
+    def loop(self, state, logger, workdir) -> TrainResult:
+        tc, ckpt, total = self.config.train, self.ckpt, self.total
+        start = int(state.step)
+        initial = None
+        if start == 0 and self.config.eval.get("at_start", True):
+            initial = self.evaluate(state.params)
+            logger.write(0, initial, split="val")
+        eval_metrics: dict[str, float] = dict(initial or {})
+        progress = _progress(tc, start, total)
+        pending, last_metrics = None, {}
+        window_start, window_steps = time.perf_counter(), 0
+        for step in range(start, total):
+            state, metrics = self.step(state)
+            if pending is not None:  # checked one step late: the host never stalls the device
+                last_metrics = _check_metrics(*pending, ckpt)
+            pending, done = (step, metrics), step + 1
+            window_steps += 1
+            log = done % tc.log_every == 0
+            do_eval = done % tc.eval_every == 0 or done == total
+            save = done % tc.checkpoint_every == 0 or done == total
+            if log or do_eval or save:
+                last_metrics, pending = _check_metrics(*pending, ckpt), None
+            if log:
+                rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
+                logger.write(done, {**last_metrics, "steps_per_s": rate}, split="train")
+                window_start, window_steps = time.perf_counter(), 0
+            if progress is not None:
+                progress.update(1)
+                if last_metrics:
+                    progress.set_postfix(loss=f"{last_metrics['loss']:.4g}", refresh=False)
+            if do_eval:
+                eval_metrics = self.evaluate(state.params)
+                logger.write(done, eval_metrics, split="val")
+                ckpt.save_best(done, state.params, eval_metrics[self.config.eval.best_metric])
+            if save:
+                ckpt.save(state)
+        if pending is not None:
+            _check_metrics(*pending, ckpt)
+        if progress is not None:
+            progress.close()
+        if start >= total and not eval_metrics:
+            eval_metrics = self.evaluate(state.params)
+        logger.flush()
+        return TrainResult(
+            state=state, eval_metrics=eval_metrics, initial_eval_metrics=initial, workdir=workdir
+        )
+
+
+def _progress(tc, start: int, total: int):
+    if not tc.get("progress", True) or start >= total:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=start, unit="step", dynamic_ncols=True, smoothing=0.1)

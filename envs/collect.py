@@ -1,0 +1,408 @@
+"""Collecting a push/grasp dataset: plan -> physics (MJX batches or C MuJoCo) -> render -> write.
+
+Workdir layout::
+
+    <workdir>/dataset/           # dmbn_jax.data dataset (DatasetWriter / load_dataset)
+    <workdir>/summary.json       # effect statistics, split counts, timings
+    <workdir>/contact_sheet.png  # first push and grasp, several views (config.contact_sheet)
+    <workdir>/variants.png       # every scene variant (config.variant_sheet)
+
+Determinism: episode i's action is actions[i % len(actions)] and its direction theta is drawn
+from a generator seeded by (seed, i), so the first k episodes do not depend on num_episodes.
+Physics runs in fixed batches [j * B, (j + 1) * B) (the last one padded by repeating its last
+episode, so MJX compiles once), and a resumed collection recomputes the whole batch it restarts
+in: an interrupted and resumed run simulates exactly the batches of a straight run, hence
+writes the same bytes. Extending a finished dataset (resume with a larger num_episodes) changes
+the padding of its last batch: C MuJoCo episodes are independent, MJX ones are vmapped and so
+element-wise independent in principle, but bit-identity is only guaranteed for C physics.
+Everything that shapes the data (scene, engine, batch size, render settings, seed) is recorded
+in the dataset's metadata; DatasetWriter refuses to resume with different values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import pathlib
+import time
+import uuid
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+# isort: off
+from envs.render import RenderPool, RenderSettings  # first: it picks the GL backend for mujoco
+
+# isort: on
+import jax
+import ml_collections
+import numpy as np
+from tqdm import tqdm
+
+from dmbn_jax.data import DatasetWriter, Episode, load_dataset, make_splits
+from envs.actions import ACTIONS, AGENTS, LIFT_HEIGHT, PUSH_DISTANCE, sample_thetas
+from envs.contact_sheet import episode_sheet, save_png, variant_sheet
+from envs.rollout import plan_episodes, rollout_c, rollout_mjx
+from envs.scene import VARIANTS, SceneConfig, build_scene, other_agent_layout, scene_xml
+
+IMAGE_SIZE_MULTIPLE = 64  # the DMBN image encoder halves the size in 6 conv + maxpool stages
+PHYSICS = ("auto", "mjx", "c")
+DATASET_DIR = "dataset"
+SUMMARY_FILE = "summary.json"
+CONTACT_SHEET_FILE = "contact_sheet.png"
+VARIANT_SHEET_FILE = "variants.png"
+SOURCE = "dmbn-jax simulated push/grasp (envs.collect)"
+SHEET_CELL = 128  # contact sheet frames (px), whatever the dataset's image size
+LIFTING_ACTIONS = ("grasp",)  # actions whose success is a lift; the others move the object
+ON_TABLE_TOLERANCE = 0.02  # m: a pushed object's centre stays this close to its start height
+
+
+def check_image_size(size: int) -> int:
+    """Returns `size` if the DMBN image encoder can take size x size images, else ValueError.
+
+    Its 6 conv + 2x2 max-pool stages need a positive multiple of 2**6 = 64 (64, 128, 192, ...).
+    """
+    if isinstance(size, bool) or not isinstance(size, int | np.integer):
+        raise ValueError(f"image size must be an integer, got {size!r}")
+    if size <= 0 or size % IMAGE_SIZE_MULTIPLE:
+        raise ValueError(
+            f"image size {size} is not a positive multiple of {IMAGE_SIZE_MULTIPLE}: the DMBN "
+            "image encoder halves it in 6 conv + max-pool stages (use 64, 128, 192, ...)"
+        )
+    return int(size)
+
+
+def resolve_physics(name: str) -> str:
+    """'auto' -> 'mjx' when JAX has an accelerator, else 'c' (C MuJoCo is far faster on CPU)."""
+    if name not in PHYSICS:
+        raise ValueError(f"unknown physics {name!r}; expected one of {PHYSICS}")
+    if name != "auto":
+        return name
+    return "c" if jax.default_backend() == "cpu" else "mjx"
+
+
+def _positive_int(config: ml_collections.ConfigDict, name: str, minimum: int = 1) -> int:
+    value = config[name]
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise ValueError(f"config.{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def validate_config(config: ml_collections.ConfigDict) -> None:
+    """Raises ValueError naming the first bad field; nothing is built or written."""
+    _positive_int(config, "num_episodes")
+    _positive_int(config, "batch_size")
+    _positive_int(config, "render_workers", minimum=0)
+    if config.variant not in VARIANTS:
+        raise ValueError(f"unknown variant {config.variant!r}; expected one of {VARIANTS}")
+    actions = tuple(config.actions)
+    if not actions:
+        raise ValueError("config.actions is empty")
+    for action in actions:
+        if action not in ACTIONS:
+            raise ValueError(f"unknown action {action!r}; expected one of {ACTIONS}")
+    if config.agent not in AGENTS:
+        raise ValueError(f"unknown agent {config.agent!r}; expected one of {AGENTS}")
+    if config.agent == "other" and other_agent_layout(SceneConfig(variant=config.variant)) is None:
+        raise ValueError(f"variant {config.variant!r} has no other agent to act")
+    check_image_size(config.image_size)
+    if config.physics not in PHYSICS:
+        raise ValueError(f"unknown physics {config.physics!r}; expected one of {PHYSICS}")
+    for name in ("shadow_size", "multisamples"):
+        if config[name] < -1:
+            raise ValueError(f"config.{name} must be -1 (scene's value) or >= 0")
+    make_splits(0, dict(config.splits), int(config.split_seed))  # checks the fractions
+    if not config.success_tolerance > 0:
+        raise ValueError(f"config.success_tolerance must be > 0, got {config.success_tolerance}")
+
+
+def check_workdir(workdir: str | os.PathLike, resume: bool, overwrite: bool) -> pathlib.Path:
+    """The workdir path; FileExistsError if it holds anything and neither flag is given."""
+    if resume and overwrite:
+        raise ValueError("pass resume or overwrite, not both")
+    path = pathlib.Path(workdir)
+    if path.exists() and not path.is_dir():
+        raise FileExistsError(f"{path}: exists and is not a directory")
+    if path.is_dir() and any(path.iterdir()) and not (resume or overwrite):
+        raise FileExistsError(
+            f"{path}: already exists and is not empty; pass --resume to continue the collection "
+            "in it or --overwrite to replace it"
+        )
+    return path
+
+
+def render_settings(config: ml_collections.ConfigDict) -> RenderSettings:
+    keep = lambda v: None if v < 0 else int(v)
+    size = int(config.image_size)
+    return RenderSettings(size, size, keep(config.shadow_size), keep(config.multisamples))
+
+
+def episode_plan(
+    seed: int, num_episodes: int, actions: Sequence[str]
+) -> tuple[list[str], np.ndarray]:
+    """(actions [N], thetas [N]): episode i does actions[i % len], theta seeded by (seed, i)."""
+    names = [actions[i % len(actions)] for i in range(num_episodes)]
+    thetas = np.array(
+        [sample_thetas(np.random.default_rng([seed, i]), 1, a)[0] for i, a in enumerate(names)]
+    )
+    return names, thetas
+
+
+def effect_stats(object_pos: np.ndarray) -> dict[str, float]:
+    """object_pos [T, 3] -> horizontal travel and final rise of the object (m)."""
+    start, end = object_pos[0].astype(np.float64), object_pos[-1].astype(np.float64)
+    return {
+        "push_distance": float(np.linalg.norm(end[:2] - start[:2])),
+        "lift_height": float(end[2] - start[2]),
+        "max_lift_height": float(object_pos[:, 2].max() - start[2]),
+    }
+
+
+def _scene_record(config, physics: str, model, info, settings: RenderSettings) -> dict[str, Any]:
+    """What must match to resume: everything that shapes the bytes of an episode."""
+    xml = scene_xml(info.config)
+    return {
+        "variant": config.variant,
+        "agent": config.agent,
+        "actions": list(config.actions),
+        "image_size": int(config.image_size),
+        "camera": info.camera,
+        "physics": physics,
+        "batch_size": int(config.batch_size) if physics == "mjx" else None,
+        "shadow_size": int(
+            model.vis.quality.shadowsize if settings.shadow_size is None else settings.shadow_size
+        ),
+        "multisamples": int(
+            model.vis.quality.offsamples if settings.multisamples is None else settings.multisamples
+        ),
+        "scene_config": dataclasses.asdict(info.config),
+        "scene_xml_sha256": hashlib.sha256(xml.encode()).hexdigest(),
+        "record_dt": float(info.record_dt),
+        "theta_rule": "sample_thetas(np.random.default_rng([seed, i]), 1, action)",
+    }
+
+
+def _rollout(
+    model, info, physics: str, actions: list[str], thetas: np.ndarray, agent: str, batch_size: int
+) -> dict[str, np.ndarray]:
+    """Physics for one batch; MJX batches are padded to batch_size (one compiled shape)."""
+    n = len(actions)
+    if physics == "mjx" and n < batch_size:
+        actions = actions + [actions[-1]] * (batch_size - n)
+        thetas = np.concatenate([thetas, np.full(batch_size - n, thetas[-1])])
+    specs = plan_episodes(model, info, actions, thetas, agent)
+    traj = (rollout_mjx if physics == "mjx" else rollout_c)(model, info, specs)
+    return {k: (v[:n] if k != "time" else v) for k, v in traj.items()}
+
+
+_EXTRAS = (
+    "object_pos",
+    "object_quat",
+    "ee_pose",
+    "qpos",
+    "joint_ref",
+    "contact",
+    "other_joint",
+    "other_ee_pose",
+)
+
+
+def make_episode(
+    traj: Mapping[str, np.ndarray],
+    b: int,
+    frames: np.ndarray,
+    action: str,
+    theta: float,
+    index: int,
+    agent: str,
+) -> Episode:
+    """Episode b of a rollout batch with its rendered frames [T, H, W, 3]."""
+    arrays = {"image": frames, "joint": np.asarray(traj["joint"][b], np.float32)}
+    arrays.update({k: np.asarray(traj[k][b]) for k in _EXTRAS if k in traj})
+    info = {
+        "index": index,
+        "agent": agent,
+        "touch_step": int(traj["touch_step"][b]),
+        **effect_stats(traj["object_pos"][b]),
+    }
+    return Episode(arrays, action, float(theta), info)
+
+
+def episode_success(action: str, stats: Mapping[str, float], tolerance: float) -> bool:
+    """Whether the object did what the action aims at, within `tolerance` metres.
+
+    Lifting actions: risen LIFT_HEIGHT and stayed above its start spot. The others: moved
+    PUSH_DISTANCE along the table and stayed on it.
+    """
+    travel, lift = stats["push_distance"], stats["lift_height"]
+    if action in LIFTING_ACTIONS:
+        return abs(lift - LIFT_HEIGHT) <= tolerance and travel <= tolerance
+    return abs(travel - PUSH_DISTANCE) <= tolerance and abs(lift) <= ON_TABLE_TOLERANCE
+
+
+def summarize_collection(ds, config: ml_collections.ConfigDict) -> dict[str, Any]:
+    """Per action: count, lengths, travel / lift statistics and successes; split counts."""
+    infos, actions = ds.infos, np.array(ds.actions)
+    per_action = {}
+    for action in sorted(set(ds.actions)):
+        idx = np.flatnonzero(actions == action)
+        dist = np.array([infos[i]["push_distance"] for i in idx])
+        lift = np.array([infos[i]["lift_height"] for i in idx])
+        touched = np.array([infos[i]["touch_step"] >= 0 for i in idx])
+        success = [episode_success(action, infos[i], config.success_tolerance) for i in idx]
+        per_action[action] = {
+            "episodes": int(idx.size),
+            "length": [
+                int(ds.lengths[idx].min()),
+                float(ds.lengths[idx].mean()),
+                int(ds.lengths[idx].max()),
+            ],
+            "push_distance": [float(dist.min()), float(dist.mean()), float(dist.max())],
+            "lift_height": [float(lift.min()), float(lift.mean()), float(lift.max())],
+            "touched": int(touched.sum()),
+            "success": int(np.sum(success)),
+        }
+    splits = {
+        name: {a: int(np.sum(actions[ids] == a)) for a in per_action}
+        for name, ids in ds.splits.items()
+    }
+    return {
+        "episodes": ds.num_episodes,
+        "per_action": per_action,
+        "splits": splits,
+        "success_tolerance": float(config.success_tolerance),
+    }
+
+
+def format_collection(summary: Mapping[str, Any]) -> str:
+    """Plain-text table of summarize_collection's output."""
+    head = (
+        f"{'action':<8}{'eps':>5}{'T min/mean/max':>17}{'travel m min/mean/max':>24}"
+        f"{'lift m min/mean/max':>22}{'touched':>9}{'success':>9}"
+    )
+    lines = [head]
+    fmt3 = lambda v, p: "/".join(f"{x:.{p}f}" for x in v)
+    for action, r in summary["per_action"].items():
+        lines.append(
+            f"{action:<8}{r['episodes']:>5}{fmt3(r['length'], 0):>17}"
+            f"{fmt3(r['push_distance'], 3):>24}{fmt3(r['lift_height'], 3):>22}"
+            f"{r['touched']:>9}{r['success']:>9}"
+        )
+    lines.append(f"{'split':<8}" + "".join(f"{a:>8}" for a in summary["per_action"]))
+    for name, counts in summary["splits"].items():
+        lines.append(f"{name:<8}" + "".join(f"{n:>8}" for n in counts.values()))
+    return "\n".join(lines)
+
+
+def _write_json_atomic(path: pathlib.Path, obj: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        tmp.write_text(json.dumps(obj, indent=1, allow_nan=False))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _contact_sheet(model, info, ds, settings: RenderSettings, path: pathlib.Path) -> None:
+    picks = []
+    for action in dict.fromkeys(ds.actions):  # first episode of each action
+        i = ds.actions.index(action)
+        picks.append((f"#{i} {action}", np.asarray(ds.episode(i).arrays["qpos"])))
+    sheet = episode_sheet(
+        model,
+        info.camera,
+        info.table_z,
+        picks,
+        cell=SHEET_CELL,
+        settings=settings,
+        title=f"{ds.path} ({info.config.variant})",
+    )
+    save_png(sheet, path)
+
+
+def collect_dataset(
+    config: ml_collections.ConfigDict,
+    workdir: str | os.PathLike,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    callback: Callable[[int, Episode], None] | None = None,
+) -> dict[str, Any]:
+    """Collects config.num_episodes episodes into <workdir>/dataset; returns the summary.
+
+    resume: keep the episodes already on disk and continue (also extends a finished dataset to
+    a larger num_episodes). overwrite: replace an existing workdir's dataset (the old one is
+    removed only once the new one is complete). callback(i, episode) runs after each write.
+    Raises ValueError / FileExistsError for bad config or workdir before any work.
+    """
+
+    validate_config(config)
+    workdir = check_workdir(workdir, resume, overwrite)
+    t_start = time.perf_counter()
+    physics = resolve_physics(config.physics)
+    settings = render_settings(config)
+    model, info = build_scene(SceneConfig(variant=config.variant, image_size=config.image_size))
+    n, batch = int(config.num_episodes), int(config.batch_size)
+    actions, thetas = episode_plan(int(config.seed), n, tuple(config.actions))
+    timings = {"physics_s": 0.0, "render_s": 0.0, "write_s": 0.0}
+    workdir.mkdir(parents=True, exist_ok=True)
+    with DatasetWriter(
+        workdir / DATASET_DIR,
+        SOURCE,
+        seed=int(config.seed),
+        scene=_scene_record(config, physics, model, info, settings),
+        overwrite=overwrite,
+        resume=resume,
+    ) as writer:
+        start = writer.num_existing
+        if start > n:
+            raise ValueError(
+                f"{workdir / DATASET_DIR} already has {start} episodes, more than "
+                f"config.num_episodes={n}"
+            )
+        writer.set_splits(seed=int(config.split_seed), fractions=dict(config.splits))
+        bar = tqdm(total=n, initial=start, desc="collect", unit="ep", disable=not progress)
+        with RenderPool(model, info.camera, settings, int(config.render_workers)) as pool:
+            for b0 in range((start // batch) * batch, n, batch):
+                ids = list(range(b0, min(b0 + batch, n)))
+                t0 = time.perf_counter()
+                traj = _rollout(
+                    model,
+                    info,
+                    physics,
+                    [actions[i] for i in ids],
+                    thetas[ids],
+                    config.agent,
+                    batch,
+                )
+                t1 = time.perf_counter()
+                new = [i for i in ids if i >= start]  # the batch's earlier ones are on disk
+                frames = pool.render([traj["qpos"][i - b0] for i in new])
+                t2 = time.perf_counter()
+                for i, f in zip(new, frames, strict=True):
+                    ep = make_episode(traj, i - b0, f, actions[i], thetas[i], i, config.agent)
+                    writer.add(ep)
+                    if callback is not None:
+                        callback(i, ep)
+                    bar.update(1)
+                timings["physics_s"] += t1 - t0
+                timings["render_s"] += t2 - t1
+                timings["write_s"] += time.perf_counter() - t2
+        bar.close()
+    ds = load_dataset(workdir / DATASET_DIR)
+    summary = summarize_collection(ds, config)
+    summary.update(physics=physics, new_episodes=n - start, timings=timings)
+    if config.contact_sheet:
+        _contact_sheet(model, info, ds, settings, workdir / CONTACT_SHEET_FILE)
+    elif overwrite:
+        (workdir / CONTACT_SHEET_FILE).unlink(missing_ok=True)  # it showed the old dataset
+    if config.variant_sheet:
+        save_png(variant_sheet(cell=SHEET_CELL, settings=settings), workdir / VARIANT_SHEET_FILE)
+    elif overwrite:
+        (workdir / VARIANT_SHEET_FILE).unlink(missing_ok=True)
+    summary["timings"]["total_s"] = time.perf_counter() - t_start
+    _write_json_atomic(workdir / SUMMARY_FILE, summary)
+    return summary

@@ -1,0 +1,48 @@
+"""Collects a simulated push/grasp dataset into <workdir>/dataset.
+
+python -m experiments.collect --config=experiments/configs/collect.py --workdir=runs/data \
+    --config.num_episodes=100 --config.variant=default [--resume | --overwrite]
+"""
+
+# isort: off
+from envs import collect  # first: it picks the GL backend before anything imports mujoco
+
+# isort: on
+import sys
+
+from absl import app, flags
+from ml_collections import config_flags
+
+_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/collect.py")
+_WORKDIR = flags.DEFINE_string("workdir", None, "output directory", required=True)
+_RESUME = flags.DEFINE_bool("resume", False, "keep the episodes on disk and continue")
+_OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace an existing dataset in workdir")
+_PROGRESS = flags.DEFINE_bool("progress", True, "show a progress bar")
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    try:  # bad input: one clear line, no traceback
+        collect.validate_config(_CONFIG.value)
+        collect.check_workdir(_WORKDIR.value, _RESUME.value, _OVERWRITE.value)
+    except (ValueError, FileExistsError) as err:
+        sys.exit(f"collect: {err}")
+    summary = collect.collect_dataset(
+        _CONFIG.value,
+        _WORKDIR.value,
+        resume=_RESUME.value,
+        overwrite=_OVERWRITE.value,
+        progress=_PROGRESS.value,
+    )
+    print(collect.format_collection(summary))
+    t = summary["timings"]
+    print(
+        f"{summary['new_episodes']} new episodes ({summary['physics']} physics) in "
+        f"{t['total_s']:.1f} s: physics {t['physics_s']:.1f} s, render {t['render_s']:.1f} s, "
+        f"write {t['write_s']:.1f} s; dataset in {_WORKDIR.value}/{collect.DATASET_DIR}"
+    )
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,255 @@
+"""Trained models for the experiments: restore or train (DMBN or MVAE), predict, encode.
+
+Everything here calls the training and inference code (``dmbn_jax.inference``,
+``dmbn_jax.baselines``, ``dmbn_jax.training``); this module only gives the two model families
+one interface: ``predict_trajectories(model, data, cond, availability)`` -> whole trajectories in
+raw units (images float in [0, 1], vectors in dataset units).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import pathlib
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from dmbn_jax.model.modalities import (
+    ModalitySpec,
+    from_model_units,
+    modality_specs_from_config,
+    to_model_units,
+)
+from dmbn_jax.training.sampler import TrajectoryData
+
+KINDS = ("dmbn", "mvae")
+LABELS = {"dmbn": "DMBN", "mvae": "MVAE"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Model:
+    """A model ready for queries. config: the run's full config; params: its parameters
+    (MVAE: {'net', 'stats'}); workdir: where it was restored from (None if built in memory)."""
+
+    kind: str
+    config: ml_collections.ConfigDict
+    params: Any
+    workdir: pathlib.Path | None = None
+
+    @property
+    def specs(self) -> dict[str, ModalitySpec]:
+        return modality_specs_from_config(self.config.model)
+
+    @property
+    def label(self) -> str:
+        return LABELS[self.kind]
+
+
+def model_kind(config: ml_collections.ConfigDict) -> str:
+    kind = str(config.model.get("name", "dmbn"))
+    if kind not in KINDS:
+        raise ValueError(f"unsupported model {kind!r}; the experiments know {list(KINDS)}")
+    return kind
+
+
+def load_model(workdir: str | os.PathLike, which: str = "best") -> Model:
+    """Restore a training workdir (DMBN or MVAE, from its config.json)."""
+    from dmbn_jax.training import checkpoint as ckpt_lib
+
+    workdir = pathlib.Path(workdir)
+    kind = model_kind(ckpt_lib.load_config(workdir))
+    if kind == "dmbn":
+        from dmbn_jax.inference import restore
+    else:
+        from dmbn_jax.baselines.mvae_train import restore
+    config, params = restore(workdir, which=which)
+    return Model(kind, config, jax.device_get(params), workdir)
+
+
+def train_model(
+    config: ml_collections.ConfigDict, workdir: str | os.PathLike, which: str = "best"
+) -> Model:
+    """Train (or resume / finish) a run with the registered trainer, then restore it."""
+    from dmbn_jax.training.registry import get_trainer
+
+    get_trainer(model_kind(config))(config, workdir)
+    return load_model(workdir, which=which)
+
+
+# ----------------------------------------------------------------------------- predictions
+
+
+def _available(specs: Mapping[str, ModalitySpec], availability: Mapping[str, float]) -> dict:
+    unknown = sorted(set(availability) - set(specs))
+    if unknown:
+        raise ValueError(f"availability names unknown modalities {unknown}; have {list(specs)}")
+    w = {n: float(availability.get(n, 0.0)) for n in specs}
+    if any(v < 0 for v in w.values()) or not any(v > 0 for v in w.values()):
+        raise ValueError(f"availability must be >= 0 with at least one modality > 0, got {w}")
+    return w
+
+
+def predict_trajectories(
+    model: Model,
+    data: TrajectoryData,
+    cond: np.ndarray,
+    availability: Mapping[str, float],
+) -> dict[str, np.ndarray]:
+    """Whole trajectories conditioned on ONE step per episode.
+
+    data: numpy TrajectoryData [E, Tmax, ...] in stored units at the model's image size; cond:
+    int [E] conditioning steps; availability: name -> w (missing names 0). DMBN observes the
+    modalities with w > 0 at their step and decodes every step of data.t in one call (p = 1/M);
+    the MVAE rolls out forward and backward from that step, modalities with w = 0 missing.
+    Returns name -> mean [E, Tmax, *shape] in raw units (images float in [0, 1]).
+    """
+    w = _available(model.specs, availability)
+    cond = np.asarray(cond, np.int32)
+    if cond.shape != (data.t.shape[0],):
+        raise ValueError(f"cond must be [{data.t.shape[0]}], got {cond.shape}")
+    if model.kind == "dmbn":
+        return _dmbn_predict(model, data, cond, w)
+    return _mvae_predict(model, data, cond, w)
+
+
+def _dmbn_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict) -> dict:
+    from dmbn_jax.inference import predict_batch
+
+    rows = np.arange(cond.shape[0])
+    t = np.asarray(data.t, np.float32)
+    observations = {
+        n: (t[rows, cond][:, None], np.asarray(data.arrays[n])[rows, cond][:, None])
+        for n, v in w.items()
+        if v > 0
+    }
+    out = predict_batch(model.params, model.config, observations, w, t)
+    return {n: mean for n, (mean, _) in out.items()}
+
+
+def _config_key(config: ml_collections.ConfigDict) -> str:
+    return json.dumps(json.loads(config.to_json()), sort_keys=True)
+
+
+@functools.lru_cache(maxsize=8)
+def _mvae_rollout_fn(config_json: str, length: int):
+    """jit(vmap(rollout)) for one MVAE config and trajectory length (cached)."""
+    from dmbn_jax.baselines import mvae, mvae_train
+    from dmbn_jax.training.checkpoint import config_from_json
+
+    config = config_from_json(config_json)
+    net = mvae_train.build(config)
+    kwargs = dict(
+        mask_value=float(config.model.mask_value),
+        drop_value=float(config.model.drop_value),
+        clip=bool(config.model.clip),
+    )
+
+    def one(params, obs, c, avail):
+        return mvae.rollout(net, params["net"], params["stats"], obs, c, length, avail, **kwargs)
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+
+
+def _mvae_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict) -> dict:
+    specs = model.specs
+    e, tmax = data.t.shape
+    rows = np.arange(e)
+    obs = {n: jnp.asarray(np.asarray(data.arrays[n])[rows, cond]) for n in specs}
+    avail = {n: jnp.full((e,), w[n] > 0) for n in specs}
+    fn = _mvae_rollout_fn(_config_key(model.config), int(tmax))
+    out = jax.device_get(fn(model.params, obs, jnp.asarray(cond), avail))
+    return {
+        n: np.asarray(x) if specs[n].kind == "image" else np.asarray(from_model_units(n, specs, x))
+        for n, x in out.items()
+    }
+
+
+# ----------------------------------------------------------------------------- encodings
+
+
+@functools.lru_cache(maxsize=8)
+def _encode_fn(model_json: str):
+    """Jitted (params, obs, t) -> (per-modality encodings, blended R) of single states."""
+    from dmbn_jax.model import DMBN
+    from dmbn_jax.training.checkpoint import config_from_json
+
+    model_config = config_from_json(model_json)
+    net = DMBN(model_config)
+    m = len(modality_specs_from_config(model_config))
+
+    def fn(params, obs, t):
+        b = t.shape[0]
+        obs = {n: x[:, None] for n, x in obs.items()}
+        obs_t = t[:, None]
+        mask = {n: jnp.ones((b, 1), bool) for n in obs}
+        per = net.apply({"params": params}, obs, obs_t, mask, method=DMBN.encode)
+        w = jnp.ones((b, m), jnp.float32)
+        p = jnp.full((b, m), 1.0 / m, jnp.float32)
+        blended = net.apply({"params": params}, obs, obs_t, mask, w, p, method=DMBN.represent)
+        return {n: z[:, 0] for n, z in per.items()}, blended
+
+    return jax.jit(fn)
+
+
+@dataclasses.dataclass(frozen=True)
+class Encodings:
+    """Encodings of single states. per_modality: name -> [S, L] (R^m_i of that state alone);
+    blended: [S, L] (R of all modalities of the state, w = 1, p = 1/M); episode, step: int [S]
+    (position of the episode in the data, step within it); t: float [S]."""
+
+    per_modality: dict[str, np.ndarray]
+    blended: np.ndarray
+    episode: np.ndarray
+    step: np.ndarray
+    t: np.ndarray
+
+
+def encode_states(
+    model: Model, data: TrajectoryData, steps: np.ndarray | None = None, chunk: int = 256
+) -> Encodings:
+    """DMBN encodings of every valid state (or of the boolean [N, Tmax] `steps` selection).
+
+    States are processed in fixed-size chunks (the last padded) so one compile serves all.
+    """
+    if model.kind != "dmbn":
+        raise ValueError(f"encodings are defined for DMBN models, not {model.kind!r}")
+    lengths = np.asarray(data.lengths)
+    mask = np.arange(data.t.shape[1])[None, :] < lengths[:, None]
+    if steps is not None:
+        steps = np.asarray(steps, bool)
+        if steps.shape != mask.shape:
+            raise ValueError(f"steps must be [N, Tmax] = {mask.shape}, got {steps.shape}")
+        mask = mask & steps
+    episode, step = np.nonzero(mask)
+    if episode.size == 0:
+        raise ValueError("no states selected to encode")
+    specs = model.specs
+    fn = _encode_fn(_config_key(model.config.model))
+    t_all = np.asarray(data.t, np.float32)[episode, step]
+    per: dict[str, list[np.ndarray]] = {n: [] for n in specs}
+    blended = []
+    size = min(chunk, episode.size)
+    for start in range(0, episode.size, size):
+        idx = np.arange(start, start + size)
+        idx = np.where(idx < episode.size, idx, episode.size - 1)
+        raw = {n: np.asarray(data.arrays[n])[episode[idx], step[idx]] for n in specs}
+        obs = {n: to_model_units(n, specs, x) for n, x in raw.items()}
+        z, r = jax.device_get(fn(model.params, obs, jnp.asarray(t_all[idx])))
+        valid = min(size, episode.size - start)
+        for n in specs:
+            per[n].append(np.asarray(z[n])[:valid])
+        blended.append(np.asarray(r)[:valid])
+    return Encodings(
+        per_modality={n: np.concatenate(v) for n, v in per.items()},
+        blended=np.concatenate(blended),
+        episode=episode.astype(np.int64),
+        step=step.astype(np.int64),
+        t=t_all,
+    )

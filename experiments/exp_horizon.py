@@ -1,0 +1,30 @@
+"""Paper 5.3: error vs prediction step (steps away from the conditioning step), DMBN vs MVAE.
+
+python -m experiments.exp_horizon --workdir=runs/exp --dmbn_workdir=runs/dmbn \
+    --mvae_workdir=runs/mvae
+python -m experiments.exp_horizon --workdir=runs/exp_tiny \
+    --config=experiments/configs/experiments.py:tiny --data=<dataset dir>
+
+Writes <workdir>/results/horizon/{by_step,overall,summary}.{csv,md}, horizon.png, info.json and
+prints the summary. Shared flags: dmbn_jax/analysis/cli.py.
+"""
+
+from absl import app, flags
+
+from dmbn_jax.analysis import cli, horizon
+
+_CONDITION = flags.DEFINE_string(
+    "condition", "all", "Observed at the conditioning step: 'all' or one modality (e.g. image)."
+)
+_METRIC = flags.DEFINE_string("metric", "mse", "Error plotted and tabulated (mse, mae, mae_255).")
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    options = horizon.Options(condition=_CONDITION.value, metric=_METRIC.value)
+    print(horizon.run(cli.common_from_flags(), options))
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,31 @@
+"""Paper 5.1: long-term prediction from vision only (one image before contact -> whole episode).
+
+python -m experiments.exp_long_term --workdir=runs/exp --dmbn_workdir=runs/dmbn
+python -m experiments.exp_long_term --workdir=runs/exp_tiny \
+    --config=experiments/configs/experiments.py:tiny --train_steps=100 --data=<dataset dir>
+
+Writes <workdir>/results/long_term/{errors.csv,errors.md,episode_*.png,info.json} and prints the
+table. Shared flags: dmbn_jax/analysis/cli.py.
+"""
+
+from absl import app, flags
+
+from dmbn_jax.analysis import cli, long_term
+
+_NUM_FRAMES = flags.DEFINE_integer("num_frames", 8, "Frames shown per episode.")
+_EPISODES = flags.DEFINE_list(
+    "episodes", [], "Positions in the split to draw (default: first push and first grasp)."
+)
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    options = long_term.Options(
+        num_frames=_NUM_FRAMES.value, episodes=tuple(int(e) for e in _EPISODES.value)
+    )
+    print(long_term.run(cli.common_from_flags(), options))
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,34 @@
+"""Paper 5.2: missing-modality prediction vs training-set size, DMBN vs MVAE, several seeds.
+
+python -m experiments.exp_missing_modality --workdir=runs/exp --sizes=5,10,20,40,80 --seeds=0,1,2
+python -m experiments.exp_missing_modality --workdir=runs/exp_tiny \
+    --config=experiments/configs/experiments.py:tiny --sizes=2,4 --seeds=0,1 --data=<dataset dir>
+
+Trains DMBN and MVAE on each size and seed (runs under <workdir>/missing_modality/, reused when
+re-run), evaluates on the test split, writes <workdir>/results/missing_modality/
+{runs,summary}.{csv,md}, missing_modality.png, info.json and prints the summary.
+Shared flags: dmbn_jax/analysis/cli.py.
+"""
+
+from absl import app, flags
+
+from dmbn_jax.analysis import cli, missing_modality
+
+_SIZES = flags.DEFINE_list("sizes", ["5", "10", "20", "40", "80"], "Training-set sizes.")
+_SEEDS = flags.DEFINE_list("seeds", ["0", "1", "2"], "Seeds (one run per size and seed).")
+_MODELS = flags.DEFINE_list("models", ["dmbn", "mvae"], "Models to compare.")
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    options = missing_modality.Options(
+        sizes=tuple(int(s) for s in _SIZES.value),
+        seeds=tuple(int(s) for s in _SEEDS.value),
+        models=tuple(_MODELS.value),
+    )
+    print(missing_modality.run(cli.common_from_flags(), options))
+
+
+if __name__ == "__main__":
+    app.run(main)

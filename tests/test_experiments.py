@@ -1,0 +1,325 @@
+"""Smoke runs of every experiment command on tiny models and a tiny synthetic dataset, checking
+the written figures and tables, plus cross-checks against the training code's own evaluation.
+
+One tiny DMBN and one tiny MVAE are trained per module (a few steps); the commands are called
+in-process through their absl mains. A persistent compilation cache (in the session's temp
+folder) lets the many short trainings share compiled steps.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import jax
+import numpy as np
+import pytest
+from absl import flags
+from absl.testing import flagsaver
+from jax.experimental.compilation_cache import compilation_cache
+
+from dmbn_jax.analysis import cli, metrics
+from dmbn_jax.analysis.models import load_model, train_model
+from dmbn_jax.analysis.results import read_csv
+from experiments.configs import experiments as experiments_config
+
+IMAGE = 32
+SPLITS = {"train": [0, 1, 2, 3, 4, 5], "val": [6, 7], "test": [8, 9]}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compile_cache(tmp_path_factory):
+    """Persistent compilation cache for this module (restored afterwards)."""
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    old = {n: getattr(jax.config, n) for n in names}
+    jax.config.update(names[0], str(tmp_path_factory.getbasetemp() / "jax_cache"))
+    jax.config.update(names[1], 0.0)
+    compilation_cache.reset_cache()
+    yield
+    for n, v in old.items():
+        jax.config.update(n, v)
+    compilation_cache.reset_cache()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def parsed_flags():
+    if not flags.FLAGS.is_parsed():
+        flags.FLAGS.mark_as_parsed()
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory) -> str:
+    from dmbn_jax.training.synthetic import write_synthetic_dataset
+
+    path = tmp_path_factory.mktemp("exp") / "data"
+    return write_synthetic_dataset(
+        path, num_episodes=10, image_size=IMAGE, lengths=(8, 12), seed=0, splits=SPLITS
+    )
+
+
+def tiny_config():
+    config = experiments_config.get_config("tiny")
+    for c in (config.dmbn, config.mvae):
+        c.eval.hand_index = -1  # contact = object motion only: conditioning mid-episode
+    return config
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, dataset_dir) -> dict[str, pathlib.Path]:
+    """A tiny DMBN and a tiny MVAE trained on the synthetic data."""
+    root = tmp_path_factory.mktemp("runs")
+    common = cli.Common(workdir=root, config=tiny_config())
+    out = {}
+    for kind in ("dmbn", "mvae"):
+        train_model(cli.run_config(common, kind, dataset_dir), root / kind)
+        out[kind] = root / kind
+    return out
+
+
+def run_command(module, **flag_values):
+    with flagsaver.flagsaver(config=tiny_config(), **flag_values):
+        module.main(["prog"])
+
+
+def results(workdir: pathlib.Path, name: str) -> pathlib.Path:
+    return pathlib.Path(workdir) / "results" / name
+
+
+def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs, capsys):
+    from dmbn_jax.model import DMBN
+    from dmbn_jax.training import data_source
+    from dmbn_jax.training.evaluate import (
+        eval_conditioning_steps,
+        evaluate_trajectories,
+        make_eval_chunk,
+    )
+    from experiments import exp_long_term
+
+    kwargs = dict(workdir=str(tmp_path), dmbn_workdir=str(runs["dmbn"]), data=dataset_dir)
+    run_command(exp_long_term, num_frames=4, **kwargs)
+    out = results(tmp_path, "long_term")
+    rows = read_csv(out / "errors.csv")
+    assert [r["action"] for r in rows] == ["all", "grasp", "push"]
+    assert [int(r["episodes"]) for r in rows] == [2, 1, 1]
+    assert sorted(p.name for p in out.glob("*.png")) == [
+        "episode_0008_push.png",
+        "episode_0009_grasp.png",
+    ]
+    assert "image only" in capsys.readouterr().out
+    info = json.loads((out / "info.json").read_text())
+    assert info["availability"] == {"image": 1.0}
+    # The numbers are the training code's own whole-trajectory evaluation of the image-only
+    # condition (same conditioning steps, same split).
+    model = load_model(runs["dmbn"])
+    dataset = data_source.resolve_dataset(model.config.data, runs["dmbn"])
+    data, extras = data_source.load_trajectories(dataset, "test", model.specs, ("object_pos",))
+    cond = eval_conditioning_steps(model.config.eval, data, extras)
+    assert info["conditioning_steps"] == cond.tolist()
+    assert cond.min() > 0 and cond.max() < data.lengths.min() - 1  # mid-episode
+    chunk = make_eval_chunk(DMBN(model.config.model), model.specs)
+    reference = evaluate_trajectories(chunk, model.params, data, cond)
+    for name in ("image", "joint"):
+        np.testing.assert_allclose(
+            float(rows[0][f"{name}_mse"]), reference[f"image/{name}_mse"], rtol=2e-4
+        )
+    # Existing results are kept unless --overwrite.
+    with pytest.raises(FileExistsError, match="overwrite"):
+        run_command(exp_long_term, **kwargs)
+    run_command(exp_long_term, overwrite=True, episodes=["1"], **kwargs)
+    assert [p.name for p in out.glob("*.png")] == ["episode_0009_grasp.png"]
+
+
+def test_horizon_trains_and_compares(tmp_path, dataset_dir, runs):
+    from dmbn_jax.data import load_dataset
+    from experiments import exp_horizon
+
+    # No trained runs given: the command trains both into <workdir>/{dmbn,mvae}.
+    run_command(exp_horizon, workdir=str(tmp_path), data=dataset_dir)
+    for kind in ("dmbn", "mvae"):
+        assert (tmp_path / kind / "checkpoints").is_dir()
+    out = results(tmp_path, "horizon")
+    assert (out / "horizon.png").is_file() and (out / "summary.md").is_file()
+    rows = read_csv(out / "by_step.csv")
+    test_lengths = load_dataset(dataset_dir).lengths[SPLITS["test"]]
+    for model in ("DMBN", "MVAE"):
+        for name, metric in (("image", "mse"), ("image", "mae_255"), ("joint", "mse")):
+            sel = {
+                d: [
+                    r
+                    for r in rows
+                    if (r["model"], r["modality"], r["metric"], r["direction"])
+                    == (model, name, metric, d)
+                ]
+                for d in ("both", "forward", "backward")
+            }
+            steps = [int(r["step"]) for r in sel["both"]]
+            assert steps == list(range(len(steps)))
+            points = {d: sum(int(r["points"]) for r in v) for d, v in sel.items()}
+            # every valid step is counted once; the conditioning step is in both directions
+            assert points["both"] == test_lengths.sum()
+            assert points["forward"] + points["backward"] == points["both"] + len(test_lengths)
+    both = [r for r in rows if r["direction"] == "both"]
+    # The MVAE returns its observed input at the conditioning step (error 0 there); DMBN decodes
+    # it like any other step.
+    at_c = {
+        (r["model"], r["modality"]): float(r["mean"])
+        for r in both
+        if r["step"] == "0" and r["metric"] == "mse"
+    }
+    assert at_c[("MVAE", "image")] < 1e-6 and at_c[("MVAE", "joint")] < 1e-6
+    assert at_c[("DMBN", "image")] > 1e-4
+    overall = read_csv(out / "overall.csv")
+    assert {(r["model"], r["modality"], r["metric"]) for r in overall} == {
+        (m, n, k)
+        for m in ("DMBN", "MVAE")
+        for n, k in (("image", "mse"), ("image", "mae_255"), ("joint", "mse"), ("joint", "mae"))
+    }
+
+
+def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
+    from dmbn_jax.data import load_dataset
+    from experiments import exp_missing_modality
+
+    with pytest.raises(ValueError, match="takes no"):
+        run_command(exp_missing_modality, workdir=str(tmp_path), dmbn_workdir=str(runs["dmbn"]))
+    with pytest.raises(ValueError, match="has 6"):  # checked before anything is trained
+        run_command(exp_missing_modality, workdir=str(tmp_path), data=dataset_dir, sizes=["7"])
+    assert not (tmp_path / "missing_modality" / "dmbn").exists()
+
+    run_command(
+        exp_missing_modality,
+        workdir=str(tmp_path),
+        data=dataset_dir,
+        sizes=["2", "3"],
+        seeds=["0", "1"],
+    )
+    out = results(tmp_path, "missing_modality")
+    assert (out / "missing_modality.png").is_file()
+    runs_rows = read_csv(out / "runs.csv")
+    # 2 models x 2 sizes x 2 seeds x 2 conditions x 4 (modality, metric) pairs
+    assert len(runs_rows) == 64
+    assert all(np.isfinite(float(r["value"])) for r in runs_rows)
+    summary = read_csv(out / "summary.csv")
+    mse = [r for r in summary if r["metric"] == "mse"]
+    assert len(mse) == 4 * 2 * 2  # panels x models x sizes
+    assert {int(r["seeds"]) for r in summary} == {2}
+    row = next(
+        r
+        for r in mse
+        if r["panel"].startswith("(b)") and r["model"] == "DMBN" and r["n_train"] == "3"
+    )
+    values = [
+        float(r["value"])
+        for r in runs_rows
+        if r["model"] == "DMBN"
+        and r["n_train"] == "3"
+        and r["condition"] == "image only"
+        and r["target"] == "joint"
+        and r["metric"] == "mse"
+    ]
+    assert (float(row["mean"]), float(row["std"])) == pytest.approx(metrics.mean_and_spread(values))
+    # Training sets: n trajectories of the train split, nested per seed, plus the val split.
+    root = tmp_path / "missing_modality" / "data"
+    small, large = load_dataset(root / "n2_s0"), load_dataset(root / "n3_s0")
+    src = [e["source_index"] for e in large.infos]
+    assert [e["source_index"] for e in small.infos][:2] == src[:2]
+    assert set(src[:3]) <= set(SPLITS["train"]) and src[3:] == SPLITS["val"]
+    assert small.split_indices("train").tolist() == [0, 1]
+    assert sorted({small.actions[0], small.actions[1]}) == ["grasp", "push"]
+    assert (tmp_path / "missing_modality" / "mvae" / "n3_s1" / "config.json").is_file()
+
+
+def test_latent_snapshots(tmp_path, dataset_dir):
+    from dmbn_jax.data import load_dataset
+    from dmbn_jax.training import checkpoint as ckpt_lib
+    from experiments import exp_latent
+
+    kwargs = dict(workdir=str(tmp_path), data=dataset_dir, train_steps=4, tsne_iters=250)
+    run_command(exp_latent, **kwargs)
+    out = results(tmp_path, "latent")
+    rows = read_csv(out / "ratio.csv")
+    assert [int(r["step"]) for r in rows] == [0, 1, 2, 4]  # paper steps scaled to 4
+    train_states = int(load_dataset(dataset_dir).lengths[SPLITS["train"]].sum())
+    assert {int(r["states"]) for r in rows} == {train_states}
+    for name in ("tsne.png", "ratio.png", "tsne.npz", "info.json"):
+        assert (out / name).is_file()
+    # The ratio is the metric's value on the cached encodings of each snapshot.
+    cache = tmp_path / "latent" / "encodings"
+    for r in rows:
+        with np.load(cache / f"step_{int(r['step']):09d}.npz") as f:
+            ratio = metrics.blending_ratio(f["z_image"], f["z_joint"])
+            assert f["z_image"].shape[0] == int(r["states"])
+        assert float(r["blending_ratio"]) == pytest.approx(ratio, rel=1e-9)
+    with np.load(out / "tsne.npz") as f:
+        assert f["step4_image"].shape == (int(rows[0]["states"]), 2)
+    # The parameters changed between snapshots (the encodings are not all the same).
+    with np.load(cache / f"step_{0:09d}.npz") as a, np.load(cache / f"step_{4:09d}.npz") as b:
+        assert not np.allclose(a["z_image"], b["z_image"])
+    # A re-run reuses the cached snapshots: no further training.
+    ckpt = ckpt_lib.Checkpointer(tmp_path / "latent" / "dmbn")
+    before = ckpt.all_steps()
+    ckpt.close()
+    assert max(before) == 4
+    run_command(exp_latent, overwrite=True, **kwargs)
+    ckpt = ckpt_lib.Checkpointer(tmp_path / "latent" / "dmbn")
+    assert ckpt.all_steps() == before
+    ckpt.close()
+
+
+def test_tsne_all(tmp_path, runs):
+    from experiments import exp_tsne_all
+
+    run_command(exp_tsne_all, workdir=str(tmp_path), dmbn_workdir=str(runs["dmbn"]), tsne_iters=250)
+    out = results(tmp_path, "tsne_all")
+    rows = read_csv(out / "neighbours.csv")
+    assert [r["encoding"] for r in rows] == [
+        "image encodings",
+        "joint encodings",
+        "blended (all modalities)",
+    ]
+    with np.load(out / "tsne_all.npz") as f:
+        states = f["episode"].shape[0]
+        assert sorted(set(f["dataset_index"].tolist())) == SPLITS["train"]
+        for key in ("image", "joint", "blended"):
+            assert f[key].shape == (states, 2)
+    assert {int(r["states"]) for r in rows} == {states}
+    info = json.loads((out / "info.json").read_text())
+    assert 0.0 <= info["blending_ratio"] <= 1.5
+    assert (out / "tsne_all.png").is_file()
+
+
+def test_benchmark_query(capsys):
+    from dmbn_jax.analysis import query_benchmark
+    from experiments import benchmark_query
+
+    with flagsaver.flagsaver(size="tiny", horizon=4, batch_sizes=["1", "2"], repeats=1):
+        benchmark_query.main(["prog"])
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    assert [(c[0], c[2]) for c in cells] == [
+        ("DMBN", "1"),
+        ("DMBN", "1"),
+        ("DMBN", "2"),
+        ("DMBN", "2"),
+        ("MVAE", "1"),
+        ("MVAE", "2"),
+    ]
+    assert cells[-1][1] == "rollout (3 sequential steps)"
+    assert all(float(c[5]) > 0 and float(c[6]) > 0 for c in cells)  # latency, trajectories/s
+    assert [c[7] for c in cells if c[1].startswith("query")] == ["1", "1"]
+    with pytest.raises(ValueError, match="horizon"):
+        query_benchmark.benchmark(tiny_config(), horizon=1, batches=[1])
+
+
+def test_bad_inputs_fail_before_work(tmp_path, dataset_dir):
+    from experiments import exp_long_term, exp_tsne_all
+
+    with pytest.raises(FileNotFoundError, match="--data"):
+        run_command(exp_long_term, workdir=str(tmp_path), data=str(tmp_path / "nope"))
+    with pytest.raises(ValueError, match="--workdir"):
+        run_command(exp_long_term, workdir=None, data=dataset_dir)
+    with pytest.raises(ValueError, match="num_frames"):
+        run_command(exp_long_term, workdir=str(tmp_path), data=dataset_dir, num_frames=0)
+    with pytest.raises(FileNotFoundError, match="dmbn_workdir"):
+        run_command(exp_tsne_all, workdir=str(tmp_path), dmbn_workdir=str(tmp_path / "none"))
+    assert not (tmp_path / "dmbn").exists() and not (tmp_path / "results").exists()

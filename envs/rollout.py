@@ -1,0 +1,340 @@
+"""Episode planning and rollouts: batched MJX (jit + vmap + scan) and a C MuJoCo reference.
+
+Timing: physics runs at `info.timestep` (5 ms by default); a frame is recorded every
+`info.substeps` steps, i.e. at 1 / info.record_dt = 20 Hz by default. Every episode lasts
+actions.EPISODE_DURATION = 5 s and records T = 100 frames (frame k at time k * record_dt,
+frame 0 = start state).
+
+Planning (numpy): the acting agent's Cartesian plan (envs/actions.py) is sampled at every frame
+time, turned into joint references by damped least squares IK (warm started along the path;
+the floating hand needs none), and linearly interpolated to every physics step. Idle agents
+hold their home references. Rollouts track these references with the position servos; the object
+is a free body moved only through contacts.
+
+Both rollouts return numpy arrays, B episodes x T frames:
+  qpos [B,T,nq], joint [B,T,7] (our arm's 6 angles + hand opening), object_pos [B,T,3],
+  object_quat [B,T,4] (w,x,y,z), ee_pose [B,T,7] (our TCP position + quaternion),
+  joint_ref [B,T,7] (our references at the frame times), contact [B,T] (a finger touched the
+  object in the steps leading to that frame), touch_step [B] (first such frame, -1 if none),
+  time [T], action [B] (str), theta [B] (agent-frame angle); with another agent also
+  other_joint [B,T,n] (n = 7 for an arm; 5 = x,y,z,yaw,
+  opening for a floating hand) and other_ee_pose [B,T,7].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs import actions, ik
+from envs.actions import CartesianPlan
+from envs.scene import AgentInfo, SceneInfo
+
+IK_TOLERANCE = 1e-3  # worst acceptable IK residual along a plan (m, rotation-weighted)
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeSpec:
+    """One planned episode: ctrl [S, nu] references per physics step, S = (T - 1) * substeps."""
+
+    action: str
+    theta: float
+    agent: str
+    plan: CartesianPlan
+    qpos0: np.ndarray  # [nq]
+    ctrl: np.ndarray  # [S, nu]
+    n_frames: int
+    ik_error: float  # worst IK residual along the path
+
+
+def n_frames(info: SceneInfo) -> int:
+    """Frames per episode (T)."""
+    return int(round(actions.EPISODE_DURATION / info.record_dt))
+
+
+def _agent_refs(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    agent: AgentInfo,
+    plan: CartesianPlan,
+    times: np.ndarray,
+) -> tuple[np.ndarray, float]:
+    """Joint references [N, n] of the acting agent at `times`, and the worst IK residual."""
+    tcp, yaw, opening = actions.sample_plan(plan, times)
+    if agent.kind == "hand":
+        refs = np.concatenate(
+            [tcp - agent.home_tcp, (yaw - agent.home_yaw)[:, None], opening[:, None]], axis=1
+        )
+        return refs, 0.0
+    refs = np.zeros((len(times), len(agent.ctrl_ids)))
+    q = agent.home_ctrl[:6].copy()
+    worst = 0.0
+    for i in range(len(times)):
+        q, err = ik.solve_ik(
+            model,
+            data,
+            agent.tcp_site_id,
+            agent.joint_qpos_adr[:6],
+            agent.dof_adr[:6],
+            tcp[i],
+            ik.down_rotation(yaw[i]),
+            q,
+            max_iters=30,
+            tol=1e-7,
+        )
+        worst = max(worst, err)
+        refs[i, :6] = q
+    refs[:, 6] = opening
+    return refs, worst
+
+
+def plan_episodes(
+    model: mujoco.MjModel,
+    info: SceneInfo,
+    actions_: Sequence[str],
+    thetas: np.ndarray,
+    agent: str = "self",
+) -> list[EpisodeSpec]:
+    """Plans one episode per (action, theta) for `agent` ('self' or 'other').
+
+    thetas [B] are agent-frame angles (see envs/actions.py). Raises ValueError for unknown actions
+    or agents, mismatched lengths, or a target the arm cannot reach.
+    """
+    thetas = np.atleast_1d(np.asarray(thetas, dtype=np.float64))
+    if len(actions_) != len(thetas):
+        raise ValueError(f"got {len(actions_)} actions but {len(thetas)} thetas")
+    for action, theta in zip(actions_, thetas, strict=True):
+        actions.validate_action(action, float(theta), agent, info)
+    data = mujoco.MjData(model)
+    data.qpos[:] = info.qpos0
+    frames = n_frames(info)
+    frame_t = np.arange(frames) * info.record_dt
+    step_t = np.arange(1, (frames - 1) * info.substeps + 1) * info.timestep  # end of each step
+    acting = info.agents[agent]
+    specs = []
+    for action, theta in zip(actions_, thetas, strict=True):
+        plan = actions.plan_action(action, float(theta), info, agent)
+        refs, err = _agent_refs(model, data, acting, plan, frame_t)
+        if err > IK_TOLERANCE:
+            raise ValueError(f"{action} at theta={theta:.3f} is out of reach (IK error {err:.3g})")
+        ctrl = np.tile(info.ctrl0, (len(step_t), 1))
+        for j, cid in enumerate(acting.ctrl_ids):
+            ctrl[:, cid] = np.interp(step_t, frame_t, refs[:, j])
+        specs.append(
+            EpisodeSpec(action, float(theta), agent, plan, info.qpos0.copy(), ctrl, frames, err)
+        )
+    return specs
+
+
+def _check_specs(info: SceneInfo, specs: Sequence[EpisodeSpec]) -> int:
+    if not specs:
+        raise ValueError("no episodes to roll out")
+    lengths = {s.n_frames for s in specs}
+    if len(lengths) != 1:
+        raise ValueError(f"episodes of different lengths in one batch: {sorted(lengths)}")
+    return lengths.pop()
+
+
+# ---------------------------------------------------------------------------------------------
+# MJX
+
+
+def _touching(d: mjx.Data, object_geom: int, finger_geoms: tuple[int, ...]) -> jax.Array:
+    """Whether any finger geom penetrates the object geom in `d` (scalar bool)."""
+    contact = d._impl.contact
+    g1, g2 = contact.geom[:, 0], contact.geom[:, 1]
+    fingers = jnp.asarray(finger_geoms)
+    is_finger = lambda g: jnp.any(g[:, None] == fingers[None, :], axis=1)
+    pair = (is_finger(g1) & (g2 == object_geom)) | (is_finger(g2) & (g1 == object_geom))
+    return jnp.any(pair & (contact.dist < 0))
+
+
+@functools.partial(jax.jit, static_argnames=("object_geom", "finger_geoms", "chunk"))
+def _mjx_batch(
+    mx: mjx.Model,
+    d0: mjx.Data,
+    qpos0: jax.Array,
+    ctrl: jax.Array,
+    object_geom: int,
+    finger_geoms: tuple[int, ...],
+    chunk: int,
+):
+    """qpos0 [B, nq], ctrl [B, T-1, substeps, nu] -> qpos [B, T, nq], contact [B, T].
+
+    Episodes are vmapped `chunk` at a time (lax.map over chunks); chunk = B is one vmap.
+    """
+
+    def episode(q0, ctrl_e):
+        def step(carry, c):
+            d, touched = carry
+            d = mjx.step(mx, d.replace(ctrl=c))
+            return (d, touched | _touching(d, object_geom, finger_geoms)), None
+
+        def frame(d, block):
+            (d, touched), _ = jax.lax.scan(step, (d, jnp.array(False)), block)
+            return d, (d.qpos, touched)
+
+        start = d0.replace(qpos=q0, ctrl=ctrl_e[0, 0])
+        _, (qpos, touched) = jax.lax.scan(frame, start, ctrl_e)
+        return (jnp.concatenate([q0[None], qpos]), jnp.concatenate([jnp.zeros(1, bool), touched]))
+
+    if chunk == 1:  # plain sequential map: no batching overhead
+        return jax.lax.map(lambda x: episode(*x), (qpos0, ctrl))
+    return _chunked(jax.vmap(episode), qpos0, ctrl, chunk)
+
+
+def _chunked(fn, qpos0: jax.Array, ctrl: jax.Array, chunk: int):
+    """Applies batched `fn` to consecutive chunks of `chunk` episodes (B divisible by chunk)."""
+    b = qpos0.shape[0]
+    split = lambda x: x.reshape(b // chunk, chunk, *x.shape[1:])
+    out = jax.lax.map(lambda x: fn(*x), (split(qpos0), split(ctrl)))
+    return jax.tree_util.tree_map(lambda x: x.reshape(b, *x.shape[2:]), out)
+
+
+def default_chunk(batch: int, device: jax.Device | None = None) -> int:
+    """Episodes vmapped together: all of them on an accelerator, one at a time on CPU.
+
+    XLA's CPU backend runs vmapped MJX steps several times slower per episode than
+    unbatched ones (measured: ~0.6 ms/step alone vs ~2.6 ms/step/episode vmapped), so CPU
+    rollouts map over episodes sequentially; GPUs vmap the whole batch.
+    """
+    platform = (device or jax.devices()[0]).platform
+    return batch if platform in ("gpu", "cuda", "rocm", "tpu") else 1
+
+
+def rollout_mjx(
+    model: mujoco.MjModel,
+    info: SceneInfo,
+    specs: Sequence[EpisodeSpec],
+    device: jax.Device | None = None,
+    chunk: int | None = None,
+) -> dict[str, np.ndarray]:
+    """Rolls out all episodes with MJX on `device` (default device); see module doc.
+
+    One jit of a lax.map over chunks of `chunk` vmapped episodes, each a lax.scan over frames of
+    a lax.scan over physics steps. chunk defaults to `default_chunk` and is rounded down to a
+    divisor of B. Compiles once per (model structure, B, T, chunk); later calls reuse it.
+    """
+    frames = _check_specs(info, specs)
+    b = len(specs)
+    chunk = default_chunk(b, device) if chunk is None else chunk
+    if not 1 <= chunk <= b:
+        raise ValueError(f"chunk must be in [1, {b}], got {chunk}")
+    while b % chunk:
+        chunk -= 1
+    mx = mjx.put_model(model, device=device)
+    d0 = mjx.make_data(mx)
+    qpos0 = np.stack([s.qpos0 for s in specs]).astype(np.float32)
+    ctrl = np.stack([s.ctrl for s in specs]).reshape(b, frames - 1, info.substeps, -1)
+    qpos0, ctrl = jax.device_put((qpos0, ctrl.astype(np.float32)), device)
+    qpos, contact = _mjx_batch(
+        mx,
+        d0,
+        qpos0,
+        ctrl,
+        int(info.object_geom_id),
+        tuple(int(g) for g in info.finger_geom_ids),
+        chunk,
+    )
+    return _outputs(model, info, specs, np.asarray(qpos, np.float64), np.asarray(contact))
+
+
+# ---------------------------------------------------------------------------------------------
+# C MuJoCo
+
+
+def _touching_c(d: mujoco.MjData, object_geom: int, finger_geoms: np.ndarray) -> bool:
+    if d.ncon == 0:
+        return False
+    geom = d.contact.geom
+    dist = d.contact.dist
+    obj = (geom == object_geom).any(axis=1)
+    finger = np.isin(geom, finger_geoms).any(axis=1)
+    return bool(np.any(obj & finger & (dist < 0)))
+
+
+def rollout_c(
+    model: mujoco.MjModel, info: SceneInfo, specs: Sequence[EpisodeSpec]
+) -> dict[str, np.ndarray]:
+    """The same episodes stepped one at a time with mujoco.mj_step (float64); see module doc."""
+    frames = _check_specs(info, specs)
+    data = mujoco.MjData(model)
+    qpos = np.zeros((len(specs), frames, model.nq))
+    contact = np.zeros((len(specs), frames), bool)
+    for e, spec in enumerate(specs):
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = spec.qpos0
+        data.ctrl[:] = spec.ctrl[0]
+        qpos[e, 0] = data.qpos
+        for k in range(1, frames):
+            touched = False
+            for c in spec.ctrl[(k - 1) * info.substeps : k * info.substeps]:
+                data.ctrl[:] = c
+                mujoco.mj_step(model, data)
+                touched = touched or _touching_c(data, info.object_geom_id, info.finger_geom_ids)
+            qpos[e, k] = data.qpos
+            contact[e, k] = touched
+    return _outputs(model, info, specs, qpos, contact)
+
+
+# ---------------------------------------------------------------------------------------------
+# Recorded quantities (shared by both rollouts)
+
+
+def _tcp_poses(model: mujoco.MjModel, qpos: np.ndarray, site_id: int) -> np.ndarray:
+    """TCP pose [B, T, 7] (position, quaternion w-first, sign-continuous in time) from qpos."""
+    data = mujoco.MjData(model)
+    out = np.zeros((*qpos.shape[:2], 7))
+    quat = np.zeros(4)
+    for idx in np.ndindex(*qpos.shape[:2]):
+        data.qpos[:] = qpos[idx]
+        mujoco.mj_kinematics(model, data)
+        mujoco.mju_mat2Quat(quat, data.site_xmat[site_id])
+        out[idx][:3] = data.site_xpos[site_id]
+        out[idx][3:] = quat
+    # q and -q are the same rotation: keep each episode on one hemisphere, so it is continuous.
+    flip = np.cumprod(np.sign(np.sum(out[:, 1:, 3:] * out[:, :-1, 3:], axis=-1) + 1e-12), axis=1)
+    out[:, 1:, 3:] *= flip[..., None]
+    return out
+
+
+def _outputs(
+    model: mujoco.MjModel,
+    info: SceneInfo,
+    specs: Sequence[EpisodeSpec],
+    qpos: np.ndarray,
+    contact: np.ndarray,
+) -> dict[str, np.ndarray]:
+    frames = qpos.shape[1]
+    me = info.agents["self"]
+    adr = info.object_qpos_adr
+    touched = contact.any(axis=1)
+    frame_steps = np.arange(frames) * info.substeps - 1  # ctrl index applied at the end of frame
+    ctrl = np.stack([s.ctrl for s in specs])
+    ref = ctrl[:, np.maximum(frame_steps, 0)][:, :, me.ctrl_ids]
+    ref[:, 0] = np.stack([s.qpos0[me.joint_qpos_adr] for s in specs])
+    out = {
+        "qpos": qpos.astype(np.float32),
+        "joint": qpos[:, :, me.joint_qpos_adr].astype(np.float32),
+        "object_pos": qpos[:, :, adr : adr + 3].astype(np.float32),
+        "object_quat": qpos[:, :, adr + 3 : adr + 7].astype(np.float32),
+        "ee_pose": _tcp_poses(model, qpos, me.tcp_site_id).astype(np.float32),
+        "joint_ref": ref.astype(np.float32),
+        "contact": contact,
+        "touch_step": np.where(touched, contact.argmax(axis=1), -1).astype(np.int32),
+        "time": (np.arange(frames) * info.record_dt).astype(np.float32),
+        "action": np.array([s.action for s in specs]),
+        "theta": np.array([s.theta for s in specs]),
+    }
+    if info.has_other:
+        other = info.agents["other"]
+        out["other_joint"] = qpos[:, :, other.joint_qpos_adr].astype(np.float32)
+        out["other_ee_pose"] = _tcp_poses(model, qpos, other.tcp_site_id).astype(np.float32)
+    return out

@@ -1,0 +1,123 @@
+"""Resolve ``config.data`` to a dataset and load splits as padded trajectories.
+
+``config.data.source``:
+- a path to an existing dataset (written with DatasetWriter), or
+- 'reference': the published DMBN data, imported once into ``<workdir>/data`` and reused.
+  Its raw folder is ``config.data.reference_src`` or, when empty, the first that exists of
+  ``<repo>/../shared/reference_data/data2020`` and ``/work/shared/reference_data/data2020``.
+
+Images are block-averaged down by an integer factor when the model's image size is smaller
+than the dataset's (e.g. 128 -> 64 for the quickstart), once, on the host.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+from collections.abc import Mapping, Sequence
+
+import ml_collections
+import numpy as np
+
+from dmbn_jax.data import load_dataset
+from dmbn_jax.model.modalities import ModalitySpec
+from dmbn_jax.training.sampler import TrajectoryData
+from dmbn_jax.training.validation import validate_dataset
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
+REFERENCE_CANDIDATES = (
+    REPO_ROOT.parent / "shared" / "reference_data" / "data2020",
+    pathlib.Path("/work/shared/reference_data/data2020"),
+)
+IMPORTED_DIR = "data"
+
+
+def find_reference_src(src: str | os.PathLike = "") -> pathlib.Path:
+    """The published data folder (``src`` if given, else the first default that exists)."""
+    if src:
+        path = pathlib.Path(src).expanduser()
+        if not path.is_dir():
+            raise FileNotFoundError(f"reference data folder {path} does not exist")
+        return path
+    for path in REFERENCE_CANDIDATES:
+        if path.is_dir():
+            return path
+    tried = ", ".join(str(p) for p in REFERENCE_CANDIDATES)
+    raise FileNotFoundError(
+        f"no dataset given and the published DMBN data was not found (tried {tried}). "
+        "Pass --config.data.source=<dataset dir> or --config.data.reference_src=<data2020 dir>."
+    )
+
+
+def import_reference_once(src: str | os.PathLike, out: pathlib.Path):
+    """The published data imported at ``out``: loaded if a (complete: imports are atomic)
+    import is already there, else imported from ``src`` ('' = the default locations)."""
+    if out.exists():
+        return load_dataset(out)
+    from dmbn_jax.data.reference_import import import_reference
+
+    return import_reference(find_reference_src(src), out)
+
+
+def resolve_dataset(data_config: ml_collections.ConfigDict, workdir: str | os.PathLike):
+    """The Dataset that ``data_config.source`` names (importing the reference data if asked)."""
+    source = str(data_config.source)
+    if source == "reference":
+        out = pathlib.Path(workdir) / IMPORTED_DIR
+        return import_reference_once(data_config.get("reference_src", ""), out)
+    path = pathlib.Path(source).expanduser()
+    if not path.exists():
+        raise FileNotFoundError(f"dataset {path} (config.data.source) does not exist")
+    return load_dataset(path)
+
+
+def check_dataset(
+    dataset, specs: Mapping[str, ModalitySpec], splits: Sequence[str]
+) -> dict[str, int]:
+    """Validate the dataset against the model (see validation.validate_dataset)."""
+    return validate_dataset(specs, dataset.modalities, dataset.splits, tuple(splits))
+
+
+def downsample_images(images: np.ndarray, factor: int) -> np.ndarray:
+    """Block mean over factor x factor pixels. uint8 [..., H, W, C] -> uint8 [..., H/f, W/f, C]."""
+    if factor == 1:
+        return images
+    *lead, h, w, c = images.shape
+    if h % factor or w % factor:
+        raise ValueError(f"image size {h}x{w} is not divisible by {factor}")
+    out = np.empty((*lead, h // factor, w // factor, c), np.uint8)
+    flat_in = images.reshape(-1, h, w, c)
+    flat_out = out.reshape(-1, h // factor, w // factor, c)
+    for i in range(0, flat_in.shape[0], 256):  # bounded float32 temporaries
+        block = flat_in[i : i + 256].astype(np.float32)
+        block = block.reshape(-1, h // factor, factor, w // factor, factor, c).mean(axis=(2, 4))
+        flat_out[i : i + 256] = np.round(block).astype(np.uint8)
+    return out
+
+
+def load_trajectories(
+    dataset,
+    split: str,
+    specs: Mapping[str, ModalitySpec],
+    extras: Sequence[str] = (),
+    max_episodes: int = 0,
+) -> tuple[TrajectoryData, dict[str, np.ndarray]]:
+    """Padded trajectories of one split, in stored units, images resized to the model's size.
+
+    Returns (TrajectoryData with the model's modalities, extras present in the dataset
+    name -> [N, Tmax, ...], e.g. 'object_pos' for the conditioning rule). max_episodes > 0
+    keeps the first that many episodes of the split.
+    """
+    factors = validate_dataset(specs, dataset.modalities)
+    indices = np.asarray(dataset.split_indices(split))
+    if max_episodes > 0:
+        indices = indices[:max_episodes]
+    if indices.size == 0:
+        raise ValueError(f"split {split!r} of {dataset.path} has no episodes")
+    extra_names = [e for e in extras if e in dataset.modalities and e not in specs]
+    padded = dataset.padded(indices=indices, names=[*specs, *extra_names])
+    arrays = {n: downsample_images(padded.arrays[n], factors[n]) for n in specs}
+    data = TrajectoryData(
+        arrays=arrays, t=np.asarray(padded.t, np.float32), lengths=padded.lengths.astype(np.int32)
+    )
+    return data, {e: padded.arrays[e] for e in extra_names}

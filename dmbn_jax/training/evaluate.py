@@ -1,0 +1,212 @@
+"""Whole-trajectory evaluation as in the paper: condition on ONE observation at the step just
+before contact, predict every step of the trajectory, compare with the truth.
+
+Conditioning sets: each modality alone (w one-hot, e.g. image only = (1, 0)) and all together
+(w = 1); p = 1/M. Errors: images MSE per pixel value in [0, 1]; vectors MSE per value in raw
+units (scale undone). Each episode's error is the mean over its valid steps; the reported
+error is the mean over episodes. ``loss`` is the mean over conditioning sets of the
+loss-weighted whole-trajectory NLL (model units), the metric used to keep the best checkpoint.
+
+`conditioning_step` is the one place the "step before contact" rule lives; experiments reuse it
+(`eval_conditioning_steps` applies it to padded episodes per config.eval).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dmbn_jax.model import from_model_units, gaussian_nll, to_model_units
+from dmbn_jax.model.modalities import ModalitySpec
+from dmbn_jax.training.sampler import TrajectoryData
+
+ALL = "all"
+
+
+def _onset(signal: np.ndarray, threshold: float) -> int | None:
+    """First step whose value is more than threshold from step 0 (L2 over the last axis)."""
+    x = np.asarray(signal, np.float64)
+    x = x.reshape(x.shape[0], -1)
+    moved = np.linalg.norm(x - x[0], axis=-1) > threshold
+    return int(np.argmax(moved)) if moved.any() else None
+
+
+def conditioning_step(
+    length: int,
+    object_pos: np.ndarray | None = None,
+    hand_opening: np.ndarray | None = None,
+    *,
+    rule: str = "auto",
+    fraction: float = 0.5,
+    threshold: float = 0.005,
+    hand_threshold: float = 0.005,
+) -> int:
+    """The step just before the robot interacts with the object, in 0..length-1.
+
+    rule 'contact': the earliest onset, minus 1, of (a) the object moving more than
+    ``threshold`` (m) from its initial position (object_pos [>= length, 3]) and (b) the hand
+    starting to close, i.e. the hand-opening value moving more than ``hand_threshold`` from its
+    initial value (hand_opening [>= length]). (b) matters for grasps: the hand closes on the
+    object well before it lifts (published data: 12-17 steps earlier); pushes never close it.
+    'object_motion': (a) only. 'fraction': round(fraction * (length - 1)).
+    'auto': 'contact' with the signals given, 'fraction' when there are none. A signal that
+    never changes falls back to the fraction rule.
+    """
+    if length < 1:
+        raise ValueError(f"length must be >= 1, got {length}")
+    if rule == "auto":
+        rule = "fraction" if object_pos is None and hand_opening is None else "contact"
+    if rule == "fraction":
+        return int(round(float(fraction) * (length - 1)))
+    if rule not in ("contact", "object_motion"):
+        raise ValueError(f"unknown conditioning rule {rule!r}")
+    if object_pos is None and (rule == "object_motion" or hand_opening is None):
+        raise ValueError(f"rule {rule!r} needs object positions")
+    onsets = []
+    if object_pos is not None:
+        onsets.append(_onset(np.asarray(object_pos)[:length], threshold))
+    if rule == "contact" and hand_opening is not None:
+        onsets.append(_onset(np.asarray(hand_opening)[:length], hand_threshold))
+    onsets = [o for o in onsets if o is not None]
+    if not onsets:
+        return conditioning_step(length, rule="fraction", fraction=fraction)
+    return max(min(onsets) - 1, 0)
+
+
+def conditioning_steps(
+    lengths: np.ndarray,
+    object_pos: np.ndarray | None = None,
+    hand_opening: np.ndarray | None = None,
+    **rule_kwargs,
+) -> np.ndarray:
+    """int32 [N]: ``conditioning_step`` per episode. object_pos [N, Tmax, 3], hand_opening
+    [N, Tmax] (or None); rule_kwargs: rule, fraction, threshold, hand_threshold."""
+    return np.array(
+        [
+            conditioning_step(
+                int(n),
+                None if object_pos is None else object_pos[i],
+                None if hand_opening is None else hand_opening[i],
+                **rule_kwargs,
+            )
+            for i, n in enumerate(np.asarray(lengths))
+        ],
+        np.int32,
+    )
+
+
+def eval_conditioning_steps(
+    eval_config, data: TrajectoryData, extras: Mapping[str, np.ndarray]
+) -> np.ndarray:
+    """Conditioning steps per ``config.eval`` for padded episodes (data + extras such as
+    'object_pos'); the hand-opening signal is ``data.arrays[hand_modality][..., hand_index]``
+    (hand_index < 0: not used)."""
+    hand = None
+    name, index = eval_config.get("hand_modality", ""), int(eval_config.get("hand_index", -1))
+    if index >= 0 and name in data.arrays:
+        hand = np.asarray(data.arrays[name])[..., index]
+    return conditioning_steps(
+        np.asarray(data.lengths),
+        extras.get("object_pos"),
+        hand,
+        rule=eval_config.condition_rule,
+        fraction=float(eval_config.condition_fraction),
+        threshold=float(eval_config.motion_threshold),
+        hand_threshold=float(eval_config.get("hand_threshold", 0.005)),
+    )
+
+
+def condition_sets(names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Conditioning name -> availability w [M]: each modality alone, then all."""
+    m = len(names)
+    sets = {name: np.eye(m, dtype=np.float32)[i] for i, name in enumerate(names)}
+    if m > 1:
+        sets[ALL] = np.ones(m, np.float32)
+    return sets
+
+
+def _squared_error(spec: ModalitySpec, name: str, mean: jax.Array, raw: jax.Array) -> jax.Array:
+    """Per-step MSE [E, T]: images in [0, 1] units, vectors in raw units."""
+    if spec.kind == "image":
+        err = jnp.square(mean - to_model_units(name, spec, raw))
+    else:
+        err = jnp.square(from_model_units(name, spec, mean) - raw.astype(jnp.float32))
+    return jnp.mean(err.reshape(*err.shape[:2], -1), axis=-1)
+
+
+def make_eval_chunk(model, specs: Mapping[str, ModalitySpec]) -> Callable:
+    """Jitted (params, data chunk, cond [E]) -> name -> per-episode values [E].
+
+    Keys: '<cond>/<modality>_mse' and '<cond>/nll' for every conditioning set.
+    """
+    names = tuple(specs)
+    sets = condition_sets(names)
+    m = len(names)
+
+    def chunk(params, data: TrajectoryData, cond: jax.Array) -> dict:
+        e, tmax = data.t.shape
+        rows = jnp.arange(e)
+        mask = jnp.arange(tmax)[None, :] < data.lengths[:, None]
+        count = jnp.maximum(jnp.sum(mask, axis=1), 1)
+        obs = {n: to_model_units(n, specs, data.arrays[n][rows, cond])[:, None] for n in names}
+        obs_t = data.t[rows, cond][:, None]
+        obs_mask = {n: jnp.ones((e, 1), bool) for n in names}
+        targets = {n: to_model_units(n, specs, data.arrays[n]) for n in names}
+        p = jnp.full((e, m), 1.0 / m, jnp.float32)
+        out = {}
+        for cname, w in sets.items():
+            w_b = jnp.broadcast_to(jnp.asarray(w), (e, m))
+            pred = model.apply({"params": params}, obs, obs_t, obs_mask, w_b, p, data.t)
+            pred = jax.tree.map(lambda x: x.astype(jnp.float32), pred)
+            nll = 0.0
+            for n in names:
+                mean, std = pred[n]
+                mse = _squared_error(specs[n], n, mean, data.arrays[n])
+                out[f"{cname}/{n}_mse"] = jnp.sum(jnp.where(mask, mse, 0.0), axis=1) / count
+                nll = nll + specs[n].loss_weight * gaussian_nll(mean, std, targets[n], mask)
+            out[f"{cname}/nll"] = nll
+        return out
+
+    return jax.jit(chunk)
+
+
+def _take(data: TrajectoryData, idx: np.ndarray) -> TrajectoryData:
+    return TrajectoryData(
+        arrays={k: np.asarray(v)[idx] for k, v in data.arrays.items()},
+        t=np.asarray(data.t)[idx],
+        lengths=np.asarray(data.lengths)[idx],
+    )
+
+
+def evaluate_trajectories(
+    eval_chunk: Callable,
+    params,
+    data: TrajectoryData,
+    cond: np.ndarray,
+    chunk_episodes: int = 4,
+) -> dict[str, float]:
+    """Mean over episodes of every metric of ``eval_chunk``, plus 'loss' (mean of the NLLs).
+
+    data: numpy TrajectoryData of the evaluation episodes; cond: [N] conditioning steps. Chunks
+    have a fixed size (the last is padded by repeating episode 0, weight 0) so one compile serves.
+    """
+    n = int(np.asarray(data.lengths).shape[0])
+    if n == 0:
+        raise ValueError("no episodes to evaluate")
+    cond = np.asarray(cond, np.int32)
+    size = min(int(chunk_episodes), n)
+    totals: dict[str, float] = {}
+    for start in range(0, n, size):
+        idx = np.arange(start, start + size)
+        weight = (idx < n).astype(np.float64)
+        idx = np.where(idx < n, idx, 0)
+        values = jax.device_get(eval_chunk(params, _take(data, idx), jnp.asarray(cond[idx])))
+        for k, v in values.items():
+            totals[k] = totals.get(k, 0.0) + float(np.sum(np.asarray(v, np.float64) * weight))
+    metrics = {k: v / n for k, v in totals.items()}
+    nlls = [v for k, v in metrics.items() if k.endswith("/nll")]
+    metrics["loss"] = float(np.mean(nlls))
+    return metrics

@@ -1,0 +1,211 @@
+"""Training-batch sampler: a pure function of a PRNG key over the padded dataset.
+
+The sampler is split in two so the same code serves a device-resident dataset (both parts inside
+one jitted step) and a host-resident one (indices on device, gather in numpy):
+
+- `sample_indices(key, lengths, tmax, cfg)` draws which episodes, observation steps, target
+  steps, blending weights p and availability w to use (small integer/float arrays).
+- `gather_batch(data, idx)` picks those steps out of the padded arrays; the indexing syntax is
+  shared by numpy and jax, so it runs on either.
+
+Values stay in their stored dtype (images uint8); conversion to model units happens in the
+train step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+AVAILABILITY_MODES = ("ones", "drop")
+
+
+@dataclasses.dataclass(frozen=True)
+class SamplerConfig:
+    """Static sampler settings (hashable, so jit can treat them as constants).
+
+    batch_size: B trajectories per step (global batch).
+    obs_max: n is drawn uniformly in 1..obs_max per trajectory (capped by its length).
+    num_targets: K target steps per trajectory, drawn uniformly from its valid steps.
+    modalities: modality names in config order (the order of p and w).
+    availability: 'ones' (w = 1, the paper's training) or 'drop' (each modality dropped with
+        probability drop_prob, at least one kept).
+    dirichlet_alpha: concentration of the symmetric Dirichlet for p (1.0 and M = 2: p ~ U(0, 1)).
+    """
+
+    batch_size: int
+    obs_max: int
+    num_targets: int
+    modalities: tuple[str, ...]
+    availability: str = "ones"
+    drop_prob: float = 0.5
+    dirichlet_alpha: float = 1.0
+
+    def __post_init__(self):
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if self.obs_max < 1:
+            raise ValueError(f"obs_max must be >= 1, got {self.obs_max}")
+        if self.num_targets < 1:
+            raise ValueError(f"num_targets must be >= 1, got {self.num_targets}")
+        if not self.modalities:
+            raise ValueError("at least one modality is needed")
+        if len(set(self.modalities)) != len(self.modalities):
+            raise ValueError(f"duplicate modality names: {self.modalities}")
+        if self.availability not in AVAILABILITY_MODES:
+            raise ValueError(
+                f"availability must be one of {AVAILABILITY_MODES}, got {self.availability!r}"
+            )
+        if not 0.0 <= self.drop_prob < 1.0:
+            raise ValueError(f"drop_prob must be in [0, 1), got {self.drop_prob}")
+        if self.dirichlet_alpha <= 0.0:
+            raise ValueError(f"dirichlet_alpha must be > 0, got {self.dirichlet_alpha}")
+
+
+@struct.dataclass
+class TrajectoryData:
+    """Padded trajectories (jax or numpy arrays).
+
+    arrays: name -> [N, Tmax, *shape] (stored dtype, zero padded); t: [N, Tmax] float32 in [0, 1];
+    lengths: [N] int32 (number of valid steps, >= 1).
+    """
+
+    arrays: dict
+    t: jax.Array
+    lengths: jax.Array
+
+
+@struct.dataclass
+class BatchIndices:
+    """What one batch draws. episode [B]; obs_idx [B, obs_max]; obs_valid [B, obs_max] bool;
+    target_idx [B, K]; w, p [B, M] float32."""
+
+    episode: jax.Array
+    obs_idx: jax.Array
+    obs_valid: jax.Array
+    target_idx: jax.Array
+    w: jax.Array
+    p: jax.Array
+
+
+@struct.dataclass
+class Batch:
+    """A training batch in stored units.
+
+    obs: name -> [B, obs_max, *shape]; obs_t [B, obs_max]; obs_mask: name -> [B, obs_max] bool;
+    w, p [B, M]; targets: name -> [B, K, *shape]; target_t [B, K].
+    """
+
+    obs: dict
+    obs_t: jax.Array
+    obs_mask: dict
+    w: jax.Array
+    p: jax.Array
+    targets: dict
+    target_t: jax.Array
+
+
+def from_padded(padded, names: tuple[str, ...]) -> TrajectoryData:
+    """TrajectoryData (numpy) from a `PaddedData`, keeping only `names`."""
+    missing = [n for n in names if n not in padded.arrays]
+    if missing:
+        raise ValueError(f"padded data lacks modalities {missing}; has {sorted(padded.arrays)}")
+    lengths = np.asarray(padded.lengths, np.int32)
+    if lengths.size == 0:
+        raise ValueError("no episodes to sample from")
+    if lengths.min() < 1:
+        raise ValueError("every episode needs at least one step")
+    return TrajectoryData(
+        arrays={n: np.asarray(padded.arrays[n]) for n in names},
+        t=np.asarray(padded.t, np.float32),
+        lengths=lengths,
+    )
+
+
+def sample_availability(key: jax.Array, cfg: SamplerConfig) -> jax.Array:
+    """w [B, M] float32: all ones, or a random drop that always keeps at least one modality."""
+    shape = (cfg.batch_size, len(cfg.modalities))
+    if cfg.availability == "ones":
+        return jnp.ones(shape, jnp.float32)
+    k_keep, k_forced = jax.random.split(key)
+    keep = jax.random.bernoulli(k_keep, 1.0 - cfg.drop_prob, shape)
+    forced = jax.nn.one_hot(
+        jax.random.randint(k_forced, (cfg.batch_size,), 0, shape[1]), shape[1], dtype=bool
+    )
+    keep = jnp.where(keep.any(axis=1, keepdims=True), keep, forced)
+    return keep.astype(jnp.float32)
+
+
+def sample_blend(key: jax.Array, cfg: SamplerConfig) -> jax.Array:
+    """p [B, M] from a symmetric Dirichlet(alpha); rows sum to one."""
+    m = len(cfg.modalities)
+    if m == 1:
+        return jnp.ones((cfg.batch_size, 1), jnp.float32)
+    if cfg.dirichlet_alpha == 1.0:
+        # Dirichlet(1, ..., 1) = normalised Exp(1) draws; avoids the gamma sampler's rejection
+        # loop, which is slow to compile on CPU.
+        e = jax.random.exponential(key, (cfg.batch_size, m), jnp.float32)
+        return e / jnp.sum(e, axis=1, keepdims=True)
+    alpha = jnp.full((m,), cfg.dirichlet_alpha, jnp.float32)
+    return jax.random.dirichlet(key, alpha, (cfg.batch_size,)).astype(jnp.float32)
+
+
+def sample_indices(
+    key: jax.Array, lengths: jax.Array, tmax: int, cfg: SamplerConfig
+) -> BatchIndices:
+    """Draw one batch's indices. lengths [N] int32 (each >= 1); tmax: padded length (static).
+
+    Episodes are drawn uniformly with replacement. Observation steps are n distinct valid steps
+    (without replacement, n ~ U{1..min(obs_max, length)}); slots past n are masked out
+    (obs_valid False, index 0). Targets are drawn with replacement from the valid steps.
+    """
+    k_ep, k_n, k_perm, k_tgt, k_w, k_p = jax.random.split(key, 6)
+    lengths = jnp.asarray(lengths, jnp.int32)
+    b = cfg.batch_size
+    episode = jax.random.randint(k_ep, (b,), 0, lengths.shape[0])
+    length = lengths[episode]  # [B]
+    n = jax.random.randint(k_n, (b,), 1, jnp.minimum(cfg.obs_max, length) + 1)
+    # A random permutation of each row's valid steps: argsort of uniforms, padding last.
+    steps = jnp.arange(max(int(tmax), cfg.obs_max))
+    u = jax.random.uniform(k_perm, (b, steps.shape[0]))
+    u = jnp.where(steps[None, :] < length[:, None], u, 2.0)
+    order = jnp.argsort(u, axis=1)[:, : cfg.obs_max]
+    obs_valid = jnp.arange(cfg.obs_max)[None, :] < n[:, None]
+    obs_idx = jnp.where(obs_valid, order, 0)
+    target_idx = jax.random.randint(k_tgt, (b, cfg.num_targets), 0, length[:, None])
+    return BatchIndices(
+        episode=episode.astype(jnp.int32),
+        obs_idx=obs_idx.astype(jnp.int32),
+        obs_valid=obs_valid,
+        target_idx=target_idx.astype(jnp.int32),
+        w=sample_availability(k_w, cfg),
+        p=sample_blend(k_p, cfg),
+    )
+
+
+# sample_indices as one compiled program (eager calls would compile every op separately).
+sample_indices_jit = jax.jit(sample_indices, static_argnames=("tmax", "cfg"))
+
+
+def gather_batch(data: TrajectoryData, idx: BatchIndices, names: tuple[str, ...]) -> Batch:
+    """Pick the drawn steps out of the padded arrays (numpy or jax; same indexing)."""
+    ep = idx.episode[:, None]
+    return Batch(
+        obs={n: data.arrays[n][ep, idx.obs_idx] for n in names},
+        obs_t=data.t[ep, idx.obs_idx],
+        obs_mask={n: idx.obs_valid for n in names},
+        w=idx.w,
+        p=idx.p,
+        targets={n: data.arrays[n][ep, idx.target_idx] for n in names},
+        target_t=data.t[ep, idx.target_idx],
+    )
+
+
+def sample_batch(key: jax.Array, data: TrajectoryData, cfg: SamplerConfig) -> Batch:
+    """One batch from a dataset already on device (call inside jit). data.arrays [N, Tmax, ...]."""
+    idx = sample_indices(key, data.lengths, data.t.shape[1], cfg)
+    return gather_batch(data, idx, cfg.modalities)

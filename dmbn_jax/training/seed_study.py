@@ -1,0 +1,335 @@
+"""Seed studies: several seeds of one config trained at once, vmapped over seeds.
+
+The seeds' training states are stacked on a leading seed axis and one vmapped sample-and-step
+updates all of them per call, over one shared device-resident dataset. On one device the seeds
+are vmapped; on a mesh with a 'seed' axis of k devices (``seed_devices``, which divides the
+number of seeds) each device holds S/k of them, and the other axis, 'data', splits every seed's
+batch as in training (parallel.py). Each seed follows exactly the run `train_and_evaluate`
+would make with config.train.seed = s (same init, same batches), up to float rounding.
+
+Each seed s writes ``<workdir>/seed_<s>/`` laid out as a `train_and_evaluate` workdir
+(config.json with train.seed = s, checkpoints/, best/, metrics.jsonl, tensorboard/), so
+``dmbn_jax.inference.restore(<workdir>/seed_<s>)`` loads it and rerunning the study resumes it.
+``<workdir>/seed_study.json`` holds the last validation metrics per seed and their mean / std.
+Not done here: the quickstart figure (config.figure), and host-resident datasets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import os
+import pathlib
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from absl import logging
+
+from dmbn_jax.training import checkpoint as ckpt_lib
+from dmbn_jax.training import data_source, parallel
+from dmbn_jax.training.evaluate import eval_conditioning_steps, evaluate_trajectories
+from dmbn_jax.training.logging import MetricLogger
+from dmbn_jax.training.train import (
+    NonFiniteLossError,
+    build_programs,
+    check_resume_config,
+    initial_state,
+)
+from dmbn_jax.training.train_state import TrainState
+from dmbn_jax.training.validation import validate_config
+
+SUMMARY_NAME = "seed_study.json"
+
+
+@dataclasses.dataclass
+class SeedStudyResult:
+    """seeds; states: the stacked TrainState [S, ...]; eval_metrics: seed -> last val metrics."""
+
+    seeds: tuple[int, ...]
+    states: TrainState
+    eval_metrics: dict[int, dict[str, float]]
+    workdir: pathlib.Path
+
+
+def parse_seeds(text: str | Sequence[int]) -> tuple[int, ...]:
+    """'0,1,2' (or a sequence of ints) -> (0, 1, 2); ValueError if empty, negative or repeated."""
+    if isinstance(text, str):
+        parts = [p.strip() for p in text.split(",") if p.strip()]
+        try:
+            seeds = tuple(int(p) for p in parts)
+        except ValueError:
+            raise ValueError(f"seeds must be comma-separated integers, got {text!r}") from None
+    else:
+        seeds = tuple(int(s) for s in text)
+    if not seeds:
+        raise ValueError("a seed study needs at least one seed")
+    if min(seeds) < 0:
+        raise ValueError(f"seeds must be >= 0, got {seeds}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"repeated seeds: {seeds}")
+    return seeds
+
+
+def seed_workdir(workdir: str | os.PathLike, seed: int) -> pathlib.Path:
+    return pathlib.Path(workdir) / f"seed_{seed}"
+
+
+def seed_config(config: ml_collections.ConfigDict, seed: int) -> ml_collections.ConfigDict:
+    """A copy of ``config`` with train.seed = seed."""
+    out = config.copy_and_resolve_references()
+    out.train.seed = int(seed)
+    return out
+
+
+def auto_seed_devices(num_seeds: int, num_devices: int) -> int:
+    """Devices on the 'seed' axis when not given: as many as divide both counts."""
+    return math.gcd(num_seeds, num_devices)
+
+
+# --- stacked states ----------------------------------------------------------------------------
+
+
+def stack_states(states: Sequence[TrainState], mesh) -> TrainState:
+    """Per-seed states -> one state with a leading seed axis, split over 'seed'."""
+    host = [jax.device_get(s) for s in states]
+    stacked = jax.tree.map(lambda *xs: np.stack(xs), *host)
+    return jax.device_put(stacked, parallel.seed_sharding(mesh))
+
+
+@functools.lru_cache(maxsize=8)
+def make_take(mesh):
+    """Jitted (stacked, i) -> the i-th seed's tree, replicated (for checkpoints and eval)."""
+    return jax.jit(
+        lambda tree, i: jax.tree.map(lambda x: x[i], tree),
+        out_shardings=parallel.replicated(mesh),
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def make_seed_step(step, mesh):
+    """vmap a (state, data) -> (state, metrics) step over stacked states (data shared) and jit
+    it with the seed axis split over 'seed' (state donated). Cached: reruns reuse the compile."""
+    vstep = jax.vmap(step, in_axes=(0, None), spmd_axis_name=parallel.SEED_AXIS)
+    return parallel.jit_step(vstep, mesh, seeds=True)
+
+
+def _check(step: int, metrics: dict, seeds: tuple[int, ...], names) -> list[dict]:
+    """Per-seed host metrics; NonFiniteLossError naming the seeds whose step was not finite."""
+    host = {k: np.asarray(v, np.float64) for k, v in jax.device_get(metrics).items()}
+    per_seed = [{k: float(v[i]) for k, v in host.items()} for i in range(len(seeds))]
+    bad = [s for s, m in zip(seeds, per_seed, strict=True) if m["finite"] < 1.0]
+    if bad:
+        nlls = {s: {f"nll_{n}": per_seed[seeds.index(s)][f"nll_{n}"] for n in names} for s in bad}
+        raise NonFiniteLossError(
+            f"non-finite loss at training step {step} for seed(s) {bad}: {nlls}; the study "
+            "stopped, states were not updated and nothing was saved after the last checkpoint"
+        )
+    return per_seed
+
+
+def _common_restore_step(ckpts: dict) -> int | None:
+    """Latest step every seed has a checkpoint of; None if no seed has any."""
+    steps = {s: set(c.all_steps()) for s, c in ckpts.items()}
+    if not any(steps.values()):
+        return None
+    common = set.intersection(*steps.values())
+    if not common:
+        have = {s: sorted(v) for s, v in steps.items()}
+        raise ValueError(
+            f"cannot resume the seed study: its seeds have no checkpoint step in common {have}; "
+            "use a new --workdir (or the same seeds as before)"
+        )
+    return max(common)
+
+
+def _write_summary(workdir: pathlib.Path, metrics: dict[int, dict[str, float]]) -> None:
+    keys = sorted(set.intersection(*(set(m) for m in metrics.values()))) if metrics else []
+    table = {k: np.array([metrics[s][k] for s in metrics], np.float64) for k in keys}
+    summary = {
+        "seeds": list(metrics),
+        "final": {str(s): m for s, m in metrics.items()},
+        "mean": {k: float(v.mean()) for k, v in table.items()},
+        "std": {k: float(v.std()) for k, v in table.items()},
+    }
+    path = workdir / SUMMARY_NAME
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+# --- the study ---------------------------------------------------------------------------------
+
+
+def train_seeds(
+    config: ml_collections.ConfigDict,
+    workdir: str | os.PathLike,
+    seeds: str | Sequence[int],
+    seed_devices: int = 0,
+) -> SeedStudyResult:
+    """Train ``config`` once per seed, all seeds at once (see module doc).
+
+    seed_devices: devices on the mesh's 'seed' axis (0 = `auto_seed_devices`); the rest split
+    each seed's batch (config.train.batch_size must be divisible by their number).
+    """
+    workdir = pathlib.Path(workdir)
+    seeds = parse_seeds(seeds)
+    specs = validate_config(config)
+    n_dev = len(jax.devices())
+    k = seed_devices or auto_seed_devices(len(seeds), n_dev)
+    if len(seeds) % k:
+        raise ValueError(f"seed_devices={k} must divide the number of seeds ({len(seeds)})")
+    mesh = parallel.make_mesh(k)
+    parallel.check_batch_size(int(config.train.batch_size), mesh)
+    configs = {s: seed_config(config, s) for s in seeds}
+    for s in seeds:
+        check_resume_config(seed_workdir(workdir, s), configs[s])
+
+    dataset = data_source.resolve_dataset(config.data, workdir)
+    data_source.check_dataset(dataset, specs, (config.data.train_split, config.data.eval_split))
+    split = config.data.train_split
+    placement = parallel.choose_placement(
+        str(config.data.get("on_device", "auto")),
+        parallel.split_nbytes(dataset, split, specs),
+        mesh,
+        parallel.device_bytes_limit(mesh),
+        float(config.data.get("device_fraction", 0.5)),
+    )
+    if placement == "host":
+        raise ValueError(
+            "a seed study needs the training split on the devices (config.data.on_device "
+            "'always', 'sharded' or 'auto' with enough device memory); train the seeds one by "
+            "one with experiments/train.py instead"
+        )
+    local, lengths = parallel.load_split(dataset, split, specs, mesh, placement)
+    data = parallel.place_dataset(local, lengths, mesh, placement)
+    eval_data, eval_extras = data_source.load_trajectories(
+        dataset,
+        config.data.eval_split,
+        specs,
+        extras=("object_pos",),
+        max_episodes=int(config.eval.max_episodes),
+    )
+    cond = eval_conditioning_steps(config.eval, eval_data, eval_extras)
+    logging.info("seed study %s on %s (%s data)", seeds, parallel.describe(mesh), placement)
+
+    programs = build_programs(config)
+    keep = int(config.train.keep_checkpoints)
+    ckpts = {s: ckpt_lib.Checkpointer(seed_workdir(workdir, s), keep=keep) for s in seeds}
+    loggers = {}
+    try:
+        take = make_take(mesh)
+        states = [parallel.replicate(initial_state(configs[s], programs), mesh) for s in seeds]
+        step0 = _common_restore_step(ckpts)
+        if step0 is not None:
+            states = [ckpts[s].restore(st, step=step0) for s, st in zip(seeds, states, strict=True)]
+            logging.info("resumed seed study %s at step %d", workdir, step0)
+        if parallel.is_main_process():
+            for s in seeds:
+                ckpt_lib.save_config(seed_workdir(workdir, s), configs[s])
+                loggers[s] = MetricLogger(seed_workdir(workdir, s))
+        parallel.sync("seed_study_configs")
+        stacked = stack_states(states, mesh)
+        del states
+        step_fn = make_seed_step(programs.fused_step, mesh)
+        context = _Context(config, programs, ckpts, loggers, take, eval_data, cond, seeds)
+        stacked, final = _loop(context, stacked, data, step_fn)
+        if parallel.is_main_process():
+            _write_summary(workdir, final)
+        return SeedStudyResult(seeds, stacked, final, workdir)
+    finally:
+        for logger in loggers.values():
+            logger.close()
+        for c in ckpts.values():
+            c.close()
+
+
+@dataclasses.dataclass
+class _Context:
+    config: ml_collections.ConfigDict
+    programs: object
+    ckpts: dict
+    loggers: dict
+    take: object
+    eval_data: object
+    cond: np.ndarray
+    seeds: tuple[int, ...]
+
+    def evaluate(self, stacked: TrainState, step: int) -> dict[int, dict[str, float]]:
+        """Validation metrics per seed; logged, and the best parameters kept per seed."""
+        out = {}
+        for i, s in enumerate(self.seeds):
+            params = self.take(stacked.params, jnp.int32(i))
+            metrics = evaluate_trajectories(
+                self.programs.eval_chunk,
+                params,
+                self.eval_data,
+                self.cond,
+                int(self.config.eval.chunk_episodes),
+            )
+            if s in self.loggers:
+                self.loggers[s].write(step, metrics, split="val")
+            if step > 0:
+                best = float(metrics[self.config.eval.best_metric])
+                self.ckpts[s].save_best(step, params, float(parallel.broadcast_from_main(best)))
+            out[s] = metrics
+        return out
+
+    def save(self, stacked: TrainState) -> None:
+        for i, s in enumerate(self.seeds):
+            self.ckpts[s].save(self.take(stacked, jnp.int32(i)))
+
+
+def _loop(ctx: _Context, stacked: TrainState, data, step_fn):
+    """The study's loop (the training loop's boundaries, per seed); returns (stacked, metrics)."""
+    tc = ctx.config.train
+    total = int(tc.steps)
+    start = int(jax.device_get(stacked.step)[0])
+    names = ctx.programs.names
+    final: dict[int, dict[str, float]] = {}
+    if start == 0 and ctx.config.eval.get("at_start", True):
+        final = ctx.evaluate(stacked, 0)
+    progress = None
+    if tc.get("progress", True) and start < total and parallel.is_main_process():
+        from tqdm import tqdm
+
+        progress = tqdm(total=total, initial=start, unit="step", dynamic_ncols=True)
+    pending = None
+    window_start, window_steps = time.perf_counter(), 0
+    for step in range(start, total):
+        stacked, metrics = step_fn(stacked, data)
+        if pending is not None:
+            _check(*pending, ctx.seeds, names)
+        pending = (step, metrics)
+        done, window_steps = step + 1, window_steps + 1
+        is_eval = done % tc.eval_every == 0 or done == total
+        is_ckpt = done % tc.checkpoint_every == 0 or done == total
+        if done % tc.log_every == 0 or is_eval or is_ckpt:
+            per_seed = _check(*pending, ctx.seeds, names)
+            pending = None
+            if done % tc.log_every == 0:
+                rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
+                for s, m in zip(ctx.seeds, per_seed, strict=True):
+                    if s in ctx.loggers:
+                        ctx.loggers[s].write(done, {**m, "steps_per_s": rate}, split="train")
+                window_start, window_steps = time.perf_counter(), 0
+        if progress is not None:
+            progress.update(1)
+        if is_eval:
+            final = ctx.evaluate(stacked, done)
+        if is_ckpt:
+            ctx.save(stacked)
+    if pending is not None:
+        _check(*pending, ctx.seeds, names)
+    if progress is not None:
+        progress.close()
+    if not final:
+        final = ctx.evaluate(stacked, max(start, total))
+    for logger in ctx.loggers.values():
+        logger.flush()
+    return stacked, final

@@ -1,0 +1,364 @@
+"""`train_and_evaluate(config, workdir)`: the DMBN training loop.
+
+Order of work: validate the config, check a resumed workdir's config, resolve and validate the
+dataset, then (only then) build and compile. The loop runs the fused sample+step function,
+checks each step's metrics one step late (so the host never stalls the device), logs, evaluates
+on the validation split, checkpoints (last N + best by val loss) and resumes automatically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import pathlib
+import sys
+import time
+from collections.abc import Callable
+
+import jax
+import ml_collections
+import numpy as np
+import optax
+from absl import logging
+
+from dmbn_jax.analysis.quickstart_figure import write_quickstart_figure
+from dmbn_jax.model import DMBN, dummy_inputs
+from dmbn_jax.model.modalities import modality_specs_from_config
+from dmbn_jax.training import checkpoint as ckpt_lib
+from dmbn_jax.training import data_source
+from dmbn_jax.training.evaluate import (
+    eval_conditioning_steps,
+    evaluate_trajectories,
+    make_eval_chunk,
+)
+from dmbn_jax.training.logging import MetricLogger
+from dmbn_jax.training.sampler import (
+    SamplerConfig,
+    TrajectoryData,
+    gather_batch,
+    sample_indices_jit,
+)
+from dmbn_jax.training.train_state import TrainState, create_train_state, make_optimizer
+from dmbn_jax.training.train_step import make_batch_step, make_sample_and_step
+from dmbn_jax.training.validation import validate_config
+
+# Keys that may change between an interrupted run and its resumption (length, bookkeeping and
+# speed knobs; everything that changes what is learnt must match).
+RESUME_MUTABLE_KEYS = (
+    "train.steps",
+    "train.allow_config_change",
+    "train.progress",
+    "train.log_every",
+    "train.eval_every",
+    "train.checkpoint_every",
+    "train.keep_checkpoints",
+    "data.on_device",
+    "data.device_fraction",
+    "eval.chunk_episodes",
+    "figure",
+)
+
+
+class NonFiniteLossError(FloatingPointError):
+    """Training hit a non-finite loss or gradient; the last good checkpoint is kept."""
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What a run returns: final state, the last and the initial validation metrics."""
+
+    state: TrainState
+    eval_metrics: dict[str, float]
+    initial_eval_metrics: dict[str, float] | None
+    workdir: pathlib.Path
+
+
+def sampler_config(config: ml_collections.ConfigDict, names: tuple[str, ...]) -> SamplerConfig:
+    t = config.train
+    return SamplerConfig(
+        batch_size=int(t.batch_size),
+        obs_max=int(t.obs_max),
+        num_targets=int(t.num_targets),
+        modalities=names,
+        availability=str(t.availability),
+        drop_prob=float(t.drop_prob),
+        dirichlet_alpha=float(t.dirichlet_alpha),
+    )
+
+
+def check_resume_config(workdir: pathlib.Path, config: ml_collections.ConfigDict) -> bool:
+    """True if workdir holds a run to resume; ValueError if its config differs (unless allowed)."""
+    if not (workdir / ckpt_lib.CONFIG_NAME).is_file():
+        return False
+    old = json.loads((workdir / ckpt_lib.CONFIG_NAME).read_text())
+    diffs = ckpt_lib.config_differences(
+        old, ckpt_lib.config_to_dict(config), ignore=RESUME_MUTABLE_KEYS
+    )
+    if diffs and not config.train.get("allow_config_change", False):
+        shown = "\n  ".join(diffs[:20])
+        raise ValueError(
+            f"workdir {workdir} holds a run with a different config:\n  {shown}\n"
+            "Use another --workdir, or set --config.train.allow_config_change=True to resume "
+            "with the new config anyway."
+        )
+    return True
+
+
+# config.train keys that change the compiled train step (the rest only steer the loop).
+PROGRAM_KEYS = (
+    "batch_size",
+    "obs_max",
+    "num_targets",
+    "availability",
+    "drop_prob",
+    "dirichlet_alpha",
+    "learning_rate",
+    "grad_clip_norm",
+    "debug_nan_step",
+    "debug_nan_modality",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelPrograms:
+    """The model of one config.model and its jitted init and evaluation."""
+
+    model: DMBN
+    specs: dict
+    init: Callable  # key -> params
+    eval_chunk: Callable
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.specs)
+
+
+@dataclasses.dataclass(frozen=True)
+class Programs(ModelPrograms):
+    """ModelPrograms plus the optimizer and jitted train steps of one (model, train) config."""
+
+    sampler_cfg: SamplerConfig = None
+    tx: optax.GradientTransformation = None
+    fused_step: Callable = None
+    batch_step: Callable = None
+
+
+def _json_key(tree) -> str:
+    return json.dumps(tree, sort_keys=True)
+
+
+def build_programs(config: ml_collections.ConfigDict) -> Programs:
+    """Programs for ``config``, cached per process: runs with equal configs (resuming, tests,
+    sweeps) reuse the compiled functions; evaluation and init are shared per model config."""
+    model_key = _json_key(ckpt_lib.config_to_dict(config.model))
+    train_key = _json_key({k: config.train.get(k) for k in PROGRAM_KEYS})
+    return _programs(model_key, train_key)
+
+
+@functools.lru_cache(maxsize=8)
+def _model_programs(model_key: str) -> ModelPrograms:
+    model_config = ckpt_lib.config_from_json(model_key)
+    model = DMBN(model_config)
+    specs = modality_specs_from_config(model_config)
+    # The init key is an 'rbg' key: the threefry hash inlined for every parameter makes the
+    # init program several times slower to compile on CPU. Deterministic per platform.
+    init = jax.jit(lambda seed: model.init(_init_key(seed), *dummy_inputs(model_config)))
+    return ModelPrograms(model, specs, init, make_eval_chunk(model, specs))
+
+
+def _init_key(seed: jax.Array) -> jax.Array:
+    return jax.random.key(seed, impl="rbg")
+
+
+@functools.lru_cache(maxsize=8)
+def _programs(model_key: str, train_key: str) -> Programs:
+    base = _model_programs(model_key)
+    train = ml_collections.ConfigDict(json.loads(train_key))
+    config = ml_collections.ConfigDict({"train": train})
+    sampler_cfg = sampler_config(config, base.names)
+    nan_step = -1 if train.debug_nan_step is None else int(train.debug_nan_step)
+    nan_mod = str(train.debug_nan_modality or "")
+    model, specs = base.model, base.specs
+    return Programs(
+        **{f.name: getattr(base, f.name) for f in dataclasses.fields(ModelPrograms)},
+        sampler_cfg=sampler_cfg,
+        tx=make_optimizer(train),
+        fused_step=make_sample_and_step(model, specs, sampler_cfg, nan_step, nan_mod),
+        batch_step=make_batch_step(model, specs, nan_step, nan_mod),
+    )
+
+
+def init_params(config: ml_collections.ConfigDict, seed: int):
+    """Fresh float32 parameters of config.model for a seed (one jitted init)."""
+    programs = _model_programs(_json_key(ckpt_lib.config_to_dict(config.model)))
+    return programs.init(seed)["params"]
+
+
+def initial_state(config: ml_collections.ConfigDict, programs: Programs) -> TrainState:
+    """Step-0 state: params from seed, run key (threefry, uint32 [2]) from seed + 1."""
+    seed = int(config.train.seed)
+    params = programs.init(seed)["params"]
+    run_key = jax.random.PRNGKey(seed + 1)
+    return create_train_state(params, programs.model.apply, programs.tx, run_key)
+
+
+def _device_bytes_limit() -> int | None:
+    stats = jax.devices()[0].memory_stats() or {}
+    return stats.get("bytes_limit")
+
+
+def _fits_on_device(data: TrajectoryData, config: ml_collections.ConfigDict) -> bool:
+    mode = config.data.get("on_device", "auto")
+    if mode in ("always", "never"):
+        return mode == "always"
+    limit = _device_bytes_limit()
+    if limit is None:  # CPU: device memory is host memory
+        return True
+    size = sum(np.asarray(a).nbytes for a in jax.tree.leaves(data))
+    return size <= float(config.data.get("device_fraction", 0.5)) * limit
+
+
+def _check_metrics(step: int, metrics: dict, names: tuple[str, ...], ckpt) -> dict:
+    """Host copy of a step's metrics; NonFiniteLossError if that step was not finite."""
+    metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+    if metrics["finite"] >= 1.0:
+        return metrics
+    bad = [n for n in names if not np.isfinite(metrics[f"nll_{n}"])]
+    what = f"modalities {bad}" if bad else "the gradient (all losses finite)"
+    last = ckpt.latest_step()
+    kept = f"last good checkpoint: step {last}" if last is not None else "no checkpoint saved"
+    raise NonFiniteLossError(
+        f"non-finite loss at training step {step} in {what}: "
+        f"{ {k: v for k, v in metrics.items() if k.startswith('nll_')} }; training stopped, "
+        f"the state was not updated and nothing was saved after it ({kept})"
+    )
+
+
+def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> TrainResult:
+    """Train DMBN per ``config`` in ``workdir`` (resuming if it holds a run). See module doc."""
+    workdir = pathlib.Path(workdir)
+    specs = validate_config(config)
+    resuming = check_resume_config(workdir, config)
+    dataset = data_source.resolve_dataset(config.data, workdir)
+    data_source.check_dataset(dataset, specs, (config.data.train_split, config.data.eval_split))
+    train_data, _ = data_source.load_trajectories(
+        dataset, config.data.train_split, specs, extras=()
+    )
+    eval_data, eval_extras = data_source.load_trajectories(
+        dataset,
+        config.data.eval_split,
+        specs,
+        extras=("object_pos",),
+        max_episodes=int(config.eval.max_episodes),
+    )
+    cond = eval_conditioning_steps(config.eval, eval_data, eval_extras)
+
+    trainer = build_programs(config)
+    ckpt = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
+    state = initial_state(config, trainer)
+    if resuming and ckpt.latest_step() is not None:
+        state = ckpt.restore(state)
+        logging.info("resumed %s at step %d", workdir, int(state.step))
+    ckpt_lib.save_config(workdir, config)
+
+    on_device = _fits_on_device(train_data, config)
+    data = jax.device_put(train_data) if on_device else train_data
+    logger = MetricLogger(workdir)
+    try:
+        state, final, initial = _loop(
+            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond
+        )
+        if config.get("figure") is not None and config.figure.get("enabled", False):
+            _, best = ckpt.restore_params(state.params, which="best")
+            path = write_quickstart_figure(workdir, params=best, config=config, overwrite=True)
+            logging.info("wrote %s", path)
+        return TrainResult(state, final, initial, workdir)
+    finally:
+        logger.close()
+        ckpt.close()
+
+
+def _evaluate(trainer, params, eval_data, cond, config) -> dict[str, float]:
+    return evaluate_trajectories(
+        trainer.eval_chunk, params, eval_data, cond, int(config.eval.chunk_episodes)
+    )
+
+
+def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond):
+    """The training loop; returns (state, last val metrics, step-0 val metrics or None)."""
+    tc = config.train
+    total = int(tc.steps)
+    start = int(state.step)
+    initial = None
+    if start == 0 and config.eval.get("at_start", True):
+        initial = _evaluate(trainer, state.params, eval_data, cond, config)
+        logger.write(0, initial, split="val")
+    names = trainer.names
+
+    def host_batch(step: int):
+        key = jax.random.fold_in(state.rng, step)
+        idx = sample_indices_jit(key, data.lengths, tmax=data.t.shape[1], cfg=trainer.sampler_cfg)
+        idx = jax.device_get(idx)
+        return jax.device_put(gather_batch(data, idx, names))
+
+    progress = _progress(tc, start, total)
+    pending = None  # (step, device metrics) checked one step late
+    window_start, window_steps, last_metrics = time.perf_counter(), 0, {}
+    eval_metrics: dict[str, float] = dict(initial or {})
+    for step in range(start, total):
+        if on_device:
+            state, metrics = trainer.fused_step(state, data)
+        else:
+            state, metrics = trainer.batch_step(state, host_batch(step))
+        if pending is not None:
+            last_metrics = _check_metrics(*pending, names, ckpt)
+        pending = (step, metrics)
+        done = step + 1
+        window_steps += 1
+        boundary = {
+            "log": done % tc.log_every == 0,
+            "eval": done % tc.eval_every == 0 or done == total,
+            "ckpt": done % tc.checkpoint_every == 0 or done == total,
+        }
+        if any(boundary.values()):
+            last_metrics = _check_metrics(*pending, names, ckpt)
+            pending = None
+        if boundary["log"]:
+            rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
+            logger.write(done, {**last_metrics, "steps_per_s": rate}, split="train")
+            window_start, window_steps = time.perf_counter(), 0
+        if progress is not None:
+            progress.update(1)
+            if last_metrics:
+                progress.set_postfix(loss=f"{last_metrics['loss']:.4g}", refresh=False)
+        if boundary["eval"]:
+            eval_metrics = _evaluate(trainer, state.params, eval_data, cond, config)
+            logger.write(done, eval_metrics, split="val")
+            ckpt.save_best(done, state.params, eval_metrics[config.eval.best_metric])
+        if boundary["ckpt"]:
+            ckpt.save(state)
+    if pending is not None:
+        _check_metrics(*pending, names, ckpt)
+    if progress is not None:
+        progress.close()
+    if start >= total and not eval_metrics:
+        eval_metrics = _evaluate(trainer, state.params, eval_data, cond, config)
+    logger.flush()
+    return state, eval_metrics, initial
+
+
+def _progress(tc, start: int, total: int):
+    if not tc.get("progress", True) or start >= total:
+        return None
+    from tqdm import tqdm
+
+    interactive = sys.stderr.isatty()
+    return tqdm(
+        total=total,
+        initial=start,
+        unit="step",
+        dynamic_ncols=True,
+        smoothing=0.1,
+        mininterval=0.5 if interactive else 30.0,  # logs: a line every 30 s, not every step
+    )

@@ -1,0 +1,184 @@
+"""Training and inference speed of DMBN (paper architecture by default, 128x128 images).
+
+Prints two tables:
+- train: the fused sample+update step (dataset on device) per batch size and compute dtype:
+  step time and target samples/s (= batch x num_targets / step time), and how many of the
+  step's convolutions/dots run in 16 bits (0 means the model ignores config.model.dtype);
+- query: whole-trajectory prediction (``--query_steps`` times, both modalities, one observation
+  each) through ``inference.predict_batch``: latency for one conditioning set and throughput for
+  many sets, with host packing and the transfer of float32 means and stds back to the host
+  (the "compute only" column is the jitted call on device-resident inputs alone).
+
+Data are random (uint8 images, float joints) of the model's shapes; speed does not depend on
+content. Brief CPU run:
+python -m experiments.benchmark_train --image_size=64 --batch_sizes=1,8 --steps=5 --num_sets=1,8
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from absl import app, flags
+
+from dmbn_jax import inference
+from dmbn_jax.model import count_params, paper_model_config
+from dmbn_jax.model.modalities import modality_specs_from_config
+from dmbn_jax.training.sampler import TrajectoryData
+from dmbn_jax.training.synthetic import tiny_train_config
+from dmbn_jax.training.train import build_programs, initial_state
+from experiments.configs import dmbn, quickstart
+
+_MODEL = flags.DEFINE_enum("model", "paper", ["paper", "quickstart", "tiny"], "Model sizes.")
+_IMAGE_SIZE = flags.DEFINE_integer("image_size", 128, "Image size (paper model: multiple of 64).")
+_BATCH_SIZES = flags.DEFINE_list("batch_sizes", ["1", "8", "32"], "Trajectories per step.")
+_NUM_TARGETS = flags.DEFINE_integer("num_targets", 1, "Target times per trajectory (paper: 1).")
+_DTYPES = flags.DEFINE_list("dtypes", ["float32", "bfloat16"], "config.model.dtype values.")
+_STEPS = flags.DEFINE_integer("steps", 20, "Timed steps per setting (after 2 warm-up steps).")
+_EPISODES = flags.DEFINE_integer("episodes", 16, "Episodes in the on-device dataset.")
+_TMAX = flags.DEFINE_integer("tmax", 114, "Padded episode length (published data: 114).")
+_QUERY_STEPS = flags.DEFINE_integer("query_steps", 100, "Query times per trajectory.")
+_NUM_SETS = flags.DEFINE_list("num_sets", ["1", "16"], "Conditioning sets per query call.")
+_REPEATS = flags.DEFINE_integer("repeats", 5, "Timed query calls per setting.")
+
+
+def model_config(dtype: str) -> ml_collections.ConfigDict:
+    if _MODEL.value == "paper":
+        config = dmbn.get_config()
+        config.model = paper_model_config(_IMAGE_SIZE.value)
+        config.model.name = "dmbn"
+    elif _MODEL.value == "quickstart":
+        config = quickstart.get_config()
+        config.model.modalities.image.shape = (_IMAGE_SIZE.value, _IMAGE_SIZE.value, 3)
+    else:
+        config = tiny_train_config("unused", image_size=_IMAGE_SIZE.value)
+    config.model.dtype = dtype
+    return config
+
+
+def random_data(config, episodes: int, tmax: int) -> TrajectoryData:
+    rng = np.random.default_rng(0)
+    h, w, c = config.model.modalities.image.shape
+    lengths = rng.integers(tmax // 2, tmax + 1, episodes).astype(np.int32)
+    lengths[0] = tmax
+    t = np.zeros((episodes, tmax), np.float32)
+    for i, n in enumerate(lengths):
+        t[i, :n] = np.linspace(0, 1, n)
+    return TrajectoryData(
+        arrays={
+            "image": rng.integers(0, 256, (episodes, tmax, h, w, c), dtype=np.uint8),
+            "joint": rng.normal(size=(episodes, tmax, 7)).astype(np.float32),
+        },
+        t=t,
+        lengths=lengths,
+    )
+
+
+def low_precision_ops(config, state, data) -> str:
+    """How many convolutions/dots of the train step have 16-bit float operands (dtype check)."""
+    text = build_programs(config).fused_step.lower(state, data).as_text()
+    ops = [ln for ln in text.splitlines() if "stablehlo.convolution" in ln or "dot_general" in ln]
+    low = [ln for ln in ops if "bf16" in ln.split("->")[0] or "f16" in ln.split("->")[0]]
+    return f"{len(low)}/{len(ops)}"
+
+
+def time_train(config, batch_size: int, data: TrajectoryData) -> tuple[float, str]:
+    config.train.batch_size = batch_size
+    config.train.num_targets = _NUM_TARGETS.value
+    programs = build_programs(config)
+    state = initial_state(config, programs)
+    lp = low_precision_ops(config, state, data)
+    for _ in range(2):
+        state, metrics = programs.fused_step(state, data)
+    jax.block_until_ready(metrics)
+    times = []
+    for _ in range(_STEPS.value):
+        start = time.perf_counter()
+        state, metrics = programs.fused_step(state, data)
+        jax.block_until_ready(metrics)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), lp
+
+
+def time_query(config, params, num_sets: int) -> tuple[float, float]:
+    """(median seconds of predict_batch incl. host transfers, of the jitted call alone)."""
+    rng = np.random.default_rng(1)
+    h, w, c = config.model.modalities.image.shape
+    obs = {
+        "image": (
+            rng.uniform(size=(num_sets, 1)).astype(np.float32),
+            rng.integers(0, 256, (num_sets, 1, h, w, c), dtype=np.uint8),
+        ),
+        "joint": (
+            rng.uniform(size=(num_sets, 1)).astype(np.float32),
+            rng.normal(size=(num_sets, 1, 7)).astype(np.float32),
+        ),
+    }
+    q = np.linspace(0, 1, _QUERY_STEPS.value, dtype=np.float32)
+    inference.predict_batch(params, config, obs, [1.0, 1.0], q)  # compile
+    times = []
+    for _ in range(_REPEATS.value):
+        start = time.perf_counter()
+        inference.predict_batch(params, config, obs, [1.0, 1.0], q)
+        times.append(time.perf_counter() - start)
+    # The same call on device-resident inputs, results left on the device: compute alone.
+    specs = modality_specs_from_config(config.model)
+    packed = jax.device_put(inference.pack_observations(specs, obs))
+    args = (
+        params,
+        *packed,
+        jnp.ones((num_sets, 2), jnp.float32),
+        jnp.full((num_sets, 2), 0.5, jnp.float32),
+        jnp.broadcast_to(jnp.asarray(q), (num_sets, q.size)),
+    )
+    fn = inference._predict_fn(inference._model_key(config))
+    jax.block_until_ready(fn(*args))
+    compute = []
+    for _ in range(_REPEATS.value):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        compute.append(time.perf_counter() - start)
+    return statistics.median(times), statistics.median(compute)
+
+
+def main(argv) -> None:
+    del argv
+    device = jax.devices()[0]
+    print(
+        f"device: {device.platform} {device.device_kind}, model: {_MODEL.value}, "
+        f"image {_IMAGE_SIZE.value}, K = {_NUM_TARGETS.value}, obs_max 5"
+    )
+    data = None
+    train_rows, query_rows = [], []
+    for dtype in _DTYPES.value:
+        config = model_config(dtype)
+        if data is None:
+            data = jax.device_put(random_data(config, _EPISODES.value, _TMAX.value))
+        for b in (int(x) for x in _BATCH_SIZES.value):
+            step, lp = time_train(config, b, data)
+            train_rows.append((dtype, b, step * 1e3, b * _NUM_TARGETS.value / step, lp))
+            print(f"  train {dtype} B={b}: {step * 1e3:.1f} ms", flush=True)
+        params = initial_state(config, build_programs(config)).params
+        for s in (int(x) for x in _NUM_SETS.value):
+            latency, compute = time_query(config, params, s)
+            frames = s * _QUERY_STEPS.value / latency
+            query_rows.append((dtype, s, latency * 1e3, compute * 1e3, s / latency, frames))
+            print(f"  query {dtype} sets={s}: {latency * 1e3:.1f} ms", flush=True)
+    print(f"\nparameters: {count_params(params):,}")
+    print("\n| dtype | batch | step (ms) | target samples/s | 16-bit conv+dot ops |")
+    print("|---|---|---|---|---|")
+    for dtype, b, ms, sps, lp in train_rows:
+        print(f"| {dtype} | {b} | {ms:.1f} | {sps:.1f} | {lp} |")
+    q = _QUERY_STEPS.value
+    print(f"\n| dtype | sets | {q}-step query (ms) | compute only (ms) | sets/s | frames/s |")
+    print("|---|---|---|---|---|---|")
+    for dtype, s, ms, compute_ms, sets, frames in query_rows:
+        print(f"| {dtype} | {s} | {ms:.1f} | {compute_ms:.1f} | {sets:.2f} | {frames:.0f} |")
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,75 @@
+"""DMBN with the paper's architecture and settings (appendix B): 128x128x3 images + 7 joints,
+Adam lr 1e-4, obs_max 5, p ~ U(0, 1), w = 1 during training, Gaussian NLL with loss weights
+image 1 / joint 0.01, hand-opening column x10.
+
+Differences from the paper, on purpose:
+- batch_size 32 trajectories x num_targets 4 target times per step instead of 1 x 1: the
+  same estimator of the same loss, with less gradient noise and far better accelerator use.
+  200k steps see 25.6M target samples (the paper's 1M steps at batch 1 saw 1M).
+  ``--config.train.batch_size=1 --config.train.num_targets=1 --config.train.steps=1000000``
+  reproduces the paper's schedule exactly.
+- The published notebook trains on pushes only (a bug); here both actions are used.
+
+Usage: python -m experiments.train --config=experiments/configs/dmbn.py --workdir=runs/dmbn
+"""
+
+import ml_collections
+
+from dmbn_jax.model import paper_model_config
+
+
+def get_config() -> ml_collections.ConfigDict:
+    config = ml_collections.ConfigDict()
+
+    config.model = paper_model_config(image_size=128)
+    config.model.name = "dmbn"
+    config.model.dtype = "float32"  # compute dtype of conv/dense; params stay float32
+
+    config.data = ml_collections.ConfigDict()
+    config.data.source = "reference"  # a dataset directory, or 'reference' (published data)
+    config.data.reference_src = ""  # '' = look for ../shared/reference_data/data2020
+    config.data.train_split = "train"
+    config.data.eval_split = "val"
+    config.data.on_device = "auto"  # 'auto' | 'always' | 'never' (host gather per step)
+    config.data.device_fraction = 0.5  # 'auto': on device if it takes <= this of its memory
+
+    config.train = ml_collections.ConfigDict()
+    config.train.seed = 0
+    config.train.steps = 200_000
+    config.train.batch_size = 32  # global batch: trajectories per step (paper: 1)
+    config.train.num_targets = 4  # target times per trajectory (paper: 1)
+    config.train.obs_max = 5
+    config.train.learning_rate = 1e-4
+    config.train.grad_clip_norm = 0.0  # 0 = off (the paper does not clip)
+    config.train.availability = "ones"  # 'ones' (paper) | 'drop'
+    config.train.drop_prob = 0.5  # per-modality drop probability for 'drop'
+    config.train.dirichlet_alpha = 1.0  # p ~ Dirichlet(alpha 1_M); M = 2: p ~ U(0, 1)
+    config.train.log_every = 100
+    config.train.eval_every = 5_000
+    config.train.checkpoint_every = 5_000
+    config.train.keep_checkpoints = 3
+    config.train.progress = True
+    config.train.allow_config_change = False
+    config.train.debug_nan_step = -1  # >= 0: NaN targets at that step (tests the guard)
+    config.train.debug_nan_modality = "joint"
+
+    config.eval = ml_collections.ConfigDict()
+    # Conditioning step ("just before contact"), see training/evaluate.py: 'auto' = the
+    # earliest of object motion and hand closing, minus 1; 'fraction' where neither exists.
+    config.eval.condition_rule = "auto"
+    config.eval.condition_fraction = 0.5
+    config.eval.motion_threshold = 0.005  # metres the object must move
+    config.eval.hand_modality = "joint"  # hand opening = joint[..., 6] ('' / -1: unused)
+    config.eval.hand_index = 6
+    config.eval.hand_threshold = 0.005
+    config.eval.chunk_episodes = 2  # episodes per evaluation call (all their steps at once)
+    config.eval.max_episodes = 0  # 0 = the whole validation split
+    config.eval.best_metric = "loss"
+    config.eval.at_start = True
+
+    config.figure = ml_collections.ConfigDict()
+    config.figure.enabled = True  # quickstart figure at the end of training
+    config.figure.split = "val"
+    config.figure.episode = 0  # position within the split
+    config.figure.num_frames = 8
+    return config

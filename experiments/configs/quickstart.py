@@ -1,0 +1,57 @@
+"""Quickstart: a small DMBN trained on CPU in minutes, then the quickstart figure.
+
+python -m experiments.train --config=experiments/configs/quickstart.py --workdir=runs/quickstart
+
+Data: the published DMBN data (imported once into <workdir>/data) unless
+--config.data.source=<dataset dir> is given. Images are block-averaged 128 -> 64. The model keeps
+the paper's structure (conv encoder/decoder stages, mean aggregation, blending, Gaussian NLL)
+with four stages instead of six, far fewer channels, and a 10x learning rate, so that a few
+thousand steps on two CPU cores show learning.
+Writes <workdir>/quickstart.png: a validation episode conditioned on one image before contact.
+About 7.5 minutes on two CPU cores (published data: import ~10 s, 2500 steps, 3 evaluations).
+"""
+
+import ml_collections
+
+from dmbn_jax.model import image_modality_config, vector_modality_config
+from dmbn_jax.model.config import PAPER_JOINT_SCALE
+from experiments.configs import dmbn
+
+
+def quickstart_model_config() -> ml_collections.ConfigDict:
+    model = ml_collections.ConfigDict()
+    model.name = "dmbn"
+    model.dtype = "float32"
+    model.latent_dim = 64
+    # Four stages each way: the decoder starts from a 4x4x32 grid (4 * 4 * 32 = 512 features).
+    # With six stages a 64x64 decoder would start from 1x1, where nearest upsampling makes every
+    # position equal and only the convs' zero padding can create layout: blobs, not scenes.
+    model.decoder_dense = 512
+    model.shared_dense = True
+    # The authors' image std (softplus of a sigmoid, nearly constant; see model/decoders.py):
+    # image pixels are then weighted almost equally, like an MSE, and the arm and the small
+    # object come out sharp within the budget. With a freely learnt std ('softplus') the
+    # confident background takes the weight and, after 2500 steps, arm and object are blurs.
+    model.std_param = "authors"
+    model.modalities = ml_collections.ConfigDict()
+    model.modalities.image = image_modality_config(
+        64, encoder=(8, 16, 32, 32), decoder=(32, 32, 16, 8), refine=()
+    )
+    model.modalities.joint = vector_modality_config(
+        7, scale=PAPER_JOINT_SCALE, encoder=(64, 64), decoder=(128, 64), loss_weight=0.01
+    )
+    return model
+
+
+def get_config() -> ml_collections.ConfigDict:
+    config = dmbn.get_config()
+    config.model = quickstart_model_config()
+    config.train.steps = 2500
+    config.train.batch_size = 8
+    config.train.num_targets = 4
+    config.train.learning_rate = 1e-3
+    config.train.log_every = 50
+    config.train.eval_every = 1250
+    config.train.checkpoint_every = 1250
+    config.eval.chunk_episodes = 5
+    return config

@@ -1,0 +1,46 @@
+"""Train several seeds of one config at once, vmapped over seeds (dmbn_jax.training.seed_study).
+
+python -m experiments.seed_study --config=experiments/configs/quickstart.py \
+    --workdir=runs/seeds --seeds=0,1,2 [--seed_devices=0] [--config.train.steps=...]
+
+Writes <workdir>/seed_<s>/ per seed (a train_and_evaluate workdir: checkpoints, metrics) and
+<workdir>/seed_study.json (last validation metrics per seed, mean and std). Rerunning resumes.
+Multi-host: the same flags as experiments/train.py (--coordinator_address, --num_processes,
+--process_id or the JAX_* env vars; see BUILD.md).
+"""
+
+import time
+
+from absl import app, flags, logging
+from ml_collections import config_flags
+
+from dmbn_jax.training import parallel
+
+_CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (get_config()).")
+_WORKDIR = flags.DEFINE_string("workdir", None, "Directory holding one workdir per seed.")
+_SEEDS = flags.DEFINE_string("seeds", "0,1,2", "Comma-separated seeds.")
+_SEED_DEVICES = flags.DEFINE_integer(
+    "seed_devices", 0, "Devices on the mesh's 'seed' axis (0: gcd(#seeds, #devices))."
+)
+_JOIN = parallel.define_distributed_flags()
+flags.mark_flags_as_required(["config", "workdir"])
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    _JOIN()
+    if not flags.FLAGS["verbosity"].present:
+        logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
+    from dmbn_jax.training.seed_study import train_seeds
+
+    start = time.perf_counter()
+    result = train_seeds(_CONFIG.value, _WORKDIR.value, _SEEDS.value, _SEED_DEVICES.value)
+    if parallel.is_main_process():
+        for seed, metrics in result.eval_metrics.items():
+            print(f"seed {seed}: validation loss {metrics['loss']:.6g}")
+        print(f"wall time: {time.perf_counter() - start:.1f} s")
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,144 @@
+"""Inference: restore round trip, predict == a plain loop over the model, batched form, units."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dmbn_jax import inference
+from dmbn_jax.model import DMBN, from_model_units, std_from_model_units
+from dmbn_jax.model.modalities import modality_specs_from_config
+from dmbn_jax.training import checkpoint as ckpt_lib
+from dmbn_jax.training.synthetic import synthetic_episode, tiny_train_config
+from dmbn_jax.training.train import build_programs, initial_state
+
+S = 16
+
+
+@pytest.fixture(scope="module")
+def setup():
+    """Tiny model with perturbed (non-init) params, and one synthetic episode at 16x16."""
+    config = tiny_train_config("unused", image_size=S)
+    state = initial_state(config, build_programs(config))
+    rng = np.random.default_rng(1)
+    noisy = jax.tree.map(
+        lambda x: jnp.asarray(x + 0.05 * rng.normal(size=x.shape).astype(np.float32)),
+        state.params,
+    )
+    state = state.replace(params=noisy)
+    ep = synthetic_episode(length=12, image_size=S, theta=0.7)
+    return config, state, ep.arrays
+
+
+def _obs(arrays, steps_img=(3,), steps_joint=(3,)):
+    t = np.linspace(0, 1, arrays["joint"].shape[0]).astype(np.float32)
+    si, sj = list(steps_img), list(steps_joint)
+    return {
+        "image": (t[si], arrays["image"][si]),
+        "joint": (t[sj], arrays["joint"][sj]),
+    }, t
+
+
+def test_checkpoint_round_trip_bit_identical(setup, tmp_path):
+    config, state, arrays = setup
+    ckpt = ckpt_lib.Checkpointer(tmp_path)
+    ckpt.save(state)
+    ckpt.close()
+    ckpt_lib.save_config(tmp_path, config)
+    restored_config, params = inference.restore(tmp_path, which="latest")
+    assert ckpt_lib.config_to_dict(restored_config) == ckpt_lib.config_to_dict(config)
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(state.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    obs, t = _obs(arrays)
+    a = inference.predict(state.params, config, obs, [1.0, 1.0], t)
+    b = inference.predict(params, restored_config, obs, [1.0, 1.0], t)
+    for name in a:
+        for x, y in zip(a[name], b[name], strict=True):
+            np.testing.assert_array_equal(x, y)
+    # no best checkpoint: 'best' falls back to the latest
+    _, best = inference.restore(tmp_path)
+    np.testing.assert_array_equal(jax.tree.leaves(best)[0], jax.tree.leaves(params)[0])
+
+
+def test_predict_equals_plain_loop(setup):
+    config, state, arrays = setup
+    specs = modality_specs_from_config(config.model)
+    model = DMBN(config.model)
+    obs, t = _obs(arrays, steps_img=(2,), steps_joint=(5, 8))  # different N and times
+    w = np.array([1.0, 0.5], np.float32)
+    out = inference.predict(state.params, config, obs, w, t)
+    assert out["image"][0].shape == (t.size, S, S, 3) and out["joint"][1].shape == (t.size, 7)
+    # The same by hand: one model call per query time, each modality in its own slots.
+    obs_t = np.array([[t[2], t[5], t[8]]], np.float32)
+    img = np.zeros((1, 3, S, S, 3), np.float32)
+    img[0, 0] = arrays["image"][2] / 255.0
+    joint = np.zeros((1, 3, 7), np.float32)
+    joint[0, 1:] = arrays["joint"][[5, 8]] * specs["joint"].scale_array()
+    masks = {"image": np.array([[1, 0, 0]], bool), "joint": np.array([[0, 1, 1]], bool)}
+    p = np.full((1, 2), 0.5, np.float32)
+    apply = jax.jit(model.apply)
+    for q in range(t.size):
+        ref = apply(
+            {"params": state.params},
+            {"image": img, "joint": joint},
+            obs_t,
+            masks,
+            w[None],
+            p,
+            t[None, q : q + 1],
+        )
+        np.testing.assert_allclose(out["image"][0][q], ref["image"][0][0, 0], atol=1e-5)
+        np.testing.assert_allclose(out["image"][1][q], ref["image"][1][0, 0], atol=1e-5)
+        raw_mean = from_model_units("joint", specs, ref["joint"][0][0, 0])
+        raw_std = std_from_model_units("joint", specs, ref["joint"][1][0, 0])
+        np.testing.assert_allclose(out["joint"][0][q], raw_mean, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(out["joint"][1][q], raw_std, rtol=1e-5, atol=1e-5)
+
+
+def test_predict_batch_masks_and_units(setup):
+    config, state, arrays = setup
+    obs_a, t = _obs(arrays, steps_img=(1,), steps_joint=(1,))
+    obs_b, _ = _obs(arrays, steps_img=(9,), steps_joint=(9,))
+    w = {"image": 1.0, "joint": 0.0}  # image only; the joint observations must not matter
+    single = [inference.predict(state.params, config, o, w, t) for o in (obs_a, obs_b)]
+    # padded batched form: two slots per modality, the second masked out and full of garbage
+    batched = {}
+    for name in ("image", "joint"):
+        vals = np.stack([obs_a[name][1][0], obs_b[name][1][0]])
+        garbage = np.full_like(vals, 77)
+        batched[name] = (
+            np.array([[obs_a[name][0][0], 0.3], [obs_b[name][0][0], 0.9]], np.float32),
+            np.stack([vals, garbage], axis=1),
+            np.array([[True, False], [True, False]]),
+        )
+    out = inference.predict_batch(state.params, config, batched, w, t)
+    for s in range(2):
+        for name in ("image", "joint"):
+            np.testing.assert_allclose(out[name][0][s], single[s][name][0], atol=1e-5)
+    np.testing.assert_array_equal(
+        inference.predict(state.params, config, obs_a, {"image": 1.0}, t)["joint"][0],
+        single[0]["joint"][0],
+    )
+    # float images in [0, 1] are accepted like uint8; uint8 output on request
+    as_float = {**obs_a, "image": (obs_a["image"][0], obs_a["image"][1] / np.float32(255))}
+    f = inference.predict(state.params, config, as_float, w, t, image_uint8=True)
+    assert f["image"][0].dtype == np.uint8
+    np.testing.assert_allclose(f["image"][0], np.round(single[0]["image"][0] * 255), atol=1)
+
+
+def test_predict_errors_and_cache(setup):
+    config, state, arrays = setup
+    obs, t = _obs(arrays)
+    with pytest.raises(ValueError, match="no available modality"):
+        inference.predict(state.params, config, {"joint": obs["joint"]}, [1.0, 0.0], t)
+    with pytest.raises(ValueError, match="unknown modalities"):
+        inference.predict(state.params, config, {"sound": obs["joint"]}, [1.0, 1.0], t)
+    with pytest.raises(ValueError, match="values"):
+        bad = {"joint": (obs["joint"][0], obs["joint"][1][:, :6])}
+        inference.predict(state.params, config, bad, [1.0, 1.0], t)
+    with pytest.raises(ValueError, match="availability"):
+        inference.predict(state.params, config, obs, [1.0, 1.0, 1.0], t)
+    before = inference._predict_fn.cache_info()
+    inference.predict(state.params, config, obs, [1.0, 1.0], t)
+    after = inference._predict_fn.cache_info()
+    assert after.hits == before.hits + 1 and after.misses == before.misses

@@ -1,0 +1,288 @@
+"""Data parallelism and multi-process runs on simulated CPU devices.
+
+XLA_FLAGS=--xla_force_host_platform_device_count must be set before JAX starts, so the runs
+happen in fresh processes (this file run as a script: ``python tests/test_parallel.py <worker>
+<dir>``), which write a JSON of what they saw; the tests compare. Workers:
+
+- 'devices4': one process, 4 devices. The same config (global batch 8) trained on a 1-device
+  and a 4-device mesh, with the dataset replicated, sharded by episode and host-resident;
+  checkpoints of each resumed on the other; a seed study on a (seed 2 x data 2) mesh.
+- 'process' x 2: two processes of 2 devices each (jax.distributed over localhost), the dataset
+  sharded by episode (each process loads its episodes only), a fresh run and a resumed
+  1-device checkpoint.
+"""
+
+import json
+import os
+import pathlib
+import pickle
+import shutil
+import socket
+import subprocess
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from dmbn_jax.training import parallel
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+STEPS, MORE = 6, 8  # a run, and its resumption
+TOL = 1e-5  # 4 devices sum the gradient in another order than 1
+
+
+# --- workers (run in fresh processes) ----------------------------------------------------------
+
+
+def _config(dataset, steps=STEPS, **data):
+    from dmbn_jax.training.synthetic import tiny_train_config
+
+    config = tiny_train_config(dataset, image_size=16, steps=steps)
+    config.train.batch_size = 8
+    config.train.checkpoint_every = STEPS
+    config.train.eval_every = STEPS
+    config.eval.at_start = False
+    for k, v in data.items():
+        setattr(config.data, k, v)
+    return config
+
+
+def _dump(path: pathlib.Path, tree) -> None:
+    import jax
+
+    with open(path, "wb") as f:
+        pickle.dump(jax.device_get(tree), f)
+
+
+def _worker_devices4(out: pathlib.Path) -> None:
+    import jax
+
+    from dmbn_jax.training.seed_study import seed_config, train_seeds
+    from dmbn_jax.training.synthetic import write_synthetic_dataset
+    from dmbn_jax.training.train import train_and_evaluate
+
+    # 5 training episodes: sharded by episode over 4 devices they are padded to 8.
+    dataset = write_synthetic_dataset(out / "data", num_episodes=6, image_size=32, lengths=(10, 16))
+    mesh4 = parallel.make_mesh()
+    mesh1 = parallel.make_mesh(devices=jax.devices()[:1])
+    seen = {"devices": len(jax.devices())}
+    runs = {
+        "d1": (_config(dataset), mesh1),
+        "d4": (_config(dataset), mesh4),
+        "d4_episode": (_config(dataset, on_device="sharded"), mesh4),
+        "d4_host": (_config(dataset, on_device="never"), mesh4),
+        "d1_seed1": (seed_config(_config(dataset), 1), mesh1),
+    }
+    for name, (config, mesh) in runs.items():
+        result = train_and_evaluate(config, out / name, mesh=mesh)
+        _dump(out / f"{name}.pkl", result.state.params)
+        seen[f"{name}_sharding"] = str(jax.tree.leaves(result.state.params)[0].sharding.spec)
+    # Checkpoints written on 4 devices resume on 1 and vice versa.
+    for src, dst, mesh in (("d4", "d4_to_d1", mesh1), ("d1", "d1_to_d4", mesh4)):
+        shutil.copytree(out / src, out / dst)
+        result = train_and_evaluate(_config(dataset, steps=MORE), out / dst, mesh=mesh)
+        _dump(out / f"{dst}.pkl", result.state.params)
+    result = train_and_evaluate(_config(dataset, steps=MORE), out / "d1_full", mesh=mesh1)
+    _dump(out / "d1_full.pkl", result.state.params)
+    # Seeds over a 'seed' mesh axis, each seed's batch over 'data'.
+    study = train_seeds(_config(dataset), out / "seeds", "0,1", seed_devices=2)
+    for i, s in enumerate(study.seeds):
+        _dump(out / f"seed{s}.pkl", jax.tree.map(lambda x, i=i: x[i], study.states.params))
+    seen["seed_sharding"] = str(jax.tree.leaves(study.states.params)[0].sharding.spec)
+    # A global batch that does not split over the devices is refused before any work.
+    config = _config(dataset)
+    config.train.batch_size = 6
+    try:
+        train_and_evaluate(config, out / "bad", mesh=mesh4)
+    except ValueError as e:
+        seen["bad_batch_error"] = str(e)
+    seen["bad_workdir_exists"] = (out / "bad").exists()
+    (out / "devices4.json").write_text(json.dumps(seen))
+
+
+def _worker_process(out: pathlib.Path) -> None:
+    assert parallel.initialize_distributed()  # from the JAX_* env vars set by the test
+    import jax
+
+    from dmbn_jax.training.train import train_and_evaluate
+
+    pid = jax.process_index()
+    mesh = parallel.make_mesh()
+    dataset = str(out / "data")
+    lo, hi = parallel.process_episode_range(5, mesh, "episode")
+    seen = {
+        "pid": pid,
+        "main": parallel.is_main_process(),
+        "devices": len(jax.devices()),
+        "local": len(jax.local_devices()),
+        "episodes": [lo, hi],
+    }
+    fresh = train_and_evaluate(_config(dataset, on_device="sharded"), out / "mp", mesh=mesh)
+    resumed = train_and_evaluate(
+        _config(dataset, steps=MORE, on_device="sharded"), out / "mp_resume", mesh=mesh
+    )
+    if parallel.is_main_process():
+        _dump(out / "mp.pkl", fresh.state.params)
+        _dump(out / "mp_resume.pkl", resumed.state.params)
+    (out / f"process{pid}.json").write_text(json.dumps(seen))
+
+
+# --- the tests ---------------------------------------------------------------------------------
+
+
+def _launch(worker: str, out: pathlib.Path, devices: int, env: dict | None = None):
+    full_env = {
+        **os.environ,
+        "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
+        "JAX_PLATFORMS": "cpu",
+        "PYTHONPATH": str(REPO),
+        **(env or {}),
+    }
+    return subprocess.Popen(
+        [sys.executable, __file__, worker, str(out)],
+        env=full_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def _wait(procs, timeout=600) -> None:
+    for p in procs:
+        output, _ = p.communicate(timeout=timeout)
+        assert p.returncode == 0, output[-4000:]
+
+
+def _load(path: pathlib.Path):
+    with open(path, "rb") as f:
+        return pickle.load(f)
+
+
+def _max_diff(a, b) -> float:
+    import jax
+
+    return max(
+        float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Run the workers once: 'devices4', then two 'process' workers (they reuse its dataset
+    and resume a copy of its 1-device checkpoint)."""
+    out = tmp_path_factory.mktemp("parallel")
+    _wait([_launch("devices4", out, 4)])
+    shutil.copytree(out / "d1", out / "mp_resume")
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    env = {"JAX_COORDINATOR_ADDRESS": f"localhost:{port}", "JAX_NUM_PROCESSES": "2"}
+    _wait([_launch("process", out, 2, {**env, "JAX_PROCESS_ID": str(i)}) for i in range(2)])
+    return out
+
+
+def test_four_devices_train_the_same_model_as_one(runs):
+    seen = json.loads((runs / "devices4.json").read_text())
+    assert seen["devices"] == 4
+    assert seen["d4_sharding"] == "PartitionSpec()"  # params replicated
+    one = _load(runs / "d1.pkl")
+    for name in ("d4", "d4_episode", "d4_host"):
+        assert _max_diff(_load(runs / f"{name}.pkl"), one) < TOL, name
+    # ... and training moved the parameters far more than that.
+    assert _max_diff(_load(runs / "d1_full.pkl"), one) > 1e-3
+
+
+def test_checkpoints_move_between_device_counts(runs):
+    full = _load(runs / "d1_full.pkl")  # uninterrupted MORE steps on one device
+    assert _max_diff(_load(runs / "d4_to_d1.pkl"), full) < TOL  # written on 4, resumed on 1
+    assert _max_diff(_load(runs / "d1_to_d4.pkl"), full) < TOL  # written on 1, resumed on 4
+
+
+def test_seed_axis_over_devices_equals_separate_runs(runs):
+    seen = json.loads((runs / "devices4.json").read_text())
+    assert seen["seed_sharding"] == "PartitionSpec('seed',)"
+    assert _max_diff(_load(runs / "seed0.pkl"), _load(runs / "d1.pkl")) < TOL
+    assert _max_diff(_load(runs / "seed1.pkl"), _load(runs / "d1_seed1.pkl")) < TOL
+
+
+def test_indivisible_batch_is_refused(runs):
+    seen = json.loads((runs / "devices4.json").read_text())
+    assert "batch_size=6" in seen["bad_batch_error"]
+    assert "not divisible by the 4 devices" in seen["bad_batch_error"]
+    assert not seen["bad_workdir_exists"]
+
+
+def test_two_processes_train_save_and_restore(runs):
+    from dmbn_jax import inference
+    from dmbn_jax.training.logging import read_jsonl
+
+    seen = [json.loads((runs / f"process{i}.json").read_text()) for i in range(2)]
+    assert [s["main"] for s in seen] == [True, False]
+    assert all(s["devices"] == 4 and s["local"] == 2 for s in seen)
+    # 5 episodes padded to 8 over 4 devices: each process loads its half only.
+    assert [s["episodes"] for s in seen] == [[0, 4], [4, 8]]
+    one = _load(runs / "d1.pkl")
+    assert _max_diff(_load(runs / "mp.pkl"), one) < TOL
+    # A 1-device checkpoint resumed by two processes continues the same run.
+    assert _max_diff(_load(runs / "mp_resume.pkl"), _load(runs / "d1_full.pkl")) < TOL
+    # Written by two processes, read back in this one (one device).
+    _, params = inference.restore(runs / "mp", which="latest")
+    assert _max_diff(params, _load(runs / "mp.pkl")) == 0.0
+    # Only process 0 logged: one record per logged step.
+    steps = [r["step"] for r in read_jsonl(runs / "mp") if r["split"] == "train"]
+    assert steps == [5]
+
+
+# --- in-process: settings that need no devices -------------------------------------------------
+
+
+def test_distributed_spec_from_arguments_and_env():
+    env = {"JAX_COORDINATOR_ADDRESS": "h0:1234", "JAX_NUM_PROCESSES": "4", "JAX_PROCESS_ID": "2"}
+    assert parallel.distributed_spec(environ={}) is None
+    assert parallel.distributed_spec(environ={"JAX_NUM_PROCESSES": "1"}) is None
+    spec = parallel.distributed_spec(environ=env)
+    assert spec == parallel.DistributedSpec("h0:1234", 4, 2)
+    spec = parallel.distributed_spec("h1:99", 2, 1, environ=env)  # arguments win
+    assert spec == parallel.DistributedSpec("h1:99", 2, 1)
+    assert parallel.distributed_spec(environ={"SLURM_STEP_NUM_TASKS": "8"}) == (
+        parallel.DistributedSpec()
+    )
+    assert parallel.distributed_spec(environ={"SLURM_STEP_NUM_TASKS": "1"}) is None
+    with pytest.raises(ValueError, match="needs all of"):
+        parallel.distributed_spec(environ={"JAX_COORDINATOR_ADDRESS": "h0:1"})
+    with pytest.raises(ValueError, match="process_id must be in"):
+        parallel.distributed_spec("h0:1", 2, 2, environ={})
+    with pytest.raises(ValueError, match="JAX_NUM_PROCESSES must be an integer"):
+        parallel.distributed_spec(environ={"JAX_NUM_PROCESSES": "two"})
+
+
+def test_single_process_never_initialises_distributed(monkeypatch):
+    for var in ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID",
+                *parallel.CLUSTER_TASK_VARS):  # fmt: skip
+        monkeypatch.delenv(var, raising=False)
+    assert parallel.initialize_distributed() is False
+    assert parallel.is_main_process()
+
+
+def test_placement_choice_and_batch_check():
+    mesh = types.SimpleNamespace(shape={parallel.SEED_AXIS: 1, parallel.DATA_AXIS: 4})
+    choose = parallel.choose_placement
+    assert choose("auto", 10**9, mesh, None) == "replicated"  # CPU: no device limit
+    assert choose("auto", 10**9, mesh, 4 * 10**9) == "replicated"
+    assert choose("auto", 10**9, mesh, 10**9) == "episode"  # a quarter fits
+    assert choose("auto", 10**10, mesh, 10**9) == "host"
+    assert choose("never", 1, mesh, None) == "host"
+    assert choose("sharded", 1, mesh, None) == "episode"
+    with pytest.raises(ValueError, match="on_device must be one of"):
+        choose("sometimes", 1, mesh, None)
+    parallel.check_batch_size(8, mesh)
+    with pytest.raises(ValueError, match="batch_size=6 .* not divisible by the 4 devices"):
+        parallel.check_batch_size(6, mesh)
+
+
+if __name__ == "__main__":
+    {"devices4": _worker_devices4, "process": _worker_process}[sys.argv[1]](
+        pathlib.Path(sys.argv[2])
+    )

@@ -1,0 +1,157 @@
+"""Sampler properties: n, times, no duplicates, p on the simplex, Dirichlet moments, masks."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dmbn_jax.training.sampler import (
+    SamplerConfig,
+    TrajectoryData,
+    gather_batch,
+    sample_batch,
+    sample_indices_jit,
+)
+
+LENGTHS = np.array([1, 2, 3, 7, 40], np.int32)
+TMAX = 40
+
+
+def _data() -> TrajectoryData:
+    """Values encode (episode, step) so gathered values can be checked against indices."""
+    n = LENGTHS.shape[0]
+    ep = np.arange(n)[:, None, None]
+    st = np.arange(TMAX)[None, :, None]
+    joint = np.broadcast_to(1000.0 * ep + st, (n, TMAX, 7)).astype(np.float32)
+    image = np.broadcast_to(
+        (np.arange(TMAX) % 256).astype(np.uint8)[None, :, None, None, None], (n, TMAX, 2, 2, 3)
+    ).copy()
+    t = np.zeros((n, TMAX), np.float32)
+    for i, length in enumerate(LENGTHS):
+        t[i, :length] = np.linspace(0, 1, length)
+    return TrajectoryData(arrays={"image": image, "joint": joint}, t=t, lengths=LENGTHS)
+
+
+def _cfg(**kw) -> SamplerConfig:
+    base = dict(batch_size=512, obs_max=5, num_targets=3, modalities=("image", "joint"))
+    base.update(kw)
+    return SamplerConfig(**base)
+
+
+def _indices(key: int, cfg: SamplerConfig):
+    return jax.device_get(sample_indices_jit(jax.random.PRNGKey(key), LENGTHS, tmax=TMAX, cfg=cfg))
+
+
+@pytest.fixture(scope="module")
+def drawn():
+    cfg = _cfg()
+    return cfg, _indices(0, cfg)
+
+
+def test_n_within_bounds_and_capped_by_length(drawn):
+    cfg, idx = drawn
+    n = idx.obs_valid.sum(axis=1)
+    length = LENGTHS[idx.episode]
+    assert n.min() >= 1
+    assert np.all(n <= np.minimum(cfg.obs_max, length))
+    # the valid slots come first
+    assert np.all(idx.obs_valid == (np.arange(cfg.obs_max)[None] < n[:, None]))
+    # long episodes: every n in 1..obs_max occurs, roughly uniformly
+    counts = np.bincount(n[length >= cfg.obs_max], minlength=cfg.obs_max + 1)[1:]
+    assert counts.min() > 0.5 * counts.mean()
+
+
+def test_times_valid_and_distinct(drawn):
+    cfg, idx = drawn
+    length = LENGTHS[idx.episode]
+    for b in range(cfg.batch_size):
+        obs = idx.obs_idx[b][idx.obs_valid[b]]
+        assert np.all((obs >= 0) & (obs < length[b]))
+        assert len(set(obs.tolist())) == len(obs), "duplicate observation time"
+    assert np.all((idx.target_idx >= 0) & (idx.target_idx < length[:, None]))
+    assert idx.target_idx.shape == (cfg.batch_size, cfg.num_targets)
+    assert set(np.unique(idx.episode)) == set(range(len(LENGTHS)))
+
+
+def test_blend_on_simplex_uniform_for_two(drawn):
+    cfg, idx = drawn
+    assert idx.p.shape == (cfg.batch_size, 2)
+    assert np.all(idx.p >= 0)
+    np.testing.assert_allclose(idx.p.sum(axis=1), 1.0, atol=1e-5)
+    p0 = np.sort(idx.p[:, 0])  # Dirichlet(1, 1): p0 ~ U(0, 1); Kolmogorov-Smirnov distance
+    ks = np.max(np.abs(p0 - (np.arange(1, p0.size + 1) / p0.size)))
+    assert ks < 1.63 / np.sqrt(p0.size)  # 1% level
+    np.testing.assert_array_equal(idx.w, 1.0)
+
+
+@pytest.mark.parametrize("alpha", [1.0, 0.5])
+def test_dirichlet_three_modalities_and_drop(alpha):
+    cfg = _cfg(
+        batch_size=4000,
+        modalities=("a", "b", "c"),
+        dirichlet_alpha=alpha,
+        availability="drop",
+        drop_prob=0.6,
+    )
+    idx = _indices(1, cfg)
+    p, w = idx.p, idx.w
+    assert p.shape == (4000, 3)
+    np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-5)
+    a0 = 3 * alpha
+    var = alpha * (a0 - alpha) / (a0**2 * (a0 + 1))
+    np.testing.assert_allclose(p.mean(axis=0), 1 / 3, atol=0.02)
+    np.testing.assert_allclose(p.var(axis=0), var, rtol=0.15)
+    # availability: 0/1, at least one kept; P(kept) = (1 - d) + d^M / M (all-dropped rows keep
+    # one at random)
+    assert set(np.unique(w)) <= {0.0, 1.0}
+    assert np.all(w.sum(axis=1) >= 1)
+    np.testing.assert_allclose(w.mean(axis=0), 0.4 + 0.6**3 / 3, atol=0.03)
+
+
+def test_gather_matches_indices_and_host_path(drawn):
+    cfg = drawn[0]
+    data = _data()
+    batch = jax.jit(lambda k, d: sample_batch(k, d, cfg))(jax.random.PRNGKey(3), data)
+    idx = _indices(3, cfg)
+    host = gather_batch(data, idx, cfg.modalities)  # numpy path
+    for a, b in zip(jax.tree.leaves(batch), jax.tree.leaves(host), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    joint = np.asarray(batch.obs["joint"])[..., 0]
+    np.testing.assert_array_equal(joint, 1000.0 * idx.episode[:, None] + idx.obs_idx)
+    np.testing.assert_array_equal(
+        np.asarray(batch.targets["joint"])[..., 0],
+        1000.0 * idx.episode[:, None] + idx.target_idx,
+    )
+    np.testing.assert_array_equal(batch.obs_t, data.t[idx.episode[:, None], idx.obs_idx])
+    assert batch.obs["image"].dtype == jnp.uint8
+    np.testing.assert_array_equal(batch.obs_mask["image"], idx.obs_valid)
+
+
+def test_deterministic_per_key(drawn):
+    cfg = drawn[0]
+    a, b, c = _indices(5, cfg), _indices(5, cfg), _indices(6, cfg)
+    np.testing.assert_array_equal(a.obs_idx, b.obs_idx)
+    assert not np.array_equal(np.asarray(a.target_idx), np.asarray(c.target_idx))
+
+
+def test_paper_setting_batch_one():
+    cfg = _cfg(batch_size=1, num_targets=1)
+    batch = jax.jit(lambda k, d: sample_batch(k, d, cfg))(jax.random.PRNGKey(7), _data())
+    assert batch.obs["joint"].shape == (1, 5, 7)
+    assert batch.targets["image"].shape == (1, 1, 2, 2, 3)
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(obs_max=0), "obs_max"),
+        (dict(batch_size=0), "batch_size"),
+        (dict(num_targets=0), "num_targets"),
+        (dict(availability="some"), "availability"),
+        (dict(dirichlet_alpha=0.0), "dirichlet_alpha"),
+        (dict(modalities=("a", "a")), "duplicate"),
+    ],
+)
+def test_config_errors(kw, match):
+    with pytest.raises(ValueError, match=match):
+        _cfg(**kw)

@@ -1,0 +1,123 @@
+"""Seed studies: the vmapped study equals separate runs, its workdirs, resume, bad input.
+
+Same tiny config as test_train.py (so the separate runs reuse its compiled programs when both
+files run in one session). Seeds spread over a 'seed' mesh axis of several devices are tested
+in test_parallel.py (simulated devices need a fresh process).
+"""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from dmbn_jax import inference
+from dmbn_jax.training import checkpoint as ckpt_lib
+from dmbn_jax.training.logging import read_jsonl
+from dmbn_jax.training.seed_study import (
+    SUMMARY_NAME,
+    parse_seeds,
+    seed_config,
+    seed_workdir,
+    train_seeds,
+)
+from dmbn_jax.training.synthetic import tiny_train_config, write_synthetic_dataset
+from dmbn_jax.training.train import train_and_evaluate
+
+SEEDS = (0, 3)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "synthetic"
+    return write_synthetic_dataset(path, num_episodes=4, image_size=32, lengths=(10, 16))
+
+
+def _config(dataset, steps=10):
+    return tiny_train_config(dataset, image_size=16, steps=steps)
+
+
+def _max_diff(a, b) -> float:
+    return max(
+        float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+
+
+def _seed_params(stacked, i):
+    return jax.tree.map(lambda x: np.asarray(x)[i], stacked)
+
+
+@pytest.fixture(scope="module")
+def study(dataset, tmp_path_factory):
+    return train_seeds(_config(dataset), tmp_path_factory.mktemp("study"), SEEDS)
+
+
+@pytest.fixture(scope="module")
+def separate(dataset, tmp_path_factory):
+    """train_and_evaluate once per seed, same config."""
+    runs = {}
+    for s in SEEDS:
+        runs[s] = train_and_evaluate(
+            seed_config(_config(dataset), s), tmp_path_factory.mktemp(f"sep{s}")
+        )
+    return runs
+
+
+def test_vmapped_study_equals_separate_runs(study, separate):
+    assert study.seeds == SEEDS
+    assert np.asarray(study.states.step).tolist() == [10, 10]
+    for i, s in enumerate(SEEDS):
+        run = separate[s]
+        # vmap batches the convolutions: equal up to float rounding, not bit for bit.
+        assert _max_diff(_seed_params(study.states.params, i), run.state.params) < 1e-5
+        for k, v in run.eval_metrics.items():
+            assert study.eval_metrics[s][k] == pytest.approx(v, rel=1e-4, abs=1e-6), k
+    # Different seeds really train different models.
+    assert _max_diff(separate[0].state.params, separate[3].state.params) > 1e-2
+
+
+def test_study_writes_one_train_workdir_per_seed(study):
+    summary = json.loads((study.workdir / SUMMARY_NAME).read_text())
+    assert summary["seeds"] == list(SEEDS)
+    losses = [study.eval_metrics[s]["loss"] for s in SEEDS]
+    assert summary["mean"]["loss"] == pytest.approx(np.mean(losses))
+    assert summary["std"]["loss"] == pytest.approx(np.std(losses))
+    for i, s in enumerate(SEEDS):
+        wd = seed_workdir(study.workdir, s)
+        assert ckpt_lib.load_config(wd).train.seed == s
+        assert ckpt_lib.Checkpointer(wd).all_steps() == [10]
+        steps = [r["step"] for r in read_jsonl(wd) if r["split"] == "train"]
+        assert steps == [5, 10]
+        config, params = inference.restore(wd, which="latest")
+        assert config.train.seed == s
+        assert _max_diff(params, _seed_params(study.states.params, i)) == 0.0
+
+
+def test_study_resumes_like_separate_runs(dataset, study, separate):
+    resumed = train_seeds(_config(dataset, steps=15), study.workdir, SEEDS)
+    assert np.asarray(resumed.states.step).tolist() == [15, 15]
+    for i, s in enumerate(SEEDS):
+        assert ckpt_lib.Checkpointer(seed_workdir(study.workdir, s)).all_steps() == [10, 15]
+        run = train_and_evaluate(seed_config(_config(dataset, steps=15), s), separate[s].workdir)
+        assert _max_diff(_seed_params(resumed.states.params, i), run.state.params) < 1e-5
+
+
+def test_parse_seeds():
+    assert parse_seeds("0, 1,2") == (0, 1, 2)
+    assert parse_seeds([4, 2]) == (4, 2)
+    for bad, match in [("", "at least one"), ("1,x", "integers"), ("1,1", "repeated")]:
+        with pytest.raises(ValueError, match=match):
+            parse_seeds(bad)
+    with pytest.raises(ValueError, match=">= 0"):
+        parse_seeds("-1")
+
+
+def test_bad_input_is_refused_before_any_work(dataset, tmp_path):
+    config = _config(dataset)
+    with pytest.raises(ValueError, match="must divide the number of seeds"):
+        train_seeds(config, tmp_path, "0,1,2", seed_devices=2)
+    config.data.on_device = "never"
+    with pytest.raises(ValueError, match="needs the training split on the devices"):
+        train_seeds(config, tmp_path, "0,1")
+    assert not list(tmp_path.iterdir())

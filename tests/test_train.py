@@ -1,0 +1,208 @@
+"""Training: one step lowers the loss, a tiny model overfits, resume, config checks, NaN guard.
+
+All runs share one tiny config (so its programs compile once per session); 16x16 model images
+from a 32x32 synthetic dataset (block-averaged by 2 on load).
+"""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from dmbn_jax.data import load_dataset
+from dmbn_jax.model import vector_modality_config
+from dmbn_jax.training import checkpoint as ckpt_lib
+from dmbn_jax.training.data_source import load_trajectories
+from dmbn_jax.training.logging import read_jsonl
+from dmbn_jax.training.registry import get_trainer
+from dmbn_jax.training.sampler import sample_batch
+from dmbn_jax.training.synthetic import tiny_train_config, write_synthetic_dataset
+from dmbn_jax.training.train import (
+    NonFiniteLossError,
+    build_programs,
+    initial_state,
+    train_and_evaluate,
+)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "synthetic"
+    return write_synthetic_dataset(path, num_episodes=4, image_size=32, lengths=(10, 16))
+
+
+def _config(dataset, steps=20, **train):
+    config = tiny_train_config(dataset, image_size=16, steps=steps)
+    for k, v in train.items():
+        setattr(config.train, k, v)
+    return config
+
+
+def _params_equal(a, b) -> bool:
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+
+
+@pytest.fixture(scope="module")
+def full_run(dataset, tmp_path_factory):
+    """An uninterrupted 20-step run (checkpoints at 10 and 20)."""
+    workdir = tmp_path_factory.mktemp("full")
+    return train_and_evaluate(_config(dataset), workdir)
+
+
+def test_one_step_lowers_loss_on_fixed_batch(dataset):
+    config = _config(dataset)
+    programs = build_programs(config)
+    state = initial_state(config, programs)
+    data, _ = load_trajectories(load_dataset(dataset), "train", programs.specs)
+    batch = sample_batch(jax.random.PRNGKey(0), jax.device_put(data), programs.sampler_cfg)
+    state, before = programs.batch_step(state, batch)
+    assert int(state.step) == 1
+    _, after = programs.batch_step(state, batch)  # loss of the updated params, same batch
+    assert float(after["loss"]) < float(before["loss"])
+
+
+def test_tiny_model_overfits_tiny_dataset(dataset, tmp_path):
+    config = _config(dataset, steps=600, eval_every=600, checkpoint_every=600, log_every=200)
+    config.data.eval_split = "train"  # errors on the episodes it trains on
+    result = train_and_evaluate(config, tmp_path)
+    first, last = result.initial_eval_metrics, result.eval_metrics
+    # Images (the mean scene and the moving square) are learnt first; the joints, weighted
+    # 0.01 as in the paper, follow more slowly.
+    for cond in ("all", "image", "joint"):
+        assert last[f"{cond}/image_mse"] < 0.2 * first[f"{cond}/image_mse"], cond
+        assert last[f"{cond}/joint_mse"] < 0.7 * first[f"{cond}/joint_mse"], cond
+    assert last["loss"] < first["loss"]
+    assert (tmp_path / "best").is_dir()
+    records = [r for r in read_jsonl(tmp_path) if r["split"] == "train"]
+    assert [r["step"] for r in records] == [200, 400, 600]
+    assert records[-1]["loss"] < records[0]["loss"]
+
+
+def test_resume_continues_and_matches_uninterrupted(dataset, full_run, tmp_path):
+    half = train_and_evaluate(_config(dataset, steps=10), tmp_path)  # "interrupted" at 10
+    assert int(half.state.step) == 10
+    resumed = train_and_evaluate(_config(dataset, steps=20), tmp_path)
+    assert int(resumed.state.step) == 20
+    assert _params_equal(resumed.state.params, full_run.state.params)
+    assert sorted(ckpt_lib.Checkpointer(tmp_path).all_steps()) == [10, 20]
+    steps = [r["step"] for r in read_jsonl(tmp_path) if r["split"] == "train"]
+    assert steps == [5, 10, 15, 20]
+    # A finished run resumed with the same steps trains no further.
+    again = train_and_evaluate(_config(dataset, steps=20), tmp_path)
+    assert int(again.state.step) == 20
+    assert _params_equal(again.state.params, full_run.state.params)
+
+
+def test_resume_refuses_a_different_config(dataset, full_run):
+    config = _config(dataset)
+    config.eval.condition_fraction = 0.25
+    with pytest.raises(ValueError, match="(?s)different config.*condition_fraction"):
+        train_and_evaluate(config, full_run.workdir)
+    config.train.allow_config_change = True
+    assert int(train_and_evaluate(config, full_run.workdir).state.step) == 20
+    saved = json.loads((full_run.workdir / "config.json").read_text())
+    assert saved["eval"]["condition_fraction"] == 0.25
+
+
+def test_host_resident_data_gives_the_same_run(dataset, full_run, tmp_path):
+    config = _config(dataset)
+    config.data.on_device = "never"  # indices on device, gather on the host
+    result = train_and_evaluate(config, tmp_path)
+    assert _params_equal(result.state.params, full_run.state.params)
+
+
+def test_nan_stops_training_and_keeps_last_good_checkpoint(dataset, tmp_path):
+    config = _config(dataset, debug_nan_step=13, debug_nan_modality="joint")
+    with pytest.raises(NonFiniteLossError, match=r"step 13 in modalities \['joint'\]"):
+        train_and_evaluate(config, tmp_path)
+    checkpointer = ckpt_lib.Checkpointer(tmp_path)
+    assert checkpointer.all_steps() == [10]
+    _, params = checkpointer.restore_params(
+        build_programs(config).init(0)["params"], which="latest"
+    )
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(params))
+
+
+def _expect_error(config, workdir, error, match):
+    with pytest.raises(error, match=match):
+        train_and_evaluate(config, workdir)
+    assert not (workdir / "checkpoints").exists()  # refused before any work
+
+
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda c: setattr(c.train, "obs_max", 0), "obs_max"),
+        (lambda c: setattr(c.train, "batch_size", 0), "batch_size"),
+        (lambda c: setattr(c.train, "availability", "sometimes"), "availability"),
+        (lambda c: setattr(c.model.modalities.image, "kind", "audio"), "kind"),
+        (lambda c: setattr(c.model, "dtype", "float8"), "dtype"),
+        (lambda c: setattr(c.eval, "best_metric", "accuracy"), "best_metric"),
+        (lambda c: setattr(c.eval, "condition_rule", "guess"), "condition_rule"),
+        (lambda c: setattr(c.train, "debug_nan_modality", "sound"), "debug_nan_modality"),
+    ],
+)
+def test_config_errors(dataset, tmp_path, mutate, match):
+    config = _config(dataset)
+    if "debug_nan" in match:
+        config.train.debug_nan_step = 3
+    mutate(config)
+    _expect_error(config, tmp_path, ValueError, match)
+
+
+def test_dataset_mismatch_errors(dataset, tmp_path):
+    config = _config(dataset)
+    config.model.modalities.sound = vector_modality_config(3)
+    _expect_error(config, tmp_path, ValueError, r"\['sound'\] are not in the dataset")
+
+    config = _config(dataset)
+    config.model.modalities.joint = vector_modality_config(8)
+    _expect_error(config, tmp_path, ValueError, r"'joint': dataset shape \(7,\)")
+
+    config = _config(dataset)
+    config.model.modalities.image.shape = (24, 24, 3)  # 32 is no integer multiple of 24
+    _expect_error(config, tmp_path, ValueError, "integer multiple")
+
+    config = _config(dataset)
+    config.data.eval_split = "holdout"
+    _expect_error(config, tmp_path, ValueError, "split 'holdout'")
+
+    config = _config(dataset)
+    config.data.source = str(tmp_path / "missing")
+    _expect_error(config, tmp_path, FileNotFoundError, "does not exist")
+
+
+def test_missing_reference_data_is_a_clear_error(dataset, tmp_path, monkeypatch):
+    from dmbn_jax.training import data_source
+
+    config = _config(dataset)
+    config.data.source = "reference"
+    config.data.reference_src = str(tmp_path / "nowhere")
+    _expect_error(config, tmp_path / "a", FileNotFoundError, "nowhere does not exist")
+    monkeypatch.setattr(data_source, "REFERENCE_CANDIDATES", (tmp_path / "none",))
+    config.data.reference_src = ""
+    _expect_error(config, tmp_path / "b", FileNotFoundError, "published DMBN data was not found")
+
+
+def test_registry_dispatch():
+    assert get_trainer("dmbn") is train_and_evaluate
+    with pytest.raises(ValueError, match="unknown model name"):
+        get_trainer("transformer")
+
+
+def test_reference_data_training_improves_validation(reference_data_dir, tmp_path):
+    """Short CPU run on the published data (imported into the workdir, images 128 -> 16)."""
+    config = _config("reference", steps=150, eval_every=150, checkpoint_every=150)
+    config.data.reference_src = str(reference_data_dir)
+    config.eval.chunk_episodes = 5
+    result = train_and_evaluate(config, tmp_path)
+    first, last = result.initial_eval_metrics, result.eval_metrics
+    assert (tmp_path / "data" / "metadata.json").is_file()
+    for cond in ("all", "image", "joint"):
+        assert last[f"{cond}/image_mse"] < 0.5 * first[f"{cond}/image_mse"], cond
+        assert last[f"{cond}/joint_mse"] < 0.7 * first[f"{cond}/joint_mse"], cond
+    assert np.isfinite(last["loss"]) and last["loss"] < first["loss"]

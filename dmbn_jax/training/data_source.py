@@ -3,6 +3,9 @@
 ``config.data.source``:
 - a path to an existing dataset (written with DatasetWriter), or
 - 'reference': the published DMBN data, imported once into ``<workdir>/data`` and reused.
+- 'simulate': a small dataset collected with our MuJoCo world (envs.collect) into
+  ``<workdir>/sim`` once (``config.data.simulate_episodes`` at ``simulate_image_size``).
+- 'auto': 'reference' when the published data is found, else 'simulate' (fresh machines).
   Its raw folder is ``config.data.reference_src`` or, when empty, the first that exists of
   ``<repo>/../shared/reference_data/data2020`` and ``/work/shared/reference_data/data2020``.
 
@@ -30,6 +33,7 @@ REFERENCE_CANDIDATES = (
     pathlib.Path("/work/shared/reference_data/data2020"),
 )
 IMPORTED_DIR = "data"
+SIMULATED_DIR = "sim"
 
 
 def find_reference_src(src: str | os.PathLike = "") -> pathlib.Path:
@@ -59,9 +63,38 @@ def import_reference_once(src: str | os.PathLike, out: pathlib.Path):
     return import_reference(find_reference_src(src), out)
 
 
+def simulate_once(data_config: ml_collections.ConfigDict, out: pathlib.Path):
+    """Collect a small simulated push/grasp dataset into ``out`` unless it is already there."""
+    from envs.collect import DATASET_DIR, collect_dataset
+    from experiments.configs import collect as collect_config
+
+    if (out / DATASET_DIR).exists():
+        return load_dataset(out / DATASET_DIR)
+    config = collect_config.get_config()
+    config.num_episodes = int(data_config.get("simulate_episodes", 40))
+    config.image_size = int(data_config.get("simulate_image_size", 64))
+    config.seed = int(data_config.get("simulate_seed", 0))
+    collect_dataset(config, out)
+    return load_dataset(out / DATASET_DIR)
+
+
+def _reference_found(src: str) -> bool:
+    try:
+        find_reference_src(src)
+    except FileNotFoundError:
+        return False
+    return True
+
+
 def resolve_dataset(data_config: ml_collections.ConfigDict, workdir: str | os.PathLike):
-    """The Dataset that ``data_config.source`` names (importing the reference data if asked)."""
+    """The Dataset that ``data_config.source`` names (importing or simulating it if asked)."""
     source = str(data_config.source)
+    if source == "auto":
+        source = (
+            "reference" if _reference_found(data_config.get("reference_src", "")) else "simulate"
+        )
+    if source == "simulate":
+        return simulate_once(data_config, pathlib.Path(workdir) / SIMULATED_DIR)
     if source == "reference":
         out = pathlib.Path(workdir) / IMPORTED_DIR
         return import_reference_once(data_config.get("reference_src", ""), out)
@@ -95,29 +128,44 @@ def downsample_images(images: np.ndarray, factor: int) -> np.ndarray:
     return out
 
 
+def pad_steps(x: np.ndarray, tmax: int) -> np.ndarray:
+    """Zero-pad axis 1 (time) of [N, T, ...] up to tmax (no-op if T >= tmax)."""
+    if x.shape[1] >= tmax:
+        return x
+    pad = np.zeros((x.shape[0], tmax - x.shape[1], *x.shape[2:]), x.dtype)
+    return np.concatenate([x, pad], axis=1)
+
+
 def load_trajectories(
     dataset,
     split: str,
     specs: Mapping[str, ModalitySpec],
     extras: Sequence[str] = (),
     max_episodes: int = 0,
+    episodes: slice | None = None,
+    tmax: int = 0,
 ) -> tuple[TrajectoryData, dict[str, np.ndarray]]:
     """Padded trajectories of one split, in stored units, images resized to the model's size.
 
     Returns (TrajectoryData with the model's modalities, extras present in the dataset
     name -> [N, Tmax, ...], e.g. 'object_pos' for the conditioning rule). max_episodes > 0
-    keeps the first that many episodes of the split.
+    keeps the first that many episodes of the split; episodes: only these positions of the
+    split (one process's block, see parallel.load_split); tmax: pad the steps at least to it.
     """
     factors = validate_dataset(specs, dataset.modalities)
     indices = np.asarray(dataset.split_indices(split))
     if max_episodes > 0:
         indices = indices[:max_episodes]
+    if episodes is not None:
+        indices = indices[episodes]
     if indices.size == 0:
         raise ValueError(f"split {split!r} of {dataset.path} has no episodes")
     extra_names = [e for e in extras if e in dataset.modalities and e not in specs]
     padded = dataset.padded(indices=indices, names=[*specs, *extra_names])
-    arrays = {n: downsample_images(padded.arrays[n], factors[n]) for n in specs}
+    arrays = {n: pad_steps(downsample_images(padded.arrays[n], factors[n]), tmax) for n in specs}
     data = TrajectoryData(
-        arrays=arrays, t=np.asarray(padded.t, np.float32), lengths=padded.lengths.astype(np.int32)
+        arrays=arrays,
+        t=pad_steps(np.asarray(padded.t, np.float32), tmax),
+        lengths=padded.lengths.astype(np.int32),
     )
-    return data, {e: padded.arrays[e] for e in extra_names}
+    return data, {e: pad_steps(padded.arrays[e], tmax) for e in extra_names}

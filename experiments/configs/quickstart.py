@@ -2,8 +2,10 @@
 
 python -m experiments.train --config=experiments/configs/quickstart.py --workdir=runs/quickstart
 
-Data: the published DMBN data (imported once into <workdir>/data) unless
---config.data.source=<dataset dir> is given. Images are block-averaged 128 -> 64. The model keeps
+Data: the published DMBN data (imported once into <workdir>/data) when it is found, else a
+40-episode dataset collected with our MuJoCo world into <workdir>/sim (a fresh machine), unless
+--config.data.source=<dataset dir | reference | simulate> is given. Images are block-averaged
+128 -> 64. The model keeps
 the paper's structure (conv encoder/decoder stages, mean aggregation, blending, Gaussian NLL)
 with four stages instead of six, far fewer channels, and a 10x learning rate, so that a few
 thousand steps on two CPU cores show learning.
@@ -54,4 +56,9 @@ def get_config() -> ml_collections.ConfigDict:
     config.train.eval_every = 1250
     config.train.checkpoint_every = 1250
     config.eval.chunk_episodes = 5
+    # 'auto': the published data when ../shared has it, else 40 episodes from our simulator.
+    config.data.source = "auto"
+    config.data.simulate_episodes = 40
+    config.data.simulate_image_size = 64
+    config.data.simulate_seed = 0
     return config

@@ -82,7 +82,9 @@ def low_precision_ops(config, state, data) -> str:
     """How many convolutions/dots of the train step have 16-bit float operands (dtype check)."""
     text = build_programs(config).fused_step.lower(state, data).as_text()
     ops = [ln for ln in text.splitlines() if "stablehlo.convolution" in ln or "dot_general" in ln]
-    low = [ln for ln in ops if "bf16" in ln.split("->")[0] or "f16" in ln.split("->")[0]]
+    # The operand types follow the last ':' (conv dim_numbers also contain '->').
+    operand_types = [ln.rsplit(":", 1)[-1].split("->")[0] for ln in ops]
+    low = [t for t in operand_types if "bf16" in t or "f16" in t]
     return f"{len(low)}/{len(ops)}"
 
 

@@ -290,3 +290,40 @@ def test_bad_inputs_raise(tiny):
         model.apply(variables, obs, obs_t, obs_mask, w[:, :1], p, t_target)
     with pytest.raises(ValueError, match="unknown modalities"):
         model.apply(variables, dict(obs, sound=obs["joint"]), obs_t, obs_mask, w, p, t_target)
+
+
+def test_bfloat16_compute_keeps_float32_params_and_outputs(tiny, apply_jit):
+    cfg, model, variables, inputs = tiny
+    cfg16 = tiny_model_config(image_size=SIZE, stages=STAGES, dtype="bfloat16")
+    model16 = DMBN(cfg16)
+    # Same parameter tree, all float32, whatever the compute dtype.
+    shapes16 = jax.eval_shape(model16.init, jax.random.key(0, impl="rbg"), *inputs)
+    assert jax.tree.structure(shapes16) == jax.tree.structure(variables)
+    assert {x.dtype for x in jax.tree.leaves(shapes16)} == {jnp.dtype(jnp.float32)}
+
+    apply16 = jax.jit(model16.apply)
+    out32, out16 = apply_jit(variables, *inputs), apply16(variables, *inputs)
+    for name, (mean, std) in out16.items():
+        assert mean.dtype == std.dtype == jnp.float32, name
+        assert np.all(np.isfinite(mean)) and np.all(np.isfinite(std)), name
+        assert np.max(np.abs(mean - out32[name][0])) < 0.05, name
+        assert np.max(np.abs(std - out32[name][1])) < 0.05, name
+        assert np.max(np.abs(mean - out32[name][0])) > 0, name  # bf16 really was used
+
+    def convs(text):
+        return [ln for ln in text.splitlines() if "stablehlo.convolution" in ln]
+
+    hlo16 = convs(apply16.lower(variables, *inputs).as_text())
+    hlo32 = convs(apply_jit.lower(variables, *inputs).as_text())
+    assert hlo16 and all("bf16" in ln for ln in hlo16)
+    assert hlo32 and not any("bf16" in ln for ln in hlo32)
+
+
+def test_model_dtype_default_and_validation(tiny, apply_jit):
+    cfg, _, variables, inputs = tiny
+    old = tiny_model_config(image_size=SIZE, stages=STAGES)
+    del old["dtype"]  # configs written before the key existed compute in float32
+    out_old = jax.jit(DMBN(old).apply)(variables, *inputs)
+    _assert_same(out_old, apply_jit(variables, *inputs))
+    with pytest.raises(ValueError, match="float32.*bfloat16.*'float64'"):
+        DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, dtype="float64"))

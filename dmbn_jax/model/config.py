@@ -8,6 +8,8 @@ Layout of ``config.model`` (the ConfigDict passed to ``DMBN``):
   False = one per decoder (the paper's tables draw it inside each decoder).
 - ``std_param`` ('softplus' | 'authors'): how the std is made from the raw output,
   see ``dmbn_jax.model.decoders``.
+- ``dtype`` ('float32' | 'bfloat16', default 'float32' when absent): compute dtype of every
+  Conv/Dense; parameters, the aggregation/blending (Eq. 2-3) and the outputs stay float32.
 - ``modalities``: ConfigDict name -> modality config with fields
   ``shape`` (per-step shape), ``kind`` ('image' | 'vector'), ``loss_weight``,
   ``scale`` (vector: scalar or per-last-axis multiplier applied by ``to_model_units``;
@@ -21,6 +23,7 @@ which is also how ConfigDict iterates; see ``modality_names``.
 
 from collections.abc import Sequence
 
+import jax.numpy as jnp
 import ml_collections
 
 PAPER_IMAGE_ENCODER = (32, 64, 64, 128, 128, 256)
@@ -30,6 +33,16 @@ PAPER_VECTOR_ENCODER = (32, 64, 64, 128, 128, 256)
 PAPER_VECTOR_DECODER = (512, 216, 128, 32)
 # The authors multiply the hand-opening column (last of 7) by 10 before training.
 PAPER_JOINT_SCALE = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 10.0)
+# Allowed ``config.model.dtype`` values (compute dtype of convolutions and dense layers).
+MODEL_DTYPES = ("float32", "bfloat16")
+
+
+def compute_dtype(config: ml_collections.ConfigDict) -> jnp.dtype:
+    """``config.model.dtype`` as a jnp dtype; float32 when the key is absent (old configs)."""
+    name = config.get("dtype", "float32")
+    if not isinstance(name, str) or name not in MODEL_DTYPES:
+        raise ValueError(f"model dtype must be one of {MODEL_DTYPES}, got {name!r}")
+    return jnp.dtype(name)
 
 
 def image_modality_config(
@@ -90,6 +103,7 @@ def paper_model_config(image_size: int = 128) -> ml_collections.ConfigDict:
     config.decoder_dense = 1024
     config.shared_dense = True
     config.std_param = "softplus"
+    config.dtype = "float32"
     config.modalities = ml_collections.ConfigDict()
     config.modalities.image = image_modality_config(image_size, loss_weight=1.0)
     config.modalities.joint = vector_modality_config(7, scale=PAPER_JOINT_SCALE, loss_weight=0.01)
@@ -106,6 +120,7 @@ def tiny_model_config(
     hidden: int = 8,
     shared_dense: bool = True,
     std_param: str = "softplus",
+    dtype: str = "float32",
 ) -> ml_collections.ConfigDict:
     """Paper structure with tiny widths; ``stages`` conv stages (image_size % 2**stages == 0)."""
     config = ml_collections.ConfigDict()
@@ -113,6 +128,7 @@ def tiny_model_config(
     config.decoder_dense = decoder_dense
     config.shared_dense = shared_dense
     config.std_param = std_param
+    config.dtype = dtype
     config.modalities = ml_collections.ConfigDict()
     config.modalities.image = image_modality_config(
         image_size, encoder=(conv,) * stages, decoder=(conv,) * stages, refine=(conv, conv)

@@ -10,12 +10,17 @@ per-modality floor ``min_std`` (model units):
   as in the authors' code when min_std = 0. The image std is then stuck in about
   (0.69, 1.31) + min_std and carries almost no information.
 Image means are sigmoid(raw) in [0, 1]; vector means are linear.
+
+Layers compute in ``dtype`` (``config.model.dtype``) with float32 parameters; the raw output is
+cast to float32 before the mean/std nonlinearities, so means and stds are always float32.
 """
+
+from typing import Any
 
 import flax.linen as nn
 import jax.numpy as jnp
 
-from dmbn_jax.model.encoders import KERNEL_INIT
+from dmbn_jax.model.encoders import layer_kwargs
 from dmbn_jax.model.modalities import ModalitySpec
 
 
@@ -32,11 +37,12 @@ class DecoderTrunk(nn.Module):
     """[R, t] -> Dense + ReLU (1024 in the paper)."""
 
     features: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, h: jnp.ndarray) -> jnp.ndarray:
-        """h: [B, latent + 1] -> [B, features]."""
-        return nn.relu(nn.Dense(self.features, kernel_init=KERNEL_INIT, name="dense")(h))
+        """h: [B, latent + 1] -> [B, features] (in ``dtype``)."""
+        return nn.relu(nn.Dense(self.features, name="dense", **layer_kwargs(self.dtype))(h))
 
 
 def _upsample2x(x: jnp.ndarray) -> jnp.ndarray:
@@ -50,6 +56,7 @@ class ImageDecoder(nn.Module):
 
     spec: ModalitySpec
     std_param: str
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, h: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -63,13 +70,13 @@ class ImageDecoder(nn.Module):
                 f"the start grid {h0}x{w0} of a {n}-stage image decoder"
             )
         x = h.reshape(h.shape[0], h0, w0, h.shape[-1] // (h0 * w0))
+        kw = layer_kwargs(self.dtype)
         for i, ch in enumerate(self.spec.decoder_features):
-            x = nn.Conv(ch, (3, 3), padding="SAME", kernel_init=KERNEL_INIT, name=f"up{i}")(x)
+            x = nn.Conv(ch, (3, 3), padding="SAME", name=f"up{i}", **kw)(x)
             x = _upsample2x(nn.relu(x))
         for i, ch in enumerate(self.spec.decoder_refine):
-            x = nn.Conv(ch, (3, 3), padding="SAME", kernel_init=KERNEL_INIT, name=f"refine{i}")(x)
-            x = nn.relu(x)
-        x = nn.Conv(2 * channels, (3, 3), padding="SAME", kernel_init=KERNEL_INIT, name="out")(x)
+            x = nn.relu(nn.Conv(ch, (3, 3), padding="SAME", name=f"refine{i}", **kw)(x))
+        x = nn.Conv(2 * channels, (3, 3), padding="SAME", name="out", **kw)(x).astype(jnp.float32)
         mean = nn.sigmoid(x[..., :channels])
         std = std_from_raw(x[..., channels:], "image", self.spec.min_std, self.std_param)
         return mean, std
@@ -80,20 +87,21 @@ class VectorDecoder(nn.Module):
 
     spec: ModalitySpec
     std_param: str
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, h: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         """h: [B, F] -> (mean, std) each [B, *shape]."""
         for i, width in enumerate(self.spec.decoder_features):
-            h = nn.relu(nn.Dense(width, kernel_init=KERNEL_INIT, name=f"dense{i}")(h))
+            h = nn.relu(nn.Dense(width, name=f"dense{i}", **layer_kwargs(self.dtype))(h))
         d = self.spec.size
-        out = nn.Dense(2 * d, kernel_init=KERNEL_INIT, name="out")(h)
+        out = nn.Dense(2 * d, name="out", **layer_kwargs(self.dtype))(h).astype(jnp.float32)
         mean = out[:, :d].reshape(-1, *self.spec.shape)
         raw = out[:, d:].reshape(-1, *self.spec.shape)
         return mean, std_from_raw(raw, "vector", self.spec.min_std, self.std_param)
 
 
-def make_decoder(spec: ModalitySpec, std_param: str) -> nn.Module:
+def make_decoder(spec: ModalitySpec, std_param: str, dtype: Any = jnp.float32) -> nn.Module:
     """The decoder head for ``spec.kind`` (unbound; named by the attribute it is assigned to)."""
     cls = {"image": ImageDecoder, "vector": VectorDecoder}[spec.kind]
-    return cls(spec=spec, std_param=std_param)
+    return cls(spec=spec, std_param=std_param, dtype=dtype)

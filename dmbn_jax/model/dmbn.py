@@ -5,6 +5,9 @@ Inputs are in model units (see ``dmbn_jax.model.modalities``). Modality order (c
 
 Parameter tree: ``encoders_<name>``, ``decoders_<name>`` and ``trunk`` (shared Dense on
 [R, t]) or ``trunks_<name>`` when ``config.shared_dense`` is False.
+
+Convolutions and dense layers compute in ``config.dtype`` (default float32; parameters always
+float32); latents, the masked mean, the blend (Eq. 3) and the returned means/stds are float32.
 """
 
 from collections.abc import Mapping
@@ -15,6 +18,7 @@ import jax.numpy as jnp
 import ml_collections
 
 from dmbn_jax.model.blending import blend, masked_mean
+from dmbn_jax.model.config import compute_dtype
 from dmbn_jax.model.decoders import DecoderTrunk, make_decoder
 from dmbn_jax.model.encoders import make_encoder
 from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
@@ -61,6 +65,7 @@ class DMBN(nn.Module):
         # Frozen copy: the module stays hashable (jit static args, nn.jit) and immutable.
         if not isinstance(self.config, ml_collections.FrozenConfigDict):
             object.__setattr__(self, "config", ml_collections.FrozenConfigDict(self.config))
+        compute_dtype(self.config)  # bad dtype: ValueError at construction, before any work
         super().__post_init__()
 
     def setup(self) -> None:
@@ -69,13 +74,14 @@ class DMBN(nn.Module):
         self.specs = tuple(specs.values())
         self.latent_dim = int(self.config.latent_dim)
         self.std_param = str(self.config.get("std_param", "softplus"))
+        dtype = compute_dtype(self.config)
         features = int(self.config.decoder_dense)
-        self.encoders = {s.name: make_encoder(s, self.latent_dim) for s in self.specs}
-        self.decoders = {s.name: make_decoder(s, self.std_param) for s in self.specs}
+        self.encoders = {s.name: make_encoder(s, self.latent_dim, dtype) for s in self.specs}
+        self.decoders = {s.name: make_decoder(s, self.std_param, dtype) for s in self.specs}
         if self.config.shared_dense:
-            self.trunk = DecoderTrunk(features)
+            self.trunk = DecoderTrunk(features, dtype)
         else:
-            self.trunks = {s.name: DecoderTrunk(features) for s in self.specs}
+            self.trunks = {s.name: DecoderTrunk(features, dtype) for s in self.specs}
 
     def _spec_dict(self) -> dict[str, ModalitySpec]:
         return dict(zip(self.names, self.specs, strict=True))
@@ -97,7 +103,9 @@ class DMBN(nn.Module):
             keep = obs_mask[name].astype(bool).reshape(b, n, *([1] * len(specs[name].shape)))
             x = jnp.where(keep, x, 0.0).reshape(b * n, *specs[name].shape)
             t = jnp.where(obs_mask[name], obs_t, 0.0).reshape(b * n)
-            out[name] = self.encoders[name](x, t).reshape(b, n, self.latent_dim)
+            # float32 latents: Eq. 2-3 run in full precision whatever the compute dtype.
+            lat = self.encoders[name](x, t).astype(jnp.float32)
+            out[name] = lat.reshape(b, n, self.latent_dim)
         return out
 
     def aggregate(

@@ -1,7 +1,11 @@
 """Per-observation encoders E^m: (t, S^m_t) -> R^m_t (appendix B, tables 5-6).
 
 Kernels use Glorot-uniform init and zero biases (Keras defaults, as in the authors' code).
+Layers compute in ``dtype`` (``config.model.dtype``) with float32 parameters; latents are
+returned as float32 so the aggregation and blending (Eq. 2-3) stay float32.
 """
+
+from typing import Any
 
 import flax.linen as nn
 import jax.numpy as jnp
@@ -9,6 +13,11 @@ import jax.numpy as jnp
 from dmbn_jax.model.modalities import ModalitySpec
 
 KERNEL_INIT = nn.initializers.glorot_uniform()
+
+
+def layer_kwargs(dtype: Any) -> dict[str, Any]:
+    """Shared nn.Conv / nn.Dense arguments: Keras init, ``dtype`` compute, float32 params."""
+    return dict(kernel_init=KERNEL_INIT, dtype=dtype, param_dtype=jnp.float32)
 
 
 class ImageEncoder(nn.Module):
@@ -20,6 +29,7 @@ class ImageEncoder(nn.Module):
 
     spec: ModalitySpec
     latent_dim: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, t: jnp.ndarray) -> jnp.ndarray:
@@ -27,11 +37,12 @@ class ImageEncoder(nn.Module):
         plane = jnp.broadcast_to(t[:, None, None, None], (*x.shape[:3], 1)).astype(x.dtype)
         h = jnp.concatenate([plane, x], axis=-1)
         for i, ch in enumerate(self.spec.encoder_features):
-            h = nn.Conv(ch, (3, 3), padding="SAME", kernel_init=KERNEL_INIT, name=f"conv{i}")(h)
+            h = nn.Conv(ch, (3, 3), padding="SAME", name=f"conv{i}", **layer_kwargs(self.dtype))(h)
             h = nn.max_pool(nn.relu(h), (2, 2), strides=(2, 2))
         h = h.reshape(h.shape[0], -1)
-        h = nn.Dense(self.latent_dim, kernel_init=KERNEL_INIT, name="out")(h)
-        return nn.relu(h) if self.spec.encoder_out_relu else h
+        h = nn.Dense(self.latent_dim, name="out", **layer_kwargs(self.dtype))(h)
+        h = nn.relu(h) if self.spec.encoder_out_relu else h
+        return h.astype(jnp.float32)
 
 
 class VectorEncoder(nn.Module):
@@ -39,18 +50,20 @@ class VectorEncoder(nn.Module):
 
     spec: ModalitySpec
     latent_dim: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, t: jnp.ndarray) -> jnp.ndarray:
         """x: [B, *shape], t: [B] -> [B, latent_dim]."""
         h = jnp.concatenate([t[:, None].astype(x.dtype), x.reshape(x.shape[0], -1)], axis=-1)
         for i, width in enumerate(self.spec.encoder_features):
-            h = nn.relu(nn.Dense(width, kernel_init=KERNEL_INIT, name=f"dense{i}")(h))
-        h = nn.Dense(self.latent_dim, kernel_init=KERNEL_INIT, name="out")(h)
-        return nn.relu(h) if self.spec.encoder_out_relu else h
+            h = nn.relu(nn.Dense(width, name=f"dense{i}", **layer_kwargs(self.dtype))(h))
+        h = nn.Dense(self.latent_dim, name="out", **layer_kwargs(self.dtype))(h)
+        h = nn.relu(h) if self.spec.encoder_out_relu else h
+        return h.astype(jnp.float32)
 
 
-def make_encoder(spec: ModalitySpec, latent_dim: int) -> nn.Module:
+def make_encoder(spec: ModalitySpec, latent_dim: int, dtype: Any = jnp.float32) -> nn.Module:
     """The encoder for ``spec.kind`` (unbound; named by the attribute it is assigned to)."""
     cls = {"image": ImageEncoder, "vector": VectorEncoder}[spec.kind]
-    return cls(spec=spec, latent_dim=latent_dim)
+    return cls(spec=spec, latent_dim=latent_dim, dtype=dtype)

@@ -1,9 +1,10 @@
 """Training and inference speed of DMBN (paper architecture by default, 128x128 images).
 
 Prints two tables:
-- train: the fused sample+update step (dataset on device) per batch size and compute dtype:
-  step time and target samples/s (= batch x num_targets / step time), and how many of the
-  step's convolutions/dots run in 16 bits (0 means the model ignores config.model.dtype);
+- train: the fused sample+update step (dataset on device) per device count, batch size and
+  compute dtype: step time and target samples/s (= batch x num_targets / step time; the batch
+  is the global one, split over the devices, the dataset replicated on each), and how many of
+  the step's convolutions/dots run in 16 bits (0 means the model ignores config.model.dtype);
 - query: whole-trajectory prediction (``--query_steps`` times, both modalities, one observation
   each) through ``inference.predict_batch``: latency for one conditioning set and throughput for
   many sets, with host packing and the transfer of float32 means and stds back to the host
@@ -12,6 +13,8 @@ Prints two tables:
 Data are random (uint8 images, float joints) of the model's shapes; speed does not depend on
 content. Brief CPU run:
 python -m experiments.benchmark_train --image_size=64 --batch_sizes=1,8 --steps=5 --num_sets=1,8
+Device counts on CPU: XLA_FLAGS=--xla_force_host_platform_device_count=4 ... --devices=1,2,4
+(simulated devices share the CPU's cores: that checks the code path, not the scaling).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from absl import app, flags
 from dmbn_jax import inference
 from dmbn_jax.model import count_params, paper_model_config
 from dmbn_jax.model.modalities import modality_specs_from_config
+from dmbn_jax.training import parallel
 from dmbn_jax.training.sampler import TrajectoryData
 from dmbn_jax.training.synthetic import tiny_train_config
 from dmbn_jax.training.train import build_programs, initial_state
@@ -38,6 +42,9 @@ _IMAGE_SIZE = flags.DEFINE_integer("image_size", 128, "Image size (paper model: 
 _BATCH_SIZES = flags.DEFINE_list("batch_sizes", ["1", "8", "32"], "Trajectories per step.")
 _NUM_TARGETS = flags.DEFINE_integer("num_targets", 1, "Target times per trajectory (paper: 1).")
 _DTYPES = flags.DEFINE_list("dtypes", ["float32", "bfloat16"], "config.model.dtype values.")
+_DEVICES = flags.DEFINE_list(
+    "devices", ["1", "all"], "Device counts to train on (the first k devices; 'all': every one)."
+)
 _STEPS = flags.DEFINE_integer("steps", 20, "Timed steps per setting (after 2 warm-up steps).")
 _EPISODES = flags.DEFINE_integer("episodes", 16, "Episodes in the on-device dataset.")
 _TMAX = flags.DEFINE_integer("tmax", 114, "Padded episode length (published data: 114).")
@@ -78,9 +85,16 @@ def random_data(config, episodes: int, tmax: int) -> TrajectoryData:
     )
 
 
-def low_precision_ops(config, state, data) -> str:
+def device_counts() -> list[int]:
+    """--devices as sorted distinct counts (those above the devices present are dropped)."""
+    n = jax.device_count()
+    counts = {n if d == "all" else int(d) for d in _DEVICES.value}
+    return sorted(k for k in counts if 1 <= k <= n)
+
+
+def low_precision_ops(programs, state, data) -> str:
     """How many convolutions/dots of the train step have 16-bit float operands (dtype check)."""
-    text = build_programs(config).fused_step.lower(state, data).as_text()
+    text = programs.fused_step.lower(state, data).as_text()
     ops = [ln for ln in text.splitlines() if "stablehlo.convolution" in ln or "dot_general" in ln]
     # The operand types follow the last ':' (conv dim_numbers also contain '->').
     operand_types = [ln.rsplit(":", 1)[-1].split("->")[0] for ln in ops]
@@ -88,12 +102,15 @@ def low_precision_ops(config, state, data) -> str:
     return f"{len(low)}/{len(ops)}"
 
 
-def time_train(config, batch_size: int, data: TrajectoryData) -> tuple[float, str]:
+def time_train(config, batch_size: int, host_data: TrajectoryData, devices: int):
+    """(median step seconds, 16-bit op count) on the first ``devices`` devices."""
     config.train.batch_size = batch_size
     config.train.num_targets = _NUM_TARGETS.value
-    programs = build_programs(config)
-    state = initial_state(config, programs)
-    lp = low_precision_ops(config, state, data)
+    mesh = parallel.make_mesh(devices=jax.devices()[:devices])
+    programs = build_programs(config, mesh)
+    state = parallel.replicate(initial_state(config, programs), mesh)
+    data = parallel.place_dataset(host_data, host_data.lengths, mesh, "replicated")
+    lp = low_precision_ops(programs, state, data)
     for _ in range(2):
         state, metrics = programs.fused_step(state, data)
     jax.block_until_ready(metrics)
@@ -159,11 +176,16 @@ def main(argv) -> None:
     for dtype in _DTYPES.value:
         config = model_config(dtype)
         if data is None:
-            data = jax.device_put(random_data(config, _EPISODES.value, _TMAX.value))
-        for b in (int(x) for x in _BATCH_SIZES.value):
-            step, lp = time_train(config, b, data)
-            train_rows.append((dtype, b, step * 1e3, b * _NUM_TARGETS.value / step, lp))
-            print(f"  train {dtype} B={b}: {step * 1e3:.1f} ms", flush=True)
+            data = random_data(config, _EPISODES.value, _TMAX.value)
+        for k in device_counts():
+            for b in (int(x) for x in _BATCH_SIZES.value):
+                if b % k:
+                    print(f"  train {dtype} B={b} on {k} devices: skipped (B % {k} != 0)")
+                    continue
+                step, lp = time_train(config, b, data, k)
+                sps = b * _NUM_TARGETS.value / step
+                train_rows.append((k, dtype, b, step * 1e3, sps, sps / k, lp))
+                print(f"  train {dtype} B={b} on {k} devices: {step * 1e3:.1f} ms", flush=True)
         params = initial_state(config, build_programs(config)).params
         for s in (int(x) for x in _NUM_SETS.value):
             latency, compute = time_query(config, params, s)
@@ -171,10 +193,13 @@ def main(argv) -> None:
             query_rows.append((dtype, s, latency * 1e3, compute * 1e3, s / latency, frames))
             print(f"  query {dtype} sets={s}: {latency * 1e3:.1f} ms", flush=True)
     print(f"\nparameters: {count_params(params):,}")
-    print("\n| dtype | batch | step (ms) | target samples/s | 16-bit conv+dot ops |")
-    print("|---|---|---|---|---|")
-    for dtype, b, ms, sps, lp in train_rows:
-        print(f"| {dtype} | {b} | {ms:.1f} | {sps:.1f} | {lp} |")
+    print(
+        "\n| devices | dtype | batch | step (ms) | target samples/s | per device "
+        "| 16-bit conv+dot ops |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for k, dtype, b, ms, sps, per, lp in train_rows:
+        print(f"| {k} | {dtype} | {b} | {ms:.1f} | {sps:.1f} | {per:.1f} | {lp} |")
     q = _QUERY_STEPS.value
     print(f"\n| dtype | sets | {q}-step query (ms) | compute only (ms) | sets/s | frames/s |")
     print("|---|---|---|---|---|---|")

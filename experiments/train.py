@@ -6,6 +6,11 @@ python -m experiments.train --config=experiments/configs/quickstart.py --workdir
 
 Re-running with the same workdir resumes from its last checkpoint (the config must match;
 --config.train.allow_config_change=True overrides).
+
+Uses every visible device (data parallel, config.train.batch_size is the global batch). Several
+hosts: the same command on each with --coordinator_address, --num_processes, --process_id (or
+JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID; SLURM / Open MPI: detected); see
+BUILD.md.
 """
 
 import time
@@ -13,16 +18,19 @@ import time
 from absl import app, flags, logging
 from ml_collections import config_flags
 
+from dmbn_jax.training import parallel
 from dmbn_jax.training.registry import get_trainer
 
 _CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (get_config()).")
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and figures.")
+_JOIN = parallel.define_distributed_flags()
 flags.mark_flags_as_required(["config", "workdir"])
 
 
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    _JOIN()  # before any other JAX call; a no-op for a single process
     if not flags.FLAGS["verbosity"].present:
         logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
     config = _CONFIG.value
@@ -30,6 +38,8 @@ def main(argv: list[str]) -> None:
     start = time.perf_counter()
     result = trainer(config, _WORKDIR.value)
     logging.info("finished in %.1f s", time.perf_counter() - start)
+    if not parallel.is_main_process():
+        return
     metrics = getattr(result, "eval_metrics", None)
     if metrics:
         print("validation:", {k: round(v, 6) for k, v in sorted(metrics.items())})

@@ -7,9 +7,10 @@ happen in fresh processes (this file run as a script: ``python tests/test_parall
 - 'devices4': one process, 4 devices. The same config (global batch 8) trained on a 1-device
   and a 4-device mesh, with the dataset replicated, sharded by episode and host-resident;
   checkpoints of each resumed on the other; a seed study on a (seed 2 x data 2) mesh.
-- 'process' x 2: two processes of 2 devices each (jax.distributed over localhost), the dataset
-  sharded by episode (each process loads its episodes only), a fresh run and a resumed
-  1-device checkpoint.
+- 'process' x 2: two processes of 2 devices each (jax.distributed over localhost): a run with
+  the dataset sharded by episode (each process loads its episodes only), then resumed with the
+  dataset on the host (each process gathers its rows of the batch).
+All three start at once (the dataset is written first) and compare against 'devices4' after.
 """
 
 import json
@@ -59,11 +60,9 @@ def _worker_devices4(out: pathlib.Path) -> None:
     import jax
 
     from dmbn_jax.training.seed_study import seed_config, train_seeds
-    from dmbn_jax.training.synthetic import write_synthetic_dataset
     from dmbn_jax.training.train import train_and_evaluate
 
-    # 5 training episodes: sharded by episode over 4 devices they are padded to 8.
-    dataset = write_synthetic_dataset(out / "data", num_episodes=6, image_size=32, lengths=(10, 16))
+    dataset = str(out / "data")
     mesh4 = parallel.make_mesh()
     mesh1 = parallel.make_mesh(devices=jax.devices()[:1])
     seen = {"devices": len(jax.devices())}
@@ -119,12 +118,13 @@ def _worker_process(out: pathlib.Path) -> None:
         "episodes": [lo, hi],
     }
     fresh = train_and_evaluate(_config(dataset, on_device="sharded"), out / "mp", mesh=mesh)
-    resumed = train_and_evaluate(
-        _config(dataset, steps=MORE, on_device="sharded"), out / "mp_resume", mesh=mesh
-    )
     if parallel.is_main_process():
         _dump(out / "mp.pkl", fresh.state.params)
-        _dump(out / "mp_resume.pkl", resumed.state.params)
+    resumed = train_and_evaluate(
+        _config(dataset, steps=MORE, on_device="never"), out / "mp", mesh=mesh
+    )
+    if parallel.is_main_process():
+        _dump(out / "mp_resumed.pkl", resumed.state.params)
     (out / f"process{pid}.json").write_text(json.dumps(seen))
 
 
@@ -134,7 +134,9 @@ def _worker_process(out: pathlib.Path) -> None:
 def _launch(worker: str, out: pathlib.Path, devices: int, env: dict | None = None):
     full_env = {
         **os.environ,
-        "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
+        # LLVM optimisation off: compiles about twice as fast; these tiny runs need no speed.
+        "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices} "
+        "--xla_backend_optimization_level=0",
         "JAX_PLATFORMS": "cpu",
         "PYTHONPATH": str(REPO),
         **(env or {}),
@@ -170,23 +172,26 @@ def _max_diff(a, b) -> float:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Run the workers once: 'devices4', then two 'process' workers (they reuse its dataset
-    and resume a copy of its 1-device checkpoint)."""
+    """Write the dataset, run the workers ('devices4' and two 'process') at once."""
+    from dmbn_jax.training.synthetic import write_synthetic_dataset
+
     out = tmp_path_factory.mktemp("parallel")
-    _wait([_launch("devices4", out, 4)])
-    shutil.copytree(out / "d1", out / "mp_resume")
+    # 5 training episodes: sharded by episode over 4 devices they are padded to 8.
+    write_synthetic_dataset(out / "data", num_episodes=6, image_size=32, lengths=(10, 16))
     with socket.socket() as s:
         s.bind(("localhost", 0))
         port = s.getsockname()[1]
     env = {"JAX_COORDINATOR_ADDRESS": f"localhost:{port}", "JAX_NUM_PROCESSES": "2"}
-    _wait([_launch("process", out, 2, {**env, "JAX_PROCESS_ID": str(i)}) for i in range(2)])
+    procs = [_launch("devices4", out, 4)]
+    procs += [_launch("process", out, 2, {**env, "JAX_PROCESS_ID": str(i)}) for i in range(2)]
+    _wait(procs)
     return out
 
 
 def test_four_devices_train_the_same_model_as_one(runs):
     seen = json.loads((runs / "devices4.json").read_text())
     assert seen["devices"] == 4
-    assert seen["d4_sharding"] == "PartitionSpec()"  # params replicated
+    assert seen["d4_sharding"] == "P()"  # params replicated
     one = _load(runs / "d1.pkl")
     for name in ("d4", "d4_episode", "d4_host"):
         assert _max_diff(_load(runs / f"{name}.pkl"), one) < TOL, name
@@ -195,14 +200,19 @@ def test_four_devices_train_the_same_model_as_one(runs):
 
 
 def test_checkpoints_move_between_device_counts(runs):
+    from dmbn_jax import inference
+
     full = _load(runs / "d1_full.pkl")  # uninterrupted MORE steps on one device
     assert _max_diff(_load(runs / "d4_to_d1.pkl"), full) < TOL  # written on 4, resumed on 1
     assert _max_diff(_load(runs / "d1_to_d4.pkl"), full) < TOL  # written on 1, resumed on 4
+    # Written on 4 devices, read in this process (1 device).
+    _, params = inference.restore(runs / "d4", which="latest")
+    assert _max_diff(params, _load(runs / "d4.pkl")) == 0.0
 
 
 def test_seed_axis_over_devices_equals_separate_runs(runs):
     seen = json.loads((runs / "devices4.json").read_text())
-    assert seen["seed_sharding"] == "PartitionSpec('seed',)"
+    assert seen["seed_sharding"] == "P('seed',)"
     assert _max_diff(_load(runs / "seed0.pkl"), _load(runs / "d1.pkl")) < TOL
     assert _max_diff(_load(runs / "seed1.pkl"), _load(runs / "d1_seed1.pkl")) < TOL
 
@@ -216,6 +226,7 @@ def test_indivisible_batch_is_refused(runs):
 
 def test_two_processes_train_save_and_restore(runs):
     from dmbn_jax import inference
+    from dmbn_jax.training import checkpoint as ckpt_lib
     from dmbn_jax.training.logging import read_jsonl
 
     seen = [json.loads((runs / f"process{i}.json").read_text()) for i in range(2)]
@@ -223,13 +234,13 @@ def test_two_processes_train_save_and_restore(runs):
     assert all(s["devices"] == 4 and s["local"] == 2 for s in seen)
     # 5 episodes padded to 8 over 4 devices: each process loads its half only.
     assert [s["episodes"] for s in seen] == [[0, 4], [4, 8]]
-    one = _load(runs / "d1.pkl")
-    assert _max_diff(_load(runs / "mp.pkl"), one) < TOL
-    # A 1-device checkpoint resumed by two processes continues the same run.
-    assert _max_diff(_load(runs / "mp_resume.pkl"), _load(runs / "d1_full.pkl")) < TOL
+    assert _max_diff(_load(runs / "mp.pkl"), _load(runs / "d1.pkl")) < TOL
+    # Resumed by the two processes from their checkpoint, gathering on the host: the same run.
+    assert _max_diff(_load(runs / "mp_resumed.pkl"), _load(runs / "d1_full.pkl")) < TOL
     # Written by two processes, read back in this one (one device).
     _, params = inference.restore(runs / "mp", which="latest")
-    assert _max_diff(params, _load(runs / "mp.pkl")) == 0.0
+    assert _max_diff(params, _load(runs / "mp_resumed.pkl")) == 0.0
+    assert ckpt_lib.Checkpointer(runs / "mp").all_steps() == [STEPS, MORE]
     # Only process 0 logged: one record per logged step.
     steps = [r["step"] for r in read_jsonl(runs / "mp") if r["split"] == "train"]
     assert steps == [5]

@@ -148,7 +148,18 @@ def _like(template, restored):
 
 
 def _abstract(tree):
-    return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
+    """Restore targets: shape, dtype and sharding of each leaf. A leaf without a sharding (e.g.
+    from jax.eval_shape) gets this process's first device, never the saving run's devices,
+    which may not exist here (another device count, or process count)."""
+    local = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+
+    def target(x):
+        x = ocp.utils.to_shape_dtype_struct(x)
+        if getattr(x, "sharding", None) is None:
+            x = jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=local)
+        return x
+
+    return jax.tree.map(target, tree)
 
 
 def has_checkpoint(workdir: str | os.PathLike) -> bool:

@@ -25,13 +25,18 @@ def _to_float(value) -> float:
 
 
 class MetricLogger:
-    """Writes scalars to ``<workdir>/tensorboard`` and ``<workdir>/metrics.jsonl``."""
+    """Writes scalars to ``<workdir>/tensorboard`` and ``<workdir>/metrics.jsonl``.
 
-    def __init__(self, workdir: str | os.PathLike, tensorboard: bool = True):
+    enabled=False (processes other than 0 of a multi-process run) writes nothing.
+    """
+
+    def __init__(self, workdir: str | os.PathLike, tensorboard: bool = True, enabled: bool = True):
         self.workdir = pathlib.Path(workdir)
+        self._jsonl = self._tb = None
+        if not enabled:
+            return
         self.workdir.mkdir(parents=True, exist_ok=True)
         self._jsonl = open(self.workdir / JSONL_NAME, "a", encoding="utf-8")  # noqa: SIM115
-        self._tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter
 
@@ -39,6 +44,8 @@ class MetricLogger:
 
     def write(self, step: int, metrics: Mapping[str, float], split: str = "train") -> None:
         """Log scalars under ``<split>/<name>``; non-finite values are logged as null."""
+        if self._jsonl is None:
+            return
         values = {k: _to_float(v) for k, v in metrics.items()}
         record = {"step": int(step), "split": split, "time": time.time()}
         record.update({k: (v if math.isfinite(v) else None) for k, v in values.items()})
@@ -49,11 +56,15 @@ class MetricLogger:
                 self._tb.add_scalar(f"{split}/{k}", v, int(step))
 
     def flush(self) -> None:
+        if self._jsonl is None:
+            return
         self._jsonl.flush()
         if self._tb is not None:
             self._tb.flush()
 
     def close(self) -> None:
+        if self._jsonl is None:
+            return
         self.flush()
         self._jsonl.close()
         if self._tb is not None:

@@ -333,29 +333,18 @@ def load_split(
         data, _ = data_source.load_trajectories(dataset, split, specs)
         return data, lengths
     start, stop = process_episode_range(ids.size, mesh, placement)
-    mine, tmax = ids[start : min(stop, ids.size)], int(lengths.max())
-    factors = validate_dataset(specs, dataset.modalities)
-    if mine.size == 0:  # this process holds padding only
+    stop, tmax = min(stop, ids.size), int(lengths.max())
+    if start >= stop:  # this process holds padding only
+        validate_dataset(specs, dataset.modalities)
         arrays = {
             n: np.zeros((0, tmax, *s.shape), dataset.modalities[n]["dtype"])
             for n, s in specs.items()
         }
         return TrajectoryData(arrays, np.zeros((0, tmax), np.float32), lengths[:0]), lengths
-    padded = dataset.padded(indices=mine, names=list(specs))
-    arrays = {
-        n: _pad_steps(data_source.downsample_images(padded.arrays[n], factors[n]), tmax)
-        for n in specs
-    }
-    t = _pad_steps(np.asarray(padded.t, np.float32), tmax)
-    return TrajectoryData(arrays, t, lengths[start : start + mine.size]), lengths
-
-
-def _pad_steps(x: np.ndarray, tmax: int) -> np.ndarray:
-    """Zero-pad axis 1 (time) of [n, T, ...] to tmax."""
-    if x.shape[1] >= tmax:
-        return x
-    pad = np.zeros((x.shape[0], tmax - x.shape[1], *x.shape[2:]), x.dtype)
-    return np.concatenate([x, pad], axis=1)
+    data, _ = data_source.load_trajectories(
+        dataset, split, specs, episodes=slice(start, stop), tmax=tmax
+    )
+    return data, lengths
 
 
 def _pad_rows(x: np.ndarray, rows: int) -> np.ndarray:

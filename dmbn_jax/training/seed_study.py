@@ -218,7 +218,7 @@ def train_seeds(
     cond = eval_conditioning_steps(config.eval, eval_data, eval_extras)
     logging.info("seed study %s on %s (%s data)", seeds, parallel.describe(mesh), placement)
 
-    programs = build_programs(config)
+    programs = build_programs(config, mesh)
     keep = int(config.train.keep_checkpoints)
     ckpts = {s: ckpt_lib.Checkpointer(seed_workdir(workdir, s), keep=keep) for s in seeds}
     loggers = {}
@@ -236,7 +236,7 @@ def train_seeds(
         parallel.sync("seed_study_configs")
         stacked = stack_states(states, mesh)
         del states
-        step_fn = make_seed_step(programs.fused_step, mesh)
+        step_fn = make_seed_step(programs.fused_step_fn, mesh)
         context = _Context(config, programs, ckpts, loggers, take, eval_data, cond, seeds)
         stacked, final = _loop(context, stacked, data, step_fn)
         if parallel.is_main_process():
@@ -267,7 +267,7 @@ class _Context:
             params = self.take(stacked.params, jnp.int32(i))
             metrics = evaluate_trajectories(
                 self.programs.eval_chunk,
-                params,
+                parallel.local_copy(params),  # one device, as train.py
                 self.eval_data,
                 self.cond,
                 int(self.config.eval.chunk_episodes),

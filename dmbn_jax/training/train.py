@@ -4,6 +4,10 @@ Order of work: validate the config, check a resumed workdir's config, resolve an
 dataset, then (only then) build and compile. The loop runs the fused sample+step function,
 checks each step's metrics one step late (so the host never stalls the device), logs, evaluates
 on the validation split, checkpoints (last N + best by val loss) and resumes automatically.
+
+It is data parallel over every device (parallel.py): state replicated, the global batch
+sharded over the mesh's 'data' axis; one device is the mesh of one. In a multi-process run
+every process runs this same function; only process 0 writes logs, config and figures.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from dmbn_jax.analysis.quickstart_figure import write_quickstart_figure
 from dmbn_jax.model import DMBN, dummy_inputs
 from dmbn_jax.model.modalities import modality_specs_from_config
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training import data_source
+from dmbn_jax.training import data_source, parallel
 from dmbn_jax.training.evaluate import (
     eval_conditioning_steps,
     evaluate_trajectories,
@@ -40,7 +44,11 @@ from dmbn_jax.training.sampler import (
     sample_indices_jit,
 )
 from dmbn_jax.training.train_state import TrainState, create_train_state, make_optimizer
-from dmbn_jax.training.train_step import make_batch_step, make_sample_and_step
+from dmbn_jax.training.train_step import (
+    make_batch_step,
+    make_sample_and_step,
+    make_sample_and_step_fn,
+)
 from dmbn_jax.training.validation import validate_config
 
 # Keys that may change between an interrupted run and its resumption (length, bookkeeping and
@@ -142,18 +150,22 @@ class Programs(ModelPrograms):
     tx: optax.GradientTransformation = None
     fused_step: Callable = None
     batch_step: Callable = None
+    fused_step_fn: Callable = None  # fused_step before jit (to vmap: seed studies)
 
 
 def _json_key(tree) -> str:
     return json.dumps(tree, sort_keys=True)
 
 
-def build_programs(config: ml_collections.ConfigDict) -> Programs:
+def build_programs(
+    config: ml_collections.ConfigDict, mesh: jax.sharding.Mesh | None = None
+) -> Programs:
     """Programs for ``config``, cached per process: runs with equal configs (resuming, tests,
-    sweeps) reuse the compiled functions; evaluation and init are shared per model config."""
+    sweeps) reuse the compiled functions; evaluation and init are shared per model config.
+    mesh: train steps data parallel over it (parallel.py); None: plain jit."""
     model_key = _json_key(ckpt_lib.config_to_dict(config.model))
     train_key = _json_key({k: config.train.get(k) for k in PROGRAM_KEYS})
-    return _programs(model_key, train_key)
+    return _programs(model_key, train_key, mesh)
 
 
 @functools.lru_cache(maxsize=8)
@@ -172,7 +184,7 @@ def _init_key(seed: jax.Array) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=8)
-def _programs(model_key: str, train_key: str) -> Programs:
+def _programs(model_key: str, train_key: str, mesh: jax.sharding.Mesh | None) -> Programs:
     base = _model_programs(model_key)
     train = ml_collections.ConfigDict(json.loads(train_key))
     config = ml_collections.ConfigDict({"train": train})
@@ -184,8 +196,9 @@ def _programs(model_key: str, train_key: str) -> Programs:
         **{f.name: getattr(base, f.name) for f in dataclasses.fields(ModelPrograms)},
         sampler_cfg=sampler_cfg,
         tx=make_optimizer(train),
-        fused_step=make_sample_and_step(model, specs, sampler_cfg, nan_step, nan_mod),
-        batch_step=make_batch_step(model, specs, nan_step, nan_mod),
+        fused_step=make_sample_and_step(model, specs, sampler_cfg, nan_step, nan_mod, mesh),
+        batch_step=make_batch_step(model, specs, nan_step, nan_mod, mesh),
+        fused_step_fn=make_sample_and_step_fn(model, specs, sampler_cfg, nan_step, nan_mod, mesh),
     )
 
 
@@ -203,20 +216,31 @@ def initial_state(config: ml_collections.ConfigDict, programs: Programs) -> Trai
     return create_train_state(params, programs.model.apply, programs.tx, run_key)
 
 
-def _device_bytes_limit() -> int | None:
-    stats = jax.devices()[0].memory_stats() or {}
-    return stats.get("bytes_limit")
+def _placement(nbytes: int, config: ml_collections.ConfigDict, mesh) -> str:
+    """'replicated' | 'episode' | 'host' per config.data.on_device (parallel.choose_placement)."""
+    return parallel.choose_placement(
+        str(config.data.get("on_device", "auto")),
+        nbytes,
+        mesh,
+        parallel.device_bytes_limit(mesh),
+        float(config.data.get("device_fraction", 0.5)),
+    )
 
 
 def _fits_on_device(data: TrajectoryData, config: ml_collections.ConfigDict) -> bool:
-    mode = config.data.get("on_device", "auto")
-    if mode in ("always", "never"):
-        return mode == "always"
-    limit = _device_bytes_limit()
-    if limit is None:  # CPU: device memory is host memory
-        return True
+    """For single-device trainers (the MVAE baseline): whether ``data`` goes on the device."""
     size = sum(np.asarray(a).nbytes for a in jax.tree.leaves(data))
-    return size <= float(config.data.get("device_fraction", 0.5)) * limit
+    return _placement(size, config, parallel.make_mesh(devices=jax.devices()[:1])) != "host"
+
+
+def _resolve_dataset(config: ml_collections.ConfigDict, workdir: pathlib.Path):
+    """The dataset; process 0 first when it is imported into the workdir ('reference')."""
+    if str(config.data.source) != "reference" or jax.process_count() == 1:
+        return data_source.resolve_dataset(config.data, workdir)
+    main = parallel.is_main_process()
+    dataset = data_source.resolve_dataset(config.data, workdir) if main else None
+    parallel.sync("dataset_imported")
+    return dataset if main else data_source.resolve_dataset(config.data, workdir)
 
 
 def _check_metrics(step: int, metrics: dict, names: tuple[str, ...], ckpt) -> dict:
@@ -235,16 +259,22 @@ def _check_metrics(step: int, metrics: dict, names: tuple[str, ...], ckpt) -> di
     )
 
 
-def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> TrainResult:
-    """Train DMBN per ``config`` in ``workdir`` (resuming if it holds a run). See module doc."""
+def train_and_evaluate(
+    config: ml_collections.ConfigDict, workdir, mesh: jax.sharding.Mesh | None = None
+) -> TrainResult:
+    """Train DMBN per ``config`` in ``workdir`` (resuming if it holds a run). See module doc.
+
+    mesh: the devices to train on (default ``parallel.make_mesh()``: all of them)."""
     workdir = pathlib.Path(workdir)
     specs = validate_config(config)
+    mesh = parallel.make_mesh() if mesh is None else mesh
+    parallel.check_batch_size(int(config.train.batch_size), mesh)
     resuming = check_resume_config(workdir, config)
-    dataset = data_source.resolve_dataset(config.data, workdir)
+    dataset = _resolve_dataset(config, workdir)
     data_source.check_dataset(dataset, specs, (config.data.train_split, config.data.eval_split))
-    train_data, _ = data_source.load_trajectories(
-        dataset, config.data.train_split, specs, extras=()
-    )
+    split = config.data.train_split
+    placement = _placement(parallel.split_nbytes(dataset, split, specs), config, mesh)
+    train_data, lengths = parallel.load_split(dataset, split, specs, mesh, placement)
     eval_data, eval_extras = data_source.load_trajectories(
         dataset,
         config.data.eval_split,
@@ -254,25 +284,29 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> TrainResul
     )
     cond = eval_conditioning_steps(config.eval, eval_data, eval_extras)
 
-    trainer = build_programs(config)
+    logging.info("training on %s, dataset %s", parallel.describe(mesh), placement)
+    trainer = build_programs(config, mesh)
     ckpt = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
-    state = initial_state(config, trainer)
+    state = parallel.replicate(initial_state(config, trainer), mesh)
     if resuming and ckpt.latest_step() is not None:
-        state = ckpt.restore(state)
+        state = parallel.replicate(ckpt.restore(state), mesh)
         logging.info("resumed %s at step %d", workdir, int(state.step))
-    ckpt_lib.save_config(workdir, config)
+    if parallel.is_main_process():
+        ckpt_lib.save_config(workdir, config)
 
-    on_device = _fits_on_device(train_data, config)
-    data = jax.device_put(train_data) if on_device else train_data
-    logger = MetricLogger(workdir)
+    on_device = placement != "host"
+    data = parallel.place_dataset(train_data, lengths, mesh, placement) if on_device else train_data
+    logger = MetricLogger(workdir, enabled=parallel.is_main_process())
     try:
         state, final, initial = _loop(
-            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond
+            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh
         )
         if config.get("figure") is not None and config.figure.get("enabled", False):
             _, best = ckpt.restore_params(state.params, which="best")
-            path = write_quickstart_figure(workdir, params=best, config=config, overwrite=True)
-            logging.info("wrote %s", path)
+            if parallel.is_main_process():
+                best = parallel.local_copy(best)
+                path = write_quickstart_figure(workdir, params=best, config=config, overwrite=True)
+                logging.info("wrote %s", path)
         return TrainResult(state, final, initial, workdir)
     finally:
         logger.close()
@@ -280,12 +314,15 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> TrainResul
 
 
 def _evaluate(trainer, params, eval_data, cond, config) -> dict[str, float]:
+    """Validation metrics, computed on one device of this process (the same on every process;
+    one compile serves every mesh)."""
+    params = parallel.local_copy(params)
     return evaluate_trajectories(
         trainer.eval_chunk, params, eval_data, cond, int(config.eval.chunk_episodes)
     )
 
 
-def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond):
+def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh):
     """The training loop; returns (state, last val metrics, step-0 val metrics or None)."""
     tc = config.train
     total = int(tc.steps)
@@ -296,13 +333,16 @@ def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond
         logger.write(0, initial, split="val")
     names = trainer.names
 
+    batch_size = int(tc.batch_size)
+    rows = parallel.process_batch_rows(batch_size, mesh)  # this process's rows of each batch
+
     def host_batch(step: int):
         key = jax.random.fold_in(state.rng, step)
         idx = sample_indices_jit(key, data.lengths, tmax=data.t.shape[1], cfg=trainer.sampler_cfg)
-        idx = jax.device_get(idx)
-        return jax.device_put(gather_batch(data, idx, names))
+        idx = jax.tree.map(lambda x: x[rows], jax.device_get(idx))
+        return parallel.global_batch(gather_batch(data, idx, names), batch_size, mesh)
 
-    progress = _progress(tc, start, total)
+    progress = _progress(tc, start, total) if parallel.is_main_process() else None
     pending = None  # (step, device metrics) checked one step late
     window_start, window_steps, last_metrics = time.perf_counter(), 0, {}
     eval_metrics: dict[str, float] = dict(initial or {})
@@ -335,7 +375,8 @@ def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond
         if boundary["eval"]:
             eval_metrics = _evaluate(trainer, state.params, eval_data, cond, config)
             logger.write(done, eval_metrics, split="val")
-            ckpt.save_best(done, state.params, eval_metrics[config.eval.best_metric])
+            value = float(parallel.broadcast_from_main(eval_metrics[config.eval.best_metric]))
+            ckpt.save_best(done, state.params, value)
         if boundary["ckpt"]:
             ckpt.save(state)
     if pending is not None:

@@ -1,9 +1,9 @@
 """The train step: a pure function (state, batch) -> (state, metrics), and its fused form that
 samples the batch from a device-resident dataset inside the same jitted call.
 
-Data parallelism later: the fused step is one jitted function of (state, data) whose batch
-dimension is the global batch (config.train.batch_size); giving it in/out shardings (state
-replicated, batch sharded over a 'data' mesh axis) needs no change to this code.
+Data parallelism (parallel.py): given a mesh, the steps are jitted with the state replicated
+and the sampled batch (of the global batch size, config.train.batch_size, drawn before it is
+split) constrained to be sharded over the mesh's 'data' axis; without one, plain jit.
 
 Non-finite guard: a step whose loss or gradient is not finite leaves the state unchanged and
 reports ``finite = 0`` and per-modality losses, so the host loop can stop with a message naming
@@ -20,6 +20,7 @@ import optax
 
 from dmbn_jax.model import dmbn_loss, to_model_units
 from dmbn_jax.model.modalities import ModalitySpec
+from dmbn_jax.training import parallel
 from dmbn_jax.training.sampler import Batch, SamplerConfig, TrajectoryData, sample_batch
 from dmbn_jax.training.train_state import TrainState
 
@@ -77,33 +78,55 @@ def train_step(state: TrainState, batch: Batch, loss_fn: Callable) -> tuple[Trai
     return new_state, metrics
 
 
+def make_sample_and_step_fn(
+    model,
+    specs: Mapping[str, ModalitySpec],
+    sampler_cfg: SamplerConfig,
+    nan_step: int = -1,
+    nan_modality: str = "",
+    mesh: jax.sharding.Mesh | None = None,
+) -> Callable[[TrainState, TrajectoryData], tuple[TrainState, dict]]:
+    """Pure (state, data) -> (state, metrics): sample a batch on device, convert, update.
+
+    data: TrajectoryData on device (arrays [N, Tmax, ...] in stored dtype). The batch key is
+    fold_in(state.rng, state.step). mesh: shard the sampled batch over its 'data' axis.
+    """
+    loss_fn = make_loss_fn(model, specs)
+
+    def step(state: TrainState, data: TrajectoryData):
+        key = jax.random.fold_in(state.rng, state.step)
+        batch = sample_batch(key, data, sampler_cfg)
+        if mesh is not None:
+            batch = parallel.constrain_batch(batch, mesh)
+        batch = batch_to_model_units(batch, specs)
+        batch = poison_targets(batch, state.step, nan_step, nan_modality)
+        return train_step(state, batch, loss_fn)
+
+    return step
+
+
 def make_sample_and_step(
     model,
     specs: Mapping[str, ModalitySpec],
     sampler_cfg: SamplerConfig,
     nan_step: int = -1,
     nan_modality: str = "",
+    mesh: jax.sharding.Mesh | None = None,
 ) -> Callable[[TrainState, TrajectoryData], tuple[TrainState, dict]]:
-    """Jitted (state, data) -> (state, metrics): sample a batch on device, convert, update.
-
-    data: TrajectoryData on device (arrays [N, Tmax, ...] in stored dtype). The batch key is
-    fold_in(state.rng, state.step). State is donated.
-    """
-    loss_fn = make_loss_fn(model, specs)
-
-    def step(state: TrainState, data: TrajectoryData):
-        key = jax.random.fold_in(state.rng, state.step)
-        batch = batch_to_model_units(sample_batch(key, data, sampler_cfg), specs)
-        batch = poison_targets(batch, state.step, nan_step, nan_modality)
-        return train_step(state, batch, loss_fn)
-
-    return jax.jit(step, donate_argnums=0)
+    """`make_sample_and_step_fn` jitted (state donated; with a mesh: state replicated)."""
+    step = make_sample_and_step_fn(model, specs, sampler_cfg, nan_step, nan_modality, mesh)
+    return _jit(step, mesh)
 
 
 def make_batch_step(
-    model, specs: Mapping[str, ModalitySpec], nan_step: int = -1, nan_modality: str = ""
+    model,
+    specs: Mapping[str, ModalitySpec],
+    nan_step: int = -1,
+    nan_modality: str = "",
+    mesh: jax.sharding.Mesh | None = None,
 ) -> Callable[[TrainState, Batch], tuple[TrainState, dict]]:
-    """Jitted (state, batch in stored units) -> (state, metrics), for a host-resident dataset."""
+    """Jitted (state, batch in stored units) -> (state, metrics), for a host-resident dataset
+    (with a mesh the batch comes sharded over 'data': `parallel.global_batch`)."""
     loss_fn = make_loss_fn(model, specs)
 
     def step(state: TrainState, batch: Batch):
@@ -111,4 +134,8 @@ def make_batch_step(
         batch = poison_targets(batch, state.step, nan_step, nan_modality)
         return train_step(state, batch, loss_fn)
 
-    return jax.jit(step, donate_argnums=0)
+    return _jit(step, mesh)
+
+
+def _jit(step: Callable, mesh: jax.sharding.Mesh | None) -> Callable:
+    return jax.jit(step, donate_argnums=0) if mesh is None else parallel.jit_step(step, mesh)

@@ -5,8 +5,8 @@ happen in fresh processes (this file run as a script: ``python tests/test_parall
 <dir>``), which write a JSON of what they saw; the tests compare. Workers:
 
 - 'devices4': one process, 4 devices. The same config (global batch 8) trained on a 1-device
-  and a 4-device mesh, with the dataset replicated, sharded by episode and host-resident;
-  checkpoints of each resumed on the other; a seed study on a (seed 2 x data 2) mesh.
+  and a 4-device mesh; checkpoints of each resumed on the other; a seed study on a
+  (seed 2 x data 2) mesh.
 - 'process' x 2: two processes of 2 devices each (jax.distributed over localhost): a run with
   the dataset sharded by episode (each process loads its episodes only), then resumed with the
   dataset on the host (each process gathers its rows of the batch).
@@ -29,6 +29,7 @@ import pytest
 from dmbn_jax.training import parallel
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
+slow = pytest.mark.slow  # the tests that need the workers
 STEPS, MORE = 6, 8  # a run, and its resumption
 TOL = 1e-5  # 4 devices sum the gradient in another order than 1
 
@@ -69,8 +70,6 @@ def _worker_devices4(out: pathlib.Path) -> None:
     runs = {
         "d1": (_config(dataset), mesh1),
         "d4": (_config(dataset), mesh4),
-        "d4_episode": (_config(dataset, on_device="sharded"), mesh4),
-        "d4_host": (_config(dataset, on_device="never"), mesh4),
         "d1_seed1": (seed_config(_config(dataset), 1), mesh1),
     }
     for name, (config, mesh) in runs.items():
@@ -188,17 +187,18 @@ def runs(tmp_path_factory):
     return out
 
 
+@slow
 def test_four_devices_train_the_same_model_as_one(runs):
     seen = json.loads((runs / "devices4.json").read_text())
     assert seen["devices"] == 4
     assert seen["d4_sharding"] == "P()"  # params replicated
     one = _load(runs / "d1.pkl")
-    for name in ("d4", "d4_episode", "d4_host"):
-        assert _max_diff(_load(runs / f"{name}.pkl"), one) < TOL, name
+    assert _max_diff(_load(runs / "d4.pkl"), one) < TOL
     # ... and training moved the parameters far more than that.
     assert _max_diff(_load(runs / "d1_full.pkl"), one) > 1e-3
 
 
+@slow
 def test_checkpoints_move_between_device_counts(runs):
     from dmbn_jax import inference
 
@@ -210,6 +210,7 @@ def test_checkpoints_move_between_device_counts(runs):
     assert _max_diff(params, _load(runs / "d4.pkl")) == 0.0
 
 
+@slow
 def test_seed_axis_over_devices_equals_separate_runs(runs):
     seen = json.loads((runs / "devices4.json").read_text())
     assert seen["seed_sharding"] == "P('seed',)"
@@ -217,6 +218,7 @@ def test_seed_axis_over_devices_equals_separate_runs(runs):
     assert _max_diff(_load(runs / "seed1.pkl"), _load(runs / "d1_seed1.pkl")) < TOL
 
 
+@slow
 def test_indivisible_batch_is_refused(runs):
     seen = json.loads((runs / "devices4.json").read_text())
     assert "batch_size=6" in seen["bad_batch_error"]
@@ -224,6 +226,7 @@ def test_indivisible_batch_is_refused(runs):
     assert not seen["bad_workdir_exists"]
 
 
+@slow
 def test_two_processes_train_save_and_restore(runs):
     from dmbn_jax import inference
     from dmbn_jax.training import checkpoint as ckpt_lib
@@ -234,6 +237,7 @@ def test_two_processes_train_save_and_restore(runs):
     assert all(s["devices"] == 4 and s["local"] == 2 for s in seen)
     # 5 episodes padded to 8 over 4 devices: each process loads its half only.
     assert [s["episodes"] for s in seen] == [[0, 4], [4, 8]]
+    # Dataset sharded by episode over the 4 devices of 2 processes: the 1-device run.
     assert _max_diff(_load(runs / "mp.pkl"), _load(runs / "d1.pkl")) < TOL
     # Resumed by the two processes from their checkpoint, gathering on the host: the same run.
     assert _max_diff(_load(runs / "mp_resumed.pkl"), _load(runs / "d1_full.pkl")) < TOL

@@ -42,9 +42,8 @@ from dmbn_jax.training.validation import validate_dataset
 
 DATA_AXIS = "data"
 SEED_AXIS = "seed"
-# How the training dataset is held: see the module doc.
-PLACEMENTS = ("replicated", "episode", "host")
-# config.data.on_device -> placement ('auto' decides from the dataset's size).
+# config.data.on_device -> how the training split is held ('replicated' | 'episode' | 'host',
+# see the module doc); 'auto' decides from the split's size.
 ON_DEVICE_MODES = {"always": "replicated", "sharded": "episode", "never": "host", "auto": None}
 
 ENV_COORDINATOR = "JAX_COORDINATOR_ADDRESS"

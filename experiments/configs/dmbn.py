@@ -30,7 +30,9 @@ def get_config() -> ml_collections.ConfigDict:
     config.data.reference_src = ""  # '' = look for ../shared/reference_data/data2020
     config.data.train_split = "train"
     config.data.eval_split = "val"
-    config.data.on_device = "auto"  # 'auto' | 'always' | 'never' (host gather per step)
+    # 'auto' | 'always' (a copy per device) | 'sharded' (split by episode over the devices)
+    # | 'never' (host gather per step); see dmbn_jax/training/parallel.py
+    config.data.on_device = "auto"
     config.data.device_fraction = 0.5  # 'auto': on device if it takes <= this of its memory
 
     config.train = ml_collections.ConfigDict()

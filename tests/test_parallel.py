@@ -16,7 +16,6 @@ All three start at once (the dataset is written first) and compare against 'devi
 import json
 import os
 import pathlib
-import pickle
 import shutil
 import socket
 import subprocess
@@ -52,9 +51,10 @@ def _config(dataset, steps=STEPS, **data):
 
 def _dump(path: pathlib.Path, tree) -> None:
     import jax
+    from flax import serialization
 
-    with open(path, "wb") as f:
-        pickle.dump(jax.device_get(tree), f)
+    # msgpack, not pickle: results cross the process boundary as plain arrays.
+    path.write_bytes(serialization.msgpack_serialize(jax.device_get(tree)))
 
 
 def _worker_devices4(out: pathlib.Path) -> None:
@@ -74,19 +74,19 @@ def _worker_devices4(out: pathlib.Path) -> None:
     }
     for name, (config, mesh) in runs.items():
         result = train_and_evaluate(config, out / name, mesh=mesh)
-        _dump(out / f"{name}.pkl", result.state.params)
+        _dump(out / f"{name}.msgpack", result.state.params)
         seen[f"{name}_sharding"] = str(jax.tree.leaves(result.state.params)[0].sharding.spec)
     # Checkpoints written on 4 devices resume on 1 and vice versa.
     for src, dst, mesh in (("d4", "d4_to_d1", mesh1), ("d1", "d1_to_d4", mesh4)):
         shutil.copytree(out / src, out / dst)
         result = train_and_evaluate(_config(dataset, steps=MORE), out / dst, mesh=mesh)
-        _dump(out / f"{dst}.pkl", result.state.params)
+        _dump(out / f"{dst}.msgpack", result.state.params)
     result = train_and_evaluate(_config(dataset, steps=MORE), out / "d1_full", mesh=mesh1)
-    _dump(out / "d1_full.pkl", result.state.params)
+    _dump(out / "d1_full.msgpack", result.state.params)
     # Seeds over a 'seed' mesh axis, each seed's batch over 'data'.
     study = train_seeds(_config(dataset), out / "seeds", "0,1", seed_devices=2)
     for i, s in enumerate(study.seeds):
-        _dump(out / f"seed{s}.pkl", jax.tree.map(lambda x, i=i: x[i], study.states.params))
+        _dump(out / f"seed{s}.msgpack", jax.tree.map(lambda x, i=i: x[i], study.states.params))
     seen["seed_sharding"] = str(jax.tree.leaves(study.states.params)[0].sharding.spec)
     # A global batch that does not split over the devices is refused before any work.
     config = _config(dataset)
@@ -118,12 +118,12 @@ def _worker_process(out: pathlib.Path) -> None:
     }
     fresh = train_and_evaluate(_config(dataset, on_device="sharded"), out / "mp", mesh=mesh)
     if parallel.is_main_process():
-        _dump(out / "mp.pkl", fresh.state.params)
+        _dump(out / "mp.msgpack", fresh.state.params)
     resumed = train_and_evaluate(
         _config(dataset, steps=MORE, on_device="never"), out / "mp", mesh=mesh
     )
     if parallel.is_main_process():
-        _dump(out / "mp_resumed.pkl", resumed.state.params)
+        _dump(out / "mp_resumed.msgpack", resumed.state.params)
     (out / f"process{pid}.json").write_text(json.dumps(seen))
 
 
@@ -156,8 +156,9 @@ def _wait(procs, timeout=600) -> None:
 
 
 def _load(path: pathlib.Path):
-    with open(path, "rb") as f:
-        return pickle.load(f)
+    from flax import serialization
+
+    return serialization.msgpack_restore(path.read_bytes())
 
 
 def _max_diff(a, b) -> float:
@@ -192,30 +193,30 @@ def test_four_devices_train_the_same_model_as_one(runs):
     seen = json.loads((runs / "devices4.json").read_text())
     assert seen["devices"] == 4
     assert seen["d4_sharding"] == "P()"  # params replicated
-    one = _load(runs / "d1.pkl")
-    assert _max_diff(_load(runs / "d4.pkl"), one) < TOL
+    one = _load(runs / "d1.msgpack")
+    assert _max_diff(_load(runs / "d4.msgpack"), one) < TOL
     # ... and training moved the parameters far more than that.
-    assert _max_diff(_load(runs / "d1_full.pkl"), one) > 1e-3
+    assert _max_diff(_load(runs / "d1_full.msgpack"), one) > 1e-3
 
 
 @slow
 def test_checkpoints_move_between_device_counts(runs):
     from dmbn_jax import inference
 
-    full = _load(runs / "d1_full.pkl")  # uninterrupted MORE steps on one device
-    assert _max_diff(_load(runs / "d4_to_d1.pkl"), full) < TOL  # written on 4, resumed on 1
-    assert _max_diff(_load(runs / "d1_to_d4.pkl"), full) < TOL  # written on 1, resumed on 4
+    full = _load(runs / "d1_full.msgpack")  # uninterrupted MORE steps on one device
+    assert _max_diff(_load(runs / "d4_to_d1.msgpack"), full) < TOL  # written on 4, resumed on 1
+    assert _max_diff(_load(runs / "d1_to_d4.msgpack"), full) < TOL  # written on 1, resumed on 4
     # Written on 4 devices, read in this process (1 device).
     _, params = inference.restore(runs / "d4", which="latest")
-    assert _max_diff(params, _load(runs / "d4.pkl")) == 0.0
+    assert _max_diff(params, _load(runs / "d4.msgpack")) == 0.0
 
 
 @slow
 def test_seed_axis_over_devices_equals_separate_runs(runs):
     seen = json.loads((runs / "devices4.json").read_text())
     assert seen["seed_sharding"] == "P('seed',)"
-    assert _max_diff(_load(runs / "seed0.pkl"), _load(runs / "d1.pkl")) < TOL
-    assert _max_diff(_load(runs / "seed1.pkl"), _load(runs / "d1_seed1.pkl")) < TOL
+    assert _max_diff(_load(runs / "seed0.msgpack"), _load(runs / "d1.msgpack")) < TOL
+    assert _max_diff(_load(runs / "seed1.msgpack"), _load(runs / "d1_seed1.msgpack")) < TOL
 
 
 @slow
@@ -238,12 +239,12 @@ def test_two_processes_train_save_and_restore(runs):
     # 5 episodes padded to 8 over 4 devices: each process loads its half only.
     assert [s["episodes"] for s in seen] == [[0, 4], [4, 8]]
     # Dataset sharded by episode over the 4 devices of 2 processes: the 1-device run.
-    assert _max_diff(_load(runs / "mp.pkl"), _load(runs / "d1.pkl")) < TOL
+    assert _max_diff(_load(runs / "mp.msgpack"), _load(runs / "d1.msgpack")) < TOL
     # Resumed by the two processes from their checkpoint, gathering on the host: the same run.
-    assert _max_diff(_load(runs / "mp_resumed.pkl"), _load(runs / "d1_full.pkl")) < TOL
+    assert _max_diff(_load(runs / "mp_resumed.msgpack"), _load(runs / "d1_full.msgpack")) < TOL
     # Written by two processes, read back in this one (one device).
     _, params = inference.restore(runs / "mp", which="latest")
-    assert _max_diff(params, _load(runs / "mp_resumed.pkl")) == 0.0
+    assert _max_diff(params, _load(runs / "mp_resumed.msgpack")) == 0.0
     assert ckpt_lib.Checkpointer(runs / "mp").all_steps() == [STEPS, MORE]
     # Only process 0 logged: one record per logged step.
     steps = [r["step"] for r in read_jsonl(runs / "mp") if r["split"] == "train"]

@@ -51,7 +51,7 @@ from dmbn_jax.training.train import (
     check_resume_config,
 )
 from dmbn_jax.training.train_state import TrainState, create_train_state
-from dmbn_jax.training.validation import CONDITION_RULES
+from dmbn_jax.training.validation import validate_eval
 
 Params = dict  # {'net': flax params, 'stats': mvae.Stats}
 
@@ -97,33 +97,8 @@ def validate_config(config: ml_collections.ConfigDict) -> tuple[mvae.ModalitySpe
         f"train.half_mask_probs must be 3 probabilities (none, t, t+1) summing to 1: {probs}",
     )
     _require(0.0 <= float(t.drop_prob) < 1.0, f"train.drop_prob must be in [0, 1): {t.drop_prob}")
-    _validate_eval(config.eval, {sp.name: sp for sp in specs})
+    validate_eval(config.eval, {sp.name: sp for sp in specs}, loss_name="loss")
     return specs
-
-
-def _validate_eval(ev, specs: dict[str, mvae.ModalitySpec]) -> None:
-    """The eval section, as DMBN's (training.validation) but with MVAE's metric names."""
-    _require(
-        ev.condition_rule in CONDITION_RULES,
-        f"eval.condition_rule must be one of {CONDITION_RULES}, got {ev.condition_rule!r}",
-    )
-    _require(0.0 <= float(ev.condition_fraction) <= 1.0, "eval.condition_fraction not in [0, 1]")
-    _require(float(ev.motion_threshold) > 0, "eval.motion_threshold must be > 0")
-    _require(int(ev.chunk_episodes) >= 1, "eval.chunk_episodes must be >= 1")
-    _require(int(ev.max_episodes) >= 0, "eval.max_episodes must be >= 0 (0 = all)")
-    hand, index = ev.get("hand_modality", ""), int(ev.get("hand_index", -1))
-    if hand and index >= 0:
-        _require(
-            hand in specs and specs[hand].kind == "vector" and index < specs[hand].shape[-1],
-            f"eval.hand_modality/hand_index {hand!r}[{index}] is not a vector modality entry",
-        )
-    metrics = {"loss"}
-    for cond in condition_sets(tuple(specs)):
-        metrics |= {f"{cond}/loss"} | {f"{cond}/{n}_mse" for n in specs}
-    _require(
-        ev.best_metric in metrics,
-        f"eval.best_metric {ev.best_metric!r} is not one of {sorted(metrics)}",
-    )
 
 
 def make_optimizer(train_config: ml_collections.ConfigDict) -> optax.GradientTransformation:

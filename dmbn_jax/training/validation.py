@@ -63,7 +63,15 @@ def validate_config(config: ml_collections.ConfigDict) -> dict[str, ModalitySpec
             mod in specs, f"train.debug_nan_modality {mod!r} is not a modality of {list(specs)}"
         )
 
-    ev = config.eval
+    validate_eval(config.eval, specs)
+    return specs
+
+
+def validate_eval(ev: ml_collections.ConfigDict, specs: Mapping, loss_name: str = "nll") -> None:
+    """The eval section: conditioning rule and its thresholds, chunking, the best metric.
+
+    loss_name: the per-condition loss metric ('nll' for DMBN, 'loss' for the MVAE).
+    """
     _require(
         ev.condition_rule in CONDITION_RULES,
         f"eval.condition_rule must be one of {CONDITION_RULES}, got {ev.condition_rule!r}",
@@ -82,12 +90,11 @@ def validate_config(config: ml_collections.ConfigDict) -> dict[str, ModalitySpec
         )
     metrics = {"loss"}
     for cond in condition_sets(tuple(specs)):
-        metrics |= {f"{cond}/nll"} | {f"{cond}/{n}_mse" for n in specs}
+        metrics |= {f"{cond}/{loss_name}"} | {f"{cond}/{n}_mse" for n in specs}
     _require(
         ev.best_metric in metrics,
         f"eval.best_metric {ev.best_metric!r} is not one of {sorted(metrics)}",
     )
-    return specs
 
 
 def image_downsample_factor(dataset_shape: tuple[int, ...], model_shape: tuple[int, ...]) -> int:

@@ -1,9 +1,10 @@
 """Training and inference speed of DMBN (paper architecture by default, 128x128 images).
 
 Prints two tables:
-- train: the fused sample+update step (dataset on device) per device count, batch size and
-  compute dtype: step time and target samples/s (= batch x num_targets / step time; the batch
-  is the global one, split over the devices, the dataset replicated on each), and how many of
+- train: the fused sample+update step (dataset on device) per device count, compute dtype,
+  decoder upsampling (config.model.upsample_conv), batch size and targets per trajectory K:
+  step time and target samples/s (= batch x K / step time; the batch is the global one,
+  split over the devices, the dataset replicated on each), and how many of
   the step's convolutions/dots run in 16 bits (0 means the model ignores config.model.dtype);
 - query: whole-trajectory prediction (``--query_steps`` times, both modalities, one observation
   each) through ``inference.predict_batch``: latency for one conditioning set and throughput for
@@ -40,8 +41,11 @@ from experiments.configs import dmbn, quickstart
 _MODEL = flags.DEFINE_enum("model", "paper", ["paper", "quickstart", "tiny"], "Model sizes.")
 _IMAGE_SIZE = flags.DEFINE_integer("image_size", 128, "Image size (paper model: multiple of 64).")
 _BATCH_SIZES = flags.DEFINE_list("batch_sizes", ["1", "8", "32"], "Trajectories per step.")
-_NUM_TARGETS = flags.DEFINE_integer("num_targets", 1, "Target times per trajectory (paper: 1).")
+_NUM_TARGETS = flags.DEFINE_list("num_targets", ["1"], "Target times per trajectory (paper: 1).")
 _DTYPES = flags.DEFINE_list("dtypes", ["float32", "bfloat16"], "config.model.dtype values.")
+_UPSAMPLE = flags.DEFINE_list(
+    "upsample_convs", ["fused"], "config.model.upsample_conv values (fused, direct)."
+)
 _DEVICES = flags.DEFINE_list(
     "devices", ["1", "all"], "Device counts to train on (the first k devices; 'all': every one)."
 )
@@ -53,7 +57,7 @@ _NUM_SETS = flags.DEFINE_list("num_sets", ["1", "16"], "Conditioning sets per qu
 _REPEATS = flags.DEFINE_integer("repeats", 5, "Timed query calls per setting.")
 
 
-def model_config(dtype: str) -> ml_collections.ConfigDict:
+def model_config(dtype: str, upsample_conv: str) -> ml_collections.ConfigDict:
     if _MODEL.value == "paper":
         config = dmbn.get_config()
         config.model = paper_model_config(_IMAGE_SIZE.value)
@@ -64,6 +68,7 @@ def model_config(dtype: str) -> ml_collections.ConfigDict:
     else:
         config = tiny_train_config("unused", image_size=_IMAGE_SIZE.value)
     config.model.dtype = dtype
+    config.model.upsample_conv = upsample_conv
     return config
 
 
@@ -102,10 +107,10 @@ def low_precision_ops(programs, state, data) -> str:
     return f"{len(low)}/{len(ops)}"
 
 
-def time_train(config, batch_size: int, host_data: TrajectoryData, devices: int):
-    """(median step seconds, 16-bit op count) on the first ``devices`` devices."""
+def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devices: int):
+    """(median step seconds, 16-bit op count) on the first ``devices`` devices, K = k."""
     config.train.batch_size = batch_size
-    config.train.num_targets = _NUM_TARGETS.value
+    config.train.num_targets = k
     mesh = parallel.make_mesh(devices=jax.devices()[:devices])
     programs = build_programs(config, mesh)
     state = parallel.replicate(initial_state(config, programs), mesh)
@@ -169,42 +174,52 @@ def main(argv) -> None:
     device = jax.devices()[0]
     print(
         f"device: {device.platform} {device.device_kind}, model: {_MODEL.value}, "
-        f"image {_IMAGE_SIZE.value}, K = {_NUM_TARGETS.value}, obs_max 5"
+        f"image {_IMAGE_SIZE.value}, obs_max 5"
     )
     data = None
     train_rows, query_rows = [], []
     for dtype in _DTYPES.value:
-        config = model_config(dtype)
-        if data is None:
-            data = random_data(config, _EPISODES.value, _TMAX.value)
-        for k in device_counts():
-            for b in (int(x) for x in _BATCH_SIZES.value):
-                if b % k:
-                    print(f"  train {dtype} B={b} on {k} devices: skipped (B % {k} != 0)")
-                    continue
-                step, lp = time_train(config, b, data, k)
-                sps = b * _NUM_TARGETS.value / step
-                train_rows.append((k, dtype, b, step * 1e3, sps, sps / k, lp))
-                print(f"  train {dtype} B={b} on {k} devices: {step * 1e3:.1f} ms", flush=True)
-        params = initial_state(config, build_programs(config)).params
-        for s in (int(x) for x in _NUM_SETS.value):
-            latency, compute = time_query(config, params, s)
-            frames = s * _QUERY_STEPS.value / latency
-            query_rows.append((dtype, s, latency * 1e3, compute * 1e3, s / latency, frames))
-            print(f"  query {dtype} sets={s}: {latency * 1e3:.1f} ms", flush=True)
+        for impl in _UPSAMPLE.value:
+            config = model_config(dtype, impl)
+            if data is None:
+                data = random_data(config, _EPISODES.value, _TMAX.value)
+            for k in device_counts():
+                for nt in (int(x) for x in _NUM_TARGETS.value):
+                    for b in (int(x) for x in _BATCH_SIZES.value):
+                        label = f"{dtype} {impl} B={b} K={nt} on {k} devices"
+                        if b % k:
+                            print(f"  train {label}: skipped (B % {k} != 0)")
+                            continue
+                        step, lp = time_train(config, b, nt, data, k)
+                        sps = b * nt / step
+                        train_rows.append((k, dtype, impl, b, nt, step * 1e3, sps, sps / k, lp))
+                        print(f"  train {label}: {step * 1e3:.2f} ms", flush=True)
+            params = initial_state(config, build_programs(config)).params
+            for s in (int(x) for x in _NUM_SETS.value):
+                latency, compute = time_query(config, params, s)
+                frames = s * _QUERY_STEPS.value / latency
+                query_rows.append(
+                    (dtype, impl, s, latency * 1e3, compute * 1e3, s / latency, frames)
+                )
+                print(f"  query {dtype} {impl} sets={s}: {latency * 1e3:.2f} ms", flush=True)
     print(f"\nparameters: {count_params(params):,}")
     print(
-        "\n| devices | dtype | batch | step (ms) | target samples/s | per device "
-        "| 16-bit conv+dot ops |"
+        "\n| devices | dtype | upsample conv | batch | K | step (ms) | target samples/s "
+        "| per device | 16-bit conv+dot ops |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for k, dtype, impl, b, nt, ms, sps, per, lp in train_rows:
+        print(f"| {k} | {dtype} | {impl} | {b} | {nt} | {ms:.2f} | {sps:.0f} | {per:.0f} | {lp} |")
+    q = _QUERY_STEPS.value
+    print(
+        f"\n| dtype | upsample conv | sets | {q}-step query (ms) | compute only (ms) | sets/s "
+        "| frames/s |"
     )
     print("|---|---|---|---|---|---|---|")
-    for k, dtype, b, ms, sps, per, lp in train_rows:
-        print(f"| {k} | {dtype} | {b} | {ms:.1f} | {sps:.1f} | {per:.1f} | {lp} |")
-    q = _QUERY_STEPS.value
-    print(f"\n| dtype | sets | {q}-step query (ms) | compute only (ms) | sets/s | frames/s |")
-    print("|---|---|---|---|---|---|")
-    for dtype, s, ms, compute_ms, sets, frames in query_rows:
-        print(f"| {dtype} | {s} | {ms:.1f} | {compute_ms:.1f} | {sets:.2f} | {frames:.0f} |")
+    for dtype, impl, s, ms, compute_ms, sets, frames in query_rows:
+        print(
+            f"| {dtype} | {impl} | {s} | {ms:.2f} | {compute_ms:.2f} | {sets:.2f} | {frames:.0f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from dmbn_jax.model import (
     tiny_model_config,
     vector_modality_config,
 )
+from dmbn_jax.model.decoders import upsample_conv
 
 B, N, K = 3, 4, 5
 # Two conv stages keep compile times low; the six-stage layout has its own shape test.
@@ -327,3 +328,40 @@ def test_model_dtype_default_and_validation(tiny, apply_jit):
     _assert_same(out_old, apply_jit(variables, *inputs))
     with pytest.raises(ValueError, match="float32.*bfloat16.*'float64'"):
         DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, dtype="float64"))
+
+
+@pytest.mark.parametrize("shape", [(2, 1, 1, 3), (1, 3, 5, 2), (2, 4, 4, 6)])
+def test_fused_upsample_conv_equals_conv_of_upsampled(shape):
+    x = jax.random.normal(jax.random.key(0, impl="rbg"), shape)
+    kernel = jax.random.normal(jax.random.key(1, impl="rbg"), (3, 3, shape[-1], 5))
+    up = jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
+    ref = jax.lax.conv_general_dilated(
+        up, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
+    )
+    out = upsample_conv(x, kernel)
+    assert out.shape == ref.shape
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5)
+
+
+def test_fused_and_direct_decoders_share_params_and_values(tiny, apply_jit, grad_jit):
+    cfg, _, variables, inputs = tiny
+    assert cfg.upsample_conv == "fused"
+    direct = DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="direct"))
+    # Same init (names, shapes and values): checkpoints restore into either layout.
+    _assert_same(_init(direct, inputs), variables)
+    out_f, out_d = apply_jit(variables, *inputs), jax.jit(direct.apply)(variables, *inputs)
+    for name in out_f:
+        for a, b in zip(out_f[name], out_d[name], strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    _, obs_t, obs_mask, w, p, t_target = inputs
+
+    def loss(params):
+        out = direct.apply({"params": params}, inputs[0], obs_t, obs_mask, w, p, t_target)
+        return sum(jnp.sum(m) + jnp.sum(s) for m, s in out.values())
+
+    g_d = jax.jit(jax.grad(loss))(variables["params"])
+    g_f = grad_jit(variables["params"], inputs[0], w, p)
+    for a, b in zip(jax.tree.leaves(g_f), jax.tree.leaves(g_d), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="upsample_conv.*'fused'.*'bilinear'"):
+        DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="bilinear"))

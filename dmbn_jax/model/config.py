@@ -10,6 +10,9 @@ Layout of ``config.model`` (the ConfigDict passed to ``DMBN``):
   see ``dmbn_jax.model.decoders``.
 - ``dtype`` ('float32' | 'bfloat16', default 'float32' when absent): compute dtype of every
   Conv/Dense; parameters, the aggregation/blending (Eq. 2-3) and the outputs stay float32.
+- ``upsample_conv`` ('fused' | 'direct', default 'fused' when absent): how the image decoder
+  computes a conv of an upsampled map; same parameters and values, see
+  ``dmbn_jax.model.decoders``.
 - ``modalities``: ConfigDict name -> modality config with fields
   ``shape`` (per-step shape), ``kind`` ('image' | 'vector'), ``loss_weight``,
   ``scale`` (vector: scalar or per-last-axis multiplier applied by ``to_model_units``;
@@ -35,6 +38,8 @@ PAPER_VECTOR_DECODER = (512, 216, 128, 32)
 PAPER_JOINT_SCALE = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 10.0)
 # Allowed ``config.model.dtype`` values (compute dtype of convolutions and dense layers).
 MODEL_DTYPES = ("float32", "bfloat16")
+# Allowed ``config.model.upsample_conv`` values (see dmbn_jax.model.decoders).
+UPSAMPLE_CONVS = ("fused", "direct")
 
 
 def compute_dtype(config: ml_collections.ConfigDict) -> jnp.dtype:
@@ -43,6 +48,14 @@ def compute_dtype(config: ml_collections.ConfigDict) -> jnp.dtype:
     if not isinstance(name, str) or name not in MODEL_DTYPES:
         raise ValueError(f"model dtype must be one of {MODEL_DTYPES}, got {name!r}")
     return jnp.dtype(name)
+
+
+def upsample_conv_impl(config: ml_collections.ConfigDict) -> str:
+    """``config.model.upsample_conv``; 'fused' when the key is absent (old configs)."""
+    name = config.get("upsample_conv", "fused")
+    if name not in UPSAMPLE_CONVS:
+        raise ValueError(f"model upsample_conv must be one of {UPSAMPLE_CONVS}, got {name!r}")
+    return name
 
 
 def image_modality_config(
@@ -104,6 +117,7 @@ def paper_model_config(image_size: int = 128) -> ml_collections.ConfigDict:
     config.shared_dense = True
     config.std_param = "softplus"
     config.dtype = "float32"
+    config.upsample_conv = "fused"
     config.modalities = ml_collections.ConfigDict()
     config.modalities.image = image_modality_config(image_size, loss_weight=1.0)
     config.modalities.joint = vector_modality_config(7, scale=PAPER_JOINT_SCALE, loss_weight=0.01)
@@ -121,6 +135,7 @@ def tiny_model_config(
     shared_dense: bool = True,
     std_param: str = "softplus",
     dtype: str = "float32",
+    upsample_conv: str = "fused",
 ) -> ml_collections.ConfigDict:
     """Paper structure with tiny widths; ``stages`` conv stages (image_size % 2**stages == 0)."""
     config = ml_collections.ConfigDict()
@@ -129,6 +144,7 @@ def tiny_model_config(
     config.shared_dense = shared_dense
     config.std_param = std_param
     config.dtype = dtype
+    config.upsample_conv = upsample_conv
     config.modalities = ml_collections.ConfigDict()
     config.modalities.image = image_modality_config(
         image_size, encoder=(conv,) * stages, decoder=(conv,) * stages, refine=(conv, conv)

@@ -13,14 +13,24 @@ Image means are sigmoid(raw) in [0, 1]; vector means are linear.
 
 Layers compute in ``dtype`` (``config.model.dtype``) with float32 parameters; the raw output is
 cast to float32 before the mean/std nonlinearities, so means and stds are always float32.
+
+Upsampling (``config.model.upsample_conv``): every image-decoder conv after a nearest 2x
+upsampling is conv3x3(upsample(x)). 'fused' (default) computes exactly that on the low-res x:
+each output pixel's phase (row and column parity) sees a 2x2 low-res window, whose weights are
+sums of the 3x3 kernel's taps, so one 2x2 conv with 4 x C_out channels followed by an
+interleave gives the same values (up to float rounding) with 16/36 of the multiply-adds and
+without materialising the upsampled tensor. 'direct' upsamples and convolves (Keras layout).
+Both keep the same parameters (``kernel`` [3, 3, C_in, C_out], ``bias``), so checkpoints work
+with either.
 """
 
 from typing import Any
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
-from dmbn_jax.model.encoders import layer_kwargs
+from dmbn_jax.model.encoders import KERNEL_INIT, layer_kwargs
 from dmbn_jax.model.modalities import ModalitySpec
 
 
@@ -50,6 +60,62 @@ def _upsample2x(x: jnp.ndarray) -> jnp.ndarray:
     return jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
 
 
+# Along one axis, output row 2i + a of conv3x3(upsample(x)) (zero 'SAME' padding) is
+# k0 x[i-1] + (k1 + k2) x[i] for a = 0 and (k0 + k1) x[i] + k2 x[i+1] for a = 1: rows of
+# _PHASE_TAPS[a] map the 3 kernel taps onto the 2 low-res taps of the window starting at i + a - 1.
+_PHASE_TAPS = jnp.array([[[1, 0, 0], [0, 1, 1]], [[1, 1, 0], [0, 0, 1]]], jnp.float32)
+
+
+def phase_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
+    """3x3 kernel [3, 3, I, O] -> 2x2 kernel [2, 2, I, 4 O] (output channels ordered a, b, o)."""
+    k = jnp.einsum("auy,bvx,yxio->uviabo", _PHASE_TAPS, _PHASE_TAPS, kernel)
+    return k.reshape(2, 2, kernel.shape[2], 4 * kernel.shape[3])
+
+
+def upsample_conv(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
+    """conv3x3_same(upsample2x(x), kernel) without the upsampled tensor (bias not included).
+
+    x: [B, H, W, I], kernel: [3, 3, I, O] (same dtype) -> [B, 2H, 2W, O].
+    """
+    b, h, w, _ = x.shape
+    o = kernel.shape[-1]
+    xp = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
+    y = jax.lax.conv_general_dilated(
+        xp,
+        phase_kernel(kernel).astype(x.dtype),
+        (1, 1),
+        "VALID",
+        dimension_numbers=("NHWC", "HWIO", "NHWC"),
+    ).reshape(b, h + 1, w + 1, 2, 2, o)
+    # Phase (a, b) of output pixel (i, j) is window (i + a, j + b) of the 2x2 conv.
+    rows = [jnp.stack([y[:, a : a + h, c : c + w, a, c] for c in (0, 1)], axis=3) for a in (0, 1)]
+    return jnp.stack(rows, axis=2).reshape(
+        b, 2 * h, 2 * w, o
+    )  # [B, H, 2, W, 2, O] -> [B, 2H, 2W, O]
+
+
+class UpsampleConv(nn.Module):
+    """Conv3x3 'SAME' of the nearest 2x upsampled input, with nn.Conv's parameters and init."""
+
+    features: int
+    impl: str = "fused"
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        """x: [B, H, W, I] -> [B, 2H, 2W, features] (in ``dtype``)."""
+        kernel = self.param("kernel", KERNEL_INIT, (3, 3, x.shape[-1], self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        x, kernel = x.astype(self.dtype), kernel.astype(self.dtype)
+        if self.impl == "direct":
+            y = jax.lax.conv_general_dilated(
+                _upsample2x(x), kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
+            )
+        else:
+            y = upsample_conv(x, kernel)
+        return y + bias.astype(self.dtype)
+
+
 class ImageDecoder(nn.Module):
     """Trunk features -> reshape (H/2^n, W/2^n, D/(H W/4^n)), n x (Conv3x3 + ReLU + UpSample2x2),
     refine Conv3x3 + ReLU, Conv3x3 -> 2C channels (C means, C std params)."""
@@ -57,6 +123,7 @@ class ImageDecoder(nn.Module):
     spec: ModalitySpec
     std_param: str
     dtype: Any = jnp.float32
+    upsample_conv: str = "fused"
 
     @nn.compact
     def __call__(self, h: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -71,12 +138,19 @@ class ImageDecoder(nn.Module):
             )
         x = h.reshape(h.shape[0], h0, w0, h.shape[-1] // (h0 * w0))
         kw = layer_kwargs(self.dtype)
-        for i, ch in enumerate(self.spec.decoder_features):
-            x = nn.Conv(ch, (3, 3), padding="SAME", name=f"up{i}", **kw)(x)
-            x = _upsample2x(nn.relu(x))
-        for i, ch in enumerate(self.spec.decoder_refine):
-            x = nn.relu(nn.Conv(ch, (3, 3), padding="SAME", name=f"refine{i}", **kw)(x))
-        x = nn.Conv(2 * channels, (3, 3), padding="SAME", name="out", **kw)(x).astype(jnp.float32)
+        # (name, channels) per conv; convs 1..n each follow an upsampling (the n-th is the first
+        # at full resolution). ReLU commutes with the upsampling, so it runs at low res.
+        layers = [(f"up{i}", ch) for i, ch in enumerate(self.spec.decoder_features)]
+        layers += [(f"refine{i}", ch) for i, ch in enumerate(self.spec.decoder_refine)]
+        layers.append(("out", 2 * channels))
+        for i, (name, ch) in enumerate(layers):
+            if 1 <= i <= n:
+                x = UpsampleConv(ch, self.upsample_conv, self.dtype, name=name)(x)
+            else:
+                x = nn.Conv(ch, (3, 3), padding="SAME", name=name, **kw)(x)
+            if name != "out":
+                x = nn.relu(x)
+        x = x.astype(jnp.float32)
         mean = nn.sigmoid(x[..., :channels])
         std = std_from_raw(x[..., channels:], "image", self.spec.min_std, self.std_param)
         return mean, std
@@ -101,7 +175,12 @@ class VectorDecoder(nn.Module):
         return mean, std_from_raw(raw, "vector", self.spec.min_std, self.std_param)
 
 
-def make_decoder(spec: ModalitySpec, std_param: str, dtype: Any = jnp.float32) -> nn.Module:
+def make_decoder(
+    spec: ModalitySpec, std_param: str, dtype: Any = jnp.float32, upsample_conv: str = "fused"
+) -> nn.Module:
     """The decoder head for ``spec.kind`` (unbound; named by the attribute it is assigned to)."""
-    cls = {"image": ImageDecoder, "vector": VectorDecoder}[spec.kind]
-    return cls(spec=spec, std_param=std_param, dtype=dtype)
+    if spec.kind == "image":
+        return ImageDecoder(
+            spec=spec, std_param=std_param, dtype=dtype, upsample_conv=upsample_conv
+        )
+    return VectorDecoder(spec=spec, std_param=std_param, dtype=dtype)

@@ -6,7 +6,9 @@ may be left out. Values are raw: images uint8 (or float in [0, 1]), vectors in d
 Outputs are raw too: images float in [0, 1] (mean and std; ``image_uint8=True`` gives uint8
 means), vectors in dataset units (the model's scale undone).
 
-All query times of all observation sets go through ONE jitted call, cached per model config.
+All query times of a chunk of observation sets go through ONE jitted call, cached per model
+config; ``predict_batch`` splits many sets into chunks of at most ``max_frames`` query frames
+(sets x query times), padding the last chunk so every chunk reuses one compiled program.
 """
 
 from __future__ import annotations
@@ -27,6 +29,9 @@ from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
 from dmbn_jax.training.checkpoint import config_from_json
 
 Prediction = dict[str, tuple[np.ndarray, np.ndarray]]
+# Query frames (sets x times) per jitted call: 256 sets x 100 steps at 128x128 exhausted an 80 GB
+# H100 in one call; 4096 frames need a few GB.
+MAX_FRAMES_PER_CALL = 4096
 
 
 def restore(
@@ -152,6 +157,11 @@ def pack_observations(
     return obs, obs_t, obs_mask
 
 
+def _take(tree, index):
+    """Rows ``index`` (an index array or slice) of every array in ``tree``."""
+    return jax.tree.map(lambda x: np.asarray(x)[index], tree)
+
+
 def predict_batch(
     params,
     config: ml_collections.ConfigDict,
@@ -161,8 +171,9 @@ def predict_batch(
     *,
     blend=None,
     image_uint8: bool = False,
+    max_frames: int = MAX_FRAMES_PER_CALL,
 ) -> Prediction:
-    """Predict S observation sets at once.
+    """Predict S observation sets at once (in chunks of max(1, max_frames // Q) sets per call).
 
     observations: name -> (t [S, N_m], values [S, N_m, *shape][, mask [S, N_m]]);
     availability: [M], [S, M] or dict name -> w; query_times: [Q] (shared) or [S, Q] in [0, 1];
@@ -186,9 +197,19 @@ def predict_batch(
             f"observation sets {np.flatnonzero(dead)[:10].tolist()} have no available modality "
             "with observations (availability * blend is 0 wherever there are observations)"
         )
+    if max_frames < 1:
+        raise ValueError(f"max_frames must be >= 1, got {max_frames}")
     fn = _predict_fn(_model_key(config), bool(image_uint8))
-    out = jax.device_get(fn(params, obs, obs_t, obs_mask, w, p, q))
-    return {n: (np.asarray(mean), np.asarray(std)) for n, (mean, std) in out.items()}
+    args = (obs, obs_t, obs_mask, w, p, q)
+    chunk = min(s, max(1, max_frames // q.shape[1]))
+    parts = []
+    for start in range(0, s, chunk):
+        # The last chunk is padded with copies of its last set (one compiled shape), then cut.
+        idx = np.minimum(np.arange(start, start + chunk), s - 1)
+        chunk_args = args if chunk == s else _take(args, idx)
+        parts.append(_take(jax.device_get(fn(params, *chunk_args)), slice(min(chunk, s - start))))
+    out = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+    return {n: (mean, std) for n, (mean, std) in out.items()}
 
 
 def predict(

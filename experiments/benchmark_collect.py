@@ -1,11 +1,16 @@
 """Throughput of dataset collection: physics (MJX batches, C MuJoCo), rendering, a whole dataset.
 
 python -m experiments.benchmark_collect [--mjx_batch_sizes=1,8] [--render_workers=0,1,2]
-    [--dataset_episodes=100] [--json_out=results.json]
+    [--dataset_episodes=100] [--dataset_runs=cold,warm] [--json_out=results.json]
 
 Prints one table. Writes nothing unless --json_out is given (the dataset timing collects into
 a temporary directory that is deleted afterwards). Timings are the best of --repeats runs
 (render) or of one warm run after the compile (MJX); on a shared CPU they vary with its load.
+
+The whole-dataset rows time ``python -m experiments.collect`` itself, in a fresh process each
+(wall clock, interpreter start included): 'cold' with an empty JAX compilation cache, 'warm'
+the same command again with the cache the cold run filled (what every later collection of the
+same shapes on that machine costs), 'off' with the cache disabled.
 """
 
 # isort: off
@@ -15,6 +20,8 @@ from envs import collect  # first: it picks the GL backend before anything impor
 import dataclasses
 import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -24,7 +31,8 @@ from absl import app, flags
 from envs.render import RenderPool, RenderSettings
 from envs.rollout import plan_episodes, rollout_c, rollout_mjx
 from envs.scene import SceneConfig, build_scene
-from experiments.configs.collect import get_config
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 _MJX_BATCHES = flags.DEFINE_list("mjx_batch_sizes", ["1", "8"], "MJX batch sizes ('' skips)")
 _MJX_FRAMES = flags.DEFINE_integer("mjx_frames", 11, "frames per MJX episode (T-1)*substeps steps")
@@ -36,6 +44,12 @@ _REPEATS = flags.DEFINE_integer("repeats", 3, "render runs per setting (best is 
 _DATASET = flags.DEFINE_integer("dataset_episodes", 100, "episodes of the dataset run (0 skips)")
 _DATASET_PHYSICS = flags.DEFINE_enum("dataset_physics", "auto", ["auto", "mjx", "c"], "engine")
 _DATASET_WORKERS = flags.DEFINE_integer("dataset_render_workers", 2, "render workers (dataset)")
+_DATASET_BATCH = flags.DEFINE_integer("dataset_batch_size", 50, "physics batch (dataset runs)")
+_DATASET_RUNS = flags.DEFINE_list(
+    "dataset_runs",
+    ["cold", "warm"],
+    "dataset runs in order: cold, warm (cache of the runs so far), off",
+)
 _JSON = flags.DEFINE_string("json_out", "", "also write the rows as JSON here")
 
 
@@ -87,21 +101,36 @@ def bench_render(model, info, qpos: list[np.ndarray], size: int, workers: int, r
     return row(f"render {size}x{size}", what, frames / best, "frames/s")
 
 
-def bench_dataset(n: int, physics: str, workers: int) -> list[dict]:
-    config = get_config()
-    config.num_episodes, config.physics, config.render_workers = n, physics, workers
+def bench_dataset(n: int, physics: str, workers: int, batch: int, runs: list[str]) -> list[dict]:
+    """Times the collect command in fresh processes; see the module doc for the run kinds."""
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        summary = collect.collect_dataset(config, os.path.join(tmp, "run"), progress=False)
-        total = time.perf_counter() - t0
-    t = summary["timings"]
-    label = f"{n} eps, {summary['physics']} physics, {workers} render workers"
-    return [
-        row("whole dataset", label, total, "s"),
-        row("  of which physics", "", t["physics_s"], "s"),
-        row("  of which rendering", "", t["render_s"], "s"),
-        row("  of which writing", "", t["write_s"], "s"),
-    ]
+        cache = os.path.join(tmp, "jax_cache")
+        for i, kind in enumerate(runs):
+            if kind not in ("cold", "warm", "off"):
+                raise app.UsageError(f"--dataset_runs: unknown run {kind!r} (cold, warm, off)")
+            workdir = os.path.join(tmp, f"run{i}")
+            cmd = [
+                sys.executable, "-m", "experiments.collect", "--progress=false",
+                f"--config={os.path.join(REPO, 'experiments', 'configs', 'collect.py')}",
+                f"--workdir={workdir}", f"--compilation_cache_dir={'' if kind == 'off' else cache}",
+                f"--config.num_episodes={n}", f"--config.physics={physics}",
+                f"--config.render_workers={workers}", f"--config.batch_size={batch}",
+            ]  # fmt: skip
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=REPO)
+            total = time.perf_counter() - t0
+            with open(os.path.join(workdir, collect.SUMMARY_FILE)) as f:
+                summary = json.load(f)
+            t = summary["timings"]
+            label = f"{n} eps, {summary['physics']} B={batch}, {workers} render workers, {kind}"
+            rows += [
+                row("whole dataset (command)", label, total, "s"),
+                row("  of which physics", "incl. planning and compile", t["physics_s"], "s"),
+                row("  of which rendering", "", t["render_s"], "s"),
+                row("  of which writing", "", t["write_s"], "s"),
+            ]
+    return rows
 
 
 def row(what: str, setting: str, value: float, unit: str) -> dict:
@@ -129,7 +158,13 @@ def main(argv: list[str]) -> None:
     for b in batches:
         rows += bench_mjx(model, info, b, _MJX_FRAMES.value)
     if _DATASET.value > 0:
-        rows += bench_dataset(_DATASET.value, _DATASET_PHYSICS.value, _DATASET_WORKERS.value)
+        rows += bench_dataset(
+            _DATASET.value,
+            _DATASET_PHYSICS.value,
+            _DATASET_WORKERS.value,
+            _DATASET_BATCH.value,
+            _DATASET_RUNS.value,
+        )
     print(f"cpu cores: {os.cpu_count()}, load average: {os.getloadavg()[0]:.1f}")
     print_table(rows)
     if _JSON.value:

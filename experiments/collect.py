@@ -13,11 +13,14 @@ import sys
 from absl import app, flags
 from ml_collections import config_flags
 
+from dmbn_jax import compilation_cache
+
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/collect.py")
 _WORKDIR = flags.DEFINE_string("workdir", None, "output directory", required=True)
 _RESUME = flags.DEFINE_bool("resume", False, "keep the episodes on disk and continue")
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace an existing dataset in workdir")
 _PROGRESS = flags.DEFINE_bool("progress", True, "show a progress bar")
+_CACHE = compilation_cache.define_flag()
 
 
 def main(argv: list[str]) -> None:
@@ -28,6 +31,7 @@ def main(argv: list[str]) -> None:
         collect.check_workdir(_WORKDIR.value, _RESUME.value, _OVERWRITE.value)
     except (ValueError, FileExistsError) as err:
         sys.exit(f"collect: {err}")
+    _CACHE()  # MJX compiles for ~30 s on a GPU: a later run with the same shapes skips it
     summary = collect.collect_dataset(
         _CONFIG.value,
         _WORKDIR.value,

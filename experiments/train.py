@@ -18,12 +18,14 @@ import time
 from absl import app, flags, logging
 from ml_collections import config_flags
 
+from dmbn_jax import compilation_cache
 from dmbn_jax.training import parallel
 from dmbn_jax.training.registry import get_trainer
 
 _CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (get_config()).")
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and figures.")
 _JOIN = parallel.define_distributed_flags()
+_CACHE = compilation_cache.define_flag()
 flags.mark_flags_as_required(["config", "workdir"])
 
 
@@ -31,6 +33,7 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     _JOIN()  # before any other JAX call; a no-op for a single process
+    _CACHE()
     if not flags.FLAGS["verbosity"].present:
         logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
     config = _CONFIG.value

@@ -115,6 +115,16 @@ def test_predict_batch_masks_and_units(setup):
     for s in range(2):
         for name in ("image", "joint"):
             np.testing.assert_allclose(out[name][0][s], single[s][name][0], atol=1e-5)
+    # Three sets in chunks of two (the last one padded): the same as one call of three.
+    three = {n: tuple(np.concatenate([a, a[:1]]) for a in item) for n, item in batched.items()}
+    whole = inference.predict_batch(state.params, config, three, w, t)
+    chunked = inference.predict_batch(state.params, config, three, w, t, max_frames=2 * len(t))
+    for name in ("image", "joint"):
+        for a, b in zip(whole[name], chunked[name], strict=True):
+            assert a.shape == b.shape and a.shape[0] == 3
+            np.testing.assert_allclose(a, b, atol=1e-6)
+    with pytest.raises(ValueError, match="max_frames"):
+        inference.predict_batch(state.params, config, three, w, t, max_frames=0)
     np.testing.assert_array_equal(
         inference.predict(state.params, config, obs_a, {"image": 1.0}, t)["joint"][0],
         single[0]["joint"][0],

@@ -208,7 +208,7 @@ def predict_batch(
         idx = np.minimum(np.arange(start, start + chunk), s - 1)
         chunk_args = args if chunk == s else _take(args, idx)
         parts.append(_take(jax.device_get(fn(params, *chunk_args)), slice(min(chunk, s - start))))
-    out = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+    out = parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     return {n: (mean, std) for n, (mean, std) in out.items()}
 
 

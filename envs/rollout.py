@@ -25,12 +25,18 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import os
+import pathlib
+import uuid
+import warnings
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax import export
 from mujoco import mjx
 
 from envs import actions, ik
@@ -168,26 +174,45 @@ def _mjx_batch(
 ):
     """qpos0 [B, nq], ctrl [B, T-1, substeps, nu] -> qpos [B, T, nq], contact [B, T].
 
-    Episodes are vmapped `chunk` at a time (lax.map over chunks); chunk = B is one vmap.
+    Episodes run `chunk` at a time (lax.map over chunks); chunk = B is one batch. The scans
+    run over time with a vmapped step inside (not a vmap of the scans): vmapping a scan makes
+    JAX re-batch its body, twice nested, which took most of the ~8 s of tracing MJX's step.
     """
 
-    def episode(q0, ctrl_e):
-        def step(carry, c):
-            d, touched = carry
-            d = mjx.step(mx, d.replace(ctrl=c))
-            return (d, touched | _touching(d, object_geom, finger_geoms)), None
+    def step(d, c):
+        d = mjx.step(mx, d.replace(ctrl=c))
+        return d, _touching(d, object_geom, finger_geoms)
 
-        def frame(d, block):
-            (d, touched), _ = jax.lax.scan(step, (d, jnp.array(False)), block)
-            return d, (d.qpos, touched)
+    def start(q0, c0):
+        return d0.replace(qpos=q0, ctrl=c0)
 
-        start = d0.replace(qpos=q0, ctrl=ctrl_e[0, 0])
-        _, (qpos, touched) = jax.lax.scan(frame, start, ctrl_e)
-        return (jnp.concatenate([q0[None], qpos]), jnp.concatenate([jnp.zeros(1, bool), touched]))
+    if chunk == 1:  # plain sequential map of unbatched episodes: no batching overhead
+        return jax.lax.map(lambda x: _episodes(step, start, *x), (qpos0, ctrl))
 
-    if chunk == 1:  # plain sequential map: no batching overhead
-        return jax.lax.map(lambda x: episode(*x), (qpos0, ctrl))
-    return _chunked(jax.vmap(episode), qpos0, ctrl, chunk)
+    def batch(q0, c):  # [C, nq], [C, T-1, substeps, nu] -> time-major inside, batch-major out
+        out = _episodes(jax.vmap(step), jax.vmap(start), q0, jnp.moveaxis(c, 0, 2))
+        return jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), out)
+
+    return _chunked(batch, qpos0, ctrl, chunk)
+
+
+def _episodes(step, start, qpos0: jax.Array, ctrl: jax.Array):
+    """One episode, qpos0 [nq], ctrl [T-1, substeps, nu] -> qpos [T, nq], contact [T]; or C
+    at once with vmapped `step`/`start` and the batch after the time axes: qpos0 [C, nq],
+    ctrl [T-1, substeps, C, nu] -> qpos [T, C, nq], contact [T, C]."""
+
+    def substep(carry, c):
+        d, touched = carry
+        d, touch = step(d, c)
+        return (d, touched | touch), None
+
+    def frame(d, block):
+        (d, touched), _ = jax.lax.scan(substep, (d, jnp.zeros(block.shape[1:-1], bool)), block)
+        return d, (d.qpos, touched)
+
+    _, (qpos, touched) = jax.lax.scan(frame, start(qpos0, ctrl[0, 0]), ctrl)
+    first = jnp.zeros((1, *touched.shape[1:]), bool)
+    return jnp.concatenate([qpos0[None], qpos]), jnp.concatenate([first, touched])
 
 
 def _chunked(fn, qpos0: jax.Array, ctrl: jax.Array, chunk: int):
@@ -234,16 +259,67 @@ def rollout_mjx(
     qpos0 = np.stack([s.qpos0 for s in specs]).astype(np.float32)
     ctrl = np.stack([s.ctrl for s in specs]).reshape(b, frames - 1, info.substeps, -1)
     qpos0, ctrl = jax.device_put((qpos0, ctrl.astype(np.float32)), device)
-    qpos, contact = _mjx_batch(
-        mx,
-        d0,
-        qpos0,
-        ctrl,
-        int(info.object_geom_id),
-        tuple(int(g) for g in info.finger_geom_ids),
-        chunk,
-    )
+    static = (int(info.object_geom_id), tuple(int(g) for g in info.finger_geom_ids), chunk)
+    out = _cached_rollout(model, mx, d0, qpos0, ctrl, static)
+    if out is None:
+        out = _mjx_batch(mx, d0, qpos0, ctrl, *static)
+    qpos, contact = out
     return _outputs(model, info, specs, np.asarray(qpos, np.float64), np.asarray(contact))
+
+
+EXPORT_SUBDIR = "dmbn_jax_mjx_rollout"
+_EXPORT_FAILED: set[str] = set()  # exports that failed in this process (not retried)
+
+
+def _export_path(model: mujoco.MjModel, leaves: list, static: tuple) -> pathlib.Path | None:
+    """Where the exported rollout for this model, shapes, versions and device lives (None when
+    JAX's persistent compilation cache is off: the export sits beside its entries)."""
+    cache_dir = jax.config.jax_compilation_cache_dir
+    if not cache_dir or not jax.config.jax_enable_compilation_cache:
+        return None
+    mjb = np.empty(mujoco.mj_sizeModel(model), np.uint8)
+    mujoco.mj_saveModel(model, None, mjb)  # the whole model: every static field MJX bakes in
+    shapes = [(tuple(x.shape), str(x.dtype)) for x in leaves]
+    key = repr((jax.__version__, mujoco.__version__, jax.devices()[0].device_kind, shapes, static))
+    digest = hashlib.sha256(mjb.tobytes() + key.encode()).hexdigest()
+    return pathlib.Path(cache_dir) / EXPORT_SUBDIR / f"{digest}.jax_exported"
+
+
+@functools.lru_cache(maxsize=8)
+def _load_exported(path: str):
+    """The jitted call of a serialized export (one per file and process: later batches reuse
+    its compiled executable)."""
+    return jax.jit(export.deserialize(bytearray(pathlib.Path(path).read_bytes())).call)
+
+
+def _cached_rollout(model, mx, d0, qpos0, ctrl, static):
+    """`_mjx_batch` through a serialized jax.export of it, or None to run it the plain way.
+
+    Tracing MJX's step (vmapped, inside two scans) takes several seconds of Python in every
+    new process, and the persistent compilation cache only skips the XLA compile after it.
+    The exported StableHLO skips the tracing too: the first run writes it (atomically), later
+    runs deserialize it and compile it from the persistent cache. Any failure falls back.
+    """
+    leaves, treedef = jax.tree.flatten((mx, d0))
+    path = _export_path(model, leaves, static)
+    if path is None or str(path) in _EXPORT_FAILED:
+        return None
+    try:
+        if not path.exists():
+
+            def flat(leaves, qpos0, ctrl):
+                return _mjx_batch(*jax.tree.unflatten(treedef, leaves), qpos0, ctrl, *static)
+
+            exported = export.export(jax.jit(flat))(leaves, qpos0, ctrl)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+            tmp.write_bytes(exported.serialize())
+            os.replace(tmp, path)
+        return _load_exported(str(path))(leaves, qpos0, ctrl)
+    except Exception as err:  # a JAX without support for some op: the plain path still works
+        _EXPORT_FAILED.add(str(path))  # warn and retrace once per process, not every batch
+        warnings.warn(f"exported MJX rollout unusable ({err!r}); tracing it instead", stacklevel=2)
+        return None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -141,6 +141,7 @@ def _expect_error(config, workdir, error, match):
         (lambda c: setattr(c.train, "availability", "sometimes"), "availability"),
         (lambda c: setattr(c.model.modalities.image, "kind", "audio"), "kind"),
         (lambda c: setattr(c.model, "dtype", "float8"), "dtype"),
+        (lambda c: setattr(c.model, "upsample_conv", "bilinear"), "upsample_conv"),
         (lambda c: setattr(c.eval, "best_metric", "accuracy"), "best_metric"),
         (lambda c: setattr(c.eval, "condition_rule", "guess"), "condition_rule"),
         (lambda c: setattr(c.train, "debug_nan_modality", "sound"), "debug_nan_modality"),

@@ -6,12 +6,12 @@ from collections.abc import Mapping
 
 import ml_collections
 
+from dmbn_jax.model.config import compute_dtype, upsample_conv_impl
 from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
 from dmbn_jax.training.evaluate import condition_sets
 from dmbn_jax.training.sampler import AVAILABILITY_MODES
 
 CONDITION_RULES = ("auto", "contact", "object_motion", "fraction")
-DTYPES = ("float32", "bfloat16")
 
 
 def _require(cond: bool, message: str) -> None:
@@ -32,8 +32,11 @@ def validate_config(config: ml_collections.ConfigDict) -> dict[str, ModalitySpec
     for section in ("model", "data", "train", "eval"):
         _require(section in config, f"missing section config.{section}")
     specs = modality_specs_from_config(config.model)
-    dtype = config.model.get("dtype", "float32")
-    _require(dtype in DTYPES, f"model.dtype must be one of {DTYPES}, got {dtype!r}")
+    for check in (compute_dtype, upsample_conv_impl):  # the model's own checks, run early
+        try:
+            check(config.model)
+        except ValueError as err:
+            raise ValueError(f"invalid config: {err}") from None
 
     train = config.train
     _positive_int(train, "steps", minimum=0)

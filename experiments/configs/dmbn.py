@@ -24,6 +24,9 @@ def get_config() -> ml_collections.ConfigDict:
     config.model = paper_model_config(image_size=128)
     config.model.name = "dmbn"
     config.model.dtype = "float32"  # compute dtype of conv/dense; params stay float32
+    # Same parameters and values either way. H100, B=128, K=1 train step: direct 28.4 ms vs
+    # fused 31.2 ms (float32), 17.8 vs 18.8 ms (bfloat16); on CPU fused is ~2x faster.
+    config.model.upsample_conv = "direct"
 
     config.data = ml_collections.ConfigDict()
     config.data.source = "reference"  # a dataset directory, or 'reference' (published data)

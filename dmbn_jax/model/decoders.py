@@ -29,6 +29,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from dmbn_jax.model.encoders import KERNEL_INIT, layer_kwargs
 from dmbn_jax.model.modalities import ModalitySpec
@@ -63,7 +64,8 @@ def _upsample2x(x: jnp.ndarray) -> jnp.ndarray:
 # Along one axis, output row 2i + a of conv3x3(upsample(x)) (zero 'SAME' padding) is
 # k0 x[i-1] + (k1 + k2) x[i] for a = 0 and (k0 + k1) x[i] + k2 x[i+1] for a = 1: rows of
 # _PHASE_TAPS[a] map the 3 kernel taps onto the 2 low-res taps of the window starting at i + a - 1.
-_PHASE_TAPS = jnp.array([[[1, 0, 0], [0, 1, 1]], [[1, 1, 0], [0, 0, 1]]], jnp.float32)
+# numpy, not jnp: importing the model must not start a JAX backend (jax.distributed comes first).
+_PHASE_TAPS = np.array([[[1, 0, 0], [0, 1, 1]], [[1, 1, 0], [0, 0, 1]]], np.float32)
 
 
 def phase_kernel(kernel: jnp.ndarray) -> jnp.ndarray:

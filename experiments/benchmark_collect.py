@@ -44,7 +44,7 @@ _REPEATS = flags.DEFINE_integer("repeats", 3, "render runs per setting (best is 
 _DATASET = flags.DEFINE_integer("dataset_episodes", 100, "episodes of the dataset run (0 skips)")
 _DATASET_PHYSICS = flags.DEFINE_enum("dataset_physics", "auto", ["auto", "mjx", "c"], "engine")
 _DATASET_WORKERS = flags.DEFINE_integer("dataset_render_workers", 2, "render workers (dataset)")
-_DATASET_BATCH = flags.DEFINE_integer("dataset_batch_size", 50, "physics batch (dataset runs)")
+_DATASET_BATCH = flags.DEFINE_integer("dataset_batch_size", 100, "physics batch (dataset runs)")
 _DATASET_RUNS = flags.DEFINE_list(
     "dataset_runs",
     ["cold", "warm"],

@@ -33,6 +33,9 @@ def dataset(tmp_path_factory):
     return write_synthetic_dataset(path, num_episodes=4, image_size=32, lengths=(10, 16))
 
 
+PARAM_TOL = 1e-4  # vmapped vs separate runs after 10-15 Adam steps of lr 3e-3
+
+
 def _config(dataset, steps=10):
     return tiny_train_config(dataset, image_size=16, steps=steps)
 
@@ -69,8 +72,10 @@ def test_vmapped_study_equals_separate_runs(study, separate):
     assert np.asarray(study.states.step).tolist() == [10, 10]
     for i, s in enumerate(SEEDS):
         run = separate[s]
-        # vmap batches the convolutions: equal up to float rounding, not bit for bit.
-        assert _max_diff(_seed_params(study.states.params, i), run.state.params) < 1e-5
+        # vmap batches the convolutions: equal up to float rounding, not bit for bit. Adam
+        # (lr 3e-3) turns rounding-level gradient differences into parameter differences of a
+        # small fraction of one step; different seeds differ by > 1e-2 (below).
+        assert _max_diff(_seed_params(study.states.params, i), run.state.params) < PARAM_TOL
         for k, v in run.eval_metrics.items():
             assert study.eval_metrics[s][k] == pytest.approx(v, rel=1e-4, abs=1e-6), k
     # Different seeds really train different models.
@@ -100,7 +105,7 @@ def test_study_resumes_like_separate_runs(dataset, study, separate):
     for i, s in enumerate(SEEDS):
         assert ckpt_lib.Checkpointer(seed_workdir(study.workdir, s)).all_steps() == [10, 15]
         run = train_and_evaluate(seed_config(_config(dataset, steps=15), s), separate[s].workdir)
-        assert _max_diff(_seed_params(resumed.states.params, i), run.state.params) < 1e-5
+        assert _max_diff(_seed_params(resumed.states.params, i), run.state.params) < PARAM_TOL
 
 
 def test_parse_seeds():

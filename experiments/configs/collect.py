@@ -19,7 +19,9 @@ def get_config() -> ml_collections.ConfigDict:
     # Physics: 'mjx' (batched, for accelerators), 'c' (C MuJoCo, one episode at a time; much
     # faster on a CPU), 'auto' = mjx when JAX has a GPU/TPU, else c. The engine used is recorded.
     c.physics = "auto"
-    c.batch_size = 50  # episodes per physics batch (MJX compiles once for this size)
+    # Episodes per physics batch (MJX compiles once for this size). 100 = the default dataset in
+    # one MJX call; H100: 48k env-steps/s at B=100 vs 17k at B=50 (measured).
+    c.batch_size = 100
     c.render_workers = 2  # processes with their own GL context; 0 renders in this process
     c.shadow_size = -1  # -1 keeps the scene's <visual><quality shadowsize> (see envs/render.py)
     c.multisamples = -1  # -1 keeps the scene's offsamples

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import importlib.metadata
 import os
 import pathlib
 import uuid
@@ -272,16 +273,19 @@ _EXPORT_FAILED: set[str] = set()  # exports that failed in this process (not ret
 
 
 def _export_path(model: mujoco.MjModel, leaves: list, static: tuple) -> pathlib.Path | None:
-    """Where the exported rollout for this model, shapes, versions and device lives (None when
-    JAX's persistent compilation cache is off: the export sits beside its entries)."""
+    """Where the exported rollout for this model, shapes, code, versions and device lives (None
+    when JAX's persistent compilation cache is off: the export sits beside its entries)."""
     cache_dir = jax.config.jax_compilation_cache_dir
     if not cache_dir or not jax.config.jax_enable_compilation_cache:
         return None
     mjb = np.empty(mujoco.mj_sizeModel(model), np.uint8)
     mujoco.mj_saveModel(model, None, mjb)  # the whole model: every static field MJX bakes in
     shapes = [(tuple(x.shape), str(x.dtype)) for x in leaves]
-    key = repr((jax.__version__, mujoco.__version__, jax.devices()[0].device_kind, shapes, static))
-    digest = hashlib.sha256(mjb.tobytes() + key.encode()).hexdigest()
+    versions = (jax.__version__, mujoco.__version__, importlib.metadata.version("mujoco-mjx"))
+    key = repr((versions, jax.devices()[0].device_kind, shapes, static))
+    # This file's bytes: an edit of the rollout code must not reuse an old program.
+    code = pathlib.Path(__file__).read_bytes()
+    digest = hashlib.sha256(mjb.tobytes() + code + key.encode()).hexdigest()
     return pathlib.Path(cache_dir) / EXPORT_SUBDIR / f"{digest}.jax_exported"
 
 

@@ -176,8 +176,9 @@ def _mjx_batch(
     """qpos0 [B, nq], ctrl [B, T-1, substeps, nu] -> qpos [B, T, nq], contact [B, T].
 
     Episodes run `chunk` at a time (lax.map over chunks); chunk = B is one batch. The scans
-    run over time with a vmapped step inside (not a vmap of the scans): vmapping a scan makes
-    JAX re-batch its body, twice nested, which took most of the ~8 s of tracing MJX's step.
+    run over time with a vmapped step inside, not a vmap of the scans: vmapping a scan makes
+    JAX re-batch its body (here nested twice); this order cut tracing from 5.7 s to 3.4 s on
+    a CPU.
     """
 
     def step(d, c):
@@ -244,9 +245,11 @@ def rollout_mjx(
 ) -> dict[str, np.ndarray]:
     """Rolls out all episodes with MJX on `device` (default device); see module doc.
 
-    One jit of a lax.map over chunks of `chunk` vmapped episodes, each a lax.scan over frames of
-    a lax.scan over physics steps. chunk defaults to `default_chunk` and is rounded down to a
-    divisor of B. Compiles once per (model structure, B, T, chunk); later calls reuse it.
+    One jit of a lax.map over chunks of `chunk` episodes, each a lax.scan over frames of a
+    lax.scan over physics steps of the vmapped MJX step. chunk defaults to `default_chunk` and
+    is rounded down to a divisor of B. Compiles once per (model structure, B, T, chunk); later
+    calls reuse it. With JAX's persistent compilation cache on, the traced program is also
+    saved there (`_cached_rollout`), so a new process skips tracing and compiling.
     """
     frames = _check_specs(info, specs)
     b = len(specs)

@@ -202,12 +202,15 @@ def predict_batch(
     fn = _predict_fn(_model_key(config), bool(image_uint8))
     args = (obs, obs_t, obs_mask, w, p, q)
     chunk = min(s, max(1, max_frames // q.shape[1]))
-    parts = []
+    parts, pending = [], None
     for start in range(0, s, chunk):
         # The last chunk is padded with copies of its last set (one compiled shape), then cut.
         idx = np.minimum(np.arange(start, start + chunk), s - 1)
-        chunk_args = args if chunk == s else _take(args, idx)
-        parts.append(_take(jax.device_get(fn(params, *chunk_args)), slice(min(chunk, s - start))))
+        out = fn(params, *(args if chunk == s else _take(args, idx)))  # dispatched, not awaited
+        if pending is not None:  # copy the previous chunk while this one computes
+            parts.append(_take(jax.device_get(pending[0]), pending[1]))
+        pending = (out, slice(min(chunk, s - start)))
+    parts.append(_take(jax.device_get(pending[0]), pending[1]))
     out = parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     return {n: (mean, std) for n, (mean, std) in out.items()}
 

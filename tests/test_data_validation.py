@@ -91,8 +91,13 @@ def test_wrong_shape(ds_path):
 
 
 def test_pickled_file(ds_path):
+    # An object-dtype .npy (what np.save writes for pickled arrays), built from its header by
+    # hand so the test itself never pickles: the reader must refuse it, not unpickle it.
     f = ds_path / "episodes/000000/joint.npy"
-    np.save(f, np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    with open(f, "wb") as out:
+        header = {"descr": "|O", "fortran_order": False, "shape": (1,)}
+        np.lib.format.write_array_header_1_0(out, header)
+        out.write(b"\x80\x04N.")  # payload bytes; never interpreted
     _load_fails(ds_path, ArrayFileError, str(f), "unreadable")
 
 

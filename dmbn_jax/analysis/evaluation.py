@@ -18,7 +18,6 @@ from dmbn_jax.analysis import metrics
 from dmbn_jax.analysis.models import Model, predict_trajectories
 from dmbn_jax.model.modalities import ModalitySpec
 from dmbn_jax.training import data_source
-from dmbn_jax.training.evaluate import eval_conditioning_steps
 from dmbn_jax.training.sampler import TrajectoryData
 
 # Conditioning sets by name -> availability per modality (missing names: 0).
@@ -73,10 +72,7 @@ def load_eval_set(
     """Trajectories of `split` with their conditioning steps (rule from `eval_config`)."""
     if split not in dataset.splits:
         raise ValueError(f"{dataset.path} has no split {split!r}; splits: {sorted(dataset.splits)}")
-    data, extras = data_source.load_trajectories(
-        dataset, split, specs, extras=("object_pos",), max_episodes=max_episodes
-    )
-    cond = eval_conditioning_steps(eval_config, data, extras)
+    data, cond = data_source.load_eval_split(dataset, split, specs, eval_config, max_episodes)
     indices = np.asarray(dataset.split_indices(split))
     if max_episodes > 0:
         indices = indices[:max_episodes]

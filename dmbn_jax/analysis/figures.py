@@ -277,24 +277,11 @@ def trajectory_tsne_figure(
                 rows = rows[np.argsort(step[rows])]
                 color = action_color(actions[e], order)
                 ax.plot(xy[rows, 0], xy[rows, 1], color=color, alpha=0.5, linewidth=0.7)
-                ax.scatter(
-                    *xy[rows[0]],
-                    marker="^",
-                    color=color,
-                    s=18,
-                    edgecolors="k",
-                    linewidths=0.3,
-                    zorder=3,
-                )
-                ax.scatter(
-                    *xy[rows[-1]],
-                    marker="*",
-                    color=color,
-                    s=40,
-                    edgecolors="k",
-                    linewidths=0.3,
-                    zorder=3,
-                )
+                for row, marker, size in ((rows[0], "^", 18), (rows[-1], "*", 40)):  # start, end
+                    ax.scatter(
+                        *xy[row], marker=marker, color=color, s=size, edgecolors="k",
+                        linewidths=0.3, zorder=3,
+                    )  # fmt: skip
             handles = [plt.Line2D([], [], color=action_color(a, order), label=a) for a in order] + [
                 plt.Line2D([], [], marker="^", color="k", linestyle="", label="start"),
                 plt.Line2D([], [], marker="*", color="k", linestyle="", markersize=8, label="end"),

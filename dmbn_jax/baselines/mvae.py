@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dmbn_jax.model.decoders import upsample2x
 from dmbn_jax.model.encoders import KERNEL_INIT
 from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config, to_model_units
 
@@ -65,11 +66,6 @@ def _dense(features: int, name: str | None = None) -> nn.Dense:
     return nn.Dense(features, kernel_init=KERNEL_INIT, name=name)
 
 
-def _upsample2x(x: Array) -> Array:
-    """Nearest-neighbour 2x upsampling. [B, H, W, C] -> [B, 2H, 2W, C]."""
-    return jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
-
-
 class ImageEncoder(nn.Module):
     """[B, H, W, 2C] -> [B, features]: (Conv3x3 + ReLU + MaxPool2x2) stages, flatten, Dense."""
 
@@ -99,7 +95,7 @@ class ImageDecoder(nn.Module):
         x = nn.relu(_dense(h0 * w0 * stages[0], "dense")(h))
         x = x.reshape(h.shape[0], h0, w0, stages[0])
         for i, ch in enumerate(stages):
-            x = _upsample2x(nn.relu(_conv(ch, f"up{i}")(x)))
+            x = upsample2x(nn.relu(_conv(ch, f"up{i}")(x)))
         for i, ch in enumerate(self.spec.decoder_refine):
             x = nn.relu(_conv(ch, f"refine{i}")(x))
         return _conv(2 * channels, "out")(x)

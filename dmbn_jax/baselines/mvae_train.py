@@ -39,7 +39,6 @@ from dmbn_jax.training import data_source
 from dmbn_jax.training.evaluate import (
     _squared_error,
     condition_sets,
-    eval_conditioning_steps,
     evaluate_trajectories,
 )
 from dmbn_jax.training.logging import MetricLogger
@@ -342,14 +341,9 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> TrainResul
     dataset = data_source.resolve_dataset(config.data, workdir)
     data_source.check_dataset(dataset, spec_map, (config.data.train_split, config.data.eval_split))
     train_data, _ = data_source.load_trajectories(dataset, config.data.train_split, spec_map)
-    eval_data, extras = data_source.load_trajectories(
-        dataset,
-        config.data.eval_split,
-        spec_map,
-        extras=("object_pos",),
-        max_episodes=int(config.eval.max_episodes),
+    eval_data, cond = data_source.load_eval_split(
+        dataset, config.data.eval_split, spec_map, config.eval, int(config.eval.max_episodes)
     )
-    cond = eval_conditioning_steps(config.eval, eval_data, extras)
     pair_ep, pair_t = pair_index(train_data.lengths)
     mask = np.arange(train_data.t.shape[1])[None, :] < np.asarray(train_data.lengths)[:, None]
     stats = mvae.compute_stats(specs, train_data.arrays, mask)

@@ -56,7 +56,7 @@ class DecoderTrunk(nn.Module):
         return nn.relu(nn.Dense(self.features, name="dense", **layer_kwargs(self.dtype))(h))
 
 
-def _upsample2x(x: jnp.ndarray) -> jnp.ndarray:
+def upsample2x(x: jnp.ndarray) -> jnp.ndarray:
     """Nearest-neighbour 2x upsampling (Keras UpSampling2D default). [B,H,W,C] -> [B,2H,2W,C]."""
     return jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
 
@@ -111,7 +111,7 @@ class UpsampleConv(nn.Module):
         x, kernel = x.astype(self.dtype), kernel.astype(self.dtype)
         if self.impl == "direct":
             y = jax.lax.conv_general_dilated(
-                _upsample2x(x), kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
+                upsample2x(x), kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
             )
         else:
             y = upsample_conv(x, kernel)

@@ -24,6 +24,7 @@ import numpy as np
 
 from dmbn_jax.data import load_dataset
 from dmbn_jax.model.modalities import ModalitySpec
+from dmbn_jax.training.evaluate import eval_conditioning_steps
 from dmbn_jax.training.sampler import TrajectoryData
 from dmbn_jax.training.validation import validate_dataset
 
@@ -169,3 +170,17 @@ def load_trajectories(
         lengths=padded.lengths.astype(np.int32),
     )
     return data, {e: pad_steps(padded.arrays[e], tmax) for e in extra_names}
+
+
+def load_eval_split(
+    dataset,
+    split: str,
+    specs: Mapping[str, ModalitySpec],
+    eval_config: ml_collections.ConfigDict,
+    max_episodes: int = 0,
+) -> tuple[TrajectoryData, np.ndarray]:
+    """Trajectories of `split` and their conditioning steps [N] (rule from `eval_config`)."""
+    data, extras = load_trajectories(
+        dataset, split, specs, extras=("object_pos",), max_episodes=max_episodes
+    )
+    return data, eval_conditioning_steps(eval_config, data, extras)

@@ -17,6 +17,7 @@ from collections.abc import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 
 from dmbn_jax.model import from_model_units, gaussian_nll, to_model_units
@@ -96,6 +97,26 @@ def conditioning_steps(
         ],
         np.int32,
     )
+
+
+def default_eval_config(chunk_episodes: int) -> ml_collections.ConfigDict:
+    """``config.eval`` shared by the DMBN and MVAE configs, so both are judged alike.
+
+    Conditioning step ("just before contact"): 'auto' = the earliest of object motion and hand
+    closing, minus 1; 'fraction' where neither exists (see `conditioning_step`).
+    """
+    c = ml_collections.ConfigDict()
+    c.condition_rule = "auto"
+    c.condition_fraction = 0.5
+    c.motion_threshold = 0.005  # metres the object must move
+    c.hand_modality = "joint"  # hand opening = joint[..., 6] ('' / -1: unused)
+    c.hand_index = 6
+    c.hand_threshold = 0.005
+    c.chunk_episodes = chunk_episodes  # episodes per evaluation call (all their steps at once)
+    c.max_episodes = 0  # 0 = the whole evaluation split
+    c.best_metric = "loss"
+    c.at_start = True
+    return c
 
 
 def eval_conditioning_steps(

@@ -33,7 +33,7 @@ from absl import logging
 
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import data_source, parallel
-from dmbn_jax.training.evaluate import eval_conditioning_steps, evaluate_trajectories
+from dmbn_jax.training.evaluate import evaluate_trajectories
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.train import (
     NonFiniteLossError,
@@ -208,14 +208,9 @@ def train_seeds(
         )
     local, lengths = parallel.load_split(dataset, split, specs, mesh, placement)
     data = parallel.place_dataset(local, lengths, mesh, placement)
-    eval_data, eval_extras = data_source.load_trajectories(
-        dataset,
-        config.data.eval_split,
-        specs,
-        extras=("object_pos",),
-        max_episodes=int(config.eval.max_episodes),
+    eval_data, cond = data_source.load_eval_split(
+        dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
     )
-    cond = eval_conditioning_steps(config.eval, eval_data, eval_extras)
     logging.info("seed study %s on %s (%s data)", seeds, parallel.describe(mesh), placement)
 
     programs = build_programs(config, mesh)

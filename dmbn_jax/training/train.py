@@ -32,7 +32,6 @@ from dmbn_jax.model.modalities import modality_specs_from_config
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import data_source, parallel
 from dmbn_jax.training.evaluate import (
-    eval_conditioning_steps,
     evaluate_trajectories,
     make_eval_chunk,
 )
@@ -275,14 +274,9 @@ def train_and_evaluate(
     split = config.data.train_split
     placement = _placement(parallel.split_nbytes(dataset, split, specs), config, mesh)
     train_data, lengths = parallel.load_split(dataset, split, specs, mesh, placement)
-    eval_data, eval_extras = data_source.load_trajectories(
-        dataset,
-        config.data.eval_split,
-        specs,
-        extras=("object_pos",),
-        max_episodes=int(config.eval.max_episodes),
+    eval_data, cond = data_source.load_eval_split(
+        dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
     )
-    cond = eval_conditioning_steps(config.eval, eval_data, eval_extras)
 
     logging.info("training on %s, dataset %s", parallel.describe(mesh), placement)
     trainer = build_programs(config, mesh)

@@ -98,11 +98,16 @@ def make_sample_and_step_fn(
         batch = sample_batch(key, data, sampler_cfg)
         if mesh is not None:
             batch = parallel.constrain_batch(batch, mesh)
-        batch = batch_to_model_units(batch, specs)
-        batch = poison_targets(batch, state.step, nan_step, nan_modality)
-        return train_step(state, batch, loss_fn)
+        return _stored_units_step(state, batch, specs, loss_fn, nan_step, nan_modality)
 
     return step
+
+
+def _stored_units_step(state, batch, specs, loss_fn, nan_step, nan_modality):
+    """Stored-unit batch -> model units (-> debug NaN targets) -> `train_step`."""
+    batch = batch_to_model_units(batch, specs)
+    batch = poison_targets(batch, state.step, nan_step, nan_modality)
+    return train_step(state, batch, loss_fn)
 
 
 def make_sample_and_step(
@@ -130,9 +135,7 @@ def make_batch_step(
     loss_fn = make_loss_fn(model, specs)
 
     def step(state: TrainState, batch: Batch):
-        batch = batch_to_model_units(batch, specs)
-        batch = poison_targets(batch, state.step, nan_step, nan_modality)
-        return train_step(state, batch, loss_fn)
+        return _stored_units_step(state, batch, specs, loss_fn, nan_step, nan_modality)
 
     return _jit(step, mesh)
 

@@ -16,6 +16,7 @@ Usage: python -m experiments.train --config=experiments/configs/dmbn.py --workdi
 import ml_collections
 
 from dmbn_jax.model import paper_model_config
+from dmbn_jax.training.evaluate import default_eval_config
 
 
 def get_config() -> ml_collections.ConfigDict:
@@ -58,19 +59,7 @@ def get_config() -> ml_collections.ConfigDict:
     config.train.debug_nan_step = -1  # >= 0: NaN targets at that step (tests the guard)
     config.train.debug_nan_modality = "joint"
 
-    config.eval = ml_collections.ConfigDict()
-    # Conditioning step ("just before contact"), see training/evaluate.py: 'auto' = the
-    # earliest of object motion and hand closing, minus 1; 'fraction' where neither exists.
-    config.eval.condition_rule = "auto"
-    config.eval.condition_fraction = 0.5
-    config.eval.motion_threshold = 0.005  # metres the object must move
-    config.eval.hand_modality = "joint"  # hand opening = joint[..., 6] ('' / -1: unused)
-    config.eval.hand_index = 6
-    config.eval.hand_threshold = 0.005
-    config.eval.chunk_episodes = 2  # episodes per evaluation call (all their steps at once)
-    config.eval.max_episodes = 0  # 0 = the whole validation split
-    config.eval.best_metric = "loss"
-    config.eval.at_start = True
+    config.eval = default_eval_config(chunk_episodes=2)
 
     config.figure = ml_collections.ConfigDict()
     config.figure.enabled = True  # quickstart figure at the end of training

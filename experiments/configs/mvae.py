@@ -24,6 +24,7 @@ Usage: python -m experiments.train --config=experiments/configs/mvae.py --workdi
 import ml_collections
 
 from dmbn_jax.model import image_modality_config, vector_modality_config
+from dmbn_jax.training.evaluate import default_eval_config
 
 LEARNING_RATES = {"code": 5e-4, "appendix": 1e-3}
 
@@ -82,16 +83,5 @@ def get_config(variant: str = "code") -> ml_collections.ConfigDict:
     config.train.progress = True
     config.train.allow_config_change = False
 
-    config.eval = ml_collections.ConfigDict()
-    # Conditioning step ("just before contact"), the DMBN rule (dmbn_jax/training/evaluate.py).
-    config.eval.condition_rule = "auto"
-    config.eval.condition_fraction = 0.5
-    config.eval.motion_threshold = 0.005  # metres the object must move
-    config.eval.hand_modality = "joint"  # hand opening = joint[..., 6] ('' / -1: unused)
-    config.eval.hand_index = 6
-    config.eval.hand_threshold = 0.005
-    config.eval.chunk_episodes = 4
-    config.eval.max_episodes = 0  # 0 = the whole evaluation split
-    config.eval.best_metric = "loss"
-    config.eval.at_start = True
+    config.eval = default_eval_config(chunk_episodes=4)  # the DMBN rule and metrics
     return config

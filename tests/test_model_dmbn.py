@@ -15,7 +15,14 @@ from dmbn_jax.model import (
     tiny_model_config,
     vector_modality_config,
 )
-from dmbn_jax.model.decoders import upsample_conv
+from dmbn_jax.model.decoders import (
+    depth_to_space,
+    s2d_kernel,
+    s2d_upsample_kernel,
+    space_to_depth,
+    upsample2x,
+    upsample_conv,
+)
 
 B, N, K = 3, 4, 5
 # Two conv stages keep compile times low; the six-stage layout has its own shape test.
@@ -343,10 +350,28 @@ def test_fused_upsample_conv_equals_conv_of_upsampled(shape):
     np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5)
 
 
-def test_fused_and_direct_decoders_share_params_and_values(tiny, apply_jit, grad_jit):
+@pytest.mark.parametrize("shape", [(2, 2, 2, 3), (1, 6, 4, 2)])
+def test_s2d_convs_equal_full_resolution_convs(shape):
+    x = jax.random.normal(jax.random.key(0, impl="rbg"), shape)
+    kernel = jax.random.normal(jax.random.key(1, impl="rbg"), (3, 3, shape[-1], 5))
+
+    def conv(x, k):
+        return jax.lax.conv_general_dilated(
+            x, k, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
+        )
+
+    np.testing.assert_array_equal(depth_to_space(space_to_depth(x)), x)
+    ref = space_to_depth(conv(x, kernel))
+    np.testing.assert_allclose(conv(space_to_depth(x), s2d_kernel(kernel)), ref, atol=1e-5)
+    ref_up = space_to_depth(conv(upsample2x(x), kernel))
+    np.testing.assert_allclose(conv(x, s2d_upsample_kernel(kernel)), ref_up, atol=1e-5)
+
+
+@pytest.mark.parametrize("impl", ["direct", "s2d"])
+def test_upsample_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl):
     cfg, _, variables, inputs = tiny
     assert cfg.upsample_conv == "fused"
-    direct = DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="direct"))
+    direct = DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv=impl))
     # Same init (names, shapes and values): checkpoints restore into either layout.
     _assert_same(_init(direct, inputs), variables)
     out_f, out_d = apply_jit(variables, *inputs), jax.jit(direct.apply)(variables, *inputs)
@@ -363,5 +388,5 @@ def test_fused_and_direct_decoders_share_params_and_values(tiny, apply_jit, grad
     g_f = grad_jit(variables["params"], inputs[0], w, p)
     for a, b in zip(jax.tree.leaves(g_f), jax.tree.leaves(g_d), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
-    with pytest.raises(ValueError, match="upsample_conv.*'fused'.*'bilinear'"):
+    with pytest.raises(ValueError, match="upsample_conv.*'s2d'.*'bilinear'"):
         DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="bilinear"))

@@ -10,8 +10,9 @@ Layout of ``config.model`` (the ConfigDict passed to ``DMBN``):
   see ``dmbn_jax.model.decoders``.
 - ``dtype`` ('float32' | 'bfloat16', default 'float32' when absent): compute dtype of every
   Conv/Dense; parameters, the aggregation/blending (Eq. 2-3) and the outputs stay float32.
-- ``upsample_conv`` ('fused' | 'direct', default 'fused' when absent): how the image decoder
-  computes a conv of an upsampled map; same parameters and values, see
+- ``upsample_conv`` ('fused' | 'direct' | 's2d', default 'fused' when absent): how the image
+  decoder computes a conv of an upsampled map ('s2d': and the full-resolution layers in
+  space-to-depth layout); same parameters and values, see
   ``dmbn_jax.model.decoders``.
 - ``modalities``: ConfigDict name -> modality config with fields
   ``shape`` (per-step shape), ``kind`` ('image' | 'vector'), ``loss_weight``,
@@ -39,7 +40,7 @@ PAPER_JOINT_SCALE = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 10.0)
 # Allowed ``config.model.dtype`` values (compute dtype of convolutions and dense layers).
 MODEL_DTYPES = ("float32", "bfloat16")
 # Allowed ``config.model.upsample_conv`` values (see dmbn_jax.model.decoders).
-UPSAMPLE_CONVS = ("fused", "direct")
+UPSAMPLE_CONVS = ("fused", "direct", "s2d")
 
 
 def compute_dtype(config: ml_collections.ConfigDict) -> jnp.dtype:

@@ -20,8 +20,16 @@ each output pixel's phase (row and column parity) sees a 2x2 low-res window, who
 sums of the 3x3 kernel's taps, so one 2x2 conv with 4 x C_out channels followed by an
 interleave gives the same values (up to float rounding) with 16/36 of the multiply-adds and
 without materialising the upsampled tensor. 'direct' upsamples and convolves (Keras layout).
-Both keep the same parameters (``kernel`` [3, 3, C_in, C_out], ``bias``), so checkpoints work
-with either.
+'s2d' keeps every full-resolution map in space-to-depth layout ([B, H/2, W/2, 4 C]: the 2x2
+phases of each pixel block as channels, order (row phase, column phase, channel)): the conv of
+the last upsampled map is one 3x3 conv of the half-resolution input to 4 x C_out channels, and
+each later full-resolution conv is one 3x3 conv at half resolution with 4x the channels whose
+kernel is made from the 3x3 kernel (``s2d_kernel``). That is 4x the multiply-adds of those
+convs, but with channel counts (32-64 instead of 6-16) that accelerators' matrix units use
+well and a quarter of the positions; the result is brought back to [B, H, W, 2C] once, before
+the mean/std. Earlier upsamplings run as 'direct'.
+All keep the same parameters (``kernel`` [3, 3, C_in, C_out], ``bias``), so checkpoints work
+with any.
 """
 
 from typing import Any
@@ -96,8 +104,59 @@ def upsample_conv(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
     )  # [B, H, 2, W, 2, O] -> [B, 2H, 2W, O]
 
 
+def space_to_depth(x: jnp.ndarray) -> jnp.ndarray:
+    """[B, 2H, 2W, C] -> [B, H, W, 4C], channels ordered (row phase, column phase, channel)."""
+    b, h, w, c = x.shape
+    x = x.reshape(b, h // 2, 2, w // 2, 2, c).transpose(0, 1, 3, 2, 4, 5)
+    return x.reshape(b, h // 2, w // 2, 4 * c)
+
+
+def depth_to_space(x: jnp.ndarray) -> jnp.ndarray:
+    """Inverse of ``space_to_depth``: [B, H, W, 4C] -> [B, 2H, 2W, C]."""
+    b, h, w, c4 = x.shape
+    x = x.reshape(b, h, w, 2, 2, c4 // 4).transpose(0, 1, 3, 2, 4, 5)
+    return x.reshape(b, 2 * h, 2 * w, c4 // 4)
+
+
+# Full-res row 2i + a + d (d in -1..1) is half-res row i + u, phase q, with 2u + q = a + d:
+# _S2D_TAPS[u + 1, q, a, d + 1] = 1 selects, for output phase a, the 3x3 tap d that half-res
+# offset u and input phase q stand for (one 3x3 conv at half res covers every phase's window).
+_S2D_TAPS = np.zeros((3, 2, 2, 3), np.float32)
+for _u in (-1, 0, 1):
+    for _q in (0, 1):
+        for _a in (0, 1):
+            if -1 <= 2 * _u + _q - _a <= 1:
+                _S2D_TAPS[_u + 1, _q, _a, 2 * _u + _q - _a + 1] = 1.0
+
+
+def s2d_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
+    """3x3 kernel [3, 3, I, O] -> [3, 3, 4I, 4O] acting on space-to-depth maps.
+
+    conv3x3_same(space_to_depth(x), s2d_kernel(k)) == space_to_depth(conv3x3_same(x, k)).
+    """
+    k = jnp.einsum("uqad,vpcx,dxio->uvqpiaco", _S2D_TAPS, _S2D_TAPS, kernel)
+    return k.reshape(3, 3, 4 * kernel.shape[2], 4 * kernel.shape[3])
+
+
+def s2d_upsample_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
+    """3x3 kernel [3, 3, I, O] -> [3, 3, I, 4O]: conv3x3_same of the half-res x gives
+    space_to_depth(conv3x3_same(upsample2x(x), k)) (every input phase of an upsampled map is x).
+    """
+    k = jnp.einsum("uqad,vpcx,dxio->uviaco", _S2D_TAPS, _S2D_TAPS, kernel)
+    return k.reshape(3, 3, kernel.shape[2], 4 * kernel.shape[3])
+
+
+def _conv3x3(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
+    return jax.lax.conv_general_dilated(
+        x, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
+    )
+
+
 class UpsampleConv(nn.Module):
-    """Conv3x3 'SAME' of the nearest 2x upsampled input, with nn.Conv's parameters and init."""
+    """Conv3x3 'SAME' of the nearest 2x upsampled input, with nn.Conv's parameters and init.
+
+    impl 's2d' returns the result in space-to-depth layout, [B, H, W, 4 features].
+    """
 
     features: int
     impl: str = "fused"
@@ -108,14 +167,31 @@ class UpsampleConv(nn.Module):
         """x: [B, H, W, I] -> [B, 2H, 2W, features] (in ``dtype``)."""
         kernel = self.param("kernel", KERNEL_INIT, (3, 3, x.shape[-1], self.features), jnp.float32)
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        x, kernel = x.astype(self.dtype), kernel.astype(self.dtype)
-        if self.impl == "direct":
-            y = jax.lax.conv_general_dilated(
-                upsample2x(x), kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
-            )
-        else:
-            y = upsample_conv(x, kernel)
+        x = x.astype(self.dtype)
+        if self.impl == "s2d":
+            y = _conv3x3(x, s2d_upsample_kernel(kernel).astype(self.dtype))
+            return y + jnp.tile(bias, 4).astype(self.dtype)
+        kernel = kernel.astype(self.dtype)
+        y = _conv3x3(upsample2x(x), kernel) if self.impl == "direct" else upsample_conv(x, kernel)
         return y + bias.astype(self.dtype)
+
+
+class S2DConv(nn.Module):
+    """Conv3x3 'SAME' (nn.Conv's parameters and init) of a map in space-to-depth layout.
+
+    x: [B, H, W, 4 I] -> [B, H, W, 4 features], the s2d layout of the full-resolution conv.
+    """
+
+    features: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        shape = (3, 3, x.shape[-1] // 4, self.features)
+        kernel = self.param("kernel", KERNEL_INIT, shape, jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        y = _conv3x3(x.astype(self.dtype), s2d_kernel(kernel).astype(self.dtype))
+        return y + jnp.tile(bias, 4).astype(self.dtype)
 
 
 class ImageDecoder(nn.Module):
@@ -145,13 +221,18 @@ class ImageDecoder(nn.Module):
         layers = [(f"up{i}", ch) for i, ch in enumerate(self.spec.decoder_features)]
         layers += [(f"refine{i}", ch) for i, ch in enumerate(self.spec.decoder_refine)]
         layers.append(("out", 2 * channels))
+        s2d = self.upsample_conv == "s2d" and n > 0  # no upsampling: nothing at full res
         for i, (name, ch) in enumerate(layers):
             if 1 <= i <= n:
-                x = UpsampleConv(ch, self.upsample_conv, self.dtype, name=name)(x)
+                impl = "s2d" if s2d and i == n else ("direct" if s2d else self.upsample_conv)
+                x = UpsampleConv(ch, impl, self.dtype, name=name)(x)
+            elif s2d and i > n:
+                x = S2DConv(ch, self.dtype, name=name)(x)
             else:
                 x = nn.Conv(ch, (3, 3), padding="SAME", name=name, **kw)(x)
             if name != "out":
                 x = nn.relu(x)
+        x = depth_to_space(x) if s2d else x
         x = x.astype(jnp.float32)
         mean = nn.sigmoid(x[..., :channels])
         std = std_from_raw(x[..., channels:], "image", self.spec.min_std, self.std_param)

@@ -2,7 +2,8 @@
 
 Prints two tables:
 - train: the fused sample+update step (dataset on device) per device count, compute dtype,
-  decoder upsampling (config.model.upsample_conv), batch size and targets per trajectory K:
+  decoder upsampling (config.model.upsample_conv) and encoder stem (config.model.encoder_stem),
+  batch size and targets per trajectory K:
   step time and target samples/s (= batch x K / step time; the batch is the global one,
   split over the devices, the dataset replicated on each), and how many of
   the step's convolutions/dots run in 16 bits (0 means the model ignores config.model.dtype);
@@ -44,7 +45,10 @@ _BATCH_SIZES = flags.DEFINE_list("batch_sizes", ["1", "8", "32"], "Trajectories 
 _NUM_TARGETS = flags.DEFINE_list("num_targets", ["1"], "Target times per trajectory (paper: 1).")
 _DTYPES = flags.DEFINE_list("dtypes", ["float32", "bfloat16"], "config.model.dtype values.")
 _UPSAMPLE = flags.DEFINE_list(
-    "upsample_convs", ["fused"], "config.model.upsample_conv values (fused, direct)."
+    "upsample_convs", ["fused"], "config.model.upsample_conv values (fused, direct, s2d)."
+)
+_STEMS = flags.DEFINE_list(
+    "encoder_stems", ["direct"], "config.model.encoder_stem values (direct, s2d)."
 )
 _DEVICES = flags.DEFINE_list(
     "devices", ["1", "all"], "Device counts to train on (the first k devices; 'all': every one)."
@@ -57,7 +61,7 @@ _NUM_SETS = flags.DEFINE_list("num_sets", ["1", "16"], "Conditioning sets per qu
 _REPEATS = flags.DEFINE_integer("repeats", 5, "Timed query calls per setting.")
 
 
-def model_config(dtype: str, upsample_conv: str) -> ml_collections.ConfigDict:
+def model_config(dtype: str, upsample_conv: str, stem: str = "direct") -> ml_collections.ConfigDict:
     if _MODEL.value == "paper":
         config = dmbn.get_config()
         config.model = paper_model_config(_IMAGE_SIZE.value)
@@ -69,6 +73,7 @@ def model_config(dtype: str, upsample_conv: str) -> ml_collections.ConfigDict:
         config = tiny_train_config("unused", image_size=_IMAGE_SIZE.value)
     config.model.dtype = dtype
     config.model.upsample_conv = upsample_conv
+    config.model.encoder_stem = stem
     return config
 
 
@@ -179,41 +184,42 @@ def main(argv) -> None:
     data = None
     train_rows, query_rows = [], []
     for dtype in _DTYPES.value:
-        for impl in _UPSAMPLE.value:
-            config = model_config(dtype, impl)
+        for impl, stem in ((i, s) for i in _UPSAMPLE.value for s in _STEMS.value):
+            config = model_config(dtype, impl, stem)
+            conv = f"{impl}/{stem}"
             if data is None:
                 data = random_data(config, _EPISODES.value, _TMAX.value)
             for k in device_counts():
                 for nt in (int(x) for x in _NUM_TARGETS.value):
                     for b in (int(x) for x in _BATCH_SIZES.value):
-                        label = f"{dtype} {impl} B={b} K={nt} on {k} devices"
+                        label = f"{dtype} {conv} B={b} K={nt} on {k} devices"
                         if b % k:
                             print(f"  train {label}: skipped (B % {k} != 0)")
                             continue
                         step, lp = time_train(config, b, nt, data, k)
                         sps = b * nt / step
-                        train_rows.append((k, dtype, impl, b, nt, step * 1e3, sps, sps / k, lp))
+                        train_rows.append((k, dtype, conv, b, nt, step * 1e3, sps, sps / k, lp))
                         print(f"  train {label}: {step * 1e3:.2f} ms", flush=True)
             params = initial_state(config, build_programs(config)).params
             for s in (int(x) for x in _NUM_SETS.value):
                 latency, compute = time_query(config, params, s)
                 frames = s * _QUERY_STEPS.value / latency
                 query_rows.append(
-                    (dtype, impl, s, latency * 1e3, compute * 1e3, s / latency, frames)
+                    (dtype, conv, s, latency * 1e3, compute * 1e3, s / latency, frames)
                 )
-                print(f"  query {dtype} {impl} sets={s}: {latency * 1e3:.2f} ms", flush=True)
+                print(f"  query {dtype} {conv} sets={s}: {latency * 1e3:.2f} ms", flush=True)
     print(f"\nparameters: {count_params(params):,}")
     print(
-        "\n| devices | dtype | upsample conv | batch | K | step (ms) | target samples/s "
-        "| per device | 16-bit conv+dot ops |"
+        "\n| devices | dtype | upsample conv / encoder stem | batch | K | step (ms) "
+        "| target samples/s | per device | 16-bit conv+dot ops |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for k, dtype, impl, b, nt, ms, sps, per, lp in train_rows:
         print(f"| {k} | {dtype} | {impl} | {b} | {nt} | {ms:.2f} | {sps:.0f} | {per:.0f} | {lp} |")
     q = _QUERY_STEPS.value
     print(
-        f"\n| dtype | upsample conv | sets | {q}-step query (ms) | compute only (ms) | sets/s "
-        "| frames/s |"
+        f"\n| dtype | upsample conv / encoder stem | sets | {q}-step query (ms) "
+        "| compute only (ms) | sets/s | frames/s |"
     )
     print("|---|---|---|---|---|---|---|")
     for dtype, impl, s, ms, compute_ms, sets, frames in query_rows:

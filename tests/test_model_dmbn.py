@@ -15,14 +15,8 @@ from dmbn_jax.model import (
     tiny_model_config,
     vector_modality_config,
 )
-from dmbn_jax.model.decoders import (
-    depth_to_space,
-    s2d_kernel,
-    s2d_upsample_kernel,
-    space_to_depth,
-    upsample2x,
-    upsample_conv,
-)
+from dmbn_jax.model.decoders import upsample2x, upsample_conv
+from dmbn_jax.model.s2d import depth_to_space, s2d_kernel, s2d_upsample_kernel, space_to_depth
 
 B, N, K = 3, 4, 5
 # Two conv stages keep compile times low; the six-stage layout has its own shape test.
@@ -367,11 +361,14 @@ def test_s2d_convs_equal_full_resolution_convs(shape):
     np.testing.assert_allclose(conv(x, s2d_upsample_kernel(kernel)), ref_up, atol=1e-5)
 
 
-@pytest.mark.parametrize("impl", ["direct", "s2d"])
-def test_upsample_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl):
+@pytest.mark.parametrize("impl, stem", [("direct", "direct"), ("s2d", "direct"), ("fused", "s2d")])
+def test_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl, stem):
+    """Every upsample_conv / encoder_stem gives the fused/direct model's params and values."""
     cfg, _, variables, inputs = tiny
-    assert cfg.upsample_conv == "fused"
-    direct = DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv=impl))
+    assert (cfg.upsample_conv, cfg.encoder_stem) == ("fused", "direct")
+    direct = DMBN(
+        tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv=impl, encoder_stem=stem)
+    )
     # Same init (names, shapes and values): checkpoints restore into either layout.
     _assert_same(_init(direct, inputs), variables)
     out_f, out_d = apply_jit(variables, *inputs), jax.jit(direct.apply)(variables, *inputs)
@@ -390,3 +387,5 @@ def test_upsample_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, 
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="upsample_conv.*'s2d'.*'bilinear'"):
         DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="bilinear"))
+    with pytest.raises(ValueError, match="encoder_stem.*'s2d'.*'fft'"):
+        DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, encoder_stem="fft"))

@@ -14,6 +14,8 @@ Layout of ``config.model`` (the ConfigDict passed to ``DMBN``):
   decoder computes a conv of an upsampled map ('s2d': and the full-resolution layers in
   space-to-depth layout); same parameters and values, see
   ``dmbn_jax.model.decoders``.
+- ``encoder_stem`` ('direct' | 's2d', default 'direct' when absent): how the image encoder
+  computes its first conv + pool; same parameters and values, see ``dmbn_jax.model.encoders``.
 - ``modalities``: ConfigDict name -> modality config with fields
   ``shape`` (per-step shape), ``kind`` ('image' | 'vector'), ``loss_weight``,
   ``scale`` (vector: scalar or per-last-axis multiplier applied by ``to_model_units``;
@@ -41,6 +43,8 @@ PAPER_JOINT_SCALE = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 10.0)
 MODEL_DTYPES = ("float32", "bfloat16")
 # Allowed ``config.model.upsample_conv`` values (see dmbn_jax.model.decoders).
 UPSAMPLE_CONVS = ("fused", "direct", "s2d")
+# Allowed ``config.model.encoder_stem`` values (see dmbn_jax.model.encoders).
+ENCODER_STEMS = ("direct", "s2d")
 
 
 def compute_dtype(config: ml_collections.ConfigDict) -> jnp.dtype:
@@ -49,6 +53,14 @@ def compute_dtype(config: ml_collections.ConfigDict) -> jnp.dtype:
     if not isinstance(name, str) or name not in MODEL_DTYPES:
         raise ValueError(f"model dtype must be one of {MODEL_DTYPES}, got {name!r}")
     return jnp.dtype(name)
+
+
+def encoder_stem_impl(config: ml_collections.ConfigDict) -> str:
+    """``config.model.encoder_stem``; 'direct' when the key is absent (old configs)."""
+    name = config.get("encoder_stem", "direct")
+    if name not in ENCODER_STEMS:
+        raise ValueError(f"model encoder_stem must be one of {ENCODER_STEMS}, got {name!r}")
+    return name
 
 
 def upsample_conv_impl(config: ml_collections.ConfigDict) -> str:
@@ -119,6 +131,7 @@ def paper_model_config(image_size: int = 128) -> ml_collections.ConfigDict:
     config.std_param = "softplus"
     config.dtype = "float32"
     config.upsample_conv = "fused"
+    config.encoder_stem = "direct"
     config.modalities = ml_collections.ConfigDict()
     config.modalities.image = image_modality_config(image_size, loss_weight=1.0)
     config.modalities.joint = vector_modality_config(7, scale=PAPER_JOINT_SCALE, loss_weight=0.01)
@@ -137,6 +150,7 @@ def tiny_model_config(
     std_param: str = "softplus",
     dtype: str = "float32",
     upsample_conv: str = "fused",
+    encoder_stem: str = "direct",
 ) -> ml_collections.ConfigDict:
     """Paper structure with tiny widths; ``stages`` conv stages (image_size % 2**stages == 0)."""
     config = ml_collections.ConfigDict()
@@ -146,6 +160,7 @@ def tiny_model_config(
     config.std_param = std_param
     config.dtype = dtype
     config.upsample_conv = upsample_conv
+    config.encoder_stem = encoder_stem
     config.modalities = ml_collections.ConfigDict()
     config.modalities.image = image_modality_config(
         image_size, encoder=(conv,) * stages, decoder=(conv,) * stages, refine=(conv, conv)

@@ -41,6 +41,7 @@ import numpy as np
 
 from dmbn_jax.model.encoders import KERNEL_INIT, layer_kwargs
 from dmbn_jax.model.modalities import ModalitySpec
+from dmbn_jax.model.s2d import conv3x3_same, depth_to_space, s2d_kernel, s2d_upsample_kernel
 
 
 def std_from_raw(raw: jnp.ndarray, kind: str, min_std: float, std_param: str) -> jnp.ndarray:
@@ -104,54 +105,6 @@ def upsample_conv(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
     )  # [B, H, 2, W, 2, O] -> [B, 2H, 2W, O]
 
 
-def space_to_depth(x: jnp.ndarray) -> jnp.ndarray:
-    """[B, 2H, 2W, C] -> [B, H, W, 4C], channels ordered (row phase, column phase, channel)."""
-    b, h, w, c = x.shape
-    x = x.reshape(b, h // 2, 2, w // 2, 2, c).transpose(0, 1, 3, 2, 4, 5)
-    return x.reshape(b, h // 2, w // 2, 4 * c)
-
-
-def depth_to_space(x: jnp.ndarray) -> jnp.ndarray:
-    """Inverse of ``space_to_depth``: [B, H, W, 4C] -> [B, 2H, 2W, C]."""
-    b, h, w, c4 = x.shape
-    x = x.reshape(b, h, w, 2, 2, c4 // 4).transpose(0, 1, 3, 2, 4, 5)
-    return x.reshape(b, 2 * h, 2 * w, c4 // 4)
-
-
-# Full-res row 2i + a + d (d in -1..1) is half-res row i + u, phase q, with 2u + q = a + d:
-# _S2D_TAPS[u + 1, q, a, d + 1] = 1 selects, for output phase a, the 3x3 tap d that half-res
-# offset u and input phase q stand for (one 3x3 conv at half res covers every phase's window).
-_S2D_TAPS = np.zeros((3, 2, 2, 3), np.float32)
-for _u in (-1, 0, 1):
-    for _q in (0, 1):
-        for _a in (0, 1):
-            if -1 <= 2 * _u + _q - _a <= 1:
-                _S2D_TAPS[_u + 1, _q, _a, 2 * _u + _q - _a + 1] = 1.0
-
-
-def s2d_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
-    """3x3 kernel [3, 3, I, O] -> [3, 3, 4I, 4O] acting on space-to-depth maps.
-
-    conv3x3_same(space_to_depth(x), s2d_kernel(k)) == space_to_depth(conv3x3_same(x, k)).
-    """
-    k = jnp.einsum("uqad,vpcx,dxio->uvqpiaco", _S2D_TAPS, _S2D_TAPS, kernel)
-    return k.reshape(3, 3, 4 * kernel.shape[2], 4 * kernel.shape[3])
-
-
-def s2d_upsample_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
-    """3x3 kernel [3, 3, I, O] -> [3, 3, I, 4O]: conv3x3_same of the half-res x gives
-    space_to_depth(conv3x3_same(upsample2x(x), k)) (every input phase of an upsampled map is x).
-    """
-    k = jnp.einsum("uqad,vpcx,dxio->uviaco", _S2D_TAPS, _S2D_TAPS, kernel)
-    return k.reshape(3, 3, kernel.shape[2], 4 * kernel.shape[3])
-
-
-def _conv3x3(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
-    return jax.lax.conv_general_dilated(
-        x, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
-    )
-
-
 class UpsampleConv(nn.Module):
     """Conv3x3 'SAME' of the nearest 2x upsampled input, with nn.Conv's parameters and init.
 
@@ -169,10 +122,14 @@ class UpsampleConv(nn.Module):
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
         x = x.astype(self.dtype)
         if self.impl == "s2d":
-            y = _conv3x3(x, s2d_upsample_kernel(kernel).astype(self.dtype))
+            y = conv3x3_same(x, s2d_upsample_kernel(kernel).astype(self.dtype))
             return y + jnp.tile(bias, 4).astype(self.dtype)
         kernel = kernel.astype(self.dtype)
-        y = _conv3x3(upsample2x(x), kernel) if self.impl == "direct" else upsample_conv(x, kernel)
+        y = (
+            conv3x3_same(upsample2x(x), kernel)
+            if self.impl == "direct"
+            else upsample_conv(x, kernel)
+        )
         return y + bias.astype(self.dtype)
 
 
@@ -190,7 +147,7 @@ class S2DConv(nn.Module):
         shape = (3, 3, x.shape[-1] // 4, self.features)
         kernel = self.param("kernel", KERNEL_INIT, shape, jnp.float32)
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        y = _conv3x3(x.astype(self.dtype), s2d_kernel(kernel).astype(self.dtype))
+        y = conv3x3_same(x.astype(self.dtype), s2d_kernel(kernel).astype(self.dtype))
         return y + jnp.tile(bias, 4).astype(self.dtype)
 
 

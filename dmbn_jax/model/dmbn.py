@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import ml_collections
 
 from dmbn_jax.model.blending import blend, masked_mean
-from dmbn_jax.model.config import compute_dtype, upsample_conv_impl
+from dmbn_jax.model.config import compute_dtype, encoder_stem_impl, upsample_conv_impl
 from dmbn_jax.model.decoders import DecoderTrunk, make_decoder
 from dmbn_jax.model.encoders import make_encoder
 from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
@@ -65,9 +65,10 @@ class DMBN(nn.Module):
         # Frozen copy: the module stays hashable (jit static args, nn.jit) and immutable.
         if not isinstance(self.config, ml_collections.FrozenConfigDict):
             object.__setattr__(self, "config", ml_collections.FrozenConfigDict(self.config))
-        # Bad dtype / upsample_conv: ValueError at construction, before any work.
+        # Bad dtype / upsample_conv / encoder_stem: ValueError at construction, before any work.
         compute_dtype(self.config)
         upsample_conv_impl(self.config)
+        encoder_stem_impl(self.config)
         super().__post_init__()
 
     def setup(self) -> None:
@@ -78,7 +79,8 @@ class DMBN(nn.Module):
         self.std_param = str(self.config.get("std_param", "softplus"))
         dtype = compute_dtype(self.config)
         features = int(self.config.decoder_dense)
-        self.encoders = {s.name: make_encoder(s, self.latent_dim, dtype) for s in self.specs}
+        stem = encoder_stem_impl(self.config)
+        self.encoders = {s.name: make_encoder(s, self.latent_dim, dtype, stem) for s in self.specs}
         upsample = upsample_conv_impl(self.config)
         self.decoders = {
             s.name: make_decoder(s, self.std_param, dtype, upsample) for s in self.specs

@@ -3,6 +3,11 @@
 Kernels use Glorot-uniform init and zero biases (Keras defaults, as in the authors' code).
 Layers compute in ``dtype`` (``config.model.dtype``) with float32 parameters; latents are
 returned as float32 so the aggregation and blending (Eq. 2-3) stay float32.
+
+``config.model.encoder_stem`` ('direct' default | 's2d'): the image encoder's first
+conv + ReLU + 2x2 max-pool as written, or in space-to-depth layout (``S2DConvPool``: same
+parameters and values; the 4-channel input conv becomes a 16 -> 4 x C_out conv at half
+resolution, see ``dmbn_jax.model.s2d``).
 """
 
 from typing import Any
@@ -11,6 +16,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 from dmbn_jax.model.modalities import ModalitySpec
+from dmbn_jax.model.s2d import conv3x3_same, s2d_kernel, space_to_depth
 
 KERNEL_INIT = nn.initializers.glorot_uniform()
 
@@ -18,6 +24,27 @@ KERNEL_INIT = nn.initializers.glorot_uniform()
 def layer_kwargs(dtype: Any) -> dict[str, Any]:
     """Shared nn.Conv / nn.Dense arguments: Keras init, ``dtype`` compute, float32 params."""
     return dict(kernel_init=KERNEL_INIT, dtype=dtype, param_dtype=jnp.float32)
+
+
+class S2DConvPool(nn.Module):
+    """maxpool2x2(relu(conv3x3_same(x))) computed in space-to-depth layout (nn.Conv's params).
+
+    The 2x2 pooling windows are exactly the s2d phases, so the pool is a max over them.
+    """
+
+    features: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        """x: [B, H, W, I] (H, W even) -> [B, H/2, W/2, features]."""
+        kernel = self.param("kernel", KERNEL_INIT, (3, 3, x.shape[-1], self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        x = space_to_depth(x.astype(self.dtype))
+        y = conv3x3_same(x, s2d_kernel(kernel).astype(self.dtype)) + jnp.tile(bias, 4).astype(
+            self.dtype
+        )
+        return jnp.max(nn.relu(y).reshape(*y.shape[:3], 4, self.features), axis=3)
 
 
 class ImageEncoder(nn.Module):
@@ -30,6 +57,7 @@ class ImageEncoder(nn.Module):
     spec: ModalitySpec
     latent_dim: int
     dtype: Any = jnp.float32
+    stem: str = "direct"
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, t: jnp.ndarray) -> jnp.ndarray:
@@ -37,6 +65,9 @@ class ImageEncoder(nn.Module):
         plane = jnp.broadcast_to(t[:, None, None, None], (*x.shape[:3], 1)).astype(x.dtype)
         h = jnp.concatenate([plane, x], axis=-1)
         for i, ch in enumerate(self.spec.encoder_features):
+            if i == 0 and self.stem == "s2d":
+                h = S2DConvPool(ch, self.dtype, name="conv0")(h)
+                continue
             h = nn.Conv(ch, (3, 3), padding="SAME", name=f"conv{i}", **layer_kwargs(self.dtype))(h)
             h = nn.max_pool(nn.relu(h), (2, 2), strides=(2, 2))
         h = h.reshape(h.shape[0], -1)
@@ -63,7 +94,13 @@ class VectorEncoder(nn.Module):
         return h.astype(jnp.float32)
 
 
-def make_encoder(spec: ModalitySpec, latent_dim: int, dtype: Any = jnp.float32) -> nn.Module:
-    """The encoder for ``spec.kind`` (unbound; named by the attribute it is assigned to)."""
-    cls = {"image": ImageEncoder, "vector": VectorEncoder}[spec.kind]
-    return cls(spec=spec, latent_dim=latent_dim, dtype=dtype)
+def make_encoder(
+    spec: ModalitySpec, latent_dim: int, dtype: Any = jnp.float32, stem: str = "direct"
+) -> nn.Module:
+    """The encoder for ``spec.kind`` (unbound; named by the attribute it is assigned to).
+
+    stem ('direct' | 's2d'): how an image encoder computes its first conv + pool.
+    """
+    if spec.kind == "image":
+        return ImageEncoder(spec=spec, latent_dim=latent_dim, dtype=dtype, stem=stem)
+    return VectorEncoder(spec=spec, latent_dim=latent_dim, dtype=dtype)

@@ -172,13 +172,17 @@ def predict_batch(
     blend=None,
     image_uint8: bool = False,
     max_frames: int = MAX_FRAMES_PER_CALL,
+    to_host: bool = True,
 ) -> Prediction:
     """Predict S observation sets at once (in chunks of max(1, max_frames // Q) sets per call).
 
     observations: name -> (t [S, N_m], values [S, N_m, *shape][, mask [S, N_m]]);
     availability: [M], [S, M] or dict name -> w; query_times: [Q] (shared) or [S, Q] in [0, 1];
     blend: p [M] or [S, M] (default 1/M, the paper's test setting).
-    Returns name -> (mean [S, Q, *shape], std [S, Q, *shape]) in raw units (numpy).
+    Returns name -> (mean [S, Q, *shape], std [S, Q, *shape]) in raw units: numpy arrays, or
+    with ``to_host=False`` device arrays (returned as soon as they are dispatched; 100 frames of
+    128x128 float32 means and stds are 39 MB, whose copy to the host takes longer than the
+    prediction on a GPU).
     """
     specs = modality_specs_from_config(config.model if "model" in config else config)
     obs, obs_t, obs_mask = pack_observations(specs, observations)
@@ -207,11 +211,17 @@ def predict_batch(
         # The last chunk is padded with copies of its last set (one compiled shape), then cut.
         idx = np.minimum(np.arange(start, start + chunk), s - 1)
         out = fn(params, *(args if chunk == s else _take(args, idx)))  # dispatched, not awaited
+        valid = slice(min(chunk, s - start))
+        if not to_host:
+            parts.append(out if chunk == s else jax.tree.map(lambda x, v=valid: x[v], out))
+            continue
         if pending is not None:  # copy the previous chunk while this one computes
             parts.append(_take(jax.device_get(pending[0]), pending[1]))
-        pending = (out, slice(min(chunk, s - start)))
-    parts.append(_take(jax.device_get(pending[0]), pending[1]))
-    out = parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+        pending = (out, valid)
+    if to_host:
+        parts.append(_take(jax.device_get(pending[0]), pending[1]))
+    concat = np.concatenate if to_host else jnp.concatenate
+    out = parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: concat(xs), *parts)
     return {n: (mean, std) for n, (mean, std) in out.items()}
 
 

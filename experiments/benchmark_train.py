@@ -9,8 +9,9 @@ Prints two tables:
   the step's convolutions/dots run in 16 bits (0 means the model ignores config.model.dtype);
 - query: whole-trajectory prediction (``--query_steps`` times, both modalities, one observation
   each) through ``inference.predict_batch``: latency for one conditioning set and throughput for
-  many sets, with host packing and the transfer of float32 means and stds back to the host
-  (the "compute only" column is the jitted call on device-resident inputs alone).
+  many sets, with host packing and the transfer of float32 means and stds back to the host;
+  "results left on device" is the same call with ``to_host=False`` (host packing, no copy
+  back), "compute only" the jitted call on device-resident inputs alone.
 
 Data are random (uint8 images, float joints) of the model's shapes; speed does not depend on
 content. Brief CPU run:
@@ -133,8 +134,9 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
     return statistics.median(times), lp
 
 
-def time_query(config, params, num_sets: int) -> tuple[float, float]:
-    """(median seconds of predict_batch incl. host transfers, of the jitted call alone)."""
+def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
+    """Median seconds of predict_batch incl. host transfers, of predict_batch(to_host=False)
+    (results left on the device), and of the jitted call alone."""
     rng = np.random.default_rng(1)
     h, w, c = config.model.modalities.image.shape
     obs = {
@@ -154,6 +156,12 @@ def time_query(config, params, num_sets: int) -> tuple[float, float]:
         start = time.perf_counter()
         inference.predict_batch(params, config, obs, [1.0, 1.0], q)
         times.append(time.perf_counter() - start)
+    on_device = []
+    for _ in range(_REPEATS.value):
+        start = time.perf_counter()
+        out = inference.predict_batch(params, config, obs, [1.0, 1.0], q, to_host=False)
+        jax.block_until_ready(out)
+        on_device.append(time.perf_counter() - start)
     # The same call on device-resident inputs, results left on the device: compute alone.
     specs = modality_specs_from_config(config.model)
     packed = jax.device_put(inference.pack_observations(specs, obs))
@@ -171,7 +179,7 @@ def time_query(config, params, num_sets: int) -> tuple[float, float]:
         start = time.perf_counter()
         jax.block_until_ready(fn(*args))
         compute.append(time.perf_counter() - start)
-    return statistics.median(times), statistics.median(compute)
+    return statistics.median(times), statistics.median(on_device), statistics.median(compute)
 
 
 def main(argv) -> None:
@@ -202,11 +210,10 @@ def main(argv) -> None:
                         print(f"  train {label}: {step * 1e3:.2f} ms", flush=True)
             params = initial_state(config, build_programs(config)).params
             for s in (int(x) for x in _NUM_SETS.value):
-                latency, compute = time_query(config, params, s)
+                latency, on_device, compute = time_query(config, params, s)
                 frames = s * _QUERY_STEPS.value / latency
-                query_rows.append(
-                    (dtype, conv, s, latency * 1e3, compute * 1e3, s / latency, frames)
-                )
+                ms = (latency * 1e3, on_device * 1e3, compute * 1e3)
+                query_rows.append((dtype, conv, s, *ms, s / latency, frames))
                 print(f"  query {dtype} {conv} sets={s}: {latency * 1e3:.2f} ms", flush=True)
     print(f"\nparameters: {count_params(params):,}")
     print(
@@ -219,12 +226,13 @@ def main(argv) -> None:
     q = _QUERY_STEPS.value
     print(
         f"\n| dtype | upsample conv / encoder stem | sets | {q}-step query (ms) "
-        "| compute only (ms) | sets/s | frames/s |"
+        "| results left on device (ms) | compute only (ms) | sets/s | frames/s |"
     )
-    print("|---|---|---|---|---|---|---|")
-    for dtype, impl, s, ms, compute_ms, sets, frames in query_rows:
+    print("|---|---|---|---|---|---|---|---|")
+    for dtype, impl, s, ms, dev_ms, compute_ms, sets, frames in query_rows:
         print(
-            f"| {dtype} | {impl} | {s} | {ms:.2f} | {compute_ms:.2f} | {sets:.2f} | {frames:.0f} |"
+            f"| {dtype} | {impl} | {s} | {ms:.2f} | {dev_ms:.2f} | {compute_ms:.2f} | {sets:.2f} "
+            f"| {frames:.0f} |"
         )
 
 

@@ -119,10 +119,15 @@ def test_predict_batch_masks_and_units(setup):
     three = {n: tuple(np.concatenate([a, a[:1]]) for a in item) for n, item in batched.items()}
     whole = inference.predict_batch(state.params, config, three, w, t)
     chunked = inference.predict_batch(state.params, config, three, w, t, max_frames=2 * len(t))
+    on_device = inference.predict_batch(
+        state.params, config, three, w, t, max_frames=2 * len(t), to_host=False
+    )
     for name in ("image", "joint"):
-        for a, b in zip(whole[name], chunked[name], strict=True):
-            assert a.shape == b.shape and a.shape[0] == 3
+        for a, b, d in zip(whole[name], chunked[name], on_device[name], strict=True):
+            assert a.shape == b.shape == d.shape and a.shape[0] == 3
+            assert isinstance(d, jax.Array)
             np.testing.assert_allclose(a, b, atol=1e-6)
+            np.testing.assert_array_equal(np.asarray(d), b)
     with pytest.raises(ValueError, match="max_frames"):
         inference.predict_batch(state.params, config, three, w, t, max_frames=0)
     np.testing.assert_array_equal(

@@ -311,6 +311,36 @@ def test_benchmark_query(capsys):
         query_benchmark.benchmark(tiny_config(), horizon=1, batches=[1])
 
 
+def test_benchmark_train_tables(capsys):
+    from experiments import benchmark_train
+
+    with flagsaver.flagsaver(
+        model="tiny",
+        image_size=32,
+        batch_sizes=["2"],
+        num_targets=["2"],
+        dtypes=["float32"],
+        upsample_convs=["direct", "s2d"],
+        encoder_stems=["s2d"],
+        devices=["1"],
+        steps=1,
+        episodes=2,
+        tmax=6,
+        query_steps=3,
+        num_sets=["2"],
+        repeats=1,
+    ):
+        benchmark_train.main(["prog"])
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+    train = [c for c in cells if len(c) == 9 and c[0] == "1"]
+    query = [c for c in cells if len(c) == 8 and c[0] == "float32"]
+    assert [(c[2], c[3], c[4]) for c in train] == [("direct/s2d", "2", "2"), ("s2d/s2d", "2", "2")]
+    assert all(float(c[6]) > 0 and c[8].startswith("0/") for c in train)  # float32: no 16-bit
+    assert [(c[1], c[2]) for c in query] == [("direct/s2d", "2"), ("s2d/s2d", "2")]
+    assert all(float(x) > 0 for c in query for x in c[3:])
+
+
 def test_bad_inputs_fail_before_work(tmp_path, dataset_dir):
     from experiments import exp_long_term, exp_tsne_all
 

@@ -16,6 +16,8 @@ Prints two tables:
 Data are random (uint8 images, float joints) of the model's shapes; speed does not depend on
 content. Brief CPU run:
 python -m experiments.benchmark_train --image_size=64 --batch_sizes=1,8 --steps=5 --num_sets=1,8
+Where the step's time goes: add --profile_dir=DIR and open DIR/<setting> in TensorBoard's
+profile plugin or its perfetto_trace.json.gz in ui.perfetto.dev.
 Device counts on CPU: XLA_FLAGS=--xla_force_host_platform_device_count=4 ... --devices=1,2,4
 (simulated devices share the CPU's cores: that checks the code path, not the scaling).
 """
@@ -60,6 +62,12 @@ _TMAX = flags.DEFINE_integer("tmax", 114, "Padded episode length (published data
 _QUERY_STEPS = flags.DEFINE_integer("query_steps", 100, "Query times per trajectory.")
 _NUM_SETS = flags.DEFINE_list("num_sets", ["1", "16"], "Conditioning sets per query call.")
 _REPEATS = flags.DEFINE_integer("repeats", 5, "Timed query calls per setting.")
+_PROFILE_DIR = flags.DEFINE_string(
+    "profile_dir",
+    "",
+    "If set: a jax.profiler trace (TensorBoard/XProf + perfetto_trace.json.gz) of 3 extra "
+    "train steps per setting, in <dir>/<setting>.",
+)
 
 
 def model_config(dtype: str, upsample_conv: str, stem: str = "direct") -> ml_collections.ConfigDict:
@@ -131,6 +139,13 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
         state, metrics = programs.fused_step(state, data)
         jax.block_until_ready(metrics)
         times.append(time.perf_counter() - start)
+    if _PROFILE_DIR.value:
+        conv = f"{config.model.upsample_conv}_{config.model.encoder_stem}"
+        name = f"{config.model.dtype}_{conv}_B{batch_size}_K{k}_dev{devices}"
+        with jax.profiler.trace(f"{_PROFILE_DIR.value}/{name}", create_perfetto_trace=True):
+            for _ in range(3):
+                state, metrics = programs.fused_step(state, data)
+            jax.block_until_ready(metrics)
     return statistics.median(times), lp
 
 

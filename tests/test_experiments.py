@@ -311,10 +311,11 @@ def test_benchmark_query(capsys):
         query_benchmark.benchmark(tiny_config(), horizon=1, batches=[1])
 
 
-def test_benchmark_train_tables(capsys):
+def test_benchmark_train_tables(capsys, tmp_path):
     from experiments import benchmark_train
 
     with flagsaver.flagsaver(
+        profile_dir=str(tmp_path / "prof"),
         model="tiny",
         image_size=32,
         batch_sizes=["2"],
@@ -339,6 +340,9 @@ def test_benchmark_train_tables(capsys):
     assert all(float(c[6]) > 0 and c[8].startswith("0/") for c in train)  # float32: no 16-bit
     assert [(c[1], c[2]) for c in query] == [("direct/s2d", "2"), ("s2d/s2d", "2")]
     assert all(float(x) > 0 for c in query for x in c[3:])
+    prof = tmp_path / "prof"
+    traces = sorted(p.relative_to(prof).parts[0] for p in prof.glob("**/perfetto_trace.json.gz"))
+    assert traces == ["float32_direct_s2d_B2_K2_dev1", "float32_s2d_s2d_B2_K2_dev1"]
 
 
 def test_bad_inputs_fail_before_work(tmp_path, dataset_dir):

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import pathlib
+import subprocess
+import sys
 
 import jax
 import numpy as np
@@ -22,6 +24,8 @@ from dmbn_jax.analysis import cli, metrics
 from dmbn_jax.analysis.models import load_model, train_model
 from dmbn_jax.analysis.results import read_csv
 from experiments.configs import experiments as experiments_config
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 IMAGE = 32
 SPLITS = {"train": [0, 1, 2, 3, 4, 5], "val": [6, 7], "test": [8, 9]}
@@ -311,28 +315,31 @@ def test_benchmark_query(capsys):
         query_benchmark.benchmark(tiny_config(), horizon=1, batches=[1])
 
 
-def test_benchmark_train_tables(capsys, tmp_path):
-    from experiments import benchmark_train
-
-    with flagsaver.flagsaver(
-        profile_dir=str(tmp_path / "prof"),
+def test_benchmark_train_tables(tmp_path):
+    # A subprocess: benchmark_train and benchmark_query define flags of the same names.
+    args = dict(
         model="tiny",
         image_size=32,
-        batch_sizes=["2"],
-        num_targets=["2"],
-        dtypes=["float32"],
-        upsample_convs=["direct", "s2d"],
-        encoder_stems=["s2d"],
-        devices=["1"],
+        batch_sizes=2,
+        num_targets=2,
+        dtypes="float32",
+        upsample_convs="direct,s2d",
+        encoder_stems="s2d",
+        devices=1,
         steps=1,
         episodes=2,
         tmax=6,
         query_steps=3,
-        num_sets=["2"],
+        num_sets=2,
         repeats=1,
-    ):
-        benchmark_train.main(["prog"])
-    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+        profile_dir=tmp_path / "prof",
+    )
+    cmd = [sys.executable, "-m", "experiments.benchmark_train"]
+    cmd += [f"--{k}={v}" for k, v in args.items()]
+    out = subprocess.run(
+        cmd, capture_output=True, text=True, check=True, cwd=REPO, timeout=300
+    ).stdout
+    lines = [line for line in out.splitlines() if line.startswith("| ")]
     cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
     train = [c for c in cells if len(c) == 9 and c[0] == "1"]
     query = [c for c in cells if len(c) == 8 and c[0] == "float32"]

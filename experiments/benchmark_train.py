@@ -121,6 +121,16 @@ def low_precision_ops(programs, state, data) -> str:
     return f"{len(low)}/{len(ops)}"
 
 
+def median_seconds(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls (fn blocks until its work is done)."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
 def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devices: int):
     """(median step seconds, 16-bit op count) on the first ``devices`` devices, K = k."""
     config.train.batch_size = batch_size
@@ -133,20 +143,20 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
     for _ in range(2):
         state, metrics = programs.fused_step(state, data)
     jax.block_until_ready(metrics)
-    times = []
-    for _ in range(_STEPS.value):
-        start = time.perf_counter()
+
+    def step():
+        nonlocal state, metrics
         state, metrics = programs.fused_step(state, data)
         jax.block_until_ready(metrics)
-        times.append(time.perf_counter() - start)
+
+    seconds = median_seconds(step, _STEPS.value)
     if _PROFILE_DIR.value:
         conv = f"{config.model.upsample_conv}_{config.model.encoder_stem}"
         name = f"{config.model.dtype}_{conv}_B{batch_size}_K{k}_dev{devices}"
         with jax.profiler.trace(f"{_PROFILE_DIR.value}/{name}", create_perfetto_trace=True):
             for _ in range(3):
-                state, metrics = programs.fused_step(state, data)
-            jax.block_until_ready(metrics)
-    return statistics.median(times), lp
+                step()
+    return seconds, lp
 
 
 def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
@@ -166,17 +176,15 @@ def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
     }
     q = np.linspace(0, 1, _QUERY_STEPS.value, dtype=np.float32)
     inference.predict_batch(params, config, obs, [1.0, 1.0], q)  # compile
-    times = []
-    for _ in range(_REPEATS.value):
-        start = time.perf_counter()
-        inference.predict_batch(params, config, obs, [1.0, 1.0], q)
-        times.append(time.perf_counter() - start)
-    on_device = []
-    for _ in range(_REPEATS.value):
-        start = time.perf_counter()
-        out = inference.predict_batch(params, config, obs, [1.0, 1.0], q, to_host=False)
-        jax.block_until_ready(out)
-        on_device.append(time.perf_counter() - start)
+    host = median_seconds(
+        lambda: inference.predict_batch(params, config, obs, [1.0, 1.0], q), _REPEATS.value
+    )
+    on_device = median_seconds(
+        lambda: jax.block_until_ready(
+            inference.predict_batch(params, config, obs, [1.0, 1.0], q, to_host=False)
+        ),
+        _REPEATS.value,
+    )
     # The same call on device-resident inputs, results left on the device: compute alone.
     specs = modality_specs_from_config(config.model)
     packed = jax.device_put(inference.pack_observations(specs, obs))
@@ -189,12 +197,8 @@ def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
     )
     fn = inference._predict_fn(inference._model_key(config))
     jax.block_until_ready(fn(*args))
-    compute = []
-    for _ in range(_REPEATS.value):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        compute.append(time.perf_counter() - start)
-    return statistics.median(times), statistics.median(on_device), statistics.median(compute)
+    compute = median_seconds(lambda: jax.block_until_ready(fn(*args)), _REPEATS.value)
+    return host, on_device, compute
 
 
 def main(argv) -> None:

@@ -71,6 +71,12 @@ def upsample_conv_impl(config: ml_collections.ConfigDict) -> str:
     return name
 
 
+def check_model_options(config: ml_collections.ConfigDict) -> None:
+    """ValueError naming the first bad dtype / upsample_conv / encoder_stem of ``config.model``."""
+    for check in (compute_dtype, upsample_conv_impl, encoder_stem_impl):
+        check(config)
+
+
 def image_modality_config(
     image_size: int | tuple[int, int],
     channels: int = 3,

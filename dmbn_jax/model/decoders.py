@@ -39,9 +39,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dmbn_jax.model.encoders import KERNEL_INIT, layer_kwargs
+from dmbn_jax.model.encoders import KERNEL_INIT, S2DConv, layer_kwargs
 from dmbn_jax.model.modalities import ModalitySpec
-from dmbn_jax.model.s2d import conv3x3_same, depth_to_space, s2d_kernel, s2d_upsample_kernel
+from dmbn_jax.model.s2d import conv3x3_same, depth_to_space, s2d_upsample_kernel
 
 
 def std_from_raw(raw: jnp.ndarray, kind: str, min_std: float, std_param: str) -> jnp.ndarray:
@@ -131,24 +131,6 @@ class UpsampleConv(nn.Module):
             else upsample_conv(x, kernel)
         )
         return y + bias.astype(self.dtype)
-
-
-class S2DConv(nn.Module):
-    """Conv3x3 'SAME' (nn.Conv's parameters and init) of a map in space-to-depth layout.
-
-    x: [B, H, W, 4 I] -> [B, H, W, 4 features], the s2d layout of the full-resolution conv.
-    """
-
-    features: int
-    dtype: Any = jnp.float32
-
-    @nn.compact
-    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
-        shape = (3, 3, x.shape[-1] // 4, self.features)
-        kernel = self.param("kernel", KERNEL_INIT, shape, jnp.float32)
-        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        y = conv3x3_same(x.astype(self.dtype), s2d_kernel(kernel).astype(self.dtype))
-        return y + jnp.tile(bias, 4).astype(self.dtype)
 
 
 class ImageDecoder(nn.Module):

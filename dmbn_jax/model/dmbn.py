@@ -18,7 +18,12 @@ import jax.numpy as jnp
 import ml_collections
 
 from dmbn_jax.model.blending import blend, masked_mean
-from dmbn_jax.model.config import compute_dtype, encoder_stem_impl, upsample_conv_impl
+from dmbn_jax.model.config import (
+    check_model_options,
+    compute_dtype,
+    encoder_stem_impl,
+    upsample_conv_impl,
+)
 from dmbn_jax.model.decoders import DecoderTrunk, make_decoder
 from dmbn_jax.model.encoders import make_encoder
 from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
@@ -66,9 +71,7 @@ class DMBN(nn.Module):
         if not isinstance(self.config, ml_collections.FrozenConfigDict):
             object.__setattr__(self, "config", ml_collections.FrozenConfigDict(self.config))
         # Bad dtype / upsample_conv / encoder_stem: ValueError at construction, before any work.
-        compute_dtype(self.config)
-        upsample_conv_impl(self.config)
-        encoder_stem_impl(self.config)
+        check_model_options(self.config)
         super().__post_init__()
 
     def setup(self) -> None:

@@ -5,7 +5,7 @@ Layers compute in ``dtype`` (``config.model.dtype``) with float32 parameters; la
 returned as float32 so the aggregation and blending (Eq. 2-3) stay float32.
 
 ``config.model.encoder_stem`` ('direct' default | 's2d'): the image encoder's first
-conv + ReLU + 2x2 max-pool as written, or in space-to-depth layout (``S2DConvPool``: same
+conv + ReLU + 2x2 max-pool as written, or in space-to-depth layout (``S2DConv``: same
 parameters and values; the 4-channel input conv becomes a 16 -> 4 x C_out conv at half
 resolution, see ``dmbn_jax.model.s2d``).
 """
@@ -26,10 +26,10 @@ def layer_kwargs(dtype: Any) -> dict[str, Any]:
     return dict(kernel_init=KERNEL_INIT, dtype=dtype, param_dtype=jnp.float32)
 
 
-class S2DConvPool(nn.Module):
-    """maxpool2x2(relu(conv3x3_same(x))) computed in space-to-depth layout (nn.Conv's params).
+class S2DConv(nn.Module):
+    """Conv3x3 'SAME' (nn.Conv's parameters and init) of a map in space-to-depth layout.
 
-    The 2x2 pooling windows are exactly the s2d phases, so the pool is a max over them.
+    x: [B, H, W, 4 I] -> [B, H, W, 4 features], the s2d layout of the full-resolution conv.
     """
 
     features: int
@@ -37,14 +37,11 @@ class S2DConvPool(nn.Module):
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
-        """x: [B, H, W, I] (H, W even) -> [B, H/2, W/2, features]."""
-        kernel = self.param("kernel", KERNEL_INIT, (3, 3, x.shape[-1], self.features), jnp.float32)
+        shape = (3, 3, x.shape[-1] // 4, self.features)
+        kernel = self.param("kernel", KERNEL_INIT, shape, jnp.float32)
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        x = space_to_depth(x.astype(self.dtype))
-        y = conv3x3_same(x, s2d_kernel(kernel).astype(self.dtype)) + jnp.tile(bias, 4).astype(
-            self.dtype
-        )
-        return jnp.max(nn.relu(y).reshape(*y.shape[:3], 4, self.features), axis=3)
+        y = conv3x3_same(x.astype(self.dtype), s2d_kernel(kernel).astype(self.dtype))
+        return y + jnp.tile(bias, 4).astype(self.dtype)
 
 
 class ImageEncoder(nn.Module):
@@ -66,7 +63,9 @@ class ImageEncoder(nn.Module):
         h = jnp.concatenate([plane, x], axis=-1)
         for i, ch in enumerate(self.spec.encoder_features):
             if i == 0 and self.stem == "s2d":
-                h = S2DConvPool(ch, self.dtype, name="conv0")(h)
+                # The 2x2 pooling windows are exactly the s2d phases: the pool is a max over them.
+                h = nn.relu(S2DConv(ch, self.dtype, name="conv0")(space_to_depth(h)))
+                h = jnp.max(h.reshape(*h.shape[:3], 4, ch), axis=3)
                 continue
             h = nn.Conv(ch, (3, 3), padding="SAME", name=f"conv{i}", **layer_kwargs(self.dtype))(h)
             h = nn.max_pool(nn.relu(h), (2, 2), strides=(2, 2))

@@ -6,7 +6,7 @@ from collections.abc import Mapping
 
 import ml_collections
 
-from dmbn_jax.model.config import compute_dtype, encoder_stem_impl, upsample_conv_impl
+from dmbn_jax.model.config import check_model_options
 from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
 from dmbn_jax.training.evaluate import condition_sets
 from dmbn_jax.training.sampler import AVAILABILITY_MODES
@@ -32,15 +32,10 @@ def validate_config(config: ml_collections.ConfigDict) -> dict[str, ModalitySpec
     for section in ("model", "data", "train", "eval"):
         _require(section in config, f"missing section config.{section}")
     specs = modality_specs_from_config(config.model)
-    for check in (
-        compute_dtype,
-        upsample_conv_impl,
-        encoder_stem_impl,
-    ):  # the model's own checks, run early
-        try:
-            check(config.model)
-        except ValueError as err:
-            raise ValueError(f"invalid config: {err}") from None
+    try:  # the model's own checks, run early
+        check_model_options(config.model)
+    except ValueError as err:
+        raise ValueError(f"invalid config: {err}") from None
 
     train = config.train
     _positive_int(train, "steps", minimum=0)

@@ -15,11 +15,11 @@ from dmbn_jax.model import vector_modality_config
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.data_source import load_trajectories
 from dmbn_jax.training.logging import read_jsonl
+from dmbn_jax.training.loop import NonFiniteLossError
 from dmbn_jax.training.registry import get_trainer
 from dmbn_jax.training.sampler import sample_batch
 from dmbn_jax.training.synthetic import tiny_train_config, write_synthetic_dataset
 from dmbn_jax.training.train import (
-    NonFiniteLossError,
     build_programs,
     initial_state,
     train_and_evaluate,

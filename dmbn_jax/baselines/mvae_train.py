@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import pathlib
-import time
 import warnings
 from collections.abc import Callable
 
@@ -42,9 +41,9 @@ from dmbn_jax.training.evaluate import (
     evaluate_trajectories,
 )
 from dmbn_jax.training.logging import MetricLogger
+from dmbn_jax.training.loop import LoopHooks, check_metrics, run_loop
 from dmbn_jax.training.sampler import TrajectoryData
 from dmbn_jax.training.train import (
-    NonFiniteLossError,
     TrainResult,
     _fits_on_device,
     check_resume_config,
@@ -317,21 +316,6 @@ def restore(workdir, which: str = "best") -> tuple[ml_collections.ConfigDict, Pa
 # ----------------------------------------------------------------------------- the run
 
 
-def _check_metrics(step: int, metrics: dict, ckpt) -> dict:
-    """Host copy of a step's metrics; NonFiniteLossError if that step was not finite."""
-    metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-    if metrics["finite"] >= 1.0:
-        return metrics
-    bad = [k[4:] for k, v in metrics.items() if k.startswith("mse_") and not np.isfinite(v)]
-    what = f"modalities {bad}" if bad else "the gradient (all losses finite)"
-    last = ckpt.latest_step()
-    kept = f"last good checkpoint: step {last}" if last is not None else "no checkpoint saved"
-    raise NonFiniteLossError(
-        f"non-finite MVAE loss at training step {step} in {what}; training stopped, the state "
-        f"was not updated and nothing was saved after it ({kept})"
-    )
-
-
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> TrainResult:
     """Train the MVAE per `config` in `workdir` (resuming if it holds a run). See module doc."""
     workdir = pathlib.Path(workdir)
@@ -389,7 +373,7 @@ class _Run:
         else:
             self.data, self.pair_ep, self.pair_t = train_data, pair_ep, pair_t
 
-    def step(self, state):
+    def step(self, state, step: int = 0):
         if self.on_device:
             return self.fused(state, self.data, self.pair_ep, self.pair_t)
         idx = np.asarray(self.slots(state.rng, state.step))
@@ -401,56 +385,12 @@ class _Run:
         return evaluate(self.eval_chunk, params, self.eval_data, self.cond, chunk)
 
     def loop(self, state, logger, workdir) -> TrainResult:
-        tc, ckpt, total = self.config.train, self.ckpt, self.total
-        start = int(state.step)
-        initial = None
-        if start == 0 and self.config.eval.get("at_start", True):
-            initial = self.evaluate(state.params)
-            logger.write(0, initial, split="val")
-        eval_metrics: dict[str, float] = dict(initial or {})
-        progress = _progress(tc, start, total)
-        pending, last_metrics = None, {}
-        window_start, window_steps = time.perf_counter(), 0
-        for step in range(start, total):
-            state, metrics = self.step(state)
-            if pending is not None:  # checked one step late: the host never stalls the device
-                last_metrics = _check_metrics(*pending, ckpt)
-            pending, done = (step, metrics), step + 1
-            window_steps += 1
-            log = done % tc.log_every == 0
-            do_eval = done % tc.eval_every == 0 or done == total
-            save = done % tc.checkpoint_every == 0 or done == total
-            if log or do_eval or save:
-                last_metrics, pending = _check_metrics(*pending, ckpt), None
-            if log:
-                rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
-                logger.write(done, {**last_metrics, "steps_per_s": rate}, split="train")
-                window_start, window_steps = time.perf_counter(), 0
-            if progress is not None:
-                progress.update(1)
-                if last_metrics:
-                    progress.set_postfix(loss=f"{last_metrics['loss']:.4g}", refresh=False)
-            if do_eval:
-                eval_metrics = self.evaluate(state.params)
-                logger.write(done, eval_metrics, split="val")
-                ckpt.save_best(done, state.params, eval_metrics[self.config.eval.best_metric])
-            if save:
-                ckpt.save(state)
-        if pending is not None:
-            _check_metrics(*pending, ckpt)
-        if progress is not None:
-            progress.close()
-        if start >= total and not eval_metrics:
-            eval_metrics = self.evaluate(state.params)
-        logger.flush()
-        return TrainResult(
-            state=state, eval_metrics=eval_metrics, initial_eval_metrics=initial, workdir=workdir
+        metric = self.config.eval.best_metric
+        hooks = LoopHooks(
+            step=self.step,
+            check=lambda step, m: check_metrics(step, m, self.ckpt, "mse_", "MVAE loss"),
+            evaluate=self.evaluate,
+            best_value=lambda m: float(m[metric]),
         )
-
-
-def _progress(tc, start: int, total: int):
-    if not tc.get("progress", True) or start >= total:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=start, unit="step", dynamic_ncols=True, smoothing=0.1)
+        state, final, initial = run_loop(self.config, state, self.total, hooks, self.ckpt, logger)
+        return TrainResult(state, final, initial, workdir)

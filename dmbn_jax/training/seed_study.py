@@ -35,8 +35,8 @@ from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import data_source, parallel
 from dmbn_jax.training.evaluate import evaluate_trajectories
 from dmbn_jax.training.logging import MetricLogger
+from dmbn_jax.training.loop import NonFiniteLossError
 from dmbn_jax.training.train import (
-    NonFiniteLossError,
     build_programs,
     check_resume_config,
     initial_state,

@@ -16,8 +16,6 @@ import dataclasses
 import functools
 import json
 import pathlib
-import sys
-import time
 from collections.abc import Callable
 
 import jax
@@ -36,6 +34,7 @@ from dmbn_jax.training.evaluate import (
     make_eval_chunk,
 )
 from dmbn_jax.training.logging import MetricLogger
+from dmbn_jax.training.loop import LoopHooks, check_metrics, run_loop
 from dmbn_jax.training.sampler import (
     SamplerConfig,
     TrajectoryData,
@@ -65,10 +64,6 @@ RESUME_MUTABLE_KEYS = (
     "eval.chunk_episodes",
     "figure",
 )
-
-
-class NonFiniteLossError(FloatingPointError):
-    """Training hit a non-finite loss or gradient; the last good checkpoint is kept."""
 
 
 @dataclasses.dataclass
@@ -242,22 +237,6 @@ def _resolve_dataset(config: ml_collections.ConfigDict, workdir: pathlib.Path):
     return dataset if main else data_source.resolve_dataset(config.data, workdir)
 
 
-def _check_metrics(step: int, metrics: dict, names: tuple[str, ...], ckpt) -> dict:
-    """Host copy of a step's metrics; NonFiniteLossError if that step was not finite."""
-    metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-    if metrics["finite"] >= 1.0:
-        return metrics
-    bad = [n for n in names if not np.isfinite(metrics[f"nll_{n}"])]
-    what = f"modalities {bad}" if bad else "the gradient (all losses finite)"
-    last = ckpt.latest_step()
-    kept = f"last good checkpoint: step {last}" if last is not None else "no checkpoint saved"
-    raise NonFiniteLossError(
-        f"non-finite loss at training step {step} in {what}: "
-        f"{ {k: v for k, v in metrics.items() if k.startswith('nll_')} }; training stopped, "
-        f"the state was not updated and nothing was saved after it ({kept})"
-    )
-
-
 def train_and_evaluate(
     config: ml_collections.ConfigDict, workdir, mesh: jax.sharding.Mesh | None = None
 ) -> TrainResult:
@@ -317,83 +296,27 @@ def _evaluate(trainer, params, eval_data, cond, config) -> dict[str, float]:
 
 
 def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh):
-    """The training loop; returns (state, last val metrics, step-0 val metrics or None)."""
-    tc = config.train
-    total = int(tc.steps)
-    start = int(state.step)
-    initial = None
-    if start == 0 and config.eval.get("at_start", True):
-        initial = _evaluate(trainer, state.params, eval_data, cond, config)
-        logger.write(0, initial, split="val")
+    """The training loop (loop.run_loop); returns (state, last val metrics, step-0 or None)."""
     names = trainer.names
-
-    batch_size = int(tc.batch_size)
+    batch_size = int(config.train.batch_size)
     rows = parallel.process_batch_rows(batch_size, mesh)  # this process's rows of each batch
 
-    def host_batch(step: int):
+    def host_batch(state, step: int):
         key = jax.random.fold_in(state.rng, step)
         idx = sample_indices_jit(key, data.lengths, tmax=data.t.shape[1], cfg=trainer.sampler_cfg)
         idx = jax.tree.map(lambda x: x[rows], jax.device_get(idx))
         return parallel.global_batch(gather_batch(data, idx, names), batch_size, mesh)
 
-    progress = _progress(tc, start, total) if parallel.is_main_process() else None
-    pending = None  # (step, device metrics) checked one step late
-    window_start, window_steps, last_metrics = time.perf_counter(), 0, {}
-    eval_metrics: dict[str, float] = dict(initial or {})
-    for step in range(start, total):
+    def train_step(state, step: int):
         if on_device:
-            state, metrics = trainer.fused_step(state, data)
-        else:
-            state, metrics = trainer.batch_step(state, host_batch(step))
-        if pending is not None:
-            last_metrics = _check_metrics(*pending, names, ckpt)
-        pending = (step, metrics)
-        done = step + 1
-        window_steps += 1
-        boundary = {
-            "log": done % tc.log_every == 0,
-            "eval": done % tc.eval_every == 0 or done == total,
-            "ckpt": done % tc.checkpoint_every == 0 or done == total,
-        }
-        if any(boundary.values()):
-            last_metrics = _check_metrics(*pending, names, ckpt)
-            pending = None
-        if boundary["log"]:
-            rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
-            logger.write(done, {**last_metrics, "steps_per_s": rate}, split="train")
-            window_start, window_steps = time.perf_counter(), 0
-        if progress is not None:
-            progress.update(1)
-            if last_metrics:
-                progress.set_postfix(loss=f"{last_metrics['loss']:.4g}", refresh=False)
-        if boundary["eval"]:
-            eval_metrics = _evaluate(trainer, state.params, eval_data, cond, config)
-            logger.write(done, eval_metrics, split="val")
-            value = float(parallel.broadcast_from_main(eval_metrics[config.eval.best_metric]))
-            ckpt.save_best(done, state.params, value)
-        if boundary["ckpt"]:
-            ckpt.save(state)
-    if pending is not None:
-        _check_metrics(*pending, names, ckpt)
-    if progress is not None:
-        progress.close()
-    if start >= total and not eval_metrics:
-        eval_metrics = _evaluate(trainer, state.params, eval_data, cond, config)
-    logger.flush()
-    return state, eval_metrics, initial
+            return trainer.fused_step(state, data)
+        return trainer.batch_step(state, host_batch(state, step))
 
-
-def _progress(tc, start: int, total: int):
-    if not tc.get("progress", True) or start >= total:
-        return None
-    from tqdm import tqdm
-
-    interactive = sys.stderr.isatty()
-    return tqdm(
-        total=total,
-        initial=start,
-        unit="step",
-        dynamic_ncols=True,
-        smoothing=0.1,
-        mininterval=0.5 if interactive else 30.0,  # logs: a line every 30 s, not every step
+    hooks = LoopHooks(
+        step=train_step,
+        check=lambda step, metrics: check_metrics(step, metrics, ckpt, "nll_"),
+        evaluate=lambda params: _evaluate(trainer, params, eval_data, cond, config),
+        best_value=lambda m: float(parallel.broadcast_from_main(m[config.eval.best_metric])),
+        main=parallel.is_main_process(),
     )
+    return run_loop(config, state, int(config.train.steps), hooks, ckpt, logger)

@@ -1,0 +1,107 @@
+"""The shared training loop (dmbn_jax/training/loop.py), with fake steps and stores."""
+
+import dataclasses
+
+import ml_collections
+import numpy as np
+import pytest
+
+from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, check_metrics, run_loop
+
+
+@dataclasses.dataclass
+class State:
+    step: int = 0
+    params: float = 0.0
+
+
+class Store:
+    """Stands in for the Checkpointer and the MetricLogger: records what was saved/written."""
+
+    def __init__(self, latest=None):
+        self.saved, self.best, self.rows, self.latest = [], [], [], latest
+
+    def latest_step(self):
+        return self.latest
+
+    def save(self, state):
+        self.saved.append(state.step)
+
+    def save_best(self, step, params, value):
+        self.best.append((step, value))
+
+    def write(self, step, metrics, split):
+        self.rows.append((split, step, dict(metrics)))
+
+    def flush(self):
+        pass
+
+
+def config(log_every=2, eval_every=3, checkpoint_every=4, at_start=True):
+    return ml_collections.ConfigDict(
+        {
+            "train": dict(
+                log_every=log_every,
+                eval_every=eval_every,
+                checkpoint_every=checkpoint_every,
+                progress=False,
+            ),
+            "eval": dict(at_start=at_start),
+        }
+    )
+
+
+def hooks(checked, bad_step=None):
+    def step(state, i):
+        assert i == state.step
+        loss = np.nan if i == bad_step else float(i)
+        return State(state.step + 1, state.params + 1), {
+            "loss": loss,
+            "finite": float(i != bad_step),
+            "nll_a": loss,
+        }
+
+    def check(i, metrics):
+        checked.append(i)
+        return check_metrics(i, metrics, Store(latest=3), "nll_")
+
+    return LoopHooks(
+        step=step,
+        check=check,
+        evaluate=lambda params: {"val": -params},
+        best_value=lambda m: m["val"],
+    )
+
+
+def test_run_loop_cadence_and_late_checks():
+    store, checked = Store(), []
+    state, final, initial = run_loop(config(), State(), 7, hooks(checked), store, store)
+    assert state.step == 7 and state.params == 7
+    assert initial == {"val": 0.0} and final == {"val": -7.0}
+    assert sorted(checked) == list(range(7))  # every step checked exactly once
+    assert store.saved == [4, 7]  # every 4 steps and at the end
+    assert store.best == [(3, -3.0), (6, -6.0), (7, -7.0)]
+    train_rows = [(s, m["loss"]) for split, s, m in store.rows if split == "train"]
+    assert train_rows == [(2, 1.0), (4, 3.0), (6, 5.0)]
+
+
+def test_run_loop_resumes_from_state_step():
+    store, checked = Store(), []
+    state, _, initial = run_loop(config(), State(step=5, params=5), 7, hooks(checked), store, store)
+    assert state.step == 7 and initial is None and sorted(checked) == [5, 6]
+
+
+def test_non_finite_step_stops_before_saving():
+    store, checked = Store(), []
+    with pytest.raises(NonFiniteLossError, match=r"step 3 in modalities \['a'\].*step 3\)"):
+        run_loop(config(checkpoint_every=4), State(), 8, hooks(checked, bad_step=3), store, store)
+    assert store.saved == []  # step 4's checkpoint was never written
+
+
+def test_check_metrics_names_the_gradient_when_losses_are_finite():
+    with pytest.raises(NonFiniteLossError, match="the gradient.*no checkpoint saved"):
+        check_metrics(9, {"finite": 0.0, "nll_a": 1.0}, Store(), "nll_")
+    assert check_metrics(9, {"finite": 1.0, "nll_a": 1.0}, Store(), "nll_") == {
+        "finite": 1.0,
+        "nll_a": 1.0,
+    }

@@ -6,7 +6,7 @@ import ml_collections
 import numpy as np
 import pytest
 
-from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, check_metrics, run_loop
+from dmbn_jax.training.loop import NonFiniteLossError, check_metrics, run_hooks, run_loop
 
 
 @dataclasses.dataclass
@@ -33,9 +33,6 @@ class Store:
     def write(self, step, metrics, split):
         self.rows.append((split, step, dict(metrics)))
 
-    def flush(self):
-        pass
-
 
 def config(log_every=2, eval_every=3, checkpoint_every=4, at_start=True):
     return ml_collections.ConfigDict(
@@ -51,7 +48,7 @@ def config(log_every=2, eval_every=3, checkpoint_every=4, at_start=True):
     )
 
 
-def hooks(checked, bad_step=None):
+def hooks(checked, store, bad_step=None):
     def step(state, i):
         assert i == state.step
         loss = np.nan if i == bad_step else float(i)
@@ -65,17 +62,19 @@ def hooks(checked, bad_step=None):
         checked.append(i)
         return check_metrics(i, metrics, Store(latest=3), "nll_")
 
-    return LoopHooks(
-        step=step,
+    return run_hooks(
+        step,
         check=check,
         evaluate=lambda params: {"val": -params},
         best_value=lambda m: m["val"],
+        ckpt=store,
+        logger=store,
     )
 
 
 def test_run_loop_cadence_and_late_checks():
     store, checked = Store(), []
-    state, final, initial = run_loop(config(), State(), 7, hooks(checked), store, store)
+    state, final, initial = run_loop(config(), State(), 0, 7, hooks(checked, store))
     assert state.step == 7 and state.params == 7
     assert initial == {"val": 0.0} and final == {"val": -7.0}
     assert sorted(checked) == list(range(7))  # every step checked exactly once
@@ -87,14 +86,14 @@ def test_run_loop_cadence_and_late_checks():
 
 def test_run_loop_resumes_from_state_step():
     store, checked = Store(), []
-    state, _, initial = run_loop(config(), State(step=5, params=5), 7, hooks(checked), store, store)
+    state, _, initial = run_loop(config(), State(step=5, params=5), 5, 7, hooks(checked, store))
     assert state.step == 7 and initial is None and sorted(checked) == [5, 6]
 
 
 def test_non_finite_step_stops_before_saving():
     store, checked = Store(), []
     with pytest.raises(NonFiniteLossError, match=r"step 3 in modalities \['a'\].*step 3\)"):
-        run_loop(config(checkpoint_every=4), State(), 8, hooks(checked, bad_step=3), store, store)
+        run_loop(config(checkpoint_every=4), State(), 0, 8, hooks(checked, store, bad_step=3))
     assert store.saved == []  # step 4's checkpoint was never written
 
 

@@ -41,7 +41,7 @@ from dmbn_jax.training.evaluate import (
     evaluate_trajectories,
 )
 from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import LoopHooks, check_metrics, run_loop
+from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
 from dmbn_jax.training.sampler import TrajectoryData
 from dmbn_jax.training.train import (
     TrainResult,
@@ -373,7 +373,8 @@ class _Run:
         else:
             self.data, self.pair_ep, self.pair_t = train_data, pair_ep, pair_t
 
-    def step(self, state, step: int = 0):
+    def step(self, state, step: int):
+        del step  # the batch follows state.step (slots), on the host and on the device
         if self.on_device:
             return self.fused(state, self.data, self.pair_ep, self.pair_t)
         idx = np.asarray(self.slots(state.rng, state.step))
@@ -386,11 +387,13 @@ class _Run:
 
     def loop(self, state, logger, workdir) -> TrainResult:
         metric = self.config.eval.best_metric
-        hooks = LoopHooks(
-            step=self.step,
+        hooks = run_hooks(
+            self.step,
             check=lambda step, m: check_metrics(step, m, self.ckpt, "mse_", "MVAE loss"),
             evaluate=self.evaluate,
             best_value=lambda m: float(m[metric]),
+            ckpt=self.ckpt,
+            logger=logger,
         )
-        state, final, initial = run_loop(self.config, state, self.total, hooks, self.ckpt, logger)
+        state, final, initial = run_loop(self.config, state, int(state.step), self.total, hooks)
         return TrainResult(state, final, initial, workdir)

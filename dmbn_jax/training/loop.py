@@ -43,33 +43,57 @@ def check_metrics(step: int, metrics: dict, ckpt, loss_prefix: str, what: str = 
 
 @dataclasses.dataclass(frozen=True)
 class LoopHooks:
-    """What differs between trainers.
+    """What differs between trainers (one run, or a seed study of stacked states).
 
-    step: (state, step index) -> (state, device metrics); check: (step, metrics) -> host
-    metrics (raises on a non-finite step); evaluate: params -> validation metrics; best_value:
-    validation metrics -> the float the best checkpoint is chosen by (the same on every
-    process); main: whether this process shows progress.
+    step: (state, step index) -> (state, device metrics); check: (step, device metrics) -> host
+    metrics (raises on a non-finite step); log: (step, host metrics, steps/s) -> None;
+    evaluate: (state, step, record) -> validation metrics, which it logs and keeps the best
+    parameters by when ``record`` (and step > 0); save: state -> None (a checkpoint); loss:
+    host metrics -> the float the progress bar shows (None: nothing); main: whether this
+    process shows progress.
     """
 
     step: Callable
     check: Callable
+    log: Callable
     evaluate: Callable
-    best_value: Callable
+    save: Callable
+    loss: Callable = dataclasses.field(default=lambda metrics: metrics.get("loss"))
     main: bool = True
 
 
-def run_loop(config: ml_collections.ConfigDict, state, total: int, hooks: LoopHooks, ckpt, logger):
-    """Train from state.step to ``total``; returns (state, last val metrics, step-0 val metrics
-    or None). config.train gives the log / eval / checkpoint cadence; config.eval.at_start."""
+def run_hooks(step, check, evaluate, best_value, ckpt, logger, main: bool = True) -> LoopHooks:
+    """LoopHooks of one run: metrics to ``logger``, checkpoints to ``ckpt`` (a Checkpointer).
+
+    evaluate: params -> validation metrics; best_value: those metrics -> the float the best
+    checkpoint is chosen by (the same on every process).
+    """
+
+    def log(step, metrics, rate):
+        logger.write(step, {**metrics, "steps_per_s": rate}, split="train")
+
+    def evaluate_state(state, step, record):
+        metrics = evaluate(state.params)
+        if record:
+            logger.write(step, metrics, split="val")
+            if step > 0:
+                ckpt.save_best(step, state.params, best_value(metrics))
+        return metrics
+
+    return LoopHooks(step, check, log, evaluate_state, ckpt.save, main=main)
+
+
+def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, hooks: LoopHooks):
+    """Train from step ``start`` to ``total``; returns (state, last val metrics, step-0 val
+    metrics or None). config.train gives the log / eval / checkpoint cadence; config.eval
+    .at_start whether step 0 is evaluated."""
     tc = config.train
-    start = int(state.step)
     initial = None
     if start == 0 and config.eval.get("at_start", True):
-        initial = hooks.evaluate(state.params)
-        logger.write(0, initial, split="val")
-    eval_metrics: dict[str, float] = dict(initial or {})
+        initial = hooks.evaluate(state, 0, True)
+    eval_metrics = None if initial is None else dict(initial)
     progress = progress_bar(tc, start, total) if hooks.main else None
-    pending, last_metrics = None, {}  # pending: (step, device metrics) checked one step late
+    pending, last_metrics = None, None  # pending: (step, device metrics) checked one step late
     window_start, window_steps = time.perf_counter(), 0
     for step in range(start, total):
         state, metrics = hooks.step(state, step)
@@ -84,25 +108,23 @@ def run_loop(config: ml_collections.ConfigDict, state, total: int, hooks: LoopHo
             last_metrics, pending = hooks.check(*pending), None
         if log:
             rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
-            logger.write(done, {**last_metrics, "steps_per_s": rate}, split="train")
+            hooks.log(done, last_metrics, rate)
             window_start, window_steps = time.perf_counter(), 0
         if progress is not None:
             progress.update(1)
-            if last_metrics:
-                progress.set_postfix(loss=f"{last_metrics['loss']:.4g}", refresh=False)
+            loss = None if last_metrics is None else hooks.loss(last_metrics)
+            if loss is not None:
+                progress.set_postfix(loss=f"{loss:.4g}", refresh=False)
         if do_eval:
-            eval_metrics = hooks.evaluate(state.params)
-            logger.write(done, eval_metrics, split="val")
-            ckpt.save_best(done, state.params, hooks.best_value(eval_metrics))
+            eval_metrics = hooks.evaluate(state, done, True)
         if save:
-            ckpt.save(state)
+            hooks.save(state)
     if pending is not None:
         hooks.check(*pending)
     if progress is not None:
         progress.close()
-    if start >= total and not eval_metrics:
-        eval_metrics = hooks.evaluate(state.params)
-    logger.flush()
+    if eval_metrics is None:  # nothing to train and no step-0 evaluation
+        eval_metrics = hooks.evaluate(state, start, False)
     return state, eval_metrics, initial
 
 

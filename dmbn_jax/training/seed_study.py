@@ -22,7 +22,6 @@ import json
 import math
 import os
 import pathlib
-import time
 from collections.abc import Sequence
 
 import jax
@@ -35,7 +34,7 @@ from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import data_source, parallel
 from dmbn_jax.training.evaluate import evaluate_trajectories
 from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import NonFiniteLossError
+from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, run_loop
 from dmbn_jax.training.train import (
     build_programs,
     check_resume_config,
@@ -255,8 +254,9 @@ class _Context:
     cond: np.ndarray
     seeds: tuple[int, ...]
 
-    def evaluate(self, stacked: TrainState, step: int) -> dict[int, dict[str, float]]:
-        """Validation metrics per seed; logged, and the best parameters kept per seed."""
+    def evaluate(self, stacked: TrainState, step: int, record: bool) -> dict[int, dict]:
+        """Validation metrics per seed; when ``record``: logged, and the best parameters kept
+        per seed (step > 0)."""
         out = {}
         for i, s in enumerate(self.seeds):
             params = self.take(stacked.params, jnp.int32(i))
@@ -267,9 +267,9 @@ class _Context:
                 self.cond,
                 int(self.config.eval.chunk_episodes),
             )
-            if s in self.loggers:
+            if record and s in self.loggers:
                 self.loggers[s].write(step, metrics, split="val")
-            if step > 0:
+            if record and step > 0:
                 best = float(metrics[self.config.eval.best_metric])
                 self.ckpts[s].save_best(step, params, float(parallel.broadcast_from_main(best)))
             out[s] = metrics
@@ -279,52 +279,24 @@ class _Context:
         for i, s in enumerate(self.seeds):
             self.ckpts[s].save(self.take(stacked, jnp.int32(i)))
 
+    def log(self, step: int, per_seed: list[dict], rate: float) -> None:
+        for s, metrics in zip(self.seeds, per_seed, strict=True):
+            if s in self.loggers:
+                self.loggers[s].write(step, {**metrics, "steps_per_s": rate}, split="train")
+
 
 def _loop(ctx: _Context, stacked: TrainState, data, step_fn):
-    """The study's loop (the training loop's boundaries, per seed); returns (stacked, metrics)."""
-    tc = ctx.config.train
-    total = int(tc.steps)
-    start = int(jax.device_get(stacked.step)[0])
+    """The study's loop (loop.run_loop, per seed); returns (stacked, seed -> last val metrics)."""
     names = ctx.programs.names
-    final: dict[int, dict[str, float]] = {}
-    if start == 0 and ctx.config.eval.get("at_start", True):
-        final = ctx.evaluate(stacked, 0)
-    progress = None
-    if tc.get("progress", True) and start < total and parallel.is_main_process():
-        from tqdm import tqdm
-
-        progress = tqdm(total=total, initial=start, unit="step", dynamic_ncols=True)
-    pending = None
-    window_start, window_steps = time.perf_counter(), 0
-    for step in range(start, total):
-        stacked, metrics = step_fn(stacked, data)
-        if pending is not None:
-            _check(*pending, ctx.seeds, names)
-        pending = (step, metrics)
-        done, window_steps = step + 1, window_steps + 1
-        is_eval = done % tc.eval_every == 0 or done == total
-        is_ckpt = done % tc.checkpoint_every == 0 or done == total
-        if done % tc.log_every == 0 or is_eval or is_ckpt:
-            per_seed = _check(*pending, ctx.seeds, names)
-            pending = None
-            if done % tc.log_every == 0:
-                rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
-                for s, m in zip(ctx.seeds, per_seed, strict=True):
-                    if s in ctx.loggers:
-                        ctx.loggers[s].write(done, {**m, "steps_per_s": rate}, split="train")
-                window_start, window_steps = time.perf_counter(), 0
-        if progress is not None:
-            progress.update(1)
-        if is_eval:
-            final = ctx.evaluate(stacked, done)
-        if is_ckpt:
-            ctx.save(stacked)
-    if pending is not None:
-        _check(*pending, ctx.seeds, names)
-    if progress is not None:
-        progress.close()
-    if not final:
-        final = ctx.evaluate(stacked, max(start, total))
-    for logger in ctx.loggers.values():
-        logger.flush()
+    hooks = LoopHooks(
+        step=lambda stacked, step: step_fn(stacked, data),
+        check=lambda step, metrics: _check(step, metrics, ctx.seeds, names),
+        log=ctx.log,
+        evaluate=ctx.evaluate,
+        save=ctx.save,
+        loss=lambda per_seed: None,
+        main=parallel.is_main_process(),
+    )
+    start = int(jax.device_get(stacked.step)[0])
+    stacked, final, _ = run_loop(ctx.config, stacked, start, int(ctx.config.train.steps), hooks)
     return stacked, final

@@ -34,7 +34,7 @@ from dmbn_jax.training.evaluate import (
     make_eval_chunk,
 )
 from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import LoopHooks, check_metrics, run_loop
+from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
 from dmbn_jax.training.sampler import (
     SamplerConfig,
     TrajectoryData,
@@ -312,11 +312,13 @@ def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond
             return trainer.fused_step(state, data)
         return trainer.batch_step(state, host_batch(state, step))
 
-    hooks = LoopHooks(
-        step=train_step,
+    hooks = run_hooks(
+        train_step,
         check=lambda step, metrics: check_metrics(step, metrics, ckpt, "nll_"),
         evaluate=lambda params: _evaluate(trainer, params, eval_data, cond, config),
         best_value=lambda m: float(parallel.broadcast_from_main(m[config.eval.best_metric])),
+        ckpt=ckpt,
+        logger=logger,
         main=parallel.is_main_process(),
     )
-    return run_loop(config, state, int(config.train.steps), hooks, ckpt, logger)
+    return run_loop(config, state, int(state.step), int(config.train.steps), hooks)

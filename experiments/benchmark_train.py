@@ -25,7 +25,6 @@ Device counts on CPU: XLA_FLAGS=--xla_force_host_platform_device_count=4 ... --d
 from __future__ import annotations
 
 import statistics
-import time
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +33,7 @@ import numpy as np
 from absl import app, flags
 
 from dmbn_jax import inference
+from dmbn_jax.analysis.query_benchmark import time_calls
 from dmbn_jax.model import count_params, paper_model_config
 from dmbn_jax.model.modalities import modality_specs_from_config
 from dmbn_jax.training import parallel
@@ -122,13 +122,8 @@ def low_precision_ops(programs, state, data) -> str:
 
 
 def median_seconds(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls (fn blocks until its work is done)."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    """Median seconds of ``repeats`` calls of ``fn`` after one warm-up call (compile)."""
+    return statistics.median(time_calls(fn, repeats)[1])
 
 
 def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devices: int):
@@ -140,14 +135,12 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
     state = parallel.replicate(initial_state(config, programs), mesh)
     data = parallel.place_dataset(host_data, host_data.lengths, mesh, "replicated")
     lp = low_precision_ops(programs, state, data)
-    for _ in range(2):
-        state, metrics = programs.fused_step(state, data)
-    jax.block_until_ready(metrics)
+    state, metrics = programs.fused_step(state, data)  # a warm-up step before time_calls' own
 
     def step():
         nonlocal state, metrics
         state, metrics = programs.fused_step(state, data)
-        jax.block_until_ready(metrics)
+        return metrics
 
     seconds = median_seconds(step, _STEPS.value)
     if _PROFILE_DIR.value:
@@ -155,7 +148,7 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
         name = f"{config.model.dtype}_{conv}_B{batch_size}_K{k}_dev{devices}"
         with jax.profiler.trace(f"{_PROFILE_DIR.value}/{name}", create_perfetto_trace=True):
             for _ in range(3):
-                step()
+                jax.block_until_ready(step())
     return seconds, lp
 
 
@@ -175,14 +168,11 @@ def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
         ),
     }
     q = np.linspace(0, 1, _QUERY_STEPS.value, dtype=np.float32)
-    inference.predict_batch(params, config, obs, [1.0, 1.0], q)  # compile
     host = median_seconds(
         lambda: inference.predict_batch(params, config, obs, [1.0, 1.0], q), _REPEATS.value
     )
     on_device = median_seconds(
-        lambda: jax.block_until_ready(
-            inference.predict_batch(params, config, obs, [1.0, 1.0], q, to_host=False)
-        ),
+        lambda: inference.predict_batch(params, config, obs, [1.0, 1.0], q, to_host=False),
         _REPEATS.value,
     )
     # The same call on device-resident inputs, results left on the device: compute alone.
@@ -196,8 +186,7 @@ def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
         jnp.broadcast_to(jnp.asarray(q), (num_sets, q.size)),
     )
     fn = inference._predict_fn(inference._model_key(config))
-    jax.block_until_ready(fn(*args))
-    compute = median_seconds(lambda: jax.block_until_ready(fn(*args)), _REPEATS.value)
+    compute = median_seconds(lambda: fn(*args), _REPEATS.value)
     return host, on_device, compute
 
 

@@ -6,15 +6,15 @@ may be left out. Values are raw: images uint8 (or float in [0, 1]), vectors in d
 Outputs are raw too: images float in [0, 1] (mean and std; ``image_uint8=True`` gives uint8
 means), vectors in dataset units (the model's scale undone).
 
-All query times of a chunk of observation sets go through ONE jitted call, cached per model
-config; ``predict_batch`` splits many sets into chunks of at most ``max_frames`` query frames
-(sets x query times), padding the last chunk so every chunk reuses one compiled program.
+All query times of a chunk of observation sets go through ONE jitted call (`predict_fn`,
+cached per ``DMBNConfig``); ``predict_batch`` splits many sets into chunks of at most
+``max_frames`` query frames (sets x query times), padding the last chunk so every chunk reuses
+one compiled program.
 """
 
 from __future__ import annotations
 
 import functools
-import json
 import os
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -24,9 +24,16 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from dmbn_jax.model import DMBN, dummy_inputs, from_model_units, std_from_model_units
-from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
-from dmbn_jax.training.checkpoint import config_from_json
+from dmbn_jax.model import (
+    DMBN,
+    DMBNConfig,
+    ModalitySpec,
+    dummy_inputs,
+    from_model_units,
+    std_from_model_units,
+    to_model_units,
+)
+from dmbn_jax.training import checkpoint as ckpt_lib
 
 Prediction = dict[str, tuple[np.ndarray, np.ndarray]]
 # Query frames (sets x times) per jitted call: 256 sets x 100 steps at 128x128 exhausted an 80 GB
@@ -38,11 +45,10 @@ def restore(
     workdir: str | os.PathLike, which: str = "best"
 ) -> tuple[ml_collections.ConfigDict, Any]:
     """(config, params) of a training workdir; which: 'best' (latest if none) or 'latest'."""
-    from dmbn_jax.training import checkpoint as ckpt_lib
-
     config = ckpt_lib.load_config(workdir)
+    model_config = DMBNConfig.from_config(config.model)
     template = jax.eval_shape(
-        lambda: DMBN(config.model).init(jax.random.PRNGKey(0), *dummy_inputs(config.model))
+        lambda: DMBN(model_config).init(jax.random.PRNGKey(0), *dummy_inputs(model_config))
     )["params"]
     checkpointer = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
     try:
@@ -52,13 +58,21 @@ def restore(
     return config, params
 
 
+def model_config_of(config) -> DMBNConfig:
+    """The DMBNConfig of a run's config, of its ``model`` section, or a DMBNConfig itself."""
+    if isinstance(config, DMBNConfig):
+        return config
+    return DMBNConfig.from_config(config.model if "model" in config else config)
+
+
 @functools.lru_cache(maxsize=16)
-def _predict_fn(model_json: str, image_uint8: bool = False):
-    """The jitted model call for one model config (JSON string as the cache key). Units are
-    converted on the device (uint8 image means cut the transfer to the host 4x)."""
-    model_config = config_from_json(model_json)
+def predict_fn(model_config: DMBNConfig, image_uint8: bool = False):
+    """The jitted model call of one model config: (params, obs, obs_t, obs_mask, w, p, t_query)
+    in model units -> name -> (mean, std) in raw units (images: float in [0, 1], or uint8
+    means with ``image_uint8``). Units are converted on the device (uint8 image means cut the
+    transfer to the host 4x)."""
     model = DMBN(model_config)
-    specs = modality_specs_from_config(model_config)
+    specs = model_config.specs
 
     def fn(params, obs, obs_t, obs_mask, w, p, t_query):
         out = model.apply({"params": params}, obs, obs_t, obs_mask, w, p, t_query)
@@ -77,19 +91,13 @@ def _predict_fn(model_json: str, image_uint8: bool = False):
     return jax.jit(fn)
 
 
-def _model_key(config: ml_collections.ConfigDict) -> str:
-    model = config.model if "model" in config else config
-    return json.dumps(json.loads(model.to_json()), sort_keys=True)
-
-
 def _obs_model_units(spec: ModalitySpec, values: np.ndarray) -> np.ndarray:
-    """Raw observation values -> model units (float32)."""
+    """Raw observation values -> model units (float32): ``to_model_units``, except that float
+    images are taken as already in [0, 1]."""
     values = np.asarray(values)
-    if spec.kind == "image":
-        if values.dtype == np.uint8:
-            return values.astype(np.float32) / 255.0
+    if spec.kind == "image" and values.dtype != np.uint8:
         return values.astype(np.float32)
-    return values.astype(np.float32) * spec.scale_array()
+    return np.asarray(to_model_units(spec.name, spec, values))
 
 
 def _availability(specs: Mapping[str, ModalitySpec], availability, batch: int) -> np.ndarray:
@@ -164,7 +172,7 @@ def _take(tree, index):
 
 def predict_batch(
     params,
-    config: ml_collections.ConfigDict,
+    config: ml_collections.ConfigDict | DMBNConfig,
     observations: Mapping[str, Sequence],
     availability,
     query_times,
@@ -184,7 +192,8 @@ def predict_batch(
     128x128 float32 means and stds are 39 MB, whose copy to the host takes longer than the
     prediction on a GPU).
     """
-    specs = modality_specs_from_config(config.model if "model" in config else config)
+    model_config = model_config_of(config)
+    specs = model_config.specs
     obs, obs_t, obs_mask = pack_observations(specs, observations)
     s, m = obs_t.shape[0], len(specs)
     w = _availability(specs, availability, s)
@@ -203,7 +212,7 @@ def predict_batch(
         )
     if max_frames < 1:
         raise ValueError(f"max_frames must be >= 1, got {max_frames}")
-    fn = _predict_fn(_model_key(config), bool(image_uint8))
+    fn = predict_fn(model_config, bool(image_uint8))
     args = (obs, obs_t, obs_mask, w, p, q)
     chunk = min(s, max(1, max_frames // q.shape[1]))
     parts, pending = [], None
@@ -227,7 +236,7 @@ def predict_batch(
 
 def predict(
     params,
-    config: ml_collections.ConfigDict,
+    config: ml_collections.ConfigDict | DMBNConfig,
     observations: Mapping[str, Sequence],
     availability,
     query_times,

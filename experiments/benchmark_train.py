@@ -35,12 +35,11 @@ from absl import app, flags
 from dmbn_jax import inference
 from dmbn_jax.analysis.query_benchmark import time_calls
 from dmbn_jax.model import count_params, paper_model_config
-from dmbn_jax.model.modalities import modality_specs_from_config
-from dmbn_jax.training import parallel
-from dmbn_jax.training.sampler import TrajectoryData
-from dmbn_jax.training.synthetic import tiny_train_config
-from dmbn_jax.training.train import build_programs, initial_state
+from dmbn_jax.training import input_pipeline, sharding
+from dmbn_jax.training.dmbn.train import build_programs, initial_state
+from dmbn_jax.training.types import TrajectoryData
 from experiments.configs import dmbn, quickstart
+from experiments.configs.tiny import tiny_train_config
 
 _MODEL = flags.DEFINE_enum("model", "paper", ["paper", "quickstart", "tiny"], "Model sizes.")
 _IMAGE_SIZE = flags.DEFINE_integer("image_size", 128, "Image size (paper model: multiple of 64).")
@@ -130,10 +129,10 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
     """(median step seconds, 16-bit op count) on the first ``devices`` devices, K = k."""
     config.train.batch_size = batch_size
     config.train.num_targets = k
-    mesh = parallel.make_mesh(devices=jax.devices()[:devices])
+    mesh = sharding.make_mesh(devices=jax.devices()[:devices])
     programs = build_programs(config, mesh)
-    state = parallel.replicate(initial_state(config, programs), mesh)
-    data = parallel.place_dataset(host_data, host_data.lengths, mesh, "replicated")
+    state = sharding.replicate(initial_state(config, programs), mesh)
+    data = input_pipeline.place_dataset(host_data, host_data.lengths, mesh, "replicated")
     lp = low_precision_ops(programs, state, data)
     state, metrics = programs.fused_step(state, data)  # a warm-up step before time_calls' own
 
@@ -176,7 +175,8 @@ def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
         _REPEATS.value,
     )
     # The same call on device-resident inputs, results left on the device: compute alone.
-    specs = modality_specs_from_config(config.model)
+    model_config = inference.model_config_of(config)
+    specs = model_config.specs
     packed = jax.device_put(inference.pack_observations(specs, obs))
     args = (
         params,
@@ -185,7 +185,7 @@ def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
         jnp.full((num_sets, 2), 0.5, jnp.float32),
         jnp.broadcast_to(jnp.asarray(q), (num_sets, q.size)),
     )
-    fn = inference._predict_fn(inference._model_key(config))
+    fn = inference.predict_fn(model_config)
     compute = median_seconds(lambda: fn(*args), _REPEATS.value)
     return host, on_device, compute
 

@@ -13,14 +13,14 @@ import sys
 from absl import app, flags
 from ml_collections import config_flags
 
-from dmbn_jax import compilation_cache
+from experiments import runtime_flags
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/collect.py")
 _WORKDIR = flags.DEFINE_string("workdir", None, "output directory", required=True)
 _RESUME = flags.DEFINE_bool("resume", False, "keep the episodes on disk and continue")
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace an existing dataset in workdir")
 _PROGRESS = flags.DEFINE_bool("progress", True, "show a progress bar")
-_CACHE = compilation_cache.define_flag()
+_CACHE = runtime_flags.define_compilation_cache_flag()
 
 
 def main(argv: list[str]) -> None:

@@ -6,12 +6,13 @@ python -m experiments.exp_horizon --workdir=runs/exp_tiny \
     --config=experiments/configs/experiments.py:tiny --data=<dataset dir>
 
 Writes <workdir>/results/horizon/{by_step,overall,summary}.{csv,md}, horizon.png, info.json and
-prints the summary. Shared flags: dmbn_jax/analysis/cli.py.
+prints the summary. Shared flags: experiments/cli.py.
 """
 
 from absl import app, flags
 
-from dmbn_jax.analysis import cli, horizon
+from dmbn_jax.analysis import horizon
+from experiments import cli
 
 _CONDITION = flags.DEFINE_string(
     "condition", "all", "Observed at the conditioning step: 'all' or one modality (e.g. image)."
@@ -22,8 +23,16 @@ _METRIC = flags.DEFINE_string("metric", "mse", "Error plotted and tabulated (mse
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    options = horizon.Options(condition=_CONDITION.value, metric=_METRIC.value)
-    print(horizon.run(cli.common_from_flags(), options))
+    options = horizon.Options(
+        **cli.eval_options(), condition=_CONDITION.value, metric=_METRIC.value
+    )
+    common = cli.common_from_flags()
+    with cli.results_dir(common, horizon.NAME) as out:
+        kinds = ("dmbn", "mvae")
+        dataset = cli.resolve_dataset(common, kinds)
+        models = [cli.get_model(common, k, dataset) for k in kinds]
+        table = horizon.run(models, dataset, options, out)
+    print(table)
 
 
 if __name__ == "__main__":

@@ -8,12 +8,13 @@ python -m experiments.exp_latent --workdir=runs/exp_tiny \
 Without --snapshot_steps the paper's 0, 7k, 25k, 75k, 150k are scaled to the run's length
 (--train_steps or the config's train.steps). Trains one DMBN in stages under <workdir>/latent/,
 writes <workdir>/results/latent/{tsne.png,ratio.png,ratio.csv,ratio.md,tsne.npz,info.json} and
-prints the table. Shared flags (--split defaults to train here): dmbn_jax/analysis/cli.py.
+prints the table. Shared flags (--split defaults to train here): experiments/cli.py.
 """
 
 from absl import app, flags
 
-from dmbn_jax.analysis import cli, latent
+from dmbn_jax.analysis import latent
+from experiments import cli
 
 _STEPS = flags.DEFINE_list("snapshot_steps", [], "Training steps of the snapshots.")
 _MAX_STATES = flags.DEFINE_integer("max_states", 4000, "States used by the blending ratio.")
@@ -23,9 +24,22 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     options = latent.Options(
-        snapshot_steps=tuple(int(s) for s in _STEPS.value), max_states=_MAX_STATES.value
+        **cli.eval_options(),
+        snapshot_steps=tuple(int(s) for s in _STEPS.value),
+        max_states=_MAX_STATES.value,
     )
-    print(latent.run(cli.common_from_flags(), options))
+    common = cli.common_from_flags()
+    cli.refuse_given_runs(
+        common,
+        "exp_latent",
+        ("dmbn",),
+        "trains its own run in stages (it needs the parameters at several steps)",
+    )
+    with cli.results_dir(common, latent.NAME) as out:
+        dataset = cli.resolve_dataset(common)
+        trainable = cli.trainable(common, ("dmbn",), dataset, latent.RUNS, final=True)
+        table = latent.run(trainable, dataset, options, out)
+    print(table)
 
 
 if __name__ == "__main__":

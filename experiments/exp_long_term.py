@@ -5,12 +5,13 @@ python -m experiments.exp_long_term --workdir=runs/exp_tiny \
     --config=experiments/configs/experiments.py:tiny --train_steps=100 --data=<dataset dir>
 
 Writes <workdir>/results/long_term/{errors.csv,errors.md,episode_*.png,info.json} and prints the
-table. Shared flags: dmbn_jax/analysis/cli.py.
+table. Shared flags: experiments/cli.py.
 """
 
 from absl import app, flags
 
-from dmbn_jax.analysis import cli, long_term
+from dmbn_jax.analysis import long_term
+from experiments import cli
 
 _NUM_FRAMES = flags.DEFINE_integer("num_frames", 8, "Frames shown per episode.")
 _EPISODES = flags.DEFINE_list(
@@ -22,9 +23,16 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     options = long_term.Options(
-        num_frames=_NUM_FRAMES.value, episodes=tuple(int(e) for e in _EPISODES.value)
+        **cli.eval_options(),
+        num_frames=_NUM_FRAMES.value,
+        episodes=tuple(int(e) for e in _EPISODES.value),
     )
-    print(long_term.run(cli.common_from_flags(), options))
+    common = cli.common_from_flags()
+    with cli.results_dir(common, long_term.NAME) as out:
+        dataset = cli.resolve_dataset(common, ("dmbn",))
+        model = cli.get_model(common, "dmbn", dataset)
+        table = long_term.run(model, dataset, options, out)
+    print(table)
 
 
 if __name__ == "__main__":

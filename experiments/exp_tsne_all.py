@@ -6,12 +6,13 @@ python -m experiments.exp_tsne_all --workdir=runs/exp_tiny \
 
 Writes <workdir>/results/tsne_all/{tsne_all.png,neighbours.csv,neighbours.md,tsne_all.npz,
 blending_ratio.txt,info.json} and prints the table. Shared flags (--split defaults to train
-here): dmbn_jax/analysis/cli.py.
+here): experiments/cli.py.
 """
 
 from absl import app, flags
 
-from dmbn_jax.analysis import cli, tsne_all
+from dmbn_jax.analysis import tsne_all
+from experiments import cli
 
 _NEIGHBOURS = flags.DEFINE_integer("neighbours", 5, "k of the nearest-neighbour agreement.")
 
@@ -19,7 +20,13 @@ _NEIGHBOURS = flags.DEFINE_integer("neighbours", 5, "k of the nearest-neighbour 
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    print(tsne_all.run(cli.common_from_flags(), tsne_all.Options(neighbours=_NEIGHBOURS.value)))
+    options = tsne_all.Options(**cli.eval_options(), neighbours=_NEIGHBOURS.value)
+    common = cli.common_from_flags()
+    with cli.results_dir(common, tsne_all.NAME) as out:
+        dataset = cli.resolve_dataset(common, ("dmbn",))
+        model = cli.get_model(common, "dmbn", dataset)
+        table = tsne_all.run(model, dataset, options, out)
+    print(table)
 
 
 if __name__ == "__main__":

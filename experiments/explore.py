@@ -47,9 +47,8 @@ from dmbn_jax.analysis.evaluation import load_eval_set
 from dmbn_jax.analysis.figures import style, vector_labels
 from dmbn_jax.data import load_dataset
 from dmbn_jax.inference import pack_observations, predict_batch, restore
-from dmbn_jax.model import DMBN, from_model_units
-from dmbn_jax.model.modalities import modality_specs_from_config
-from dmbn_jax.training import data_source
+from dmbn_jax.model import DMBN, DMBNConfig, from_model_units
+from experiments import datasets
 
 WORKDIR = pathlib.Path(os.environ.get("DMBN_WORKDIR", "runs/quickstart"))
 DATA = os.environ.get("DMBN_DATA", "")
@@ -67,8 +66,9 @@ print(f"run {WORKDIR}, split {SPLIT!r}, episodes {EPISODES}, outputs in {OUT}")
 
 # %%
 config, params = restore(WORKDIR)
-specs = modality_specs_from_config(config.model)
-dataset = load_dataset(DATA) if DATA else data_source.resolve_dataset(config.data, WORKDIR)
+model_config = DMBNConfig.from_config(config.model)  # the typed, validated model config
+specs = model_config.specs
+dataset = load_dataset(DATA) if DATA else datasets.resolve_dataset(config.data, WORKDIR)
 ev = load_eval_set(dataset, SPLIT, specs, config.eval).take(EPISODES)
 lengths = np.asarray(ev.data.lengths)
 print("modalities:", {n: s.shape for n, s in specs.items()})
@@ -106,7 +106,7 @@ print({n: v.shape for n, v in obs.items()}, obs_t.shape)
 # model in a single call (no rollout). `jax.vmap` maps it over the episodes.
 
 # %%
-model = DMBN(config.model)
+model = DMBN(model_config)
 m = len(specs)
 
 

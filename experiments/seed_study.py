@@ -1,4 +1,6 @@
-"""Train several seeds of one config at once, vmapped over seeds (dmbn_jax.training.seed_study).
+"""Train several seeds of one config at once, vmapped over seeds
+(dmbn_jax/training/dmbn/seed_study.py), on the dataset config.data.source names
+(experiments/datasets.py).
 
 python -m experiments.seed_study --config=experiments/configs/quickstart.py \
     --workdir=runs/seeds --seeds=0,1,2 [--seed_devices=0] [--config.train.steps=...]
@@ -14,7 +16,16 @@ import time
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from dmbn_jax.training import parallel
+from dmbn_jax.training import checkpoint as ckpt_lib
+from dmbn_jax.training import sharding
+from dmbn_jax.training.dmbn.seed_study import (
+    parse_seeds,
+    seed_config,
+    seed_workdir,
+    train_seeds,
+)
+from dmbn_jax.training.dmbn.settings import validate_config
+from experiments import datasets, runtime_flags
 
 _CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (get_config()).")
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory holding one workdir per seed.")
@@ -22,7 +33,7 @@ _SEEDS = flags.DEFINE_string("seeds", "0,1,2", "Comma-separated seeds.")
 _SEED_DEVICES = flags.DEFINE_integer(
     "seed_devices", 0, "Devices on the mesh's 'seed' axis (0: gcd(#seeds, #devices))."
 )
-_JOIN = parallel.define_distributed_flags()
+_JOIN = runtime_flags.define_distributed_flags()
 flags.mark_flags_as_required(["config", "workdir"])
 
 
@@ -32,11 +43,15 @@ def main(argv: list[str]) -> None:
     _JOIN()
     if not flags.FLAGS["verbosity"].present:
         logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
-    from dmbn_jax.training.seed_study import train_seeds
-
+    config, workdir = _CONFIG.value, _WORKDIR.value
     start = time.perf_counter()
-    result = train_seeds(_CONFIG.value, _WORKDIR.value, _SEEDS.value, _SEED_DEVICES.value)
-    if parallel.is_main_process():
+    seeds = parse_seeds(_SEEDS.value)
+    validate_config(config)  # bad input stops here, before any data is imported or simulated
+    for seed in seeds:
+        ckpt_lib.check_resume_config(seed_workdir(workdir, seed), seed_config(config, seed))
+    dataset = datasets.resolve_dataset(config.data, workdir)
+    result = train_seeds(config, workdir, dataset, seeds, _SEED_DEVICES.value)
+    if sharding.is_main_process():
         for seed, metrics in result.eval_metrics.items():
             print(f"seed {seed}: validation loss {metrics['loss']:.6g}")
         print(f"wall time: {time.perf_counter() - start:.1f} s")

@@ -19,10 +19,12 @@ import pytest
 from absl import flags
 from absl.testing import flagsaver
 from jax.experimental.compilation_cache import compilation_cache
+from learnable_data import write_learnable_dataset
 
-from dmbn_jax.analysis import cli, metrics
-from dmbn_jax.analysis.models import load_model, train_model
+from dmbn_jax.analysis import metrics
+from dmbn_jax.analysis.models import load_model
 from dmbn_jax.analysis.results import read_csv
+from experiments import cli, datasets
 from experiments.configs import experiments as experiments_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -53,10 +55,8 @@ def parsed_flags():
 
 @pytest.fixture(scope="module")
 def dataset_dir(tmp_path_factory) -> str:
-    from dmbn_jax.training.synthetic import write_synthetic_dataset
-
     path = tmp_path_factory.mktemp("exp") / "data"
-    return write_synthetic_dataset(
+    return write_learnable_dataset(
         path, num_episodes=10, image_size=IMAGE, lengths=(8, 12), seed=0, splits=SPLITS
     )
 
@@ -75,7 +75,7 @@ def runs(tmp_path_factory, dataset_dir) -> dict[str, pathlib.Path]:
     common = cli.Common(workdir=root, config=tiny_config())
     out = {}
     for kind in ("dmbn", "mvae"):
-        train_model(cli.run_config(common, kind, dataset_dir), root / kind)
+        cli.train_model(cli.run_config(common, kind, dataset_dir), root / kind)
         out[kind] = root / kind
     return out
 
@@ -90,13 +90,10 @@ def results(workdir: pathlib.Path, name: str) -> pathlib.Path:
 
 
 def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs, capsys):
-    from dmbn_jax.model import DMBN
-    from dmbn_jax.training import data_source
-    from dmbn_jax.training.evaluate import (
-        eval_conditioning_steps,
-        evaluate_trajectories,
-        make_eval_chunk,
-    )
+    from dmbn_jax.model import DMBN, DMBNConfig
+    from dmbn_jax.training.dmbn.evaluate import make_eval_chunk
+    from dmbn_jax.training.evaluate import eval_conditioning_steps, evaluate_trajectories
+    from dmbn_jax.training.input_pipeline import load_trajectories
     from experiments import exp_long_term
 
     kwargs = dict(workdir=str(tmp_path), dmbn_workdir=str(runs["dmbn"]), data=dataset_dir)
@@ -115,12 +112,12 @@ def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs,
     # The numbers are the training code's own whole-trajectory evaluation of the image-only
     # condition (same conditioning steps, same split).
     model = load_model(runs["dmbn"])
-    dataset = data_source.resolve_dataset(model.config.data, runs["dmbn"])
-    data, extras = data_source.load_trajectories(dataset, "test", model.specs, ("object_pos",))
+    dataset = datasets.resolve_dataset(model.config.data, runs["dmbn"])
+    data, extras = load_trajectories(dataset, "test", model.specs, ("object_pos",))
     cond = eval_conditioning_steps(model.config.eval, data, extras)
     assert info["conditioning_steps"] == cond.tolist()
     assert cond.min() > 0 and cond.max() < data.lengths.min() - 1  # mid-episode
-    chunk = make_eval_chunk(DMBN(model.config.model), model.specs)
+    chunk = make_eval_chunk(DMBN(DMBNConfig.from_config(model.config.model)), model.specs)
     reference = evaluate_trajectories(chunk, model.params, data, cond)
     for name in ("image", "joint"):
         np.testing.assert_allclose(

@@ -4,13 +4,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from learnable_data import learnable_episode
 
 from dmbn_jax import inference
-from dmbn_jax.model import DMBN, from_model_units, std_from_model_units
-from dmbn_jax.model.modalities import modality_specs_from_config
+from dmbn_jax.model import DMBN, DMBNConfig, from_model_units, std_from_model_units
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training.synthetic import synthetic_episode, tiny_train_config
-from dmbn_jax.training.train import build_programs, initial_state
+from dmbn_jax.training.dmbn.train import build_programs, initial_state
+from experiments.configs.tiny import tiny_train_config
 
 S = 16
 
@@ -26,7 +26,7 @@ def setup():
         state.params,
     )
     state = state.replace(params=noisy)
-    ep = synthetic_episode(length=12, image_size=S, theta=0.7)
+    ep = learnable_episode(length=12, image_size=S, theta=0.7)
     return config, state, ep.arrays
 
 
@@ -62,8 +62,9 @@ def test_checkpoint_round_trip_bit_identical(setup, tmp_path):
 
 def test_predict_equals_plain_loop(setup):
     config, state, arrays = setup
-    specs = modality_specs_from_config(config.model)
-    model = DMBN(config.model)
+    model_config = DMBNConfig.from_config(config.model)
+    specs = model_config.specs
+    model = DMBN(model_config)
     obs, t = _obs(arrays, steps_img=(2,), steps_joint=(5, 8))  # different N and times
     w = np.array([1.0, 0.5], np.float32)
     out = inference.predict(state.params, config, obs, w, t)
@@ -153,7 +154,7 @@ def test_predict_errors_and_cache(setup):
         inference.predict(state.params, config, bad, [1.0, 1.0], t)
     with pytest.raises(ValueError, match="availability"):
         inference.predict(state.params, config, obs, [1.0, 1.0, 1.0], t)
-    before = inference._predict_fn.cache_info()
+    before = inference.predict_fn.cache_info()
     inference.predict(state.params, config, obs, [1.0, 1.0], t)
-    after = inference._predict_fn.cache_info()
+    after = inference.predict_fn.cache_info()
     assert after.hits == before.hits + 1 and after.misses == before.misses

@@ -170,12 +170,13 @@ def test_tables_and_results_dir(tmp_path):
 
 
 def test_frame_and_snapshot_steps():
+    from dmbn_jax.analysis.figures import frame_steps
     from dmbn_jax.analysis.horizon import summary_steps
     from dmbn_jax.analysis.latent import PAPER_STEPS, snapshot_steps
-    from dmbn_jax.analysis.long_term import frame_steps
 
     assert frame_steps(10, 4) == [0, 3, 6, 9]
     assert frame_steps(3, 8) == [0, 1, 2]
+    assert frame_steps(10, 3, always=(2,)) == [0, 2, 4, 9]  # quickstart: + the observed step
     assert snapshot_steps(150_000) == list(PAPER_STEPS)
     assert snapshot_steps(300_000) == [0, 14_000, 50_000, 150_000, 300_000]
     assert snapshot_steps(6) == [0, 1, 3, 6]  # 7k/150k * 6 rounds to 0: merged with 0

@@ -1,5 +1,7 @@
 """Model configs, modality specs, unit conversion and the paper model's size."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,6 +9,7 @@ import pytest
 
 from dmbn_jax.model import (
     DMBN,
+    DMBNConfig,
     count_params,
     dummy_inputs,
     from_model_units,
@@ -17,6 +20,11 @@ from dmbn_jax.model import (
     tiny_model_config,
     to_model_units,
 )
+
+
+def _dmbn(cfg):
+    """The model of a config.model ConfigDict (the typed config built once, as training does)."""
+    return DMBN(DMBNConfig.from_config(cfg))
 
 
 def _conv(cin, cout):
@@ -50,8 +58,8 @@ PAPER_TOTAL = IMAGE_ENCODER + JOINT_ENCODER + SHARED_DENSE + IMAGE_DECODER + JOI
 
 def test_paper_model_shapes_and_parameter_count():
     cfg = paper_model_config(128)
-    model = DMBN(cfg)
-    inputs = dummy_inputs(cfg, batch=2, num_obs=5, num_targets=3)
+    model = _dmbn(cfg)
+    inputs = dummy_inputs(DMBNConfig.from_config(cfg), batch=2, num_obs=5, num_targets=3)
     variables = jax.eval_shape(model.init, jax.random.key(0), *inputs)
     params = variables["params"]
     per_part = {
@@ -77,7 +85,9 @@ def test_paper_model_shapes_and_parameter_count():
 def test_unshared_dense_adds_one_trunk_per_modality():
     cfg = paper_model_config(128)
     cfg.shared_dense = False
-    variables = jax.eval_shape(DMBN(cfg).init, jax.random.key(0), *dummy_inputs(cfg))
+    variables = jax.eval_shape(
+        _dmbn(cfg).init, jax.random.key(0), *dummy_inputs(DMBNConfig.from_config(cfg))
+    )
     assert count_params(variables["params"]) == PAPER_TOTAL + SHARED_DENSE
 
 
@@ -113,13 +123,35 @@ def test_bad_configs_raise(edit, match):
     cfg = tiny_model_config(image_size=64)
     edit(cfg)
     with pytest.raises(ValueError, match=match):
-        modality_specs_from_config(cfg)
+        DMBNConfig.from_config(cfg)
+
+
+def test_typed_config_is_frozen_hashable_and_the_only_model_input():
+    cfg = tiny_model_config(image_size=64)
+    typed = DMBNConfig.from_config(cfg)
+    assert typed == DMBNConfig.from_config(cfg) and hash(typed) == hash(DMBNConfig.from_config(cfg))
+    assert typed.names == ("image", "joint") and typed.specs == modality_specs_from_config(cfg)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        typed.latent_dim = 3
+    # Old workdirs' configs (no dtype / upsample_conv / encoder_stem keys) keep loading.
+    for key in ("dtype", "upsample_conv", "encoder_stem"):
+        del cfg[key]
+    old = DMBNConfig.from_config(cfg)
+    assert (old.dtype, old.upsample_conv, old.encoder_stem) == ("float32", "fused", "direct")
+    with pytest.raises(TypeError, match="DMBNConfig.from_config"):
+        DMBN(cfg).init(jax.random.key(0), *dummy_inputs(typed))
+    with pytest.raises(ValueError, match="sorted order"):
+        dataclasses.replace(typed, modalities=typed.modalities[::-1])
+    with pytest.raises(ValueError, match="latent_dim must be an int >= 1"):
+        dataclasses.replace(typed, latent_dim=0)
 
 
 def test_decoder_dense_must_fit_the_start_grid():
     cfg = tiny_model_config(image_size=128, decoder_dense=30)  # start grid 2x2, 30 % 4 != 0
     with pytest.raises(ValueError, match="not divisible"):
-        jax.eval_shape(DMBN(cfg).init, jax.random.key(0), *dummy_inputs(cfg))
+        jax.eval_shape(
+            _dmbn(cfg).init, jax.random.key(0), *dummy_inputs(DMBNConfig.from_config(cfg))
+        )
 
 
 def test_unit_conversion_round_trip():

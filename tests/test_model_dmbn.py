@@ -9,6 +9,7 @@ import pytest
 
 from dmbn_jax.model import (
     DMBN,
+    DMBNConfig,
     blend,
     dmbn_loss,
     modality_specs_from_config,
@@ -17,6 +18,12 @@ from dmbn_jax.model import (
 )
 from dmbn_jax.model.decoders import upsample2x, upsample_conv
 from dmbn_jax.model.s2d import depth_to_space, s2d_kernel, s2d_upsample_kernel, space_to_depth
+
+
+def _dmbn(cfg):
+    """The model of a config.model ConfigDict (the typed config built once, as training does)."""
+    return DMBN(DMBNConfig.from_config(cfg))
+
 
 B, N, K = 3, 4, 5
 # Two conv stages keep compile times low; the six-stage layout has its own shape test.
@@ -49,7 +56,7 @@ def _inputs(cfg, seed=0, b=B, n=N, k=K):
 @pytest.fixture(scope="module")
 def tiny():
     cfg = tiny_model_config(image_size=SIZE, stages=STAGES)
-    model = DMBN(cfg)
+    model = _dmbn(cfg)
     inputs = _inputs(cfg)
     variables = _init(model, inputs)
     return cfg, model, variables, inputs
@@ -109,7 +116,7 @@ def test_output_shapes_and_ranges(tiny, method_jit):
 
 def test_six_stage_tiny_model_at_64():
     cfg = tiny_model_config(image_size=64)
-    model = DMBN(cfg)
+    model = _dmbn(cfg)
     inputs = _inputs(cfg, b=2, n=2, k=3)
     variables = _init(model, inputs)
     assert [k for k in variables["params"]["encoders_image"]] == [f"conv{i}" for i in range(6)] + [
@@ -226,7 +233,7 @@ def test_three_modalities_need_no_code_change():
     cfg.modalities.touch = vector_modality_config(3, encoder=(8,), decoder=(8,), loss_weight=0.1)
     specs = modality_specs_from_config(cfg)
     assert list(specs) == ["image", "joint", "touch"]
-    model = DMBN(cfg)
+    model = _dmbn(cfg)
     obs, obs_t, obs_mask, w, p, t_target = _inputs(cfg, seed=3)
     assert w.shape == (B, 3)
     variables = _init(model, (obs, obs_t, obs_mask, w, p, t_target), 1)
@@ -258,7 +265,7 @@ def test_three_modalities_need_no_code_change():
 def test_unshared_trunk_and_authors_std():
     cfg = tiny_model_config(image_size=SIZE, stages=STAGES, shared_dense=False, std_param="authors")
     cfg.modalities.image.min_std = 0.0
-    model = DMBN(cfg)
+    model = _dmbn(cfg)
     inputs = _inputs(cfg, b=2, n=2, k=2)
     variables = _init(model, inputs, 2)
     params = variables["params"]
@@ -271,8 +278,8 @@ def test_unshared_trunk_and_authors_std():
 
 def test_module_is_hashable_and_frozen():
     cfg = tiny_model_config(image_size=SIZE, stages=STAGES)
-    model = DMBN(cfg)
-    assert hash(model) == hash(DMBN(cfg))  # usable as a static jit argument
+    model = _dmbn(cfg)
+    assert hash(model) == hash(_dmbn(cfg))  # usable as a static jit argument
     cfg.latent_dim = 16  # later edits of the caller's config do not reach the module
     assert model.config.latent_dim == 8
 
@@ -297,7 +304,7 @@ def test_bad_inputs_raise(tiny):
 def test_bfloat16_compute_keeps_float32_params_and_outputs(tiny, apply_jit):
     cfg, model, variables, inputs = tiny
     cfg16 = tiny_model_config(image_size=SIZE, stages=STAGES, dtype="bfloat16")
-    model16 = DMBN(cfg16)
+    model16 = _dmbn(cfg16)
     # Same parameter tree, all float32, whatever the compute dtype.
     shapes16 = jax.eval_shape(model16.init, jax.random.key(0, impl="rbg"), *inputs)
     assert jax.tree.structure(shapes16) == jax.tree.structure(variables)
@@ -325,10 +332,10 @@ def test_model_dtype_default_and_validation(tiny, apply_jit):
     cfg, _, variables, inputs = tiny
     old = tiny_model_config(image_size=SIZE, stages=STAGES)
     del old["dtype"]  # configs written before the key existed compute in float32
-    out_old = jax.jit(DMBN(old).apply)(variables, *inputs)
+    out_old = jax.jit(_dmbn(old).apply)(variables, *inputs)
     _assert_same(out_old, apply_jit(variables, *inputs))
     with pytest.raises(ValueError, match="float32.*bfloat16.*'float64'"):
-        DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, dtype="float64"))
+        _dmbn(tiny_model_config(image_size=SIZE, stages=STAGES, dtype="float64"))
 
 
 @pytest.mark.parametrize("shape", [(2, 1, 1, 3), (1, 3, 5, 2), (2, 4, 4, 6)])
@@ -366,7 +373,7 @@ def test_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl, ste
     """Every upsample_conv / encoder_stem gives the fused/direct model's params and values."""
     cfg, _, variables, inputs = tiny
     assert (cfg.upsample_conv, cfg.encoder_stem) == ("fused", "direct")
-    direct = DMBN(
+    direct = _dmbn(
         tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv=impl, encoder_stem=stem)
     )
     # Same init (names, shapes and values): checkpoints restore into either layout.
@@ -386,6 +393,6 @@ def test_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl, ste
     for a, b in zip(jax.tree.leaves(g_f), jax.tree.leaves(g_d), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="upsample_conv.*'s2d'.*'bilinear'"):
-        DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="bilinear"))
+        _dmbn(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="bilinear"))
     with pytest.raises(ValueError, match="encoder_stem.*'s2d'.*'fft'"):
-        DMBN(tiny_model_config(image_size=SIZE, stages=STAGES, encoder_stem="fft"))
+        _dmbn(tiny_model_config(image_size=SIZE, stages=STAGES, encoder_stem="fft"))

@@ -300,7 +300,7 @@ def tiny_run_config(source: str) -> ml_collections.ConfigDict:
 
 
 def test_pair_index_and_epoch_batches():
-    from dmbn_jax.baselines import mvae_train
+    from dmbn_jax.training.mvae import train as mvae_train
 
     episode, t = mvae_train.pair_index(np.array([3, 1, 4]))
     np.testing.assert_array_equal(episode, [0, 0, 2, 2, 2])
@@ -314,7 +314,7 @@ def test_pair_index_and_epoch_batches():
 
 
 def test_one_training_step_lowers_the_loss():
-    from dmbn_jax.baselines import mvae_train
+    from dmbn_jax.training.mvae import train as mvae_train
 
     config = tiny_run_config("unused")
     config.train.half_mask_probs = (1.0, 0.0, 0.0)  # no corruption: a fixed objective
@@ -343,19 +343,20 @@ def test_one_training_step_lowers_the_loss():
 
 
 def test_train_evaluate_checkpoint_and_resume(tmp_path):
-    from dmbn_jax.baselines import mvae_train
+    from learnable_data import write_learnable_dataset
+
     from dmbn_jax.training import checkpoint as ckpt_lib
     from dmbn_jax.training.logging import read_jsonl
-    from dmbn_jax.training.registry import get_trainer
-    from dmbn_jax.training.synthetic import write_synthetic_dataset
+    from dmbn_jax.training.mvae import train as mvae_train
+    from experiments.trainers import get_trainer
 
-    data = write_synthetic_dataset(
+    data = write_learnable_dataset(
         tmp_path / "data", num_episodes=4, image_size=IMAGE, lengths=(6, 8)
     )
     config = tiny_run_config(data)
     workdir = tmp_path / "run"
-    assert get_trainer("mvae") is mvae_train.train_and_evaluate
-    result = mvae_train.train_and_evaluate(config, workdir)
+    assert get_trainer("mvae").train_and_evaluate is mvae_train.train_and_evaluate
+    result = mvae_train.train_and_evaluate(config, workdir, data)
     assert int(result.state.step) == 3
     for cond in ("image", "joint", "all"):
         for name in ("image", "joint"):
@@ -382,20 +383,20 @@ def test_train_evaluate_checkpoint_and_resume(tmp_path):
     )
     # Resuming continues from step 3; a changed model config is refused.
     config.train.steps = 4
-    resumed = mvae_train.train_and_evaluate(config, workdir)
+    resumed = mvae_train.train_and_evaluate(config, workdir, data)
     assert int(resumed.state.step) == 4
     config.model.latent_dim = 4
     with pytest.raises(ValueError, match="different config"):
-        mvae_train.train_and_evaluate(config, workdir)
+        mvae_train.train_and_evaluate(config, workdir, data)
 
 
 def test_config_errors_before_work(tmp_path):
-    from dmbn_jax.baselines import mvae_train
+    from dmbn_jax.training.mvae import train as mvae_train
     from experiments.configs import mvae as mvae_config
 
     config = tiny_run_config(str(tmp_path / "missing"))
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        mvae_train.train_and_evaluate(config, tmp_path / "run")
+        mvae_train.train_and_evaluate(config, tmp_path / "run", config.data.source)
     assert not (tmp_path / "run" / "checkpoints").exists()
     config.train.half_mask_probs = (0.5, 0.5, 0.5)
     with pytest.raises(ValueError, match="half_mask_probs"):
@@ -408,3 +409,24 @@ def test_config_errors_before_work(tmp_path):
     assert mvae_config.get_config().train.learning_rate == 5e-4
     with pytest.raises(ValueError, match="variant"):
         mvae_config.get_config("nope")
+
+
+def test_evaluate_trajectories_averages_the_trainers_loss_key():
+    """The shared evaluation averages '<cond>/<loss_key>' (the MVAE's 'loss', DMBN's 'nll'),
+    episode-weighted over padded chunks; a key no metric has is an error, not a NaN."""
+    from dmbn_jax.training.evaluate import evaluate_trajectories
+    from dmbn_jax.training.types import TrajectoryData
+
+    data = TrajectoryData({"x": np.zeros((3, 2, 1), np.float32)}, np.zeros((3, 2)), np.ones(3))
+
+    def chunk(params, part, cond):
+        del params
+        value = np.asarray(cond, np.float64)  # episode i scores i
+        return {"image/loss": value, "all/loss": 2 * value, "all/x_mse": value}
+
+    cond = np.arange(3)
+    metrics = evaluate_trajectories(chunk, None, data, cond, chunk_episodes=2, loss_key="loss")
+    assert metrics["image/loss"] == pytest.approx(1.0) and metrics["all/loss"] == 2.0
+    assert metrics["loss"] == pytest.approx(1.5)
+    with pytest.raises(ValueError, match="no '<cond>/nll' metric"):
+        evaluate_trajectories(chunk, None, data, cond, chunk_episodes=2)

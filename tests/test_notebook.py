@@ -19,9 +19,9 @@ NOTEBOOK = REPO / "experiments" / "explore.ipynb"
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """A DMBN trained for a few steps with the training code, and its dataset."""
-    from dmbn_jax.analysis import cli
-    from dmbn_jax.analysis.models import train_model
-    from dmbn_jax.training.synthetic import write_synthetic_dataset
+    from learnable_data import write_learnable_dataset
+
+    from experiments import cli
     from experiments.configs import experiments as experiments_config
 
     names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
@@ -30,7 +30,7 @@ def tiny_run(tmp_path_factory):
     jax.config.update(names[1], 0.0)
     compilation_cache.reset_cache()
     root = tmp_path_factory.mktemp("notebook")
-    data = write_synthetic_dataset(
+    data = write_learnable_dataset(
         root / "data",
         num_episodes=6,
         image_size=32,
@@ -39,7 +39,7 @@ def tiny_run(tmp_path_factory):
     )
     config = experiments_config.get_config("tiny")
     common = cli.Common(workdir=root, config=config)
-    train_model(cli.run_config(common, "dmbn", data), root / "dmbn")
+    cli.train_model(cli.run_config(common, "dmbn", data), root / "dmbn")
     yield root / "dmbn", data
     for n, v in old.items():
         jax.config.update(n, v)

@@ -25,7 +25,7 @@ import types
 import numpy as np
 import pytest
 
-from dmbn_jax.training import parallel
+from dmbn_jax.training import distributed, input_pipeline, sharding
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 slow = pytest.mark.slow  # the tests that need the workers
@@ -37,7 +37,7 @@ TOL = 1e-5  # 4 devices sum the gradient in another order than 1
 
 
 def _config(dataset, steps=STEPS, **data):
-    from dmbn_jax.training.synthetic import tiny_train_config
+    from experiments.configs.tiny import tiny_train_config
 
     config = tiny_train_config(dataset, image_size=16, steps=steps)
     config.train.batch_size = 8
@@ -60,12 +60,12 @@ def _dump(path: pathlib.Path, tree) -> None:
 def _worker_devices4(out: pathlib.Path) -> None:
     import jax
 
-    from dmbn_jax.training.seed_study import seed_config, train_seeds
-    from dmbn_jax.training.train import train_and_evaluate
+    from dmbn_jax.training.dmbn.seed_study import seed_config, train_seeds
+    from dmbn_jax.training.dmbn.train import train_and_evaluate
 
     dataset = str(out / "data")
-    mesh4 = parallel.make_mesh()
-    mesh1 = parallel.make_mesh(devices=jax.devices()[:1])
+    mesh4 = sharding.make_mesh()
+    mesh1 = sharding.make_mesh(devices=jax.devices()[:1])
     seen = {"devices": len(jax.devices())}
     runs = {
         "d1": (_config(dataset), mesh1),
@@ -73,18 +73,18 @@ def _worker_devices4(out: pathlib.Path) -> None:
         "d1_seed1": (seed_config(_config(dataset), 1), mesh1),
     }
     for name, (config, mesh) in runs.items():
-        result = train_and_evaluate(config, out / name, mesh=mesh)
+        result = train_and_evaluate(config, out / name, dataset, mesh=mesh)
         _dump(out / f"{name}.msgpack", result.state.params)
         seen[f"{name}_sharding"] = str(jax.tree.leaves(result.state.params)[0].sharding.spec)
     # Checkpoints written on 4 devices resume on 1 and vice versa.
     for src, dst, mesh in (("d4", "d4_to_d1", mesh1), ("d1", "d1_to_d4", mesh4)):
         shutil.copytree(out / src, out / dst)
-        result = train_and_evaluate(_config(dataset, steps=MORE), out / dst, mesh=mesh)
+        result = train_and_evaluate(_config(dataset, steps=MORE), out / dst, dataset, mesh=mesh)
         _dump(out / f"{dst}.msgpack", result.state.params)
-    result = train_and_evaluate(_config(dataset, steps=MORE), out / "d1_full", mesh=mesh1)
+    result = train_and_evaluate(_config(dataset, steps=MORE), out / "d1_full", dataset, mesh=mesh1)
     _dump(out / "d1_full.msgpack", result.state.params)
     # Seeds over a 'seed' mesh axis, each seed's batch over 'data'.
-    study = train_seeds(_config(dataset), out / "seeds", "0,1", seed_devices=2)
+    study = train_seeds(_config(dataset), out / "seeds", dataset, "0,1", seed_devices=2)
     for i, s in enumerate(study.seeds):
         _dump(out / f"seed{s}.msgpack", jax.tree.map(lambda x, i=i: x[i], study.states.params))
     seen["seed_sharding"] = str(jax.tree.leaves(study.states.params)[0].sharding.spec)
@@ -92,7 +92,7 @@ def _worker_devices4(out: pathlib.Path) -> None:
     config = _config(dataset)
     config.train.batch_size = 6
     try:
-        train_and_evaluate(config, out / "bad", mesh=mesh4)
+        train_and_evaluate(config, out / "bad", dataset, mesh=mesh4)
     except ValueError as e:
         seen["bad_batch_error"] = str(e)
     seen["bad_workdir_exists"] = (out / "bad").exists()
@@ -100,29 +100,31 @@ def _worker_devices4(out: pathlib.Path) -> None:
 
 
 def _worker_process(out: pathlib.Path) -> None:
-    assert parallel.initialize_distributed()  # from the JAX_* env vars set by the test
+    assert distributed.initialize_distributed()  # from the JAX_* env vars set by the test
     import jax
 
-    from dmbn_jax.training.train import train_and_evaluate
+    from dmbn_jax.training.dmbn.train import train_and_evaluate
 
     pid = jax.process_index()
-    mesh = parallel.make_mesh()
+    mesh = sharding.make_mesh()
     dataset = str(out / "data")
-    lo, hi = parallel.process_episode_range(5, mesh, "episode")
+    lo, hi = sharding.process_episode_range(5, mesh, "episode")
     seen = {
         "pid": pid,
-        "main": parallel.is_main_process(),
+        "main": sharding.is_main_process(),
         "devices": len(jax.devices()),
         "local": len(jax.local_devices()),
         "episodes": [lo, hi],
     }
-    fresh = train_and_evaluate(_config(dataset, on_device="sharded"), out / "mp", mesh=mesh)
-    if parallel.is_main_process():
+    fresh = train_and_evaluate(
+        _config(dataset, on_device="sharded"), out / "mp", dataset, mesh=mesh
+    )
+    if sharding.is_main_process():
         _dump(out / "mp.msgpack", fresh.state.params)
     resumed = train_and_evaluate(
-        _config(dataset, steps=MORE, on_device="never"), out / "mp", mesh=mesh
+        _config(dataset, steps=MORE, on_device="never"), out / "mp", dataset, mesh=mesh
     )
-    if parallel.is_main_process():
+    if sharding.is_main_process():
         _dump(out / "mp_resumed.msgpack", resumed.state.params)
     (out / f"process{pid}.json").write_text(json.dumps(seen))
 
@@ -173,11 +175,11 @@ def _max_diff(a, b) -> float:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """Write the dataset, run the workers ('devices4' and two 'process') at once."""
-    from dmbn_jax.training.synthetic import write_synthetic_dataset
+    from learnable_data import write_learnable_dataset
 
     out = tmp_path_factory.mktemp("parallel")
     # 5 training episodes: sharded by episode over 4 devices they are padded to 8.
-    write_synthetic_dataset(out / "data", num_episodes=6, image_size=32, lengths=(10, 16))
+    write_learnable_dataset(out / "data", num_episodes=6, image_size=32, lengths=(10, 16))
     with socket.socket() as s:
         s.bind(("localhost", 0))
         port = s.getsockname()[1]
@@ -256,35 +258,35 @@ def test_two_processes_train_save_and_restore(runs):
 
 def test_distributed_spec_from_arguments_and_env():
     env = {"JAX_COORDINATOR_ADDRESS": "h0:1234", "JAX_NUM_PROCESSES": "4", "JAX_PROCESS_ID": "2"}
-    assert parallel.distributed_spec(environ={}) is None
-    assert parallel.distributed_spec(environ={"JAX_NUM_PROCESSES": "1"}) is None
-    spec = parallel.distributed_spec(environ=env)
-    assert spec == parallel.DistributedSpec("h0:1234", 4, 2)
-    spec = parallel.distributed_spec("h1:99", 2, 1, environ=env)  # arguments win
-    assert spec == parallel.DistributedSpec("h1:99", 2, 1)
-    assert parallel.distributed_spec(environ={"SLURM_STEP_NUM_TASKS": "8"}) == (
-        parallel.DistributedSpec()
+    assert distributed.distributed_spec(environ={}) is None
+    assert distributed.distributed_spec(environ={"JAX_NUM_PROCESSES": "1"}) is None
+    spec = distributed.distributed_spec(environ=env)
+    assert spec == distributed.DistributedSpec("h0:1234", 4, 2)
+    spec = distributed.distributed_spec("h1:99", 2, 1, environ=env)  # arguments win
+    assert spec == distributed.DistributedSpec("h1:99", 2, 1)
+    assert distributed.distributed_spec(environ={"SLURM_STEP_NUM_TASKS": "8"}) == (
+        distributed.DistributedSpec()
     )
-    assert parallel.distributed_spec(environ={"SLURM_STEP_NUM_TASKS": "1"}) is None
+    assert distributed.distributed_spec(environ={"SLURM_STEP_NUM_TASKS": "1"}) is None
     with pytest.raises(ValueError, match="needs all of"):
-        parallel.distributed_spec(environ={"JAX_COORDINATOR_ADDRESS": "h0:1"})
+        distributed.distributed_spec(environ={"JAX_COORDINATOR_ADDRESS": "h0:1"})
     with pytest.raises(ValueError, match="process_id must be in"):
-        parallel.distributed_spec("h0:1", 2, 2, environ={})
+        distributed.distributed_spec("h0:1", 2, 2, environ={})
     with pytest.raises(ValueError, match="JAX_NUM_PROCESSES must be an integer"):
-        parallel.distributed_spec(environ={"JAX_NUM_PROCESSES": "two"})
+        distributed.distributed_spec(environ={"JAX_NUM_PROCESSES": "two"})
 
 
 def test_single_process_never_initialises_distributed(monkeypatch):
     for var in ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID",
-                *parallel.CLUSTER_TASK_VARS):  # fmt: skip
+                *distributed.CLUSTER_TASK_VARS):  # fmt: skip
         monkeypatch.delenv(var, raising=False)
-    assert parallel.initialize_distributed() is False
-    assert parallel.is_main_process()
+    assert distributed.initialize_distributed() is False
+    assert sharding.is_main_process()
 
 
 def test_placement_choice_and_batch_check():
-    mesh = types.SimpleNamespace(shape={parallel.SEED_AXIS: 1, parallel.DATA_AXIS: 4})
-    choose = parallel.choose_placement
+    mesh = types.SimpleNamespace(shape={sharding.SEED_AXIS: 1, sharding.DATA_AXIS: 4})
+    choose = input_pipeline.choose_placement
     assert choose("auto", 10**9, mesh, None) == "replicated"  # CPU: no device limit
     assert choose("auto", 10**9, mesh, 4 * 10**9) == "replicated"
     assert choose("auto", 10**9, mesh, 10**9) == "episode"  # a quarter fits
@@ -293,9 +295,9 @@ def test_placement_choice_and_batch_check():
     assert choose("sharded", 1, mesh, None) == "episode"
     with pytest.raises(ValueError, match="on_device must be one of"):
         choose("sometimes", 1, mesh, None)
-    parallel.check_batch_size(8, mesh)
+    sharding.check_batch_size(8, mesh)
     with pytest.raises(ValueError, match="batch_size=6 .* not divisible by the 4 devices"):
-        parallel.check_batch_size(6, mesh)
+        sharding.check_batch_size(6, mesh)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dmbn_jax.training.sampler import (
+from dmbn_jax.training.dmbn.sampler import (
     SamplerConfig,
     TrajectoryData,
     gather_batch,

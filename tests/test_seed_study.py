@@ -10,19 +10,20 @@ import json
 import jax
 import numpy as np
 import pytest
+from learnable_data import write_learnable_dataset
 
 from dmbn_jax import inference
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training.logging import read_jsonl
-from dmbn_jax.training.seed_study import (
+from dmbn_jax.training.dmbn.seed_study import (
     SUMMARY_NAME,
     parse_seeds,
     seed_config,
     seed_workdir,
     train_seeds,
 )
-from dmbn_jax.training.synthetic import tiny_train_config, write_synthetic_dataset
-from dmbn_jax.training.train import train_and_evaluate
+from dmbn_jax.training.dmbn.train import train_and_evaluate
+from dmbn_jax.training.logging import read_jsonl
+from experiments.configs.tiny import tiny_train_config
 
 SEEDS = (0, 3)
 
@@ -30,7 +31,7 @@ SEEDS = (0, 3)
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     path = tmp_path_factory.mktemp("data") / "synthetic"
-    return write_synthetic_dataset(path, num_episodes=4, image_size=32, lengths=(10, 16))
+    return write_learnable_dataset(path, num_episodes=4, image_size=32, lengths=(10, 16))
 
 
 PARAM_TOL = 1e-4  # vmapped vs separate runs after 10-15 Adam steps of lr 3e-3
@@ -53,7 +54,7 @@ def _seed_params(stacked, i):
 
 @pytest.fixture(scope="module")
 def study(dataset, tmp_path_factory):
-    return train_seeds(_config(dataset), tmp_path_factory.mktemp("study"), SEEDS)
+    return train_seeds(_config(dataset), tmp_path_factory.mktemp("study"), dataset, SEEDS)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +63,7 @@ def separate(dataset, tmp_path_factory):
     runs = {}
     for s in SEEDS:
         runs[s] = train_and_evaluate(
-            seed_config(_config(dataset), s), tmp_path_factory.mktemp(f"sep{s}")
+            seed_config(_config(dataset), s), tmp_path_factory.mktemp(f"sep{s}"), dataset
         )
     return runs
 
@@ -100,11 +101,12 @@ def test_study_writes_one_train_workdir_per_seed(study):
 
 
 def test_study_resumes_like_separate_runs(dataset, study, separate):
-    resumed = train_seeds(_config(dataset, steps=15), study.workdir, SEEDS)
+    resumed = train_seeds(_config(dataset, steps=15), study.workdir, dataset, SEEDS)
     assert np.asarray(resumed.states.step).tolist() == [15, 15]
     for i, s in enumerate(SEEDS):
         assert ckpt_lib.Checkpointer(seed_workdir(study.workdir, s)).all_steps() == [10, 15]
-        run = train_and_evaluate(seed_config(_config(dataset, steps=15), s), separate[s].workdir)
+        config = seed_config(_config(dataset, steps=15), s)
+        run = train_and_evaluate(config, separate[s].workdir, dataset)
         assert _max_diff(_seed_params(resumed.states.params, i), run.state.params) < PARAM_TOL
 
 
@@ -121,8 +123,8 @@ def test_parse_seeds():
 def test_bad_input_is_refused_before_any_work(dataset, tmp_path):
     config = _config(dataset)
     with pytest.raises(ValueError, match="must divide the number of seeds"):
-        train_seeds(config, tmp_path, "0,1,2", seed_devices=2)
+        train_seeds(config, tmp_path, dataset, "0,1,2", seed_devices=2)
     config.data.on_device = "never"
     with pytest.raises(ValueError, match="needs the training split on the devices"):
-        train_seeds(config, tmp_path, "0,1")
+        train_seeds(config, tmp_path, dataset, "0,1")
     assert not list(tmp_path.iterdir())

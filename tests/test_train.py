@@ -9,27 +9,30 @@ import json
 import jax
 import numpy as np
 import pytest
+from learnable_data import write_learnable_dataset
 
 from dmbn_jax.data import load_dataset
 from dmbn_jax.model import vector_modality_config
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training.data_source import load_trajectories
+from dmbn_jax.training.dmbn.sampler import sample_batch
+from dmbn_jax.training.dmbn.train import build_programs, initial_state
+from dmbn_jax.training.dmbn.train import train_and_evaluate as library_train
+from dmbn_jax.training.input_pipeline import load_trajectories
 from dmbn_jax.training.logging import read_jsonl
 from dmbn_jax.training.loop import NonFiniteLossError
-from dmbn_jax.training.registry import get_trainer
-from dmbn_jax.training.sampler import sample_batch
-from dmbn_jax.training.synthetic import tiny_train_config, write_synthetic_dataset
-from dmbn_jax.training.train import (
-    build_programs,
-    initial_state,
-    train_and_evaluate,
-)
+from experiments import datasets, trainers
+from experiments.configs.tiny import tiny_train_config
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     path = tmp_path_factory.mktemp("data") / "synthetic"
-    return write_synthetic_dataset(path, num_episodes=4, image_size=32, lengths=(10, 16))
+    return write_learnable_dataset(path, num_episodes=4, image_size=32, lengths=(10, 16))
+
+
+def train_and_evaluate(config, workdir):
+    """The library's trainer on the dataset the config names (a directory here)."""
+    return library_train(config, workdir, config.data.source)
 
 
 def _config(dataset, steps=20, **train):
@@ -178,21 +181,32 @@ def test_dataset_mismatch_errors(dataset, tmp_path):
 
 
 def test_missing_reference_data_is_a_clear_error(dataset, tmp_path, monkeypatch):
-    from dmbn_jax.training import data_source
-
     config = _config(dataset)
     config.data.source = "reference"
     config.data.reference_src = str(tmp_path / "nowhere")
-    _expect_error(config, tmp_path / "a", FileNotFoundError, "nowhere does not exist")
-    monkeypatch.setattr(data_source, "REFERENCE_CANDIDATES", (tmp_path / "none",))
+    with pytest.raises(FileNotFoundError, match="nowhere .* does not exist"):
+        trainers.train(config, tmp_path / "a")
+    monkeypatch.delenv(datasets.REFERENCE_ENV, raising=False)
+    monkeypatch.setattr(datasets, "DEFAULT_REFERENCE", tmp_path / "none")
     config.data.reference_src = ""
-    _expect_error(config, tmp_path / "b", FileNotFoundError, "published DMBN data was not found")
+    with pytest.raises(FileNotFoundError, match="published DMBN data was not found"):
+        trainers.train(config, tmp_path / "b")
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_entry_point_checks_the_config_before_any_data_work(dataset, tmp_path):
+    config = _config(dataset)
+    config.data.source = "simulate"  # would collect episodes into <workdir>/sim
+    config.train.batch_size = 0
+    with pytest.raises(ValueError, match="train.batch_size must be an int >= 1"):
+        trainers.train(config, tmp_path)
+    assert not (tmp_path / datasets.SIMULATED_DIR).exists()
 
 
 def test_registry_dispatch():
-    assert get_trainer("dmbn") is train_and_evaluate
+    assert trainers.get_trainer("dmbn").train_and_evaluate is library_train
     with pytest.raises(ValueError, match="unknown model name"):
-        get_trainer("transformer")
+        trainers.get_trainer("transformer")
 
 
 def test_reference_data_training_improves_validation(reference_data_dir, tmp_path):
@@ -200,7 +214,7 @@ def test_reference_data_training_improves_validation(reference_data_dir, tmp_pat
     config = _config("reference", steps=150, eval_every=150, checkpoint_every=150)
     config.data.reference_src = str(reference_data_dir)
     config.eval.chunk_episodes = 5
-    result = train_and_evaluate(config, tmp_path)
+    result = trainers.train(config, tmp_path)  # the entry points import it first
     first, last = result.initial_eval_metrics, result.eval_metrics
     assert (tmp_path / "data" / "metadata.json").is_file()
     for cond in ("all", "image", "joint"):

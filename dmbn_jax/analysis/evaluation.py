@@ -1,9 +1,10 @@
-"""Evaluation sets (a split's trajectories + conditioning steps) and per-step prediction errors.
+"""Evaluation sets (a split's trajectories + conditioning steps), per-step prediction errors,
+and the options every experiment shares.
 
 The conditioning step is the training code's rule (``dmbn_jax.training.evaluate.
 conditioning_step``: the step before the object starts to move, read from the run's
-``config.eval``); trajectories are loaded by ``dmbn_jax.training.data_source`` at the model's
-image size. Errors use ``dmbn_jax.analysis.metrics`` (see its units).
+``config.eval``); trajectories are loaded by ``dmbn_jax.training.evaluate.load_eval_split`` at
+the model's image size. Errors use ``dmbn_jax.analysis.metrics`` (see its units).
 """
 
 from __future__ import annotations
@@ -17,12 +18,48 @@ import numpy as np
 from dmbn_jax.analysis import metrics
 from dmbn_jax.analysis.models import Model, predict_trajectories
 from dmbn_jax.model.modalities import ModalitySpec
-from dmbn_jax.training import data_source
-from dmbn_jax.training.sampler import TrajectoryData
+from dmbn_jax.training.evaluate import load_eval_split
+from dmbn_jax.training.types import TrajectoryData
 
 # Conditioning sets by name -> availability per modality (missing names: 0).
 IMAGE_ONLY = {"image": 1.0}
 JOINT_ONLY = {"joint": 1.0}
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalOptions:
+    """Options every experiment takes (each experiment's ``Options`` extends it).
+
+    split: the split evaluated (None: the experiment's default); max_episodes: the first N of
+    it (0 = all); chunk_episodes: episodes per prediction call; seed: of t-SNE and of any
+    subsampling; tsne_perplexity, tsne_iters: t-SNE settings.
+    """
+
+    split: str | None = None
+    max_episodes: int = 0
+    chunk_episodes: int = 4
+    seed: int = 0
+    tsne_perplexity: float = 30.0
+    tsne_iters: int = 1000
+
+    def __post_init__(self):
+        if self.max_episodes < 0 or self.chunk_episodes < 1:
+            raise ValueError("--max_episodes must be >= 0 and --chunk_episodes >= 1")
+        if self.tsne_iters < 250 or self.tsne_perplexity <= 0:
+            raise ValueError("--tsne_iters must be >= 250 and --tsne_perplexity > 0")
+
+    def split_or(self, default: str) -> str:
+        return self.split or default
+
+
+def check_same_shapes(models: Sequence[Model]) -> None:
+    """Models compared on one evaluation set must agree on their modalities' shapes."""
+    shapes = [{n: s.shape for n, s in m.specs.items()} for m in models]
+    if any(s != shapes[0] for s in shapes[1:]):
+        raise ValueError(
+            "the models differ in modalities or image size, so their errors are not comparable: "
+            + "; ".join(f"{m.label}: {s}" for m, s in zip(models, shapes, strict=True))
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +109,7 @@ def load_eval_set(
     """Trajectories of `split` with their conditioning steps (rule from `eval_config`)."""
     if split not in dataset.splits:
         raise ValueError(f"{dataset.path} has no split {split!r}; splits: {sorted(dataset.splits)}")
-    data, cond = data_source.load_eval_split(dataset, split, specs, eval_config, max_episodes)
+    data, cond = load_eval_split(dataset, split, specs, eval_config, max_episodes)
     indices = np.asarray(dataset.split_indices(split))
     if max_episodes > 0:
         indices = indices[:max_episodes]

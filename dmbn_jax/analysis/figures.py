@@ -1,6 +1,7 @@
 """Matplotlib figures of the experiments, in a paper's style: labelled axes with units, legends,
-(a)-(d) panel titles, a serif font at print size. Every function returns a Figure (the caller
-saves and closes it, e.g. ``ResultsDir.save_figure``); nothing is shown on screen.
+(a)-(d) panel titles, a serif font at print size. Every function returns a
+``matplotlib.figure.Figure`` made without pyplot (so no backend is chosen or needed, and nothing
+is shown on screen or kept alive by pyplot); the caller saves it (``ResultsDir.save_figure``).
 """
 
 from __future__ import annotations
@@ -8,11 +9,9 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import matplotlib
-
-matplotlib.use("Agg")  # figures are files; never needs a display
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 STYLE = {
     "font.family": "serif",
@@ -42,7 +41,7 @@ METRIC_LABELS = {
 
 def style():
     """Context manager applying the figure style."""
-    return plt.rc_context(STYLE)
+    return matplotlib.rc_context(STYLE)
 
 
 def action_color(action: str, order: Sequence[str] = ()) -> str:
@@ -50,6 +49,13 @@ def action_color(action: str, order: Sequence[str] = ()) -> str:
         return ACTION_COLORS[action]
     others = [a for a in order if a not in ACTION_COLORS] or [action]
     return FALLBACK_COLORS[others.index(action) % len(FALLBACK_COLORS)] if action in others else "k"
+
+
+def frame_steps(length: int, num_frames: int, always: Sequence[int] = ()) -> list[int]:
+    """Steps of the frames a figure shows: ``num_frames`` spread evenly over 0..length-1 (both
+    ends included, rounded half to even, no repeats), plus the ``always`` steps, sorted."""
+    spread = np.linspace(0, length - 1, max(int(num_frames), 1)).round().astype(int)
+    return sorted({int(s) for s in spread} | {int(s) for s in always})
 
 
 def vector_labels(name: str, dim: int) -> list[str]:
@@ -95,7 +101,7 @@ def trajectory_figure(
     vector_name: str = "joint",
     title: str = "",
     observed: str = "image",
-) -> plt.Figure:
+) -> Figure:
     """Paper Fig. 4 for one episode: (I) the observed image, (II) predicted frames, (III) true
     frames at `frame_steps`, (IV) predicted vs true vector modality over the whole episode.
 
@@ -108,7 +114,7 @@ def trajectory_figure(
     vec_rows = int(np.ceil(d / vec_cols))
     width = max(1.05 * (k + 1.3), 2.0 * vec_cols)
     with style():
-        fig = plt.figure(figsize=(width, 2.5 + 1.7 * vec_rows), layout="constrained")
+        fig = Figure(figsize=(width, 2.5 + 1.7 * vec_rows), layout="constrained")
         top, bottom = fig.subfigures(2, 1, height_ratios=[2.3, 1.7 * vec_rows])
         axes = top.subplots(2, k + 2, width_ratios=[1, 0.25] + [1] * k, squeeze=False)
         for ax in (axes[1, 0], axes[0, 1], axes[1, 1]):
@@ -150,7 +156,7 @@ def missing_modality_figure(
     panels: Sequence[tuple[str, str, str]],
     curves: Mapping[tuple[str, str], Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]]],
     metric: str = "mse",
-) -> plt.Figure:
+) -> Figure:
     """Paper Fig. 5: error vs number of training trajectories, one panel per (target, cond).
 
     panels: (title, target modality, target kind) in order; curves: (title, model label) ->
@@ -160,7 +166,8 @@ def missing_modality_figure(
     cols = 2 if n > 1 else 1
     rows = int(np.ceil(n / cols))
     with style():
-        fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.6 * rows), squeeze=False)
+        fig = Figure(figsize=(3.4 * cols, 2.6 * rows))
+        axes = fig.subplots(rows, cols, squeeze=False)
         for ax, (title, target, kind) in zip(axes.ravel(), panels, strict=False):
             for (panel, model), (x, mean, std) in curves.items():
                 if panel == title:
@@ -187,14 +194,15 @@ def horizon_figure(
     curves: Mapping[tuple[str, str], Mapping[str, np.ndarray]],
     modalities: Sequence[tuple[str, str]],
     metric: str = "mse",
-) -> plt.Figure:
+) -> Figure:
     """Paper Fig. 6: error vs prediction step (steps away from the conditioning step).
 
     curves: (modality, model label) -> error_by_offset output ('offset', 'mean', 'sem');
     modalities: (name, kind) per panel. Shaded: +- one standard error over the points.
     """
     with style():
-        fig, axes = plt.subplots(1, len(modalities), figsize=(3.4 * len(modalities), 2.6))
+        fig = Figure(figsize=(3.4 * len(modalities), 2.6))
+        axes = fig.subplots(1, len(modalities))
         axes = np.atleast_1d(axes)
         for ax, (name, kind) in zip(axes, modalities, strict=True):
             for (modality, model), c in curves.items():
@@ -216,14 +224,15 @@ def horizon_figure(
 def latent_snapshots_figure(
     snapshots: Sequence[tuple[int, Mapping[str, np.ndarray]]],
     ratios: Sequence[float] | None = None,
-) -> plt.Figure:
+) -> Figure:
     """Paper Fig. 7: one t-SNE map per training step, image encodings blue, joint encodings red.
 
     snapshots: (step, modality -> [P, 2]) per panel; ratios: the blending ratio per panel.
     """
     k = len(snapshots)
     with style():
-        fig, axes = plt.subplots(1, k, figsize=(2.3 * k, 2.6), squeeze=False)
+        fig = Figure(figsize=(2.3 * k, 2.6))
+        axes = fig.subplots(1, k, squeeze=False)
         for i, (ax, (step, groups)) in enumerate(zip(axes[0], snapshots, strict=True)):
             for j, (name, xy) in enumerate(groups.items()):
                 color = MODALITY_COLORS.get(name, FALLBACK_COLORS[j % len(FALLBACK_COLORS)])
@@ -244,10 +253,11 @@ def latent_snapshots_figure(
     return fig
 
 
-def ratio_figure(steps: Sequence[int], ratios: Sequence[float]) -> plt.Figure:
+def ratio_figure(steps: Sequence[int], ratios: Sequence[float]) -> Figure:
     """Blending ratio against the training step."""
     with style():
-        fig, ax = plt.subplots(figsize=(3.4, 2.4))
+        fig = Figure(figsize=(3.4, 2.4))
+        ax = fig.subplots()
         ax.plot(steps, ratios, marker="o", markersize=3, color="tab:purple")
         ax.set_xlabel("training step")
         ax.set_ylabel("blending ratio\n(same-state / different-state distance)")
@@ -261,7 +271,7 @@ def trajectory_tsne_figure(
     episode: np.ndarray,
     step: np.ndarray,
     actions: Sequence[str],
-) -> plt.Figure:
+) -> Figure:
     """Appendix D: every trajectory as a path in a t-SNE map, coloured by action (push green,
     grasp red), its first state a triangle and its last a star.
 
@@ -270,7 +280,8 @@ def trajectory_tsne_figure(
     """
     order = sorted(set(actions))
     with style():
-        fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.4), squeeze=False)
+        fig = Figure(figsize=(3.6 * len(panels), 3.4))
+        axes = fig.subplots(1, len(panels), squeeze=False)
         for ax, (title, xy) in zip(axes[0], panels.items(), strict=True):
             for e in np.unique(episode):
                 rows = np.flatnonzero(episode == e)
@@ -282,9 +293,9 @@ def trajectory_tsne_figure(
                         *xy[row], marker=marker, color=color, s=size, edgecolors="k",
                         linewidths=0.3, zorder=3,
                     )  # fmt: skip
-            handles = [plt.Line2D([], [], color=action_color(a, order), label=a) for a in order] + [
-                plt.Line2D([], [], marker="^", color="k", linestyle="", label="start"),
-                plt.Line2D([], [], marker="*", color="k", linestyle="", markersize=8, label="end"),
+            handles = [Line2D([], [], color=action_color(a, order), label=a) for a in order] + [
+                Line2D([], [], marker="^", color="k", linestyle="", label="start"),
+                Line2D([], [], marker="*", color="k", linestyle="", markersize=8, label="end"),
             ]
             ax.legend(handles=handles, frameon=False, loc="best")
             ax.set_title(title)

@@ -11,22 +11,31 @@ Outputs under ``<workdir>/results/horizon/``: ``by_step.csv`` (every offset), ``
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 
-from dmbn_jax.analysis import cli, metrics
-from dmbn_jax.analysis.evaluation import load_eval_set, trajectory_errors
+from dmbn_jax.analysis import metrics
+from dmbn_jax.analysis.evaluation import (
+    EvalOptions,
+    check_same_shapes,
+    load_eval_set,
+    trajectory_errors,
+)
 from dmbn_jax.analysis.figures import horizon_figure
+from dmbn_jax.analysis.models import Model
 from dmbn_jax.analysis.results import ResultsDir
+from dmbn_jax.data import Dataset
 
 NAME = "horizon"
 DIRECTIONS = ("both", "forward", "backward")
 
 
 @dataclasses.dataclass(frozen=True)
-class Options:
-    """condition: modalities observed at the conditioning step ('all', or one modality name);
-    metric: the error plotted ('mse'; the CSV holds every metric)."""
+class Options(EvalOptions):
+    """EvalOptions (split default 'test') plus condition: modalities observed at the
+    conditioning step ('all', or one modality name); metric: the error plotted ('mse'; the CSV
+    holds every metric)."""
 
     condition: str = "all"
     metric: str = "mse"
@@ -47,67 +56,66 @@ def summary_steps(max_offset: int) -> list[int]:
     return steps or [max_offset]
 
 
-def run(common: cli.Common, options: Options) -> str:
-    split = common.split or "test"
-    with ResultsDir(common.workdir, NAME, common.overwrite) as out:
-        dataset = cli.resolve_dataset(common, ("dmbn", "mvae"))
-        models = [cli.get_model(common, k, dataset) for k in ("dmbn", "mvae")]
-        cli.check_same_shapes(models)
-        specs = models[0].specs
-        w = availability(options.condition, list(specs))
-        # One evaluation set (DMBN's conditioning rule) for both models.
-        ev = load_eval_set(dataset, split, specs, models[0].config.eval, common.max_episodes)
-        by_step, curves, overall = [], {}, []
-        for model in models:
-            err = trajectory_errors(model, ev, w, common.chunk_episodes)
-            for key in sorted(err.steps):
-                name, metric = key.split("/")
-                mean, std = metrics.mean_and_spread(err.per_episode(key))
-                overall.append(
-                    {
-                        "model": model.label,
-                        "modality": name,
-                        "metric": metric,
-                        "mean": mean,
-                        "std": std,
-                    }
-                )
-                for direction in DIRECTIONS:
-                    c = metrics.error_by_offset(err.steps[key], err.mask, err.cond, direction)
-                    if metric == options.metric and direction == "both":
-                        curves[(name, model.label)] = c
-                    for k in range(c["offset"].size):
-                        by_step.append(
-                            {
-                                "model": model.label,
-                                "modality": name,
-                                "metric": metric,
-                                "direction": direction,
-                                "step": int(c["offset"][k]),
-                                "points": int(c["count"][k]),
-                                "mean": float(c["mean"][k]),
-                                "std": float(c["std"][k]),
-                                "sem": float(c["sem"][k]),
-                            }
-                        )
-        if not curves:
-            raise ValueError(f"--metric {options.metric!r} is not one of the computed metrics")
-        out.write_table("by_step", by_step)
-        out.write_table("overall", overall)
-        md = out.write_table("summary", summary_table(by_step, options.metric))
-        kinds = [(n, s.kind) for n, s in specs.items() if any(k[0] == n for k in curves)]
-        out.save_figure(horizon_figure(curves, kinds, options.metric), "horizon")
-        out.write_json(
-            "info.json",
-            {
-                "experiment": "5.3 error vs prediction step",
-                "models": [str(m.workdir) for m in models],
-                "dataset": str(dataset.path),
-                "split": split,
-                "availability": w,
-                "conditioning_steps": ev.cond.tolist(),
-            },
-        )
+def run(models: Sequence[Model], dataset: Dataset, options: Options, out: ResultsDir) -> str:
+    """The experiment on ``models`` (DMBN first: its conditioning rule is used for all) and
+    ``dataset``, written to ``out``; returns the summary Markdown."""
+    split = options.split_or("test")
+    check_same_shapes(models)
+    specs = models[0].specs
+    w = availability(options.condition, list(specs))
+    # One evaluation set (DMBN's conditioning rule) for both models.
+    ev = load_eval_set(dataset, split, specs, models[0].config.eval, options.max_episodes)
+    by_step, curves, overall = [], {}, []
+    for model in models:
+        err = trajectory_errors(model, ev, w, options.chunk_episodes)
+        for key in sorted(err.steps):
+            name, metric = key.split("/")
+            mean, std = metrics.mean_and_spread(err.per_episode(key))
+            overall.append(
+                {
+                    "model": model.label,
+                    "modality": name,
+                    "metric": metric,
+                    "mean": mean,
+                    "std": std,
+                }
+            )
+            for direction in DIRECTIONS:
+                c = metrics.error_by_offset(err.steps[key], err.mask, err.cond, direction)
+                if metric == options.metric and direction == "both":
+                    curves[(name, model.label)] = c
+                for k in range(c["offset"].size):
+                    by_step.append(
+                        {
+                            "model": model.label,
+                            "modality": name,
+                            "metric": metric,
+                            "direction": direction,
+                            "step": int(c["offset"][k]),
+                            "points": int(c["count"][k]),
+                            "mean": float(c["mean"][k]),
+                            "std": float(c["std"][k]),
+                            "sem": float(c["sem"][k]),
+                        }
+                    )
+    if not curves:
+        raise ValueError(f"--metric {options.metric!r} is not one of the computed metrics")
+    out.write_table("by_step", by_step)
+    out.write_table("overall", overall)
+    md = out.write_table("summary", summary_table(by_step, options.metric))
+    kinds = [(n, s.kind) for n, s in specs.items() if any(k[0] == n for k in curves)]
+    out.save_figure(horizon_figure(curves, kinds, options.metric), "horizon")
+    out.write_json(
+        "info.json",
+        {
+            "experiment": "5.3 error vs prediction step",
+            "models": [str(m.workdir) for m in models],
+            "dataset": str(dataset.path),
+            "split": split,
+            "availability": w,
+            "conditioning_steps": ev.cond.tolist(),
+        },
+    )
     return md
 
 

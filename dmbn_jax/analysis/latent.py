@@ -1,15 +1,16 @@
 """Paper section 5.4: the multimodal latent space during training.
 
-DMBN is trained in stages up to each snapshot step (one run in ``<workdir>/latent/dmbn``,
-resumed from stage to stage); at each snapshot every state of the chosen split's trajectories is
-encoded by each modality alone (R^image_i, R^joint_i). One t-SNE map per snapshot shows image
-encodings blue and joint encodings red (paper Fig. 7), and the blending ratio (mean distance
+DMBN is trained in stages up to each snapshot step (one run in ``<runs_dir>/dmbn``, by the
+entry points' trainer: ``Trainable``, resumed from stage to stage); at each snapshot every
+state of the chosen split's trajectories is encoded by each modality alone (R^image_i,
+R^joint_i). One t-SNE map per snapshot shows image encodings blue and joint encodings red
+(paper Fig. 7), and the blending ratio (mean distance
 between the two encodings of the same state / mean distance between encodings of different
 states; ``metrics.blending_ratio``) measures how far they have merged.
 
 The snapshots are the paper's 0, 7k, 25k, 75k and 150k steps scaled to the run's
 ``train.steps`` (150k -> the last step), unless given explicitly. Encodings of finished
-snapshots are kept in ``<workdir>/latent/encodings/`` so a re-run does not retrain.
+snapshots are kept in ``<runs_dir>/encodings/`` so a re-run does not retrain.
 Outputs under ``<workdir>/results/latent/``: ``tsne.png``, ``ratio.png``, ``ratio.csv/.md``,
 ``tsne.npz`` (the 2-D maps), ``info.json``.
 """
@@ -22,15 +23,16 @@ import json
 import os
 import pathlib
 
-import jax
 import numpy as np
 
-from dmbn_jax.analysis import cli, metrics
-from dmbn_jax.analysis.evaluation import EvalSet, load_eval_set
+from dmbn_jax.analysis import metrics
+from dmbn_jax.analysis.evaluation import EvalOptions, EvalSet, load_eval_set
 from dmbn_jax.analysis.figures import latent_snapshots_figure, ratio_figure
-from dmbn_jax.analysis.models import Encodings, Model, encode_states
+from dmbn_jax.analysis.models import Encodings, Model, Trainable, encode_states
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.analysis.tsne import tsne_groups
+from dmbn_jax.data import Dataset
+from dmbn_jax.training import checkpoint as ckpt_lib
 
 NAME = "latent"
 RUNS = "latent"
@@ -40,14 +42,16 @@ PAIR = ("image", "joint")
 
 
 @dataclasses.dataclass(frozen=True)
-class Options:
-    """snapshot_steps: explicit training steps (default: the paper's, scaled to the run);
-    max_states: states used by the blending ratio (subsampled beyond, fixed seed)."""
+class Options(EvalOptions):
+    """EvalOptions (split default 'train') plus snapshot_steps: explicit training steps
+    (default: the paper's, scaled to the run); max_states: states used by the blending ratio
+    (subsampled beyond, fixed seed)."""
 
     snapshot_steps: tuple[int, ...] = ()
     max_states: int = 4000
 
     def __post_init__(self):
+        super().__post_init__()
         if any(s < 0 for s in self.snapshot_steps):
             raise ValueError(f"--snapshot_steps must be >= 0, got {self.snapshot_steps}")
         if self.max_states < 2:
@@ -99,19 +103,19 @@ def _load_encodings(path: pathlib.Path, fingerprint: str) -> Encodings:
         return Encodings(per, f["blended"], f["episode"], f["step"], f["t"])
 
 
-def train_snapshots(common: cli.Common, options: Options, dataset, ev_split: str):
-    """Encodings at every snapshot step: {step: Encodings}, the run's config, the EvalSet."""
-    from dmbn_jax.training import checkpoint as ckpt_lib
-    from dmbn_jax.training.registry import get_trainer
+def train_snapshots(trainable: Trainable, options: Options, dataset: Dataset, ev_split: str):
+    """Encodings at every snapshot step: {step: Encodings}, the run's config, the EvalSet.
 
-    config = cli.run_config(common, "dmbn", str(dataset.path))
+    trainable.train(config, workdir) must return the model at the end of the run (its last
+    state, not its best checkpoint)."""
+    config = trainable.configs["dmbn"].copy_and_resolve_references()
     steps = snapshot_steps(int(config.train.steps), options.snapshot_steps)
     config.train.keep_checkpoints = max(int(config.train.keep_checkpoints), len(steps))
     ev = load_eval_set(
-        dataset, ev_split, Model("dmbn", config, None).specs, config.eval, common.max_episodes
+        dataset, ev_split, Model("dmbn", config, None).specs, config.eval, options.max_episodes
     )
-    run_dir = common.workdir / RUNS / "dmbn"
-    cache = common.workdir / RUNS / "encodings"
+    run_dir = trainable.runs_dir / "dmbn"
+    cache = trainable.runs_dir / "encodings"
     cache.mkdir(parents=True, exist_ok=True)
     fingerprint = _fingerprint(config, ev)
     out = {}
@@ -127,76 +131,70 @@ def train_snapshots(common: cli.Common, options: Options, dataset, ev_split: str
             if latest is not None and latest > step:
                 raise ValueError(
                     f"{run_dir} is already at step {latest} > snapshot {step} whose encodings "
-                    f"are missing from {cache}; remove {common.workdir / RUNS} to redo the run"
+                    f"are missing from {cache}; remove {trainable.runs_dir} to redo the run"
                 )
         config.train.steps = int(step)
-        result = get_trainer("dmbn")(config, run_dir)
-        model = Model("dmbn", config, jax.device_get(result.state.params), run_dir)
+        model = trainable.train(config, run_dir)
         out[step] = encode_states(model, ev.data)
         _save_encodings(path, out[step], fingerprint)
     return out, config, ev
 
 
-def run(common: cli.Common, options: Options) -> str:
-    if common.dmbn_workdir:
-        raise ValueError(
-            "exp_latent trains its own run in stages (it needs the parameters at several steps); "
-            "it takes no --dmbn_workdir (re-run with the same --workdir to reuse it)"
+def run(trainable: Trainable, dataset: Dataset, options: Options, out: ResultsDir) -> str:
+    """Train ``trainable.configs['dmbn']`` on ``dataset`` in stages, map its encodings, write
+    to ``out``; returns the Markdown table."""
+    split = options.split_or("train")
+    snapshots, config, ev = train_snapshots(trainable, options, dataset, split)
+    for name in PAIR:
+        if name not in next(iter(snapshots.values())).per_modality:
+            raise ValueError(f"the model has no '{name}' modality")
+    rows, maps, ratios = [], [], []
+    arrays = {}
+    for step, enc in snapshots.items():
+        za, zb = (enc.per_modality[n] for n in PAIR)
+        same, different = metrics.blending_distances(*_subsample(za, zb, options, options.seed))
+        ratio = same / different
+        groups = tsne_groups(
+            {n: enc.per_modality[n] for n in PAIR},
+            options.seed,
+            options.tsne_perplexity,
+            options.tsne_iters,
         )
-    split = common.split or "train"
-    with ResultsDir(common.workdir, NAME, common.overwrite) as out:
-        dataset = cli.resolve_dataset(common)
-        snapshots, config, ev = train_snapshots(common, options, dataset, split)
-        for name in PAIR:
-            if name not in next(iter(snapshots.values())).per_modality:
-                raise ValueError(f"the model has no '{name}' modality")
-        rows, maps, ratios = [], [], []
-        arrays = {}
-        for step, enc in snapshots.items():
-            za, zb = (enc.per_modality[n] for n in PAIR)
-            same, different = metrics.blending_distances(*_subsample(za, zb, options, common.seed))
-            ratio = same / different
-            groups = tsne_groups(
-                {n: enc.per_modality[n] for n in PAIR},
-                common.seed,
-                common.tsne_perplexity,
-                common.tsne_iters,
-            )
-            rows.append(
-                {
-                    "step": step,
-                    "states": int(za.shape[0]),
-                    "same_state_distance": same,
-                    "different_state_distance": different,
-                    "blending_ratio": ratio,
-                }
-            )
-            maps.append((step, groups))
-            ratios.append(ratio)
-            for n, xy in groups.items():
-                arrays[f"step{step}_{n}"] = xy
-        md = out.write_table("ratio", rows)
-        out.save_figure(latent_snapshots_figure(maps, ratios), "tsne")
-        out.save_figure(ratio_figure([r["step"] for r in rows], ratios), "ratio")
-        enc0 = next(iter(snapshots.values()))
-        out.save_arrays("tsne", episode=enc0.episode, step=enc0.step, **arrays)
-        out.write_json(
-            "info.json",
+        rows.append(
             {
-                "experiment": "5.4 latent space during training",
-                "run": str(common.workdir / RUNS / "dmbn"),
-                "dataset": str(dataset.path),
-                "split": split,
-                "episodes": ev.num_episodes,
-                "snapshot_steps": list(snapshots),
-                "run_length": int(config.train.steps),
-                "tsne": {
-                    "seed": common.seed,
-                    "perplexity": common.tsne_perplexity,
-                    "iterations": common.tsne_iters,
-                },
-            },
+                "step": step,
+                "states": int(za.shape[0]),
+                "same_state_distance": same,
+                "different_state_distance": different,
+                "blending_ratio": ratio,
+            }
         )
+        maps.append((step, groups))
+        ratios.append(ratio)
+        for n, xy in groups.items():
+            arrays[f"step{step}_{n}"] = xy
+    md = out.write_table("ratio", rows)
+    out.save_figure(latent_snapshots_figure(maps, ratios), "tsne")
+    out.save_figure(ratio_figure([r["step"] for r in rows], ratios), "ratio")
+    enc0 = next(iter(snapshots.values()))
+    out.save_arrays("tsne", episode=enc0.episode, step=enc0.step, **arrays)
+    out.write_json(
+        "info.json",
+        {
+            "experiment": "5.4 latent space during training",
+            "run": str(trainable.runs_dir / "dmbn"),
+            "dataset": str(dataset.path),
+            "split": split,
+            "episodes": ev.num_episodes,
+            "snapshot_steps": list(snapshots),
+            "run_length": int(config.train.steps),
+            "tsne": {
+                "seed": options.seed,
+                "perplexity": options.tsne_perplexity,
+                "iterations": options.tsne_iters,
+            },
+        },
+    )
     return md
 
 

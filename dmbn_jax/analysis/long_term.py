@@ -13,85 +13,82 @@ import dataclasses
 
 import numpy as np
 
-from dmbn_jax.analysis import cli
 from dmbn_jax.analysis.evaluation import (
     IMAGE_ONLY,
+    EvalOptions,
     first_of_each_action,
     load_eval_set,
     summary_rows,
     trajectory_errors,
 )
-from dmbn_jax.analysis.figures import trajectory_figure
+from dmbn_jax.analysis.figures import frame_steps, trajectory_figure
+from dmbn_jax.analysis.models import Model
 from dmbn_jax.analysis.results import ResultsDir
+from dmbn_jax.data import Dataset
 
 NAME = "long_term"
 
 
 @dataclasses.dataclass(frozen=True)
-class Options:
-    """num_frames: frames shown per episode (evenly spaced over it); episodes: positions in the
-    split to draw (default: the first episode of each action, e.g. a push and a grasp)."""
+class Options(EvalOptions):
+    """EvalOptions (split default 'test') plus num_frames: frames shown per episode (evenly
+    spaced over it); episodes: positions in the split to draw (default: the first episode of
+    each action, e.g. a push and a grasp)."""
 
     num_frames: int = 8
     episodes: tuple[int, ...] = ()
 
     def __post_init__(self):
+        super().__post_init__()
         if self.num_frames < 1:
             raise ValueError(f"--num_frames must be >= 1, got {self.num_frames}")
         if any(e < 0 for e in self.episodes):
             raise ValueError(f"--episodes must be positions >= 0, got {self.episodes}")
 
 
-def frame_steps(length: int, num_frames: int) -> list[int]:
-    """`num_frames` steps spread evenly over 0..length-1 (both ends included, no repeats)."""
-    return sorted({int(round(s)) for s in np.linspace(0, length - 1, num_frames)})
-
-
-def run(common: cli.Common, options: Options) -> str:
-    """Run the experiment; returns the Markdown table (also written to errors.md)."""
-    split = common.split or "test"
-    with ResultsDir(common.workdir, NAME, common.overwrite) as out:
-        dataset = cli.resolve_dataset(common, ("dmbn",))
-        model = cli.get_model(common, "dmbn", dataset)
-        for needed in ("image", "joint"):
-            if needed not in model.specs:
-                raise ValueError(f"the model has no '{needed}' modality: {list(model.specs)}")
-        ev = load_eval_set(dataset, split, model.specs, model.config.eval, common.max_episodes)
-        shown = list(options.episodes) or first_of_each_action(ev.actions)
-        bad = [e for e in shown if e >= ev.num_episodes]
-        if bad:
-            raise ValueError(f"--episodes {bad} outside the {ev.num_episodes} episodes of {split}")
-        errors = trajectory_errors(model, ev, IMAGE_ONLY, common.chunk_episodes, keep=shown)
-        keys = sorted(errors.steps)
-        rows, md_rows = summary_rows(errors, keys, {"condition": "image only"})
-        md = out.write_table("errors", rows, md_rows=md_rows)
-        lengths = np.asarray(ev.data.lengths)
-        for pos in shown:
-            length, cond = int(lengths[pos]), int(ev.cond[pos])
-            pred = errors.kept[pos]
-            fig = trajectory_figure(
-                np.asarray(ev.data.arrays["image"][pos, :length]),
-                pred["image"],
-                cond,
-                frame_steps(length, options.num_frames),
-                np.asarray(ev.data.arrays["joint"][pos, :length]),
-                pred["joint"],
-                "joint",
-                title=f"{ev.actions[pos]}: {split} episode {int(ev.indices[pos])}",
-            )
-            out.save_figure(fig, f"episode_{int(ev.indices[pos]):04d}_{ev.actions[pos]}")
-        out.write_json(
-            "info.json",
-            {
-                "experiment": "5.1 long-term prediction from vision only",
-                "model_workdir": str(model.workdir),
-                "dataset": str(dataset.path),
-                "split": split,
-                "episodes": ev.num_episodes,
-                "conditioning_steps": ev.cond.tolist(),
-                "shown_episodes": [int(ev.indices[p]) for p in shown],
-                "availability": IMAGE_ONLY,
-                "units": "image: per pixel value, mse in [0,1] units, mae on 0-255; joint: rad",
-            },
+def run(model: Model, dataset: Dataset, options: Options, out: ResultsDir) -> str:
+    """The experiment on ``model`` (a DMBN) and ``dataset``, written to ``out``; returns the
+    Markdown table (also errors.md)."""
+    split = options.split_or("test")
+    for needed in ("image", "joint"):
+        if needed not in model.specs:
+            raise ValueError(f"the model has no '{needed}' modality: {list(model.specs)}")
+    ev = load_eval_set(dataset, split, model.specs, model.config.eval, options.max_episodes)
+    shown = list(options.episodes) or first_of_each_action(ev.actions)
+    bad = [e for e in shown if e >= ev.num_episodes]
+    if bad:
+        raise ValueError(f"--episodes {bad} outside the {ev.num_episodes} episodes of {split}")
+    errors = trajectory_errors(model, ev, IMAGE_ONLY, options.chunk_episodes, keep=shown)
+    keys = sorted(errors.steps)
+    rows, md_rows = summary_rows(errors, keys, {"condition": "image only"})
+    md = out.write_table("errors", rows, md_rows=md_rows)
+    lengths = np.asarray(ev.data.lengths)
+    for pos in shown:
+        length, cond = int(lengths[pos]), int(ev.cond[pos])
+        pred = errors.kept[pos]
+        fig = trajectory_figure(
+            np.asarray(ev.data.arrays["image"][pos, :length]),
+            pred["image"],
+            cond,
+            frame_steps(length, options.num_frames),
+            np.asarray(ev.data.arrays["joint"][pos, :length]),
+            pred["joint"],
+            "joint",
+            title=f"{ev.actions[pos]}: {split} episode {int(ev.indices[pos])}",
         )
+        out.save_figure(fig, f"episode_{int(ev.indices[pos]):04d}_{ev.actions[pos]}")
+    out.write_json(
+        "info.json",
+        {
+            "experiment": "5.1 long-term prediction from vision only",
+            "model_workdir": str(model.workdir),
+            "dataset": str(dataset.path),
+            "split": split,
+            "episodes": ev.num_episodes,
+            "conditioning_steps": ev.cond.tolist(),
+            "shown_episodes": [int(ev.indices[p]) for p in shown],
+            "availability": IMAGE_ONLY,
+            "units": "image: per pixel value, mse in [0,1] units, mae on 0-255; joint: rad",
+        },
+    )
     return md

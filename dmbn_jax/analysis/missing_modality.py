@@ -7,9 +7,10 @@ ONE modality (the other missing, w = 0) and predicts both modalities over whole 
 Four panels: (a) image from image only, (b) joint from image only, (c) image from joint only,
 (d) joint from joint only; mean and standard deviation over seeds.
 
-Training data: a dataset per (n, s) under ``<workdir>/missing_modality/data/n<n>_s<s>`` holding
-the n trajectories (split 'train') and the source's evaluation split (for the best checkpoint);
-runs in ``<workdir>/missing_modality/<model>/n<n>_s<s>`` (re-running resumes or reuses them).
+Training data: a dataset per (n, s) under ``<runs_dir>/data/n<n>_s<s>`` holding the n
+trajectories (split 'train') and the source's evaluation split (for the best checkpoint); runs
+in ``<runs_dir>/<model>/n<n>_s<s>`` (re-running resumes or reuses them), trained by the entry
+points' trainer (``Trainable``).
 """
 
 from __future__ import annotations
@@ -19,18 +20,20 @@ import pathlib
 
 import numpy as np
 
-from dmbn_jax.analysis import cli, metrics
+from dmbn_jax.analysis import metrics
 from dmbn_jax.analysis.evaluation import (
     IMAGE_ONLY,
     JOINT_ONLY,
+    EvalOptions,
+    check_same_shapes,
     load_eval_set,
     plus_minus,
     trajectory_errors,
 )
 from dmbn_jax.analysis.figures import missing_modality_figure
-from dmbn_jax.analysis.models import LABELS, train_model
+from dmbn_jax.analysis.models import LABELS, Trainable
 from dmbn_jax.analysis.results import ResultsDir
-from dmbn_jax.data import DatasetWriter, Episode, load_dataset
+from dmbn_jax.data import Dataset, DatasetWriter, Episode, load_dataset
 
 NAME = "missing_modality"
 RUNS = "missing_modality"
@@ -45,14 +48,16 @@ CONDITIONS = {"image only": IMAGE_ONLY, "joint only": JOINT_ONLY}
 
 
 @dataclasses.dataclass(frozen=True)
-class Options:
-    """sizes: training-set sizes; seeds: one run per seed and size; models: 'dmbn', 'mvae'."""
+class Options(EvalOptions):
+    """EvalOptions (split default 'test') plus sizes: training-set sizes; seeds: one run per
+    seed and size; models: 'dmbn', 'mvae'."""
 
     sizes: tuple[int, ...] = (5, 10, 20, 40, 80)
     seeds: tuple[int, ...] = (0, 1, 2)
     models: tuple[str, ...] = ("dmbn", "mvae")
 
     def __post_init__(self):
+        super().__post_init__()
         if (
             not self.sizes
             or any(n < 1 for n in self.sizes)
@@ -106,55 +111,49 @@ def write_subset(dataset, path: pathlib.Path, train: np.ndarray, eval_split: str
     return load_dataset(path)
 
 
-def run(common: cli.Common, options: Options) -> str:
-    """Train the sweep (or reuse it), evaluate, write results; returns the summary Markdown."""
-    if common.dmbn_workdir or common.mvae_workdir:
+def run(trainable: Trainable, dataset: Dataset, options: Options, out: ResultsDir) -> str:
+    """Train the sweep of ``trainable.configs`` on subsets of ``dataset`` (or reuse it),
+    evaluate, write results to ``out``; returns the summary Markdown."""
+    split = options.split_or("test")
+    configs = {k: trainable.configs[k] for k in options.models}
+    train_split = configs[options.models[0]].data.train_split
+    eval_splits = {c.data.eval_split for c in configs.values()}
+    for s in (train_split, split, *eval_splits):
+        if s not in dataset.splits:
+            raise ValueError(f"{dataset.path} has no split {s!r}: {sorted(dataset.splits)}")
+    if len(eval_splits) != 1:
+        raise ValueError(f"the models' data.eval_split differ: {sorted(eval_splits)}")
+    eval_split = eval_splits.pop()
+    pool = np.asarray(dataset.split_indices(train_split))
+    if max(options.sizes) > pool.size:
         raise ValueError(
-            "exp_missing_modality trains one run per size and seed; it takes no "
-            "--dmbn_workdir/--mvae_workdir (re-run with the same --workdir to reuse its runs)"
+            f"--sizes asks for {max(options.sizes)} training trajectories; split "
+            f"{train_split!r} of {dataset.path} has {pool.size}"
         )
-    split = common.split or "test"
-    with ResultsDir(common.workdir, NAME, common.overwrite) as out:
-        dataset = cli.resolve_dataset(common)
-        configs = {k: cli.run_config(common, k, str(dataset.path)) for k in options.models}
-        train_split = configs[options.models[0]].data.train_split
-        eval_splits = {c.data.eval_split for c in configs.values()}
-        for s in (train_split, split, *eval_splits):
-            if s not in dataset.splits:
-                raise ValueError(f"{dataset.path} has no split {s!r}: {sorted(dataset.splits)}")
-        if len(eval_splits) != 1:
-            raise ValueError(f"the models' data.eval_split differ: {sorted(eval_splits)}")
-        eval_split = eval_splits.pop()
-        pool = np.asarray(dataset.split_indices(train_split))
-        if max(options.sizes) > pool.size:
-            raise ValueError(
-                f"--sizes asks for {max(options.sizes)} training trajectories; split "
-                f"{train_split!r} of {dataset.path} has {pool.size}"
-            )
-        runs = _train_and_evaluate(common, options, dataset, configs, pool, split, eval_split)
-        summary = summarize(runs)
-        out.write_table("runs", runs)
-        md = out.write_table("summary", summary, md_rows=pivot(summary, options))
-        out.save_figure(figure(summary), "missing_modality")
-        out.write_json(
-            "info.json",
-            {
-                "experiment": "5.2 missing-modality prediction vs training-set size",
-                "dataset": str(dataset.path),
-                "split": split,
-                "sizes": list(options.sizes),
-                "seeds": list(options.seeds),
-                "runs_dir": str(common.workdir / RUNS),
-            },
-        )
+    runs = _train_and_evaluate(trainable, options, dataset, configs, pool, split, eval_split)
+    summary = summarize(runs)
+    out.write_table("runs", runs)
+    md = out.write_table("summary", summary, md_rows=pivot(summary, options))
+    out.save_figure(figure(summary), "missing_modality")
+    out.write_json(
+        "info.json",
+        {
+            "experiment": "5.2 missing-modality prediction vs training-set size",
+            "dataset": str(dataset.path),
+            "split": split,
+            "sizes": list(options.sizes),
+            "seeds": list(options.seeds),
+            "runs_dir": str(trainable.runs_dir),
+        },
+    )
     return md
 
 
-def _train_and_evaluate(common, options, dataset, configs, pool, split, eval_split) -> list:
+def _train_and_evaluate(trainable, options, dataset, configs, pool, split, eval_split) -> list:
     actions = [dataset.actions[int(i)] for i in pool]
     eval_sets, first = {}, {}
     rows = []
-    root = common.workdir / RUNS
+    root = trainable.runs_dir
     for seed in options.seeds:
         order = pool[subset_order(actions, seed)]
         for n in sorted(options.sizes):
@@ -164,18 +163,18 @@ def _train_and_evaluate(common, options, dataset, configs, pool, split, eval_spl
                 config = configs[kind].copy_and_resolve_references()
                 config.data.source = str(subset.path)
                 config.train.seed = int(seed)
-                model = train_model(config, root / kind / tag, which=common.checkpoint)
+                model = trainable.train(config, root / kind / tag)
                 if kind not in eval_sets:
                     # DMBN's conditioning rule for every model: the same steps for all.
                     rule = configs[options.models[0]].eval
                     eval_sets[kind] = load_eval_set(
-                        dataset, split, model.specs, rule, common.max_episodes
+                        dataset, split, model.specs, rule, options.max_episodes
                     )
                     first[kind] = model
-                    cli.check_same_shapes(list(first.values()))
+                    check_same_shapes(list(first.values()))
                 ev = eval_sets[kind]
                 for cname, availability in CONDITIONS.items():
-                    err = trajectory_errors(model, ev, availability, common.chunk_episodes)
+                    err = trajectory_errors(model, ev, availability, options.chunk_episodes)
                     for key in sorted(err.steps):
                         target, metric = key.split("/")
                         rows.append(

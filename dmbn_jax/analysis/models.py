@@ -1,19 +1,19 @@
-"""Trained models for the experiments: restore or train (DMBN or MVAE), predict, encode.
+"""Trained models for the experiments: restore (DMBN or MVAE), predict, encode.
 
-Everything here calls the training and inference code (``dmbn_jax.inference``,
+Everything here calls the inference and training code (``dmbn_jax.inference``,
 ``dmbn_jax.baselines``, ``dmbn_jax.training``); this module only gives the two model families
 one interface: ``predict_trajectories(model, data, cond, availability)`` -> whole trajectories in
-raw units (images float in [0, 1], vectors in dataset units).
+raw units (images float in [0, 1], vectors in dataset units). Training a model for an
+experiment is the entry points' job (experiments/cli.py); analyses receive `Model`s.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import os
 import pathlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
@@ -21,13 +21,18 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
+from dmbn_jax import inference
+from dmbn_jax.baselines import mvae
+from dmbn_jax.model import DMBN, DMBNConfig
 from dmbn_jax.model.modalities import (
     ModalitySpec,
     from_model_units,
     modality_specs_from_config,
     to_model_units,
 )
-from dmbn_jax.training.sampler import TrajectoryData
+from dmbn_jax.training import checkpoint as ckpt_lib
+from dmbn_jax.training.mvae import train as mvae_train
+from dmbn_jax.training.types import TrajectoryData
 
 KINDS = ("dmbn", "mvae")
 LABELS = {"dmbn": "DMBN", "mvae": "MVAE"}
@@ -52,6 +57,17 @@ class Model:
         return LABELS[self.kind]
 
 
+@dataclasses.dataclass(frozen=True)
+class Trainable:
+    """What an experiment that trains its own models needs (latent, missing_modality): the run
+    configs by kind, ``train(config, workdir) -> Model`` (the entry points' trainer, see
+    experiments/cli.py) and the folder its runs go in."""
+
+    configs: Mapping[str, ml_collections.ConfigDict]
+    train: Callable[[ml_collections.ConfigDict, pathlib.Path], Model]
+    runs_dir: pathlib.Path
+
+
 def model_kind(config: ml_collections.ConfigDict) -> str:
     kind = str(config.model.get("name", "dmbn"))
     if kind not in KINDS:
@@ -61,26 +77,11 @@ def model_kind(config: ml_collections.ConfigDict) -> str:
 
 def load_model(workdir: str | os.PathLike, which: str = "best") -> Model:
     """Restore a training workdir (DMBN or MVAE, from its config.json)."""
-    from dmbn_jax.training import checkpoint as ckpt_lib
-
     workdir = pathlib.Path(workdir)
     kind = model_kind(ckpt_lib.load_config(workdir))
-    if kind == "dmbn":
-        from dmbn_jax.inference import restore
-    else:
-        from dmbn_jax.baselines.mvae_train import restore
+    restore = inference.restore if kind == "dmbn" else mvae_train.restore
     config, params = restore(workdir, which=which)
     return Model(kind, config, jax.device_get(params), workdir)
-
-
-def train_model(
-    config: ml_collections.ConfigDict, workdir: str | os.PathLike, which: str = "best"
-) -> Model:
-    """Train (or resume / finish) a run with the registered trainer, then restore it."""
-    from dmbn_jax.training.registry import get_trainer
-
-    get_trainer(model_kind(config))(config, workdir)
-    return load_model(workdir, which=which)
 
 
 # ----------------------------------------------------------------------------- predictions
@@ -120,8 +121,6 @@ def predict_trajectories(
 
 
 def _dmbn_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict) -> dict:
-    from dmbn_jax.inference import predict_batch
-
     rows = np.arange(cond.shape[0])
     t = np.asarray(data.t, np.float32)
     observations = {
@@ -129,27 +128,21 @@ def _dmbn_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict)
         for n, v in w.items()
         if v > 0
     }
-    out = predict_batch(model.params, model.config, observations, w, t)
+    out = inference.predict_batch(model.params, model.config, observations, w, t)
     return {n: mean for n, (mean, _) in out.items()}
 
 
-def _config_key(config: ml_collections.ConfigDict) -> str:
-    return json.dumps(json.loads(config.to_json()), sort_keys=True)
+def _rollout_options(config: ml_collections.ConfigDict) -> tuple[float, float, bool]:
+    """(mask_value, drop_value, clip) of an MVAE run's config.model."""
+    m = config.model
+    return float(m.mask_value), float(m.drop_value), bool(m.clip)
 
 
 @functools.lru_cache(maxsize=8)
-def _mvae_rollout_fn(config_json: str, length: int):
-    """jit(vmap(rollout)) for one MVAE config and trajectory length (cached)."""
-    from dmbn_jax.baselines import mvae, mvae_train
-    from dmbn_jax.training.checkpoint import config_from_json
-
-    config = config_from_json(config_json)
-    net = mvae_train.build(config)
-    kwargs = dict(
-        mask_value=float(config.model.mask_value),
-        drop_value=float(config.model.drop_value),
-        clip=bool(config.model.clip),
-    )
+def _mvae_rollout_fn(net: mvae.MVAE, options: tuple[float, float, bool], length: int):
+    """jit(vmap(rollout)) for one MVAE module (hashable), rollout options and trajectory
+    length (cached)."""
+    kwargs = dict(zip(("mask_value", "drop_value", "clip"), options, strict=True))
 
     def one(params, obs, c, avail):
         return mvae.rollout(net, params["net"], params["stats"], obs, c, length, avail, **kwargs)
@@ -163,7 +156,8 @@ def _mvae_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict)
     rows = np.arange(e)
     obs = {n: jnp.asarray(np.asarray(data.arrays[n])[rows, cond]) for n in specs}
     avail = {n: jnp.full((e,), w[n] > 0) for n in specs}
-    fn = _mvae_rollout_fn(_config_key(model.config), int(tmax))
+    net = mvae_train.build(model.config)
+    fn = _mvae_rollout_fn(net, _rollout_options(model.config), int(tmax))
     out = jax.device_get(fn(model.params, obs, jnp.asarray(cond), avail))
     return {
         n: np.asarray(x) if specs[n].kind == "image" else np.asarray(from_model_units(n, specs, x))
@@ -175,14 +169,10 @@ def _mvae_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict)
 
 
 @functools.lru_cache(maxsize=8)
-def _encode_fn(model_json: str):
+def _encode_fn(model_config: DMBNConfig):
     """Jitted (params, obs, t) -> (per-modality encodings, blended R) of single states."""
-    from dmbn_jax.model import DMBN
-    from dmbn_jax.training.checkpoint import config_from_json
-
-    model_config = config_from_json(model_json)
     net = DMBN(model_config)
-    m = len(modality_specs_from_config(model_config))
+    m = len(model_config.modalities)
 
     def fn(params, obs, t):
         b = t.shape[0]
@@ -231,7 +221,7 @@ def encode_states(
     if episode.size == 0:
         raise ValueError("no states selected to encode")
     specs = model.specs
-    fn = _encode_fn(_config_key(model.config.model))
+    fn = _encode_fn(DMBNConfig.from_config(model.config.model))
     t_all = np.asarray(data.t, np.float32)[episode, step]
     per: dict[str, list[np.ndarray]] = {n: [] for n in specs}
     blended = []

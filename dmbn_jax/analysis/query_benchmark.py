@@ -22,8 +22,9 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from dmbn_jax.model import DMBN, dummy_inputs
-from dmbn_jax.model.modalities import modality_specs_from_config
+from dmbn_jax.baselines import mvae
+from dmbn_jax.inference import predict_batch
+from dmbn_jax.model import DMBN, DMBNConfig, dummy_inputs
 
 
 def random_params(init, seed: int):
@@ -55,8 +56,8 @@ def time_calls(fn: Callable[[], object], repeats: int) -> tuple[float, list[floa
     return first, times
 
 
-def _dmbn_inputs(model_config, batch: int, horizon: int, rng: np.random.Generator):
-    specs = modality_specs_from_config(model_config)
+def _dmbn_inputs(model_config: DMBNConfig, batch: int, horizon: int, rng: np.random.Generator):
+    specs = model_config.specs
     obs = {
         n: jnp.asarray(rng.uniform(size=(batch, 1, *s.shape)), jnp.float32)
         for n, s in specs.items()
@@ -71,20 +72,19 @@ def _dmbn_inputs(model_config, batch: int, horizon: int, rng: np.random.Generato
 
 
 def dmbn_rows(config: ml_collections.ConfigDict, batches, horizon, repeats, seed) -> list[dict]:
-    from dmbn_jax.inference import predict_batch
-
-    model = DMBN(config.model)
+    model_config = DMBNConfig.from_config(config.model)
+    model = DMBN(model_config)
     params = random_params(
-        lambda: model.init(jax.random.key(0), *dummy_inputs(config.model))["params"], seed
+        lambda: model.init(jax.random.key(0), *dummy_inputs(model_config))["params"], seed
     )
     apply = jax.jit(lambda prm, *a: model.apply({"params": prm}, *a))
-    specs = modality_specs_from_config(config.model)
+    specs = model_config.specs
     queries = np.linspace(0.0, 1.0, horizon, dtype=np.float32)
     ones = np.ones(len(specs), np.float32)  # w: every modality available
     rows = []
     for b in batches:
         rng = np.random.default_rng(seed)
-        inputs = _dmbn_inputs(config.model, b, horizon, rng)
+        inputs = _dmbn_inputs(model_config, b, horizon, rng)
         rows.append(
             _row(
                 "DMBN",
@@ -111,8 +111,6 @@ def dmbn_rows(config: ml_collections.ConfigDict, batches, horizon, repeats, seed
 
 
 def mvae_rows(config: ml_collections.ConfigDict, batches, horizon, repeats, seed) -> list[dict]:
-    from dmbn_jax.baselines import mvae
-
     model = mvae.build_model(config.model)
     x = {s.name: jnp.zeros((1, *mvae.pair_shape(s)), jnp.float32) for s in model.specs}
     params = random_params(lambda: model.init(jax.random.key(0), x)["params"], seed)

@@ -2,7 +2,8 @@
 (availability image only), the predicted images beside the true ones and the predicted joint
 curves (mean +- 2 std) beside the true ones.
 
-python -m dmbn_jax.analysis.quickstart_figure --workdir=runs/quickstart [--out=...] [--episode=0]
+Written by the training command after a quickstart run (experiments/trainers.py), or for any
+DMBN workdir by ``python -m experiments.quickstart_figure --workdir=runs/quickstart``.
 """
 
 from __future__ import annotations
@@ -10,25 +11,18 @@ from __future__ import annotations
 import os
 import pathlib
 
-import matplotlib
+import ml_collections
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import ml_collections  # noqa: E402
-import numpy as np  # noqa: E402
-
-from dmbn_jax.inference import predict  # noqa: E402
-from dmbn_jax.model.modalities import modality_specs_from_config  # noqa: E402
-from dmbn_jax.training.evaluate import eval_conditioning_steps  # noqa: E402
-from dmbn_jax.training.sampler import TrajectoryData  # noqa: E402
+from dmbn_jax.analysis.figures import frame_steps
+from dmbn_jax.data import Dataset
+from dmbn_jax.inference import model_config_of, predict
+from dmbn_jax.training.evaluate import eval_conditioning_steps
+from dmbn_jax.training.input_pipeline import load_trajectories
+from dmbn_jax.training.types import TrajectoryData
 
 FIGURE_NAME = "quickstart.png"
-
-
-def frame_steps(length: int, cond: int, num_frames: int) -> np.ndarray:
-    """Evenly spaced steps over the episode, always including the conditioning step."""
-    steps = np.linspace(0, length - 1, max(num_frames - 1, 1)).round().astype(int)
-    return np.unique(np.append(steps, cond))
 
 
 def quickstart_figure(
@@ -51,7 +45,7 @@ def quickstart_figure(
     out_path = pathlib.Path(out_path)
     if out_path.exists() and not overwrite:
         raise FileExistsError(f"{out_path} exists; pass overwrite=True to replace it")
-    specs = modality_specs_from_config(config.model)
+    specs = model_config_of(config).specs
     images = [n for n, s in specs.items() if s.kind == "image"]
     vectors = [n for n, s in specs.items() if s.kind == "vector"]
     if len(images) != 1:
@@ -66,11 +60,11 @@ def quickstart_figure(
     obs = {img: (t[cond : cond + 1], true[img][cond : cond + 1])}
     pred = predict(params, config, obs, w, t)
 
-    steps = frame_steps(length, cond, num_frames)
+    steps = frame_steps(length, num_frames - 1, always=(cond,))
     dims = sum(int(np.prod(specs[n].shape)) for n in vectors)
     curve_rows = max(int(np.ceil(dims / 4)), 1)
     ncols = max(len(steps), 1)
-    fig = plt.figure(figsize=(1.6 * ncols, 3.4 + 2.0 * curve_rows))
+    fig = Figure(figsize=(1.6 * ncols, 3.4 + 2.0 * curve_rows))
     grid = fig.add_gridspec(3, 1, height_ratios=[1, 1, 1.2 * curve_rows], hspace=0.15)
     for row, (label, frames) in enumerate(
         (("true", true[img]), ("predicted", np.clip(pred[img][0], 0.0, 1.0)))
@@ -107,34 +101,30 @@ def quickstart_figure(
     out_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path.with_name(f".{out_path.stem}.tmp.png")
     fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
     os.replace(tmp, out_path)
     return out_path
 
 
 def write_quickstart_figure(
     workdir: str | os.PathLike,
+    dataset: Dataset,
     out_path: str | os.PathLike | None = None,
     *,
-    params=None,
-    config: ml_collections.ConfigDict | None = None,
+    params,
+    config: ml_collections.ConfigDict,
     split: str | None = None,
     episode: int | None = None,
     overwrite: bool = False,
 ) -> pathlib.Path:
-    """The figure for a training workdir (best params unless given), on its dataset."""
-    from dmbn_jax.inference import restore
-    from dmbn_jax.training import data_source
-
+    """The figure of a DMBN run (``config``, ``params``) on ``dataset`` (the run's data), as
+    ``<workdir>/quickstart.png`` unless ``out_path``; split and episode default to
+    config.figure's."""
     workdir = pathlib.Path(workdir)
-    if params is None or config is None:
-        config, params = restore(workdir)
     fig_cfg = config.get("figure", ml_collections.ConfigDict())
     split = split or fig_cfg.get("split", config.data.eval_split)
     episode = int(fig_cfg.get("episode", 0) if episode is None else episode)
-    specs = modality_specs_from_config(config.model)
-    dataset = data_source.resolve_dataset(config.data, workdir)
-    data, extras = data_source.load_trajectories(
+    specs = model_config_of(config).specs
+    data, extras = load_trajectories(
         dataset, split, specs, extras=("object_pos",), max_episodes=episode + 1
     )
     if episode >= int(np.asarray(data.lengths).shape[0]):
@@ -151,24 +141,3 @@ def write_quickstart_figure(
         title=f"{split} episode {episode}: conditioned on one image at step {cond} (red)",
         overwrite=overwrite,
     )
-
-
-def main(argv) -> None:
-    del argv
-    from absl import flags
-
-    f = flags.FLAGS
-    path = write_quickstart_figure(
-        f.workdir, f.out or None, episode=f.episode, split=f.split or None, overwrite=True
-    )
-    print(path)
-
-
-if __name__ == "__main__":
-    from absl import app, flags
-
-    flags.DEFINE_string("workdir", None, "Training workdir.", required=True)
-    flags.DEFINE_string("out", "", "Output PNG (default <workdir>/quickstart.png).")
-    flags.DEFINE_string("split", "", "Split (default: config.figure.split).")
-    flags.DEFINE_integer("episode", None, "Episode position within the split.")
-    app.run(main)

@@ -132,14 +132,10 @@ class ResultsDir:
         return self.write_text(filename, json.dumps(obj, indent=1, sort_keys=True, default=str))
 
     def save_figure(self, fig, stem: str, dpi: int = 150) -> pathlib.Path:
-        """Save a matplotlib figure as <stem>.png and close it."""
-        import matplotlib.pyplot as plt
-
+        """Save a matplotlib Figure (figures.py: made without pyplot, nothing to close) as
+        <stem>.png."""
         path = self.path(f"{stem}.png")
-        try:
-            fig.savefig(path, dpi=dpi, bbox_inches="tight")
-        finally:
-            plt.close(fig)
+        fig.savefig(path, dpi=dpi, bbox_inches="tight")
         return path
 
     def save_arrays(self, stem: str, **arrays: np.ndarray) -> pathlib.Path:

@@ -1,11 +1,15 @@
 """DMBN model: modality specs, encoders, blending (Eq. 3), decoders, Gaussian NLL.
 
-Public API (see COMMON.md): ``DMBN(config.model)`` with ``__call__``/``encode``/``aggregate``/
-``represent``/``decode``; ``blend``; ``gaussian_nll``; ``modality_specs_from_config``.
+The pure model: it imports nothing else of the project (tests/test_layering.py). Public API:
+``DMBN(DMBNConfig.from_config(config.model))`` with ``__call__``/``encode``/``aggregate``/
+``represent``/``decode``; ``blend``; ``gaussian_nll``, ``dmbn_loss``; the unit converters
+``to_model_units`` / ``from_model_units`` / ``std_from_model_units``; the ConfigDict builders
+``paper_model_config``, ``image_modality_config``, ``vector_modality_config``.
 """
 
 from dmbn_jax.model.blending import blend, check_blend_weights, masked_mean
 from dmbn_jax.model.config import (
+    DMBNConfig,
     image_modality_config,
     paper_model_config,
     tiny_model_config,
@@ -26,6 +30,7 @@ from dmbn_jax.model.params import count_params, dummy_inputs
 
 __all__ = [
     "DMBN",
+    "DMBNConfig",
     "ModalitySpec",
     "blend",
     "check_blend_weights",

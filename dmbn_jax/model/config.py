@@ -1,6 +1,12 @@
-"""Model configs: the paper's DMBN (appendix B tables) and tiny variants for tests.
+"""Model configs: the typed ``DMBNConfig`` the model takes, and the ConfigDict layouts it is
+built from (the paper's DMBN, appendix B tables, and tiny variants for tests).
 
-Layout of ``config.model`` (the ConfigDict passed to ``DMBN``):
+``DMBNConfig.from_config(config.model)`` is the one place a ``config.model`` ConfigDict enters
+the model: it is built (and so validated) once, is frozen and hashable (a jit static argument,
+a cache key, a Linen module field), and ``DMBN(DMBNConfig)`` takes nothing else. Run configs
+stay ConfigDicts (stored as JSON in each workdir), so old workdirs keep loading.
+
+Layout of ``config.model``:
 
 - ``latent_dim`` (int): size of every modality's representation R^m and of R (128).
 - ``decoder_dense`` (int): width of the Dense + ReLU on [R, t_target] (1024).
@@ -27,10 +33,14 @@ The order of modalities (the columns of ``w`` and ``p``) is the sorted order of 
 which is also how ConfigDict iterates; see ``modality_names``.
 """
 
-from collections.abc import Sequence
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import jax.numpy as jnp
 import ml_collections
+
+from dmbn_jax.model.modalities import STD_PARAMS, ModalitySpec, modality_specs_from_config
 
 PAPER_IMAGE_ENCODER = (32, 64, 64, 128, 128, 256)
 PAPER_IMAGE_DECODER = (256, 128, 128, 64, 64, 32)
@@ -47,34 +57,84 @@ UPSAMPLE_CONVS = ("fused", "direct", "s2d")
 ENCODER_STEMS = ("direct", "s2d")
 
 
-def compute_dtype(config: ml_collections.ConfigDict) -> jnp.dtype:
-    """``config.model.dtype`` as a jnp dtype; float32 when the key is absent (old configs)."""
-    name = config.get("dtype", "float32")
-    if not isinstance(name, str) or name not in MODEL_DTYPES:
-        raise ValueError(f"model dtype must be one of {MODEL_DTYPES}, got {name!r}")
-    return jnp.dtype(name)
+def _positive_int(name: str, value: Any) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"model {name} must be an int >= 1, got {value!r}")
 
 
-def encoder_stem_impl(config: ml_collections.ConfigDict) -> str:
-    """``config.model.encoder_stem``; 'direct' when the key is absent (old configs)."""
-    name = config.get("encoder_stem", "direct")
-    if name not in ENCODER_STEMS:
-        raise ValueError(f"model encoder_stem must be one of {ENCODER_STEMS}, got {name!r}")
-    return name
+def _one_of(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"model {name} must be one of {allowed}, got {value!r}")
 
 
-def upsample_conv_impl(config: ml_collections.ConfigDict) -> str:
-    """``config.model.upsample_conv``; 'fused' when the key is absent (old configs)."""
-    name = config.get("upsample_conv", "fused")
-    if name not in UPSAMPLE_CONVS:
-        raise ValueError(f"model upsample_conv must be one of {UPSAMPLE_CONVS}, got {name!r}")
-    return name
+@dataclasses.dataclass(frozen=True)
+class DMBNConfig:
+    """Everything that defines a DMBN (hashable; validated when built).
 
+    latent_dim: size of every R^m and of R; decoder_dense: width of the Dense on [R, t];
+    modalities: ModalitySpecs in model order (sorted names: the columns of ``w`` and ``p``);
+    shared_dense: one decoder Dense for all modalities (authors) or one each; std_param,
+    dtype, upsample_conv, encoder_stem: see the module doc.
+    """
 
-def check_model_options(config: ml_collections.ConfigDict) -> None:
-    """ValueError naming the first bad dtype / upsample_conv / encoder_stem of ``config.model``."""
-    for check in (compute_dtype, upsample_conv_impl, encoder_stem_impl):
-        check(config)
+    latent_dim: int
+    decoder_dense: int
+    modalities: tuple[ModalitySpec, ...]
+    shared_dense: bool = True
+    std_param: str = "softplus"
+    dtype: str = "float32"
+    upsample_conv: str = "fused"
+    encoder_stem: str = "direct"
+
+    def __post_init__(self) -> None:
+        _positive_int("latent_dim", self.latent_dim)
+        _positive_int("decoder_dense", self.decoder_dense)
+        if not isinstance(self.shared_dense, bool):
+            raise ValueError(f"model shared_dense must be a bool, got {self.shared_dense!r}")
+        _one_of("std_param", self.std_param, STD_PARAMS)
+        _one_of("dtype", self.dtype, MODEL_DTYPES)
+        _one_of("upsample_conv", self.upsample_conv, UPSAMPLE_CONVS)
+        _one_of("encoder_stem", self.encoder_stem, ENCODER_STEMS)
+        if not isinstance(self.modalities, tuple) or not self.modalities:
+            raise ValueError("model modalities must be a non-empty tuple of ModalitySpecs")
+        if not all(isinstance(s, ModalitySpec) for s in self.modalities):
+            raise ValueError("model modalities must be ModalitySpecs")
+        names = tuple(s.name for s in self.modalities)
+        if names != tuple(sorted(set(names))):
+            raise ValueError(f"model modalities must have distinct names in sorted order: {names}")
+
+    @classmethod
+    def from_config(cls, model_config: ml_collections.ConfigDict | Mapping) -> "DMBNConfig":
+        """The typed config of a ``config.model`` ConfigDict (a run's or an old workdir's JSON:
+        absent dtype / upsample_conv / encoder_stem take their old defaults)."""
+        if isinstance(model_config, DMBNConfig):
+            return model_config
+        get = model_config.get
+        return cls(
+            latent_dim=get("latent_dim"),
+            decoder_dense=get("decoder_dense"),
+            modalities=tuple(modality_specs_from_config(model_config).values()),
+            shared_dense=get("shared_dense", True),
+            std_param=get("std_param", "softplus"),
+            dtype=get("dtype", "float32"),
+            upsample_conv=get("upsample_conv", "fused"),
+            encoder_stem=get("encoder_stem", "direct"),
+        )
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Modality names in model order."""
+        return tuple(s.name for s in self.modalities)
+
+    @property
+    def specs(self) -> dict[str, ModalitySpec]:
+        """name -> ModalitySpec, in model order."""
+        return {s.name: s for s in self.modalities}
+
+    @property
+    def compute_dtype(self) -> jnp.dtype:
+        """Compute dtype of every Conv/Dense (parameters stay float32)."""
+        return jnp.dtype(self.dtype)
 
 
 def image_modality_config(

@@ -1,7 +1,9 @@
 """The DMBN Linen module: encoders -> masked mean per modality -> blend (Eq. 3) -> decoders.
 
-Inputs are in model units (see ``dmbn_jax.model.modalities``). Modality order (columns of
-``w`` and ``p``) is ``modality_names(config)``: sorted names, e.g. ('image', 'joint').
+The module takes a ``DMBNConfig`` (model/config.py; ``DMBNConfig.from_config(config.model)``
+builds it from a run's ConfigDict). Inputs are in model units (see
+``dmbn_jax.model.modalities``). Modality order (columns of ``w`` and ``p``) is
+``config.names``: sorted names, e.g. ('image', 'joint').
 
 Parameter tree: ``encoders_<name>``, ``decoders_<name>`` and ``trunk`` (shared Dense on
 [R, t]) or ``trunks_<name>`` when ``config.shared_dense`` is False.
@@ -11,22 +13,15 @@ float32); latents, the masked mean, the blend (Eq. 3) and the returned means/std
 """
 
 from collections.abc import Mapping
-from typing import Any
 
 import flax.linen as nn
 import jax.numpy as jnp
-import ml_collections
 
 from dmbn_jax.model.blending import blend, masked_mean
-from dmbn_jax.model.config import (
-    check_model_options,
-    compute_dtype,
-    encoder_stem_impl,
-    upsample_conv_impl,
-)
+from dmbn_jax.model.config import DMBNConfig
 from dmbn_jax.model.decoders import DecoderTrunk, make_decoder
 from dmbn_jax.model.encoders import make_encoder
-from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
+from dmbn_jax.model.modalities import ModalitySpec
 
 Array = jnp.ndarray
 
@@ -62,29 +57,28 @@ def _check_obs(
 
 
 class DMBN(nn.Module):
-    """Deep Modality Blending Network. ``config`` is ``config.model`` (see model/config.py)."""
+    """Deep Modality Blending Network of a ``DMBNConfig`` (validated when it was built)."""
 
-    config: Any
+    config: DMBNConfig
 
     def __post_init__(self) -> None:
-        # Frozen copy: the module stays hashable (jit static args, nn.jit) and immutable.
-        if not isinstance(self.config, ml_collections.FrozenConfigDict):
-            object.__setattr__(self, "config", ml_collections.FrozenConfigDict(self.config))
-        # Bad dtype / upsample_conv / encoder_stem: ValueError at construction, before any work.
-        check_model_options(self.config)
+        if not isinstance(self.config, DMBNConfig):
+            raise TypeError(
+                f"DMBN takes a DMBNConfig, got {type(self.config).__name__}; build it once with "
+                "DMBNConfig.from_config(config.model)"
+            )
         super().__post_init__()
 
     def setup(self) -> None:
-        specs = modality_specs_from_config(self.config)
-        self.names = tuple(specs)
-        self.specs = tuple(specs.values())
-        self.latent_dim = int(self.config.latent_dim)
-        self.std_param = str(self.config.get("std_param", "softplus"))
-        dtype = compute_dtype(self.config)
-        features = int(self.config.decoder_dense)
-        stem = encoder_stem_impl(self.config)
+        self.names = self.config.names
+        self.specs = self.config.modalities
+        self.latent_dim = self.config.latent_dim
+        self.std_param = self.config.std_param
+        dtype = self.config.compute_dtype
+        features = self.config.decoder_dense
+        stem = self.config.encoder_stem
         self.encoders = {s.name: make_encoder(s, self.latent_dim, dtype, stem) for s in self.specs}
-        upsample = upsample_conv_impl(self.config)
+        upsample = self.config.upsample_conv
         self.decoders = {
             s.name: make_decoder(s, self.std_param, dtype, upsample) for s in self.specs
         }

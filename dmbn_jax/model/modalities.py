@@ -124,10 +124,8 @@ def modality_names(model_config: Any) -> tuple[str, ...]:
 
 
 def modality_specs_from_config(model_config: Any) -> dict[str, ModalitySpec]:
-    """``config.model`` -> ordered dict name -> ModalitySpec (validated)."""
-    std_param = _get(model_config, "std_param", "softplus")
-    if std_param not in STD_PARAMS:
-        raise ValueError(f"config.model.std_param must be one of {STD_PARAMS}, got {std_param!r}")
+    """``config.model`` -> ordered dict name -> ModalitySpec (validated; the model's other
+    options are checked by ``DMBNConfig``)."""
     mods = model_config.modalities
     return {name: _spec_from_config(name, mods[name]) for name in modality_names(model_config)}
 
@@ -153,7 +151,7 @@ def to_model_units(
 ) -> jnp.ndarray:
     """Raw data -> model units. Image: uint8 [..., H, W, C] -> float32 /255. Vector: x * scale.
 
-    ``spec`` is the modality's ModalitySpec or the whole dict from modality_specs_from_config.
+    ``spec`` is the modality's ModalitySpec or a dict name -> ModalitySpec (``DMBNConfig.specs``).
     """
     spec = _resolve(name, spec)
     _check_trailing(spec, x)

@@ -6,15 +6,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dmbn_jax.model.modalities import modality_specs_from_config
+from dmbn_jax.model.config import DMBNConfig
 
 
-def dummy_inputs(model_config: Any, batch: int = 1, num_obs: int = 1, num_targets: int = 1):
+def dummy_inputs(config: DMBNConfig, batch: int = 1, num_obs: int = 1, num_targets: int = 1):
     """Zero inputs of the right shapes for ``DMBN.init``: (obs, obs_t, obs_mask, w, p, t_target).
 
     All observations are marked present, w = 1 and p = 1/M.
     """
-    specs = modality_specs_from_config(model_config)
+    specs = config.specs
     m = len(specs)
     obs = {k: jnp.zeros((batch, num_obs, *s.shape), jnp.float32) for k, s in specs.items()}
     mask = {k: jnp.ones((batch, num_obs), bool) for k in specs}

@@ -22,6 +22,21 @@ import orbax.checkpoint as ocp
 CHECKPOINT_DIR = "checkpoints"
 BEST_DIR = "best"
 CONFIG_NAME = "config.json"
+# Keys that may change between an interrupted run and its resumption (length, bookkeeping and
+# speed knobs; everything that changes what is learnt must match).
+RESUME_MUTABLE_KEYS = (
+    "train.steps",
+    "train.allow_config_change",
+    "train.progress",
+    "train.log_every",
+    "train.eval_every",
+    "train.checkpoint_every",
+    "train.keep_checkpoints",
+    "data.on_device",
+    "data.device_fraction",
+    "eval.chunk_episodes",
+    "figure",
+)
 
 
 def _manager(directory: pathlib.Path, items: tuple[str, ...], **options) -> ocp.CheckpointManager:
@@ -222,3 +237,21 @@ def config_differences(
         elif a != b:
             diffs.append(f"{dotted}: {a!r} -> {b!r}")
     return diffs
+
+
+def check_resume_config(workdir: str | os.PathLike, config: ml_collections.ConfigDict) -> bool:
+    """True if workdir holds a run to resume; ValueError if its config differs (unless
+    config.train.allow_config_change) in a key outside RESUME_MUTABLE_KEYS."""
+    path = pathlib.Path(workdir) / CONFIG_NAME
+    if not path.is_file():
+        return False
+    old = json.loads(path.read_text())
+    diffs = config_differences(old, config_to_dict(config), ignore=RESUME_MUTABLE_KEYS)
+    if diffs and not config.train.get("allow_config_change", False):
+        shown = "\n  ".join(diffs[:20])
+        raise ValueError(
+            f"workdir {workdir} holds a run with a different config:\n  {shown}\n"
+            "Use another --workdir, or set --config.train.allow_config_change=True to resume "
+            "with the new config anyway."
+        )
+    return True

@@ -8,7 +8,12 @@ error is the mean over episodes. ``loss`` is the mean over conditioning sets of 
 loss-weighted whole-trajectory NLL (model units), the metric used to keep the best checkpoint.
 
 `conditioning_step` is the one place the "step before contact" rule lives; experiments reuse it
-(`eval_conditioning_steps` applies it to padded episodes per config.eval).
+(`eval_conditioning_steps` applies it to padded episodes per config.eval, `load_eval_split`
+loads a split with its conditioning steps).
+
+Shared by the trainers: each brings its jitted ``eval_chunk`` (params, episodes, cond) ->
+per-episode metrics (DMBN: training/dmbn/evaluate.py; the MVAE: training/mvae/train.py) and
+`evaluate_trajectories` averages them; 'loss' is the mean of the '<cond>/<loss_key>' metrics.
 """
 
 from __future__ import annotations
@@ -20,11 +25,13 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from dmbn_jax.model import from_model_units, gaussian_nll, to_model_units
-from dmbn_jax.model.modalities import ModalitySpec
-from dmbn_jax.training.sampler import TrajectoryData
+from dmbn_jax.model.modalities import ModalitySpec, from_model_units, to_model_units
+from dmbn_jax.training.config_checks import require
+from dmbn_jax.training.input_pipeline import load_trajectories
+from dmbn_jax.training.types import TrajectoryData
 
 ALL = "all"
+CONDITION_RULES = ("auto", "contact", "object_motion", "fraction")
 
 
 def _onset(signal: np.ndarray, threshold: float) -> int | None:
@@ -149,49 +156,13 @@ def condition_sets(names: tuple[str, ...]) -> dict[str, np.ndarray]:
     return sets
 
 
-def _squared_error(spec: ModalitySpec, name: str, mean: jax.Array, raw: jax.Array) -> jax.Array:
+def squared_error(spec: ModalitySpec, name: str, mean: jax.Array, raw: jax.Array) -> jax.Array:
     """Per-step MSE [E, T]: images in [0, 1] units, vectors in raw units."""
     if spec.kind == "image":
         err = jnp.square(mean - to_model_units(name, spec, raw))
     else:
         err = jnp.square(from_model_units(name, spec, mean) - raw.astype(jnp.float32))
     return jnp.mean(err.reshape(*err.shape[:2], -1), axis=-1)
-
-
-def make_eval_chunk(model, specs: Mapping[str, ModalitySpec]) -> Callable:
-    """Jitted (params, data chunk, cond [E]) -> name -> per-episode values [E].
-
-    Keys: '<cond>/<modality>_mse' and '<cond>/nll' for every conditioning set.
-    """
-    names = tuple(specs)
-    sets = condition_sets(names)
-    m = len(names)
-
-    def chunk(params, data: TrajectoryData, cond: jax.Array) -> dict:
-        e, tmax = data.t.shape
-        rows = jnp.arange(e)
-        mask = jnp.arange(tmax)[None, :] < data.lengths[:, None]
-        count = jnp.maximum(jnp.sum(mask, axis=1), 1)
-        obs = {n: to_model_units(n, specs, data.arrays[n][rows, cond])[:, None] for n in names}
-        obs_t = data.t[rows, cond][:, None]
-        obs_mask = {n: jnp.ones((e, 1), bool) for n in names}
-        targets = {n: to_model_units(n, specs, data.arrays[n]) for n in names}
-        p = jnp.full((e, m), 1.0 / m, jnp.float32)
-        out = {}
-        for cname, w in sets.items():
-            w_b = jnp.broadcast_to(jnp.asarray(w), (e, m))
-            pred = model.apply({"params": params}, obs, obs_t, obs_mask, w_b, p, data.t)
-            pred = jax.tree.map(lambda x: x.astype(jnp.float32), pred)
-            nll = 0.0
-            for n in names:
-                mean, std = pred[n]
-                mse = _squared_error(specs[n], n, mean, data.arrays[n])
-                out[f"{cname}/{n}_mse"] = jnp.sum(jnp.where(mask, mse, 0.0), axis=1) / count
-                nll = nll + specs[n].loss_weight * gaussian_nll(mean, std, targets[n], mask)
-            out[f"{cname}/nll"] = nll
-        return out
-
-    return jax.jit(chunk)
 
 
 def _take(data: TrajectoryData, idx: np.ndarray) -> TrajectoryData:
@@ -208,8 +179,10 @@ def evaluate_trajectories(
     data: TrajectoryData,
     cond: np.ndarray,
     chunk_episodes: int = 4,
+    loss_key: str = "nll",
 ) -> dict[str, float]:
-    """Mean over episodes of every metric of ``eval_chunk``, plus 'loss' (mean of the NLLs).
+    """Mean over episodes of every metric of ``eval_chunk``, plus 'loss': the mean of its
+    '<cond>/<loss_key>' metrics ('nll' for DMBN, 'loss' for the MVAE).
 
     data: numpy TrajectoryData of the evaluation episodes; cond: [N] conditioning steps. Chunks
     have a fixed size (the last is padded by repeating episode 0, weight 0) so one compile serves.
@@ -228,6 +201,50 @@ def evaluate_trajectories(
         for k, v in values.items():
             totals[k] = totals.get(k, 0.0) + float(np.sum(np.asarray(v, np.float64) * weight))
     metrics = {k: v / n for k, v in totals.items()}
-    nlls = [v for k, v in metrics.items() if k.endswith("/nll")]
-    metrics["loss"] = float(np.mean(nlls))
+    losses = [v for k, v in metrics.items() if k.endswith(f"/{loss_key}")]
+    if not losses:
+        raise ValueError(f"eval_chunk gives no '<cond>/{loss_key}' metric: {sorted(metrics)}")
+    metrics["loss"] = float(np.mean(losses))
     return metrics
+
+
+def load_eval_split(
+    dataset,
+    split: str,
+    specs: Mapping[str, ModalitySpec],
+    eval_config: ml_collections.ConfigDict,
+    max_episodes: int = 0,
+) -> tuple[TrajectoryData, np.ndarray]:
+    """Trajectories of `split` and their conditioning steps [N] (rule from `eval_config`)."""
+    data, extras = load_trajectories(
+        dataset, split, specs, extras=("object_pos",), max_episodes=max_episodes
+    )
+    return data, eval_conditioning_steps(eval_config, data, extras)
+
+
+def validate_eval(ev: ml_collections.ConfigDict, specs: Mapping, loss_key: str = "nll") -> None:
+    """The eval section: conditioning rule and its thresholds, chunking, the best metric.
+
+    loss_key: the per-condition loss metric ('nll' for DMBN, 'loss' for the MVAE).
+    """
+    require(
+        ev.condition_rule in CONDITION_RULES,
+        f"eval.condition_rule must be one of {CONDITION_RULES}, got {ev.condition_rule!r}",
+    )
+    require(0.0 <= float(ev.condition_fraction) <= 1.0, "eval.condition_fraction must be in [0, 1]")
+    require(float(ev.motion_threshold) > 0, "eval.motion_threshold must be > 0")
+    require(int(ev.chunk_episodes) >= 1, "eval.chunk_episodes must be >= 1")
+    require(int(ev.max_episodes) >= 0, "eval.max_episodes must be >= 0 (0 = all)")
+    hand, index = ev.get("hand_modality", ""), int(ev.get("hand_index", -1))
+    if hand and index >= 0:
+        require(
+            hand in specs and specs[hand].kind == "vector" and index < specs[hand].shape[-1],
+            f"eval.hand_modality/hand_index {hand!r}[{index}] is not a vector modality entry",
+        )
+    metrics = {"loss"}
+    for cond in condition_sets(tuple(specs)):
+        metrics |= {f"{cond}/{loss_key}"} | {f"{cond}/{n}_mse" for n in specs}
+    require(
+        ev.best_metric in metrics,
+        f"eval.best_metric {ev.best_metric!r} is not one of {sorted(metrics)}",
+    )

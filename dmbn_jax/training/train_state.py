@@ -1,4 +1,5 @@
-"""Training state: params, optimizer state, step and the base PRNG key of the run.
+"""Training state: params, optimizer state, step and the base PRNG key of the run; and what a
+trainer's ``train_and_evaluate`` returns.
 
 The key of step s is ``fold_in(rng, s)``, so a resumed run draws the same batches as an
 uninterrupted one.
@@ -6,11 +7,12 @@ uninterrupted one.
 
 from __future__ import annotations
 
+import dataclasses
+import pathlib
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import ml_collections
 import optax
 from flax.training import train_state
 
@@ -21,12 +23,23 @@ class TrainState(train_state.TrainState):
     rng: jax.Array
 
 
-def make_optimizer(train_config: ml_collections.ConfigDict) -> optax.GradientTransformation:
-    """Adam (the paper: lr 1e-4), with optional global-norm clipping (0 = off)."""
-    tx = optax.adam(float(train_config.learning_rate))
-    clip = float(train_config.get("grad_clip_norm", 0.0) or 0.0)
-    if clip > 0:
-        tx = optax.chain(optax.clip_by_global_norm(clip), tx)
+@dataclasses.dataclass
+class TrainResult:
+    """What a run returns: final state, the last and the initial validation metrics."""
+
+    state: TrainState
+    eval_metrics: dict[str, float]
+    initial_eval_metrics: dict[str, float] | None
+    workdir: pathlib.Path
+
+
+def make_optimizer(
+    learning_rate: float, grad_clip_norm: float = 0.0
+) -> optax.GradientTransformation:
+    """Adam (the DMBN paper: lr 1e-4), with optional global-norm clipping (0 = off)."""
+    tx = optax.adam(float(learning_rate))
+    if grad_clip_norm > 0:
+        tx = optax.chain(optax.clip_by_global_norm(float(grad_clip_norm)), tx)
     return tx
 
 

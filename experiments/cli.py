@@ -1,4 +1,5 @@
-"""Flags shared by the experiment commands (experiments/exp_*.py) and what they resolve to.
+"""Flags shared by the experiment commands (experiments/exp_*.py) and what they resolve to: the
+dataset, the trained models, the options of the analyses (dmbn_jax/analysis/).
 
 Defined once here (absl refuses a flag defined by two modules), so every experiment command can
 be imported into one process (the tests do). Each command adds only flags of its own.
@@ -7,23 +8,28 @@ Models: ``--dmbn_workdir`` / ``--mvae_workdir`` name trained runs; without them 
 trains what it needs into ``<workdir>/dmbn`` / ``<workdir>/mvae`` with ``--config``'s settings
 (resuming a run that is already there; ``--train_steps`` sets the length). Data: ``--data`` names
 a dataset directory; without it the data of a given run (its ``config.data.source``) or of the
-config ('reference': the published data, imported once into ``<workdir>/data``) are used.
+config ('reference': the published data, imported once into ``<workdir>/data``) are used
+(experiments/datasets.py).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import pathlib
 
+import jax
 import ml_collections
 from absl import flags
 from ml_collections import config_flags
 
-from dmbn_jax.analysis.models import Model, load_model, train_model
-from dmbn_jax.data import load_dataset
-from dmbn_jax.training import data_source
+from dmbn_jax.analysis.models import Model, Trainable, load_model, model_kind
+from dmbn_jax.analysis.results import ResultsDir
+from dmbn_jax.data import Dataset, load_dataset
+from dmbn_jax.training import checkpoint as ckpt_lib
+from experiments import datasets, trainers
 
-REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = str(REPO_ROOT / "experiments" / "configs" / "experiments.py")
 
 CONFIG = config_flags.DEFINE_config_file(
@@ -48,7 +54,7 @@ OVERWRITE = flags.DEFINE_bool("overwrite", False, "Replace existing results of t
 
 @dataclasses.dataclass(frozen=True)
 class Common:
-    """The shared flags' values (see the flag help). split None = the experiment's default."""
+    """Where models and data come from and where results go (see the flag help)."""
 
     workdir: pathlib.Path
     config: ml_collections.ConfigDict
@@ -56,13 +62,7 @@ class Common:
     mvae_workdir: pathlib.Path | None = None
     train_steps: int | None = None
     data: pathlib.Path | None = None
-    split: str | None = None
-    max_episodes: int = 0
     checkpoint: str = "best"
-    chunk_episodes: int = 4
-    seed: int = 0
-    tsne_perplexity: float = 30.0
-    tsne_iters: int = 1000
     overwrite: bool = False
 
     def __post_init__(self):
@@ -72,13 +72,21 @@ class Common:
                 raise FileNotFoundError(f"--{name}={path} does not exist")
         if self.train_steps is not None and self.train_steps < 0:
             raise ValueError(f"--train_steps must be >= 0, got {self.train_steps}")
-        if self.max_episodes < 0 or self.chunk_episodes < 1:
-            raise ValueError("--max_episodes must be >= 0 and --chunk_episodes >= 1")
-        if self.tsne_iters < 250 or self.tsne_perplexity <= 0:
-            raise ValueError("--tsne_iters must be >= 250 and --tsne_perplexity > 0")
         for key in ("dmbn", "mvae"):
             if key not in self.config:
                 raise ValueError(f"--config has no '{key}' section (use configs/experiments.py)")
+
+
+def eval_options() -> dict:
+    """The analyses' shared options (analysis.evaluation.EvalOptions fields) from the flags."""
+    return dict(
+        split=SPLIT.value,
+        max_episodes=MAX_EPISODES.value,
+        chunk_episodes=CHUNK.value,
+        seed=SEED.value,
+        tsne_perplexity=PERPLEXITY.value,
+        tsne_iters=TSNE_ITERS.value,
+    )
 
 
 def common_from_flags() -> Common:
@@ -96,15 +104,15 @@ def common_from_flags() -> Common:
         mvae_workdir=path(MVAE_WORKDIR),
         train_steps=TRAIN_STEPS.value,
         data=path(DATA),
-        split=SPLIT.value,
-        max_episodes=MAX_EPISODES.value,
         checkpoint=CHECKPOINT.value,
-        chunk_episodes=CHUNK.value,
-        seed=SEED.value,
-        tsne_perplexity=PERPLEXITY.value,
-        tsne_iters=TSNE_ITERS.value,
         overwrite=OVERWRITE.value,
     )
+
+
+def results_dir(common: Common, name: str) -> ResultsDir:
+    """The experiment's atomic output folder <workdir>/results/<name> (refuses to overwrite
+    existing results unless --overwrite)."""
+    return ResultsDir(common.workdir, name, common.overwrite)
 
 
 def run_config(common: Common, kind: str, source: str | None = None) -> ml_collections.ConfigDict:
@@ -121,21 +129,44 @@ def given_workdir(common: Common, kind: str) -> pathlib.Path | None:
     return {"dmbn": common.dmbn_workdir, "mvae": common.mvae_workdir}[kind]
 
 
-def resolve_dataset(common: Common, kinds: tuple[str, ...] = ("dmbn",)):
+def refuse_given_runs(common: Common, command: str, kinds: tuple[str, ...], why: str) -> None:
+    """ValueError if a trained run of ``kinds`` was given to a command that trains its own."""
+    given = [f"--{k}_workdir" for k in kinds if given_workdir(common, k) is not None]
+    if given:
+        raise ValueError(
+            f"{command} {why}; it takes no {'/'.join(given)} (re-run with the same --workdir "
+            "to reuse its runs)"
+        )
+
+
+def resolve_dataset(common: Common, kinds: tuple[str, ...] = ("dmbn",)) -> Dataset:
     """The experiment's dataset: --data, else the first given run's data, else the config's."""
     if common.data is not None:
         return load_dataset(common.data)
     for kind in kinds:
         workdir = given_workdir(common, kind)
         if workdir is not None:
-            from dmbn_jax.training import checkpoint as ckpt_lib
-
             run = ckpt_lib.load_config(workdir)
-            return data_source.resolve_dataset(run.data, workdir)
-    return data_source.resolve_dataset(run_config(common, kinds[0]).data, common.workdir)
+            return datasets.resolve_dataset(run.data, workdir)
+    return datasets.resolve_dataset(run_config(common, kinds[0]).data, common.workdir)
 
 
-def get_model(common: Common, kind: str, dataset) -> Model:
+def train_model(
+    config: ml_collections.ConfigDict, workdir: str | os.PathLike, which: str = "best"
+) -> Model:
+    """Train (or resume / finish) a run with the registered trainer, then restore it."""
+    trainers.train(config, workdir)
+    return load_model(workdir, which=which)
+
+
+def train_final(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> Model:
+    """Train (or resume / finish) a run; the model at its last step (not its best)."""
+    result = trainers.train(config, workdir)
+    kind = model_kind(config)
+    return Model(kind, config, jax.device_get(result.state.params), pathlib.Path(workdir))
+
+
+def get_model(common: Common, kind: str, dataset: Dataset) -> Model:
     """The given run of `kind`, or one trained on `dataset` into <workdir>/<kind>."""
     workdir = given_workdir(common, kind)
     if workdir is not None:
@@ -144,11 +175,17 @@ def get_model(common: Common, kind: str, dataset) -> Model:
     return train_model(config, common.workdir / kind, which=common.checkpoint)
 
 
-def check_same_shapes(models: list[Model]) -> None:
-    """Models compared on one evaluation set must agree on their modalities' shapes."""
-    shapes = [{n: s.shape for n, s in m.specs.items()} for m in models]
-    if any(s != shapes[0] for s in shapes[1:]):
-        raise ValueError(
-            "the models differ in modalities or image size, so their errors are not comparable: "
-            + "; ".join(f"{m.label}: {s}" for m, s in zip(models, shapes, strict=True))
-        )
+def trainable(
+    common: Common, kinds: tuple[str, ...], dataset: Dataset, runs: str, final: bool = False
+) -> Trainable:
+    """Run configs of ``kinds`` on ``dataset``, trained under <workdir>/<runs>; ``final``: the
+    models at their last step (else --checkpoint's)."""
+
+    def best(config, workdir):
+        return train_model(config, workdir, which=common.checkpoint)
+
+    return Trainable(
+        configs={k: run_config(common, k, str(dataset.path)) for k in kinds},
+        train=train_final if final else best,
+        runs_dir=common.workdir / runs,
+    )

@@ -18,15 +18,22 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
+
+from dmbn_jax.training.types import TrajectoryData
 
 AVAILABILITY_MODES = ("ones", "drop")
 
 
+def _int_at_least(name: str, value, minimum: int = 1) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class SamplerConfig:
-    """Static sampler settings (hashable, so jit can treat them as constants).
+    """Static sampler settings (hashable, so jit can treat them as constants); checked when
+    built (a ValueError naming the field), so a bad config.train stops before any work.
 
     batch_size: B trajectories per step (global batch).
     obs_max: n is drawn uniformly in 1..obs_max per trajectory (capped by its length).
@@ -46,12 +53,8 @@ class SamplerConfig:
     dirichlet_alpha: float = 1.0
 
     def __post_init__(self):
-        if self.batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
-        if self.obs_max < 1:
-            raise ValueError(f"obs_max must be >= 1, got {self.obs_max}")
-        if self.num_targets < 1:
-            raise ValueError(f"num_targets must be >= 1, got {self.num_targets}")
+        for name in ("batch_size", "obs_max", "num_targets"):
+            _int_at_least(name, getattr(self, name))
         if not self.modalities:
             raise ValueError("at least one modality is needed")
         if len(set(self.modalities)) != len(self.modalities):
@@ -60,23 +63,10 @@ class SamplerConfig:
             raise ValueError(
                 f"availability must be one of {AVAILABILITY_MODES}, got {self.availability!r}"
             )
-        if not 0.0 <= self.drop_prob < 1.0:
+        if not 0.0 <= float(self.drop_prob) < 1.0:
             raise ValueError(f"drop_prob must be in [0, 1), got {self.drop_prob}")
-        if self.dirichlet_alpha <= 0.0:
+        if float(self.dirichlet_alpha) <= 0.0:
             raise ValueError(f"dirichlet_alpha must be > 0, got {self.dirichlet_alpha}")
-
-
-@struct.dataclass
-class TrajectoryData:
-    """Padded trajectories (jax or numpy arrays).
-
-    arrays: name -> [N, Tmax, *shape] (stored dtype, zero padded); t: [N, Tmax] float32 in [0, 1];
-    lengths: [N] int32 (number of valid steps, >= 1).
-    """
-
-    arrays: dict
-    t: jax.Array
-    lengths: jax.Array
 
 
 @struct.dataclass
@@ -107,23 +97,6 @@ class Batch:
     p: jax.Array
     targets: dict
     target_t: jax.Array
-
-
-def from_padded(padded, names: tuple[str, ...]) -> TrajectoryData:
-    """TrajectoryData (numpy) from a `PaddedData`, keeping only `names`."""
-    missing = [n for n in names if n not in padded.arrays]
-    if missing:
-        raise ValueError(f"padded data lacks modalities {missing}; has {sorted(padded.arrays)}")
-    lengths = np.asarray(padded.lengths, np.int32)
-    if lengths.size == 0:
-        raise ValueError("no episodes to sample from")
-    if lengths.min() < 1:
-        raise ValueError("every episode needs at least one step")
-    return TrajectoryData(
-        arrays={n: np.asarray(padded.arrays[n]) for n in names},
-        t=np.asarray(padded.t, np.float32),
-        lengths=lengths,
-    )
 
 
 def sample_availability(key: jax.Array, cfg: SamplerConfig) -> jax.Array:

@@ -1,4 +1,5 @@
-"""Small synthetic datasets for tests and benchmarks (written with DatasetWriter).
+"""Small learnable datasets for the tests (written with DatasetWriter; the random ones of the
+data-format tests are dmbn_jax.data.synthetic's).
 
 Each episode has a per-episode angle theta; the 7 joints are smooth functions of (t, theta),
 the image shows a bright square whose position follows the first two joints on a dark
@@ -10,15 +11,12 @@ from __future__ import annotations
 
 import os
 
-import ml_collections
 import numpy as np
 
 from dmbn_jax.data import DatasetWriter, Episode
-from dmbn_jax.model import image_modality_config, vector_modality_config
-from dmbn_jax.model.config import PAPER_JOINT_SCALE
 
 
-def synthetic_episode(length: int, image_size: int, theta: float, action: str = "push") -> Episode:
+def learnable_episode(length: int, image_size: int, theta: float, action: str = "push") -> Episode:
     """One episode: image uint8 [T, S, S, 3], joint float32 [T, 7], object_pos float32 [T, 3]."""
     t = np.linspace(0.0, 1.0, length, dtype=np.float32)
     phase = np.arange(7, dtype=np.float32)[None, :]
@@ -43,7 +41,7 @@ def synthetic_episode(length: int, image_size: int, theta: float, action: str = 
     )
 
 
-def write_synthetic_dataset(
+def write_learnable_dataset(
     path: str | os.PathLike,
     num_episodes: int = 4,
     image_size: int = 32,
@@ -56,11 +54,11 @@ def write_synthetic_dataset(
     splits default: val = the last max(1, N // 4) episodes, train = the others.
     """
     rng = np.random.default_rng(seed)
-    with DatasetWriter(path, source="synthetic (dmbn_jax.training.synthetic)", seed=seed) as w:
+    with DatasetWriter(path, source="learnable (tests/learnable_data.py)", seed=seed) as w:
         for i in range(num_episodes):
             length = int(rng.integers(lengths[0], lengths[1] + 1))
             theta = float(rng.uniform(0.0, np.pi))
-            w.add(synthetic_episode(length, image_size, theta, "push" if i % 2 == 0 else "grasp"))
+            w.add(learnable_episode(length, image_size, theta, "push" if i % 2 == 0 else "grasp"))
         n_val = max(1, num_episodes // 4) if num_episodes > 1 else 0
         default = {
             "train": list(range(num_episodes - n_val)),
@@ -68,39 +66,3 @@ def write_synthetic_dataset(
         }
         w.set_splits(splits=splits or default)
     return str(path)
-
-
-def tiny_train_config(
-    dataset: str | os.PathLike, image_size: int = 16, steps: int = 20
-) -> ml_collections.ConfigDict:
-    """A full training config with a tiny two-stage model, for tests and smoke runs on CPU."""
-    from experiments.configs import dmbn
-
-    config = dmbn.get_config()
-    model = ml_collections.ConfigDict()
-    model.name = "dmbn"
-    model.dtype = "float32"
-    model.latent_dim = 32
-    model.decoder_dense = 64  # the decoder starts at (S/4)x(S/4) from this many features
-    model.shared_dense = True
-    model.std_param = "softplus"
-    model.modalities = ml_collections.ConfigDict()
-    model.modalities.image = image_modality_config(
-        image_size, encoder=(4, 8), decoder=(8, 4), refine=()
-    )
-    model.modalities.joint = vector_modality_config(
-        7, scale=PAPER_JOINT_SCALE, encoder=(32,), decoder=(32,)
-    )
-    config.model = model
-    config.data.source = str(dataset)
-    config.train.steps = steps
-    config.train.batch_size = 4
-    config.train.num_targets = 2
-    config.train.learning_rate = 3e-3
-    config.train.log_every = 5
-    config.train.eval_every = 10
-    config.train.checkpoint_every = 10
-    config.train.progress = False
-    config.eval.chunk_episodes = 2
-    config.figure.enabled = False
-    return config

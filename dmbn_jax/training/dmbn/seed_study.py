@@ -4,8 +4,9 @@ The seeds' training states are stacked on a leading seed axis and one vmapped sa
 updates all of them per call, over one shared device-resident dataset. On one device the seeds
 are vmapped; on a mesh with a 'seed' axis of k devices (``seed_devices``, which divides the
 number of seeds) each device holds S/k of them, and the other axis, 'data', splits every seed's
-batch as in training (parallel.py). Each seed follows exactly the run `train_and_evaluate`
-would make with config.train.seed = s (same init, same batches), up to float rounding.
+batch as in training (sharding.py). Each seed follows exactly the run `train_and_evaluate`
+would make with config.train.seed = s (same init, same batches), up to float rounding. Like
+`train_and_evaluate` it takes an already-resolved dataset (experiments/datasets.py).
 
 Each seed s writes ``<workdir>/seed_<s>/`` laid out as a `train_and_evaluate` workdir
 (config.json with train.seed = s, checkpoints/, best/, metrics.jsonl, tensorboard/), so
@@ -30,18 +31,15 @@ import ml_collections
 import numpy as np
 from absl import logging
 
+from dmbn_jax.data import Dataset
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training import data_source, parallel
-from dmbn_jax.training.evaluate import evaluate_trajectories
+from dmbn_jax.training import input_pipeline, sharding
+from dmbn_jax.training.dmbn.settings import validate_config
+from dmbn_jax.training.dmbn.train import evaluate, initial_state, placement, programs
+from dmbn_jax.training.evaluate import load_eval_split
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, run_loop
-from dmbn_jax.training.train import (
-    build_programs,
-    check_resume_config,
-    initial_state,
-)
 from dmbn_jax.training.train_state import TrainState
-from dmbn_jax.training.validation import validate_config
 
 SUMMARY_NAME = "seed_study.json"
 
@@ -98,7 +96,7 @@ def stack_states(states: Sequence[TrainState], mesh) -> TrainState:
     """Per-seed states -> one state with a leading seed axis, split over 'seed'."""
     host = [jax.device_get(s) for s in states]
     stacked = jax.tree.map(lambda *xs: np.stack(xs), *host)
-    return jax.device_put(stacked, parallel.seed_sharding(mesh))
+    return jax.device_put(stacked, sharding.seed_sharding(mesh))
 
 
 @functools.lru_cache(maxsize=8)
@@ -106,7 +104,7 @@ def make_take(mesh):
     """Jitted (stacked, i) -> the i-th seed's tree, replicated (for checkpoints and eval)."""
     return jax.jit(
         lambda tree, i: jax.tree.map(lambda x: x[i], tree),
-        out_shardings=parallel.replicated(mesh),
+        out_shardings=sharding.replicated(mesh),
     )
 
 
@@ -114,8 +112,8 @@ def make_take(mesh):
 def make_seed_step(step, mesh):
     """vmap a (state, data) -> (state, metrics) step over stacked states (data shared) and jit
     it with the seed axis split over 'seed' (state donated). Cached: reruns reuse the compile."""
-    vstep = jax.vmap(step, in_axes=(0, None), spmd_axis_name=parallel.SEED_AXIS)
-    return parallel.jit_step(vstep, mesh, seeds=True)
+    vstep = jax.vmap(step, in_axes=(0, None), spmd_axis_name=sharding.SEED_AXIS)
+    return sharding.jit_step(vstep, mesh, seeds=True)
 
 
 def _check(step: int, metrics: dict, seeds: tuple[int, ...], names) -> list[dict]:
@@ -168,72 +166,68 @@ def _write_summary(workdir: pathlib.Path, metrics: dict[int, dict[str, float]]) 
 def train_seeds(
     config: ml_collections.ConfigDict,
     workdir: str | os.PathLike,
+    dataset: Dataset | str | os.PathLike,
     seeds: str | Sequence[int],
     seed_devices: int = 0,
 ) -> SeedStudyResult:
-    """Train ``config`` once per seed, all seeds at once (see module doc).
+    """Train ``config`` once per seed on ``dataset``, all seeds at once (see module doc).
 
     seed_devices: devices on the mesh's 'seed' axis (0 = `auto_seed_devices`); the rest split
     each seed's batch (config.train.batch_size must be divisible by their number).
     """
     workdir = pathlib.Path(workdir)
     seeds = parse_seeds(seeds)
-    specs = validate_config(config)
+    settings = validate_config(config)
+    specs = settings.model.specs
     n_dev = len(jax.devices())
     k = seed_devices or auto_seed_devices(len(seeds), n_dev)
     if len(seeds) % k:
         raise ValueError(f"seed_devices={k} must divide the number of seeds ({len(seeds)})")
-    mesh = parallel.make_mesh(k)
-    parallel.check_batch_size(int(config.train.batch_size), mesh)
+    mesh = sharding.make_mesh(k)
+    sharding.check_batch_size(settings.sampler.batch_size, mesh)
     configs = {s: seed_config(config, s) for s in seeds}
     for s in seeds:
-        check_resume_config(seed_workdir(workdir, s), configs[s])
+        ckpt_lib.check_resume_config(seed_workdir(workdir, s), configs[s])
 
-    dataset = data_source.resolve_dataset(config.data, workdir)
-    data_source.check_dataset(dataset, specs, (config.data.train_split, config.data.eval_split))
+    dataset = input_pipeline.open_dataset(dataset)
+    input_pipeline.check_dataset(dataset, specs, (config.data.train_split, config.data.eval_split))
     split = config.data.train_split
-    placement = parallel.choose_placement(
-        str(config.data.get("on_device", "auto")),
-        parallel.split_nbytes(dataset, split, specs),
-        mesh,
-        parallel.device_bytes_limit(mesh),
-        float(config.data.get("device_fraction", 0.5)),
-    )
-    if placement == "host":
+    where = placement(config, dataset, specs, mesh)
+    if where == "host":
         raise ValueError(
             "a seed study needs the training split on the devices (config.data.on_device "
             "'always', 'sharded' or 'auto' with enough device memory); train the seeds one by "
             "one with experiments/train.py instead"
         )
-    local, lengths = parallel.load_split(dataset, split, specs, mesh, placement)
-    data = parallel.place_dataset(local, lengths, mesh, placement)
-    eval_data, cond = data_source.load_eval_split(
+    local, lengths = input_pipeline.load_split(dataset, split, specs, mesh, where)
+    data = input_pipeline.place_dataset(local, lengths, mesh, where)
+    eval_data, cond = load_eval_split(
         dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
     )
-    logging.info("seed study %s on %s (%s data)", seeds, parallel.describe(mesh), placement)
+    logging.info("seed study %s on %s (%s data)", seeds, sharding.describe(mesh), where)
 
-    programs = build_programs(config, mesh)
+    study = programs(settings, mesh)
     keep = int(config.train.keep_checkpoints)
     ckpts = {s: ckpt_lib.Checkpointer(seed_workdir(workdir, s), keep=keep) for s in seeds}
     loggers = {}
     try:
         take = make_take(mesh)
-        states = [parallel.replicate(initial_state(configs[s], programs), mesh) for s in seeds]
+        states = [sharding.replicate(initial_state(configs[s], study), mesh) for s in seeds]
         step0 = _common_restore_step(ckpts)
         if step0 is not None:
             states = [ckpts[s].restore(st, step=step0) for s, st in zip(seeds, states, strict=True)]
             logging.info("resumed seed study %s at step %d", workdir, step0)
-        if parallel.is_main_process():
+        if sharding.is_main_process():
             for s in seeds:
                 ckpt_lib.save_config(seed_workdir(workdir, s), configs[s])
                 loggers[s] = MetricLogger(seed_workdir(workdir, s))
-        parallel.sync("seed_study_configs")
+        sharding.sync("seed_study_configs")
         stacked = stack_states(states, mesh)
         del states
-        step_fn = make_seed_step(programs.fused_step_fn, mesh)
-        context = _Context(config, programs, ckpts, loggers, take, eval_data, cond, seeds)
+        step_fn = make_seed_step(study.fused_step_fn, mesh)
+        context = _Context(config, study, ckpts, loggers, take, eval_data, cond, seeds)
         stacked, final = _loop(context, stacked, data, step_fn)
-        if parallel.is_main_process():
+        if sharding.is_main_process():
             _write_summary(workdir, final)
         return SeedStudyResult(seeds, stacked, final, workdir)
     finally:
@@ -260,18 +254,13 @@ class _Context:
         out = {}
         for i, s in enumerate(self.seeds):
             params = self.take(stacked.params, jnp.int32(i))
-            metrics = evaluate_trajectories(
-                self.programs.eval_chunk,
-                parallel.local_copy(params),  # one device, as train.py
-                self.eval_data,
-                self.cond,
-                int(self.config.eval.chunk_episodes),
-            )
+            # one device of this process, as train.py
+            metrics = evaluate(self.programs, params, self.eval_data, self.cond, self.config)
             if record and s in self.loggers:
                 self.loggers[s].write(step, metrics, split="val")
             if record and step > 0:
                 best = float(metrics[self.config.eval.best_metric])
-                self.ckpts[s].save_best(step, params, float(parallel.broadcast_from_main(best)))
+                self.ckpts[s].save_best(step, params, float(sharding.broadcast_from_main(best)))
             out[s] = metrics
         return out
 
@@ -295,7 +284,7 @@ def _loop(ctx: _Context, stacked: TrainState, data, step_fn):
         evaluate=ctx.evaluate,
         save=ctx.save,
         loss=lambda per_seed: None,
-        main=parallel.is_main_process(),
+        main=sharding.is_main_process(),
     )
     start = int(jax.device_get(stacked.step)[0])
     stacked, final, _ = run_loop(ctx.config, stacked, start, int(ctx.config.train.steps), hooks)

@@ -1,7 +1,8 @@
 """The train step: a pure function (state, batch) -> (state, metrics), and its fused form that
 samples the batch from a device-resident dataset inside the same jitted call.
 
-Data parallelism (parallel.py): given a mesh, the steps are jitted with the state replicated
+Data parallelism (training/sharding.py, the only training module the step depends on besides
+the sampler): given a mesh, the steps are jitted with the state replicated
 and the sampled batch (of the global batch size, config.train.batch_size, drawn before it is
 split) constrained to be sharded over the mesh's 'data' axis; without one, plain jit.
 
@@ -20,8 +21,8 @@ import optax
 
 from dmbn_jax.model import dmbn_loss, to_model_units
 from dmbn_jax.model.modalities import ModalitySpec
-from dmbn_jax.training import parallel
-from dmbn_jax.training.sampler import Batch, SamplerConfig, TrajectoryData, sample_batch
+from dmbn_jax.training import sharding
+from dmbn_jax.training.dmbn.sampler import Batch, SamplerConfig, TrajectoryData, sample_batch
 from dmbn_jax.training.train_state import TrainState
 
 
@@ -97,7 +98,7 @@ def make_sample_and_step_fn(
         key = jax.random.fold_in(state.rng, state.step)
         batch = sample_batch(key, data, sampler_cfg)
         if mesh is not None:
-            batch = parallel.constrain_batch(batch, mesh)
+            batch = sharding.constrain_batch(batch, mesh)
         return _stored_units_step(state, batch, specs, loss_fn, nan_step, nan_modality)
 
     return step
@@ -131,7 +132,7 @@ def make_batch_step(
     mesh: jax.sharding.Mesh | None = None,
 ) -> Callable[[TrainState, Batch], tuple[TrainState, dict]]:
     """Jitted (state, batch in stored units) -> (state, metrics), for a host-resident dataset
-    (with a mesh the batch comes sharded over 'data': `parallel.global_batch`)."""
+    (with a mesh the batch comes sharded over 'data': `sharding.global_batch`)."""
     loss_fn = make_loss_fn(model, specs)
 
     def step(state: TrainState, batch: Batch):
@@ -141,4 +142,4 @@ def make_batch_step(
 
 
 def _jit(step: Callable, mesh: jax.sharding.Mesh | None) -> Callable:
-    return jax.jit(step, donate_argnums=0) if mesh is None else parallel.jit_step(step, mesh)
+    return jax.jit(step, donate_argnums=0) if mesh is None else sharding.jit_step(step, mesh)

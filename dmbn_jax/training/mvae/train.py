@@ -1,7 +1,9 @@
-"""`train_and_evaluate(config, workdir)` for the MVAE baseline (config.model.name = 'mvae').
+"""`train_and_evaluate(config, workdir, dataset)` for the MVAE baseline (config.model.name =
+'mvae'); the network is dmbn_jax/baselines/mvae.py.
 
-Same conventions as DMBN training (dmbn_jax.training.train): config checks, then the workdir's
-config (resume), then the dataset, and only then compile; TensorBoard + JSONL metrics, the last N
+Same conventions as DMBN training (dmbn_jax/training/dmbn/train.py), on the shared training
+infrastructure: config checks, then the workdir's config (resume), then the (already resolved)
+dataset, and only then compile; TensorBoard + JSONL metrics, the last N
 checkpoints plus the best by validation loss, automatic resume, a non-finite step stops the run
 with the state unchanged.
 
@@ -12,7 +14,7 @@ Batches: one epoch is a permutation of every (episode, t) with t + 1 valid; step
 [b B, (b + 1) B) of epoch s // steps_per_epoch (the last batch wraps around), so a resumed run
 draws the same pairs. Pairs are gathered, normalised and corrupted inside the jitted step.
 
-Evaluation (DMBN's protocol, dmbn_jax.training.evaluate): condition on the step before contact
+Evaluation (DMBN's protocol, dmbn_jax/training/evaluate.py): condition on the step before contact
 with each modality alone and with all, roll out forward and backward over the whole trajectory,
 '<cond>/<modality>_mse' per pixel value in [0, 1] / per vector value in raw units; 'loss' is the
 mean over conditioning sets of the whole-trajectory MSE in normalised units (best checkpoint).
@@ -21,8 +23,8 @@ mean over conditioning sets of the whole-trajectory MSE in normalised units (bes
 from __future__ import annotations
 
 import math
+import os
 import pathlib
-import warnings
 from collections.abc import Callable
 
 import jax
@@ -33,69 +35,59 @@ import optax
 from absl import logging
 
 from dmbn_jax.baselines import mvae
+from dmbn_jax.data import Dataset
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training import data_source
+from dmbn_jax.training import config_checks as checks
+from dmbn_jax.training import input_pipeline
 from dmbn_jax.training.evaluate import (
-    _squared_error,
     condition_sets,
     evaluate_trajectories,
+    load_eval_split,
+    squared_error,
+    validate_eval,
 )
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
-from dmbn_jax.training.sampler import TrajectoryData
-from dmbn_jax.training.train import (
-    TrainResult,
-    _fits_on_device,
-    check_resume_config,
-)
-from dmbn_jax.training.train_state import TrainState, create_train_state
-from dmbn_jax.training.validation import validate_eval
+from dmbn_jax.training.train_state import TrainResult, TrainState, create_train_state
+from dmbn_jax.training.types import TrajectoryData
 
 Params = dict  # {'net': flax params, 'stats': mvae.Stats}
+LOSS_KEY = "loss"  # '<cond>/loss': the whole-trajectory MSE in normalised units
 
 
 # ----------------------------------------------------------------------------- config
 
 
-def _require(cond: bool, message: str) -> None:
-    if not cond:
-        raise ValueError(f"invalid config: {message}")
-
-
-def _int_at_least(section, key: str, minimum: int) -> int:
-    value = section.get(key)
-    ok = isinstance(value, int) and not isinstance(value, bool) and value >= minimum
-    _require(ok, f"{key} must be an int >= {minimum}, got {value!r}")
-    return value
-
-
 def validate_config(config: ml_collections.ConfigDict) -> tuple[mvae.ModalitySpec, ...]:
     """Check every section the MVAE run reads; returns the modality specs (model order)."""
-    for section in ("model", "data", "train", "eval"):
-        _require(section in config, f"missing section config.{section}")
+    checks.require_sections(config, ("model", "data", "train", "eval"))
     name = config.model.get("name")
-    _require(name == "mvae", f"model.name must be 'mvae', got {name!r}")
+    checks.require(name == "mvae", f"model.name must be 'mvae', got {name!r}")
     for key in ("sample_latent", "clip"):
-        _require(isinstance(config.model.get(key), bool), f"model.{key} must be a bool")
-    _require(isinstance(config.train.get("amsgrad"), bool), "train.amsgrad must be a bool")
-    specs = mvae.modality_specs(config.model)
-    _int_at_least(config.model, "feature_dim", 1)
-    _int_at_least(config.model, "latent_dim", 1)
-    _require(float(config.model.kl_weight) >= 0, "model.kl_weight must be >= 0")
+        checks.bool_value(config.model, key, "model")
+    checks.bool_value(config.train, "amsgrad", "train")
+    specs = checks.build(lambda: mvae.modality_specs(config.model))
+    checks.int_at_least(config.model, "feature_dim", 1, "model")
+    checks.int_at_least(config.model, "latent_dim", 1, "model")
+    checks.require(float(config.model.kl_weight) >= 0, "model.kl_weight must be >= 0")
     t = config.train
     for key in ("num_epochs", "steps"):
-        _int_at_least(t, key, 0)
-    _require(t.steps > 0 or t.num_epochs > 0, "train.steps or train.num_epochs must be > 0")
+        checks.int_at_least(t, key, 0, "train")
+    checks.require(t.steps > 0 or t.num_epochs > 0, "train.steps or train.num_epochs must be > 0")
     for key in ("batch_size", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints"):
-        _int_at_least(t, key, 1)
-    _require(float(t.learning_rate) > 0, f"train.learning_rate must be > 0: {t.learning_rate}")
+        checks.int_at_least(t, key, 1, "train")
+    checks.require(
+        float(t.learning_rate) > 0, f"train.learning_rate must be > 0: {t.learning_rate}"
+    )
     probs = np.asarray(t.half_mask_probs, np.float64)
-    _require(
+    checks.require(
         probs.shape == (3,) and np.all(probs >= 0) and abs(probs.sum() - 1.0) < 1e-6,
         f"train.half_mask_probs must be 3 probabilities (none, t, t+1) summing to 1: {probs}",
     )
-    _require(0.0 <= float(t.drop_prob) < 1.0, f"train.drop_prob must be in [0, 1): {t.drop_prob}")
-    validate_eval(config.eval, {sp.name: sp for sp in specs}, loss_name="loss")
+    checks.require(
+        0.0 <= float(t.drop_prob) < 1.0, f"train.drop_prob must be in [0, 1): {t.drop_prob}"
+    )
+    validate_eval(config.eval, {sp.name: sp for sp in specs}, LOSS_KEY)
     return specs
 
 
@@ -257,7 +249,7 @@ def make_eval_chunk(model: mvae.MVAE, config) -> Callable:
         for k, cname in enumerate(set_names):
             loss = 0.0
             for n in names:
-                mse = _squared_error(spec_of[n], n, pred[n][k], data.arrays[n])
+                mse = squared_error(spec_of[n], n, pred[n][k], data.arrays[n])
                 out[f"{cname}/{n}_mse"] = jnp.sum(jnp.where(mask, mse, 0.0), axis=1) / count
                 sq = jnp.square(norm_pred[n][k] - truth[n]).reshape(e, tmax, -1).mean(axis=-1)
                 loss = loss + spec_of[n].loss_weight * jnp.sum(jnp.where(mask, sq, 0.0), 1) / count
@@ -269,11 +261,7 @@ def make_eval_chunk(model: mvae.MVAE, config) -> Callable:
 
 def evaluate(eval_chunk: Callable, params: Params, data, cond, chunk_episodes: int) -> dict:
     """Episode means of every eval_chunk metric; 'loss' = mean of the '<cond>/loss' values."""
-    with warnings.catch_warnings():  # evaluate_trajectories averages '/nll' keys; MVAE has none
-        warnings.simplefilter("ignore", RuntimeWarning)
-        metrics = evaluate_trajectories(eval_chunk, params, data, cond, chunk_episodes)
-    metrics["loss"] = float(np.mean([v for k, v in metrics.items() if k.endswith("/loss")]))
-    return metrics
+    return evaluate_trajectories(eval_chunk, params, data, cond, chunk_episodes, LOSS_KEY)
 
 
 # ----------------------------------------------------------------------------- state and restore
@@ -316,16 +304,22 @@ def restore(workdir, which: str = "best") -> tuple[ml_collections.ConfigDict, Pa
 # ----------------------------------------------------------------------------- the run
 
 
-def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> TrainResult:
-    """Train the MVAE per `config` in `workdir` (resuming if it holds a run). See module doc."""
+def train_and_evaluate(
+    config: ml_collections.ConfigDict,
+    workdir: str | os.PathLike,
+    dataset: Dataset | str | os.PathLike,
+) -> TrainResult:
+    """Train the MVAE per `config` in `workdir` (resuming if it holds a run) on `dataset` (a
+    directory or a loaded Dataset). See module doc."""
     workdir = pathlib.Path(workdir)
     specs = validate_config(config)
     spec_map = {s.name: s for s in specs}
-    resuming = check_resume_config(workdir, config)
-    dataset = data_source.resolve_dataset(config.data, workdir)
-    data_source.check_dataset(dataset, spec_map, (config.data.train_split, config.data.eval_split))
-    train_data, _ = data_source.load_trajectories(dataset, config.data.train_split, spec_map)
-    eval_data, cond = data_source.load_eval_split(
+    resuming = ckpt_lib.check_resume_config(workdir, config)
+    dataset = input_pipeline.open_dataset(dataset)
+    splits = (config.data.train_split, config.data.eval_split)
+    input_pipeline.check_dataset(dataset, spec_map, splits)
+    train_data, _ = input_pipeline.load_trajectories(dataset, config.data.train_split, spec_map)
+    eval_data, cond = load_eval_split(
         dataset, config.data.eval_split, spec_map, config.eval, int(config.eval.max_episodes)
     )
     pair_ep, pair_t = pair_index(train_data.lengths)
@@ -366,7 +360,11 @@ class _Run:
         self.fused, self.batch_step, self.slots = make_steps(model, config, pair_ep.size)
         self.eval_chunk = make_eval_chunk(model, config)
         self.total = total_steps(config.train, pair_ep.size)
-        self.on_device = _fits_on_device(train_data, config)
+        self.on_device = input_pipeline.fits_on_device(
+            train_data,
+            str(config.data.get("on_device", "auto")),
+            float(config.data.get("device_fraction", 0.5)),
+        )
         if self.on_device:
             self.data = jax.device_put(train_data)
             self.pair_ep, self.pair_t = jax.device_put(pair_ep), jax.device_put(pair_t)

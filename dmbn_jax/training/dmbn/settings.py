@@ -1,0 +1,110 @@
+"""The DMBN trainer's typed settings, built (and so validated) once where the ConfigDict enters.
+
+`validate_config(config)` checks every section a DMBN run reads and returns `Settings`: the
+frozen, hashable ``DMBNConfig`` (the model), ``SamplerConfig`` (what a batch draws) and
+``StepConfig`` (the rest of what the compiled step depends on). Each typed config validates
+itself when it is built; the checks here cover only what no typed config holds (the loop's
+cadence, the eval section, cross-field rules). A bad value is one ``ValueError('invalid config:
+...')`` before any data is loaded or anything compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import ml_collections
+
+from dmbn_jax.model import DMBNConfig
+from dmbn_jax.training import config_checks as checks
+from dmbn_jax.training.dmbn.evaluate import LOSS_KEY
+from dmbn_jax.training.dmbn.sampler import SamplerConfig
+from dmbn_jax.training.evaluate import validate_eval
+
+SECTIONS = ("model", "data", "train", "eval")
+LOOP_KEYS = ("log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
+
+
+@dataclasses.dataclass(frozen=True)
+class StepConfig:
+    """What the compiled train step depends on besides the model and the sampler (hashable).
+
+    learning_rate: Adam's; grad_clip_norm: global-norm clipping (0 = off); debug_nan_step >= 0:
+    NaN targets of ``debug_nan_modality`` at that step (tests the non-finite guard).
+    """
+
+    learning_rate: float
+    grad_clip_norm: float = 0.0
+    debug_nan_step: int = -1
+    debug_nan_modality: str = ""
+
+    def __post_init__(self):
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be > 0: {self.learning_rate}")
+        if self.grad_clip_norm < 0:
+            raise ValueError(f"grad_clip_norm must be >= 0 (0 = off): {self.grad_clip_norm}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """The typed configs of one DMBN run (hashable: the cache key of its compiled programs)."""
+
+    model: DMBNConfig
+    sampler: SamplerConfig
+    step: StepConfig
+
+
+def model_config(config: ml_collections.ConfigDict) -> DMBNConfig:
+    """``DMBNConfig`` of a run's ``config.model`` (ValueError 'invalid config: ...')."""
+    return checks.build(lambda: DMBNConfig.from_config(config.model))
+
+
+def sampler_config(train: ml_collections.ConfigDict, names: tuple[str, ...]) -> SamplerConfig:
+    return checks.build(
+        lambda: SamplerConfig(
+            batch_size=train.batch_size,
+            obs_max=train.obs_max,
+            num_targets=train.num_targets,
+            modalities=names,
+            availability=str(train.availability),
+            drop_prob=float(train.drop_prob),
+            dirichlet_alpha=float(train.dirichlet_alpha),
+        ),
+        prefix="train.",
+    )
+
+
+def step_config(train: ml_collections.ConfigDict, names: tuple[str, ...]) -> StepConfig:
+    nan_step = train.get("debug_nan_step", -1)
+    nan_step = -1 if nan_step is None else int(nan_step)
+    modality = str(train.get("debug_nan_modality", "") or "")
+    if nan_step >= 0:
+        checks.require(
+            modality in names,
+            f"train.debug_nan_modality {modality!r} is not a modality of {list(names)}",
+        )
+    return checks.build(
+        lambda: StepConfig(
+            learning_rate=float(train.learning_rate),
+            grad_clip_norm=float(train.get("grad_clip_norm", 0.0) or 0.0),
+            debug_nan_step=nan_step,
+            debug_nan_modality=modality,
+        ),
+        prefix="train.",
+    )
+
+
+def validate_config(config: ml_collections.ConfigDict) -> Settings:
+    """Check model, train and eval sections; returns the run's typed settings."""
+    checks.require_sections(config, SECTIONS)
+    model = model_config(config)
+    train = config.train
+    checks.int_at_least(train, "steps", 0, "train")
+    for key in LOOP_KEYS:
+        checks.int_at_least(train, key, 1, "train")
+    settings = Settings(
+        model=model,
+        sampler=sampler_config(train, model.names),
+        step=step_config(train, model.names),
+    )
+    validate_eval(config.eval, model.specs, LOSS_KEY)
+    return settings

@@ -1,0 +1,116 @@
+"""Which dataset a run trains on: ``config.data.source`` resolved to a Dataset, for the commands.
+
+``config.data.source``:
+- a path to an existing dataset (written with DatasetWriter), or
+- 'reference': the published DMBN data, imported once into ``<workdir>/data`` and reused;
+- 'simulate': a small dataset collected with our MuJoCo world (envs.collect) into
+  ``<workdir>/sim`` once (``config.data.simulate_episodes`` at ``simulate_image_size``);
+- 'auto': 'reference' when the published data is found, else 'simulate' (fresh machines).
+
+The published data's raw folder (`find_reference_src`) is ``config.data.reference_src``, else
+the environment variable ``DMBN_REFERENCE_DATA``, else ``../shared/reference_data/data2020``
+relative to the repository. In a multi-process run process 0 imports or simulates first and the
+others then load what it wrote. Training itself (dmbn_jax/training) only ever receives the
+resolved Dataset.
+"""
+
+import os
+import pathlib
+
+import jax
+import ml_collections
+
+from dmbn_jax.data import Dataset, load_dataset
+from dmbn_jax.data.reference_import import import_reference
+from dmbn_jax.training import sharding
+from experiments.configs import collect as collect_config
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+REFERENCE_ENV = "DMBN_REFERENCE_DATA"
+DEFAULT_REFERENCE = REPO_ROOT.parent / "shared" / "reference_data" / "data2020"
+IMPORTED_DIR = "data"
+SIMULATED_DIR = "sim"
+SOURCES = ("auto", "reference", "simulate")
+
+
+def find_reference_src(src: str | os.PathLike = "") -> pathlib.Path:
+    """The published data folder: ``src`` if given, else $DMBN_REFERENCE_DATA, else
+    ``../shared/reference_data/data2020`` beside the repository. FileNotFoundError naming
+    what was tried."""
+    given = str(src) or os.environ.get(REFERENCE_ENV, "")
+    if given:
+        path = pathlib.Path(given).expanduser()
+        if not path.is_dir():
+            where = "config.data.reference_src" if src else f"${REFERENCE_ENV}"
+            raise FileNotFoundError(f"reference data folder {path} ({where}) does not exist")
+        return path
+    if DEFAULT_REFERENCE.is_dir():
+        return DEFAULT_REFERENCE
+    raise FileNotFoundError(
+        f"no dataset given and the published DMBN data was not found at {DEFAULT_REFERENCE}. "
+        "Pass --config.data.source=<dataset dir> or --config.data.reference_src=<data2020 dir> "
+        f"(or set ${REFERENCE_ENV})."
+    )
+
+
+def reference_found(src: str | os.PathLike = "") -> bool:
+    try:
+        find_reference_src(src)
+    except FileNotFoundError:
+        return False
+    return True
+
+
+def import_reference_once(src: str | os.PathLike, out: pathlib.Path) -> Dataset:
+    """The published data imported at ``out``: loaded if a (complete: imports are atomic)
+    import is already there, else imported from ``src`` ('' = the default locations)."""
+    if out.exists():
+        return load_dataset(out)
+    return import_reference(find_reference_src(src), out)
+
+
+def simulate_once(data_config: ml_collections.ConfigDict, out: pathlib.Path) -> Dataset:
+    """Collect a small simulated push/grasp dataset into ``out`` unless it is already there."""
+    # lazy: the simulator (mujoco, MJX, a GL backend) loads only when a dataset is simulated
+    from envs.collect import DATASET_DIR, collect_dataset
+
+    if (out / DATASET_DIR).exists():
+        return load_dataset(out / DATASET_DIR)
+    config = collect_config.get_config()
+    config.num_episodes = int(data_config.get("simulate_episodes", 40))
+    config.image_size = int(data_config.get("simulate_image_size", 64))
+    config.seed = int(data_config.get("simulate_seed", 0))
+    collect_dataset(config, out)
+    return load_dataset(out / DATASET_DIR)
+
+
+def source_kind(data_config: ml_collections.ConfigDict) -> str:
+    """'reference' | 'simulate' | 'path': what ``data_config.source`` asks for ('auto' decided)."""
+    source = str(data_config.source)
+    if source == "auto":
+        return "reference" if reference_found(data_config.get("reference_src", "")) else "simulate"
+    return source if source in SOURCES else "path"
+
+
+def _resolve_here(data_config: ml_collections.ConfigDict, workdir: pathlib.Path) -> Dataset:
+    kind = source_kind(data_config)
+    if kind == "simulate":
+        return simulate_once(data_config, workdir / SIMULATED_DIR)
+    if kind == "reference":
+        return import_reference_once(data_config.get("reference_src", ""), workdir / IMPORTED_DIR)
+    path = pathlib.Path(str(data_config.source)).expanduser()
+    if not path.exists():
+        raise FileNotFoundError(f"dataset {path} (config.data.source) does not exist")
+    return load_dataset(path)
+
+
+def resolve_dataset(data_config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> Dataset:
+    """The Dataset that ``data_config.source`` names (importing or simulating it into
+    ``workdir`` if asked; process 0 first when several processes run)."""
+    workdir = pathlib.Path(workdir)
+    if source_kind(data_config) == "path" or jax.process_count() == 1:
+        return _resolve_here(data_config, workdir)
+    main = sharding.is_main_process()
+    dataset = _resolve_here(data_config, workdir) if main else None
+    sharding.sync("dataset_written")
+    return dataset if main else _resolve_here(data_config, workdir)

@@ -1,6 +1,7 @@
 """The import graph keeps its layers (ast over the sources; nothing is imported).
 
-- ``dmbn_jax/model/`` imports nothing else of the project (it is the pure model);
+- ``dmbn_jax/model/`` imports nothing else of the project (it is the pure model), nor does
+  ``dmbn_jax/data/`` (the dataset format);
 - ``dmbn_jax/training/`` and ``dmbn_jax/model/`` never import the simulator (``envs``), the
   entry points (``experiments``) or the analysis/figures (``dmbn_jax.analysis``), nor
   matplotlib or mujoco;
@@ -83,13 +84,14 @@ def _violations(roots: tuple[str, ...], forbidden) -> list[str]:
     return out
 
 
-def test_the_model_imports_nothing_else_of_the_project():
+@pytest.mark.parametrize("package", ["dmbn_jax.model", "dmbn_jax.data"])
+def test_model_and_data_import_nothing_else_of_the_project(package):
     def forbidden(module):
-        if any(_within(module, p) for p in PROJECT) and not _within(module, "dmbn_jax.model"):
-            return "the model is pure: no other project package"
+        if any(_within(module, p) for p in PROJECT) and not _within(module, package):
+            return f"{package} is a bottom layer: no other project package"
         return None
 
-    assert _violations(("dmbn_jax/model",), forbidden) == []
+    assert _violations((package.replace(".", "/"),), forbidden) == []
 
 
 @pytest.mark.parametrize("layer", ["dmbn_jax/training", "dmbn_jax/model"])

@@ -1,4 +1,4 @@
-"""The training loop shared by DMBN (training/train.py) and the MVAE baseline (mvae_train.py).
+"""The training loop shared by DMBN (training/dmbn/train.py) and the MVAE (training/mvae/train.py).
 
 Each step's metrics are checked one step late, so the host never stalls the device; a log,
 evaluation or checkpoint boundary checks at once. A non-finite step raises NonFiniteLossError

@@ -25,17 +25,20 @@ def get_config() -> ml_collections.ConfigDict:
     config.model = paper_model_config(image_size=128)
     config.model.name = "dmbn"
     config.model.dtype = "float32"  # compute dtype of conv/dense; params stay float32
-    # Same parameters and values either way. H100, B=128, K=1 train step: direct 28.4 ms vs
-    # fused 31.2 ms (float32), 17.8 vs 18.8 ms (bfloat16); on CPU fused is ~2x faster.
+    # Same parameters and values either way; 'direct' trains faster on an H100, 'fused' on a
+    # CPU (measurements: BUILD.md, "Image decoder convolutions").
     config.model.upsample_conv = "direct"
 
     config.data = ml_collections.ConfigDict()
-    config.data.source = "reference"  # a dataset directory, or 'reference' (published data)
-    config.data.reference_src = ""  # '' = look for ../shared/reference_data/data2020
+    # A dataset directory, 'reference' (published data), 'simulate' or 'auto' (experiments/
+    # datasets.py resolves it; training receives the dataset).
+    config.data.source = "reference"
+    # '' = $DMBN_REFERENCE_DATA, else ../shared/reference_data/data2020 beside the repository
+    config.data.reference_src = ""
     config.data.train_split = "train"
     config.data.eval_split = "val"
     # 'auto' | 'always' (a copy per device) | 'sharded' (split by episode over the devices)
-    # | 'never' (host gather per step); see dmbn_jax/training/parallel.py
+    # | 'never' (host gather per step); see dmbn_jax/training/input_pipeline.py
     config.data.on_device = "auto"
     config.data.device_fraction = 0.5  # 'auto': on device if it takes <= this of its memory
 

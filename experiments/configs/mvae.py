@@ -61,7 +61,7 @@ def get_config(variant: str = "code") -> ml_collections.ConfigDict:
 
     config.data = ml_collections.ConfigDict()
     config.data.source = "reference"  # a dataset directory, or 'reference' (published data)
-    config.data.reference_src = ""  # '' = look for ../shared/reference_data/data2020
+    config.data.reference_src = ""  # '' = $DMBN_REFERENCE_DATA, else ../shared/reference_data
     config.data.train_split = "train"
     config.data.eval_split = "val"
     config.data.on_device = "auto"  # 'auto' | 'always' | 'never' (host gather per step)

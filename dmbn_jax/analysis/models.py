@@ -48,9 +48,16 @@ class Model:
     params: Any
     workdir: pathlib.Path | None = None
 
-    @property
+    @functools.cached_property
     def specs(self) -> dict[str, ModalitySpec]:
         return modality_specs_from_config(self.config.model)
+
+    @functools.cached_property
+    def dmbn_config(self) -> DMBNConfig:
+        """The typed model config of a DMBN (built once per Model)."""
+        if self.kind != "dmbn":
+            raise ValueError(f"{self.label} has no DMBNConfig")
+        return DMBNConfig.from_config(self.config.model)
 
     @property
     def label(self) -> str:
@@ -128,7 +135,7 @@ def _dmbn_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict)
         for n, v in w.items()
         if v > 0
     }
-    out = inference.predict_batch(model.params, model.config, observations, w, t)
+    out = inference.predict_batch(model.params, model.dmbn_config, observations, w, t)
     return {n: mean for n, (mean, _) in out.items()}
 
 
@@ -221,7 +228,7 @@ def encode_states(
     if episode.size == 0:
         raise ValueError("no states selected to encode")
     specs = model.specs
-    fn = _encode_fn(DMBNConfig.from_config(model.config.model))
+    fn = _encode_fn(model.dmbn_config)
     t_all = np.asarray(data.t, np.float32)[episode, step]
     per: dict[str, list[np.ndarray]] = {n: [] for n in specs}
     blended = []

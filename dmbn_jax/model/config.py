@@ -57,6 +57,8 @@ UPSAMPLE_CONVS = ("fused", "direct", "s2d")
 ENCODER_STEMS = ("direct", "s2d")
 
 
+# The model imports nothing else of the project, so it keeps this one check of its own (the
+# trainers' are in training/config_checks.py).
 def _positive_int(name: str, value: Any) -> None:
     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
         raise ValueError(f"model {name} must be an int >= 1, got {value!r}")

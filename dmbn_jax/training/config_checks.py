@@ -1,5 +1,7 @@
-"""The config checks every trainer uses when it builds its typed settings: one clear
-``ValueError('invalid config: ...')`` naming the problem, before anything is loaded or compiled."""
+"""The config checks every trainer uses when it builds its typed settings (and the typed
+configs of training use in their ``__post_init__``): one clear ``ValueError('invalid config:
+...')`` naming the problem, before anything is loaded or compiled. The model checks its own
+``DMBNConfig`` (model/config.py): it imports nothing else of the project."""
 
 from __future__ import annotations
 
@@ -17,12 +19,22 @@ def require(cond: bool, message: str) -> None:
         raise ValueError(f"invalid config: {message}")
 
 
+def is_int_at_least(value, minimum: int) -> bool:
+    """True for an int (not a bool) >= minimum."""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+
+
+def check_int(name: str, value, minimum: int = 1) -> None:
+    """ValueError('<name> must be an int >= <minimum>, got ...') unless `is_int_at_least`."""
+    if not is_int_at_least(value, minimum):
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+
+
 def int_at_least(section: ml_collections.ConfigDict, key: str, minimum: int, where: str) -> int:
     """``section[key]`` if it is an int (not a bool) >= minimum; ``where`` names the section."""
     value = section.get(key)
     require(
-        isinstance(value, int) and not isinstance(value, bool) and value >= minimum,
-        f"{where}.{key} must be an int >= {minimum}, got {value!r}",
+        is_int_at_least(value, minimum), f"{where}.{key} must be an int >= {minimum}, got {value!r}"
     )
     return value
 

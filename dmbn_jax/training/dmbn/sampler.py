@@ -20,14 +20,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from dmbn_jax.training.config_checks import check_int
 from dmbn_jax.training.types import TrajectoryData
 
 AVAILABILITY_MODES = ("ones", "drop")
-
-
-def _int_at_least(name: str, value, minimum: int = 1) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +50,7 @@ class SamplerConfig:
 
     def __post_init__(self):
         for name in ("batch_size", "obs_max", "num_targets"):
-            _int_at_least(name, getattr(self, name))
+            check_int(name, getattr(self, name))
         if not self.modalities:
             raise ValueError("at least one modality is needed")
         if len(set(self.modalities)) != len(self.modalities):

@@ -21,21 +21,24 @@ import pathlib
 import jax
 import ml_collections
 from absl import flags
-from ml_collections import config_flags
 
 from dmbn_jax.analysis.models import Model, Trainable, load_model, model_kind
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, load_dataset
 from dmbn_jax.training import checkpoint as ckpt_lib
-from experiments import datasets, trainers
+from experiments import datasets, runtime_flags, trainers
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = str(REPO_ROOT / "experiments" / "configs" / "experiments.py")
 
-CONFIG = config_flags.DEFINE_config_file(
-    "config", f"{DEFAULT_CONFIG}:paper", "Experiments config (experiments/configs/experiments.py)."
+CONFIG = runtime_flags.define_config_flag(
+    "config",
+    f"{DEFAULT_CONFIG}:paper",
+    "Experiments config (experiments/configs/experiments.py:<paper|small|tiny>).",
 )
-WORKDIR = flags.DEFINE_string("workdir", None, "Output folder: results/ and any trained model.")
+WORKDIR = flags.DEFINE_string(
+    "workdir", None, "Output folder: results/ and any trained model (required)."
+)
 DMBN_WORKDIR = flags.DEFINE_string("dmbn_workdir", None, "A trained DMBN run (else trained).")
 MVAE_WORKDIR = flags.DEFINE_string("mvae_workdir", None, "A trained MVAE run (else trained).")
 TRAIN_STEPS = flags.DEFINE_integer(

@@ -11,16 +11,23 @@ from envs import collect  # first: it picks the GL backend before anything impor
 import sys
 
 from absl import app, flags
-from ml_collections import config_flags
 
-from experiments import runtime_flags
+from experiments import console, runtime_flags
 
-_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/collect.py")
-_WORKDIR = flags.DEFINE_string("workdir", None, "output directory", required=True)
+_CONFIG = runtime_flags.define_config_flag(
+    "config",
+    str(runtime_flags.CONFIGS / "collect.py"),
+    "Collection config (default experiments/configs/collect.py); override fields with "
+    "--config.<field>=..., e.g. --config.num_episodes=40.",
+)
+_WORKDIR = flags.DEFINE_string(
+    "workdir", None, "Output directory: <workdir>/dataset, summary.json (required).", required=True
+)
 _RESUME = flags.DEFINE_bool("resume", False, "keep the episodes on disk and continue")
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace an existing dataset in workdir")
 _PROGRESS = flags.DEFINE_bool("progress", True, "show a progress bar")
 _CACHE = runtime_flags.define_compilation_cache_flag()
+app.call_after_init(console.setup)  # plain log lines; other libraries' INFO hidden
 
 
 def main(argv: list[str]) -> None:

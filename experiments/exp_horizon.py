@@ -12,12 +12,15 @@ prints the summary. Shared flags: experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import horizon
-from experiments import cli
+from experiments import cli, console
 
 _CONDITION = flags.DEFINE_string(
     "condition", "all", "Observed at the conditioning step: 'all' or one modality (e.g. image)."
 )
 _METRIC = flags.DEFINE_string("metric", "mse", "Error plotted and tabulated (mse, mae, mae_255).")
+
+flags.adopt_module_key_flags(cli)  # --help lists the shared flags (--workdir, --data, ...)
+app.call_after_init(console.setup)  # plain log lines; orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:
@@ -33,6 +36,7 @@ def main(argv: list[str]) -> None:
         models = [cli.get_model(common, k, dataset) for k in kinds]
         table = horizon.run(models, dataset, options, out)
     print(table)
+    print(f"results in {out.final}")
 
 
 if __name__ == "__main__":

@@ -14,10 +14,13 @@ prints the table. Shared flags (--split defaults to train here): experiments/cli
 from absl import app, flags
 
 from dmbn_jax.analysis import latent
-from experiments import cli
+from experiments import cli, console
 
 _STEPS = flags.DEFINE_list("snapshot_steps", [], "Training steps of the snapshots.")
 _MAX_STATES = flags.DEFINE_integer("max_states", 4000, "States used by the blending ratio.")
+
+flags.adopt_module_key_flags(cli)  # --help lists the shared flags (--workdir, --data, ...)
+app.call_after_init(console.setup)  # plain log lines; orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:
@@ -40,6 +43,7 @@ def main(argv: list[str]) -> None:
         trainable = cli.trainable(common, ("dmbn",), dataset, latent.RUNS, final=True)
         table = latent.run(trainable, dataset, options, out)
     print(table)
+    print(f"results in {out.final}")
 
 
 if __name__ == "__main__":

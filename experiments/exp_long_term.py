@@ -11,12 +11,15 @@ table. Shared flags: experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import long_term
-from experiments import cli
+from experiments import cli, console
 
 _NUM_FRAMES = flags.DEFINE_integer("num_frames", 8, "Frames shown per episode.")
 _EPISODES = flags.DEFINE_list(
     "episodes", [], "Positions in the split to draw (default: first push and first grasp)."
 )
+
+flags.adopt_module_key_flags(cli)  # --help lists the shared flags (--workdir, --data, ...)
+app.call_after_init(console.setup)  # plain log lines; orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:
@@ -33,6 +36,7 @@ def main(argv: list[str]) -> None:
         model = cli.get_model(common, "dmbn", dataset)
         table = long_term.run(model, dataset, options, out)
     print(table)
+    print(f"results in {out.final}")
 
 
 if __name__ == "__main__":

@@ -13,11 +13,14 @@ Shared flags: experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import missing_modality
-from experiments import cli
+from experiments import cli, console
 
 _SIZES = flags.DEFINE_list("sizes", ["5", "10", "20", "40", "80"], "Training-set sizes.")
 _SEEDS = flags.DEFINE_list("seeds", ["0", "1", "2"], "Seeds (one run per size and seed).")
 _MODELS = flags.DEFINE_list("models", ["dmbn", "mvae"], "Models to compare.")
+
+flags.adopt_module_key_flags(cli)  # --help lists the shared flags (--workdir, --data, ...)
+app.call_after_init(console.setup)  # plain log lines; orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:
@@ -38,6 +41,7 @@ def main(argv: list[str]) -> None:
         trainable = cli.trainable(common, options.models, dataset, missing_modality.RUNS)
         table = missing_modality.run(trainable, dataset, options, out)
     print(table)
+    print(f"results in {out.final}")
 
 
 if __name__ == "__main__":

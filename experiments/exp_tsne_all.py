@@ -12,9 +12,12 @@ here): experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import tsne_all
-from experiments import cli
+from experiments import cli, console
 
 _NEIGHBOURS = flags.DEFINE_integer("neighbours", 5, "k of the nearest-neighbour agreement.")
+
+flags.adopt_module_key_flags(cli)  # --help lists the shared flags (--workdir, --data, ...)
+app.call_after_init(console.setup)  # plain log lines; orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:
@@ -27,6 +30,7 @@ def main(argv: list[str]) -> None:
         model = cli.get_model(common, "dmbn", dataset)
         table = tsne_all.run(model, dataset, options, out)
     print(table)
+    print(f"results in {out.final}")
 
 
 if __name__ == "__main__":

@@ -12,9 +12,12 @@ from absl import app, flags
 from dmbn_jax.data import format_summary
 from dmbn_jax.data.reference_alignment import format_alignment, measure_alignment
 from dmbn_jax.data.reference_import import FRAME_OFFSET, frame_report, import_reference
+from experiments import console
 
-_SRC = flags.DEFINE_string("src", None, "data2020 directory (<demo>/<grasp|move>/...).")
-_OUT = flags.DEFINE_string("out", None, "Output dataset directory (must not exist).")
+_SRC = flags.DEFINE_string("src", None, "data2020 directory (<demo>/<grasp|move>/...) (required).")
+_OUT = flags.DEFINE_string(
+    "out", None, "Output dataset directory, must not exist (required unless --check_alignment)."
+)
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Replace an existing dataset at --out.")
 _FRAME_OFFSET = flags.DEFINE_integer(
     "frame_offset", FRAME_OFFSET, "Frame paired with joint row 0 (see reference_import.py)."
@@ -24,6 +27,7 @@ _CHECK_ALIGNMENT = flags.DEFINE_bool(
     "check_alignment", False, "Only print which frame offset matches the joint rows best."
 )
 flags.mark_flags_as_required(["src"])
+app.call_after_init(console.setup)  # plain log lines
 
 
 def main(argv: list[str]) -> None:

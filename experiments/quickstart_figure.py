@@ -12,12 +12,15 @@ from absl import app, flags
 
 from dmbn_jax.analysis.quickstart_figure import write_quickstart_figure
 from dmbn_jax.inference import restore
-from experiments import datasets
+from experiments import console, datasets
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "Training workdir.", required=True)
+_WORKDIR = flags.DEFINE_string(
+    "workdir", None, "A DMBN training workdir (required).", required=True
+)
 _OUT = flags.DEFINE_string("out", "", "Output PNG (default <workdir>/quickstart.png).")
 _SPLIT = flags.DEFINE_string("split", "", "Split (default: config.figure.split).")
 _EPISODE = flags.DEFINE_integer("episode", None, "Episode position within the split.")
+app.call_after_init(console.setup)  # orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:

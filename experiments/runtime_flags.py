@@ -1,5 +1,6 @@
 """Command-line flags shared by several entry points (absl flags live here, never in the
-library): multi-process start-up and JAX's persistent compilation cache.
+library): config files read from the repository, multi-process start-up and JAX's persistent
+compilation cache.
 
 Each ``define_*`` defines its flags once per process (call it at a command's import) and
 returns the function its ``main`` calls first thing.
@@ -8,12 +9,54 @@ returns the function its ``main`` calls first thing.
 from __future__ import annotations
 
 import os
+import pathlib
 from collections.abc import Callable
 
 from absl import flags
+from ml_collections import config_flags
 
 from dmbn_jax import compilation_cache
 from dmbn_jax.training import distributed
+
+# Flags defined by the functions below belong to the command that calls them (its --help lists
+# them), not to this module.
+flags.disclaim_key_flags()
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+CONFIGS = REPO_ROOT / "experiments" / "configs"
+
+
+def repo_config_path(path: str) -> str:
+    """``path`` ('file.py' or 'file.py:arg'), its file taken from the repository root when it is
+    relative and not there from the current directory (so `--config=experiments/configs/...`
+    works from any directory)."""
+    file, sep, arg = str(path).partition(":")
+    if file and not os.path.isabs(file) and not os.path.exists(file):
+        in_repo = REPO_ROOT / file
+        if in_repo.exists():
+            file = str(in_repo)
+    return file + sep + arg
+
+
+class _RepoPaths:
+    """A config-file flag's parser, given `repo_config_path(path)` instead of ``path``."""
+
+    def __init__(self, parser):
+        self._parser = parser
+
+    def parse(self, path):
+        return self._parser.parse(repo_config_path(path))
+
+    def __getattr__(self, name):
+        return getattr(self._parser, name)
+
+
+def define_config_flag(name: str, default: str | None, help_string: str) -> flags.FlagHolder:
+    """A config-file flag (ml_collections) whose relative paths also resolve from the repository
+    (`repo_config_path`); ``--<name>.<field>=...`` overrides fields as usual."""
+    holder = config_flags.DEFINE_config_file(name, default, help_string)
+    flags.FLAGS[name].parser = _RepoPaths(flags.FLAGS[name].parser)
+    return holder
 
 
 def define_distributed_flags() -> Callable[[], bool]:

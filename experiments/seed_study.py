@@ -13,8 +13,7 @@ Multi-host: the same flags as experiments/train.py (--coordinator_address, --num
 
 import time
 
-from absl import app, flags, logging
-from ml_collections import config_flags
+from absl import app, flags
 
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import sharding
@@ -25,24 +24,27 @@ from dmbn_jax.training.dmbn.seed_study import (
     train_seeds,
 )
 from dmbn_jax.training.dmbn.settings import validate_config
-from experiments import datasets, runtime_flags
+from experiments import console, datasets, runtime_flags
 
-_CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (get_config()).")
-_WORKDIR = flags.DEFINE_string("workdir", None, "Directory holding one workdir per seed.")
+_CONFIG = runtime_flags.define_config_flag(
+    "config", None, "Config file (get_config()), e.g. experiments/configs/quickstart.py (required)."
+)
+_WORKDIR = flags.DEFINE_string(
+    "workdir", None, "Directory holding one workdir per seed (required)."
+)
 _SEEDS = flags.DEFINE_string("seeds", "0,1,2", "Comma-separated seeds.")
 _SEED_DEVICES = flags.DEFINE_integer(
     "seed_devices", 0, "Devices on the mesh's 'seed' axis (0: gcd(#seeds, #devices))."
 )
 _JOIN = runtime_flags.define_distributed_flags()
 flags.mark_flags_as_required(["config", "workdir"])
+app.call_after_init(console.setup)  # plain progress lines; orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     _JOIN()
-    if not flags.FLAGS["verbosity"].present:
-        logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
     config, workdir = _CONFIG.value, _WORKDIR.value
     start = time.perf_counter()
     seeds = parse_seeds(_SEEDS.value)

@@ -18,17 +18,24 @@ BUILD.md.
 
 import time
 
-from absl import app, flags, logging
-from ml_collections import config_flags
+from absl import app, flags
 
+from dmbn_jax.analysis.quickstart_figure import FIGURE_NAME
 from dmbn_jax.training import sharding
-from experiments import runtime_flags, trainers
+from experiments import console, runtime_flags, trainers
 
-_CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (get_config()).")
-_WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and figures.")
+_CONFIG = runtime_flags.define_config_flag(
+    "config", None, "Config file (get_config()), e.g. experiments/configs/quickstart.py (required)."
+)
+_WORKDIR = flags.DEFINE_string(
+    "workdir",
+    None,
+    "Directory for checkpoints, logs and figures; resumed if it holds a run (required).",
+)
 _JOIN = runtime_flags.define_distributed_flags()
 _CACHE = runtime_flags.define_compilation_cache_flag()
 flags.mark_flags_as_required(["config", "workdir"])
+app.call_after_init(console.setup)  # plain progress lines; orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:
@@ -36,17 +43,15 @@ def main(argv: list[str]) -> None:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     _JOIN()  # before any other JAX call; a no-op for a single process
     _CACHE()
-    if not flags.FLAGS["verbosity"].present:
-        logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
     start = time.perf_counter()
     result = trainers.train(_CONFIG.value, _WORKDIR.value)
-    logging.info("finished in %.1f s", time.perf_counter() - start)
     if not sharding.is_main_process():
         return
     metrics = getattr(result, "eval_metrics", None)
     if metrics:
         print("validation:", {k: round(v, 6) for k, v in sorted(metrics.items())})
-    print(f"wall time: {time.perf_counter() - start:.1f} s")
+    figure = f"{_WORKDIR.value}/{FIGURE_NAME}" if trainers.figure_enabled(_CONFIG.value) else None
+    print(console.train_summary(_WORKDIR.value, metrics, time.perf_counter() - start, figure))
 
 
 if __name__ == "__main__":

@@ -2,9 +2,11 @@
 
 `train(config, workdir)`: check the config and a resumed workdir's config (before any data
 work), resolve the dataset (experiments/datasets.py: a path, the published data, a simulated
-set), call the trainer's ``train_and_evaluate(config, workdir, dataset)``, then write the
-quickstart figure when ``config.figure.enabled``. The library's trainers know nothing of data
-sources, registries or figures.
+set), call the trainer's ``train_and_evaluate(config, workdir, dataset, eval_images=...)``, then
+write the quickstart figure when ``config.figure.enabled``. With the figure enabled the trainer
+is also handed ``eval_images``, which draws the figure and a predicted-vs-true frame strip at
+each evaluation for TensorBoard. The library's trainers know nothing of data sources,
+registries or figures.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 import ml_collections
 from absl import logging
 
-from dmbn_jax.analysis.quickstart_figure import write_quickstart_figure
+from dmbn_jax.analysis.quickstart_figure import quickstart_images, write_quickstart_figure
 from dmbn_jax.data import Dataset
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import sharding
@@ -62,10 +64,17 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> Trai
     trainer.validate(config)
     ckpt_lib.check_resume_config(workdir, config)
     dataset = datasets.resolve_dataset(config.data, workdir)
-    result = trainer.train_and_evaluate(config, workdir, dataset)
+    images = eval_images(config, dataset) if figure_enabled(config) else None
+    result = trainer.train_and_evaluate(config, workdir, dataset, eval_images=images)
     if figure_enabled(config):
         write_figure(config, workdir, result, dataset)
     return result
+
+
+def eval_images(config: ml_collections.ConfigDict, dataset: Dataset) -> Callable:
+    """The trainer's evaluation hook: (step, params) -> {'quickstart': the figure, 'frames':
+    predicted-vs-true frames} as uint8 arrays for TensorBoard."""
+    return lambda step, params: quickstart_images(params, config, dataset, step)
 
 
 def figure_enabled(config: ml_collections.ConfigDict) -> bool:

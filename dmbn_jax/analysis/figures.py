@@ -12,6 +12,7 @@ import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 STYLE = {
     "font.family": "serif",
@@ -27,16 +28,44 @@ STYLE = {
     "grid.alpha": 0.3,
     "lines.linewidth": 1.4,
 }
-MODEL_COLORS = {"DMBN": "tab:blue", "MVAE": "tab:orange"}
-ACTION_COLORS = {"push": "tab:green", "move": "tab:green", "grasp": "tab:red"}
-MODALITY_COLORS = {"image": "tab:blue", "joint": "tab:red"}
-FALLBACK_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
-JOINT_LABELS = tuple(f"joint {i + 1} (rad)" for i in range(6)) + ("hand opening",)
+# Okabe & Ito's colour-blind-safe palette (any two of these stay apart for the common colour
+# vision deficiencies); predicted and true curves also differ in line style.
+PALETTE = {
+    "black": "#000000",
+    "orange": "#E69F00",
+    "sky blue": "#56B4E9",
+    "green": "#009E73",
+    "yellow": "#F0E442",
+    "blue": "#0072B2",
+    "vermillion": "#D55E00",
+    "purple": "#CC79A7",
+    "gray": "#999999",
+}
+TRUE_COLOR = PALETTE["black"]
+PRED_COLOR = PALETTE["blue"]
+OBSERVED_COLOR = PALETTE["vermillion"]  # the observed step (marker line, frame border)
+MODEL_COLORS = {"DMBN": PALETTE["blue"], "MVAE": PALETTE["vermillion"]}
+ACTION_COLORS = {"push": PALETTE["green"], "move": PALETTE["green"], "grasp": PALETTE["vermillion"]}
+MODALITY_COLORS = {"image": PALETTE["blue"], "joint": PALETTE["vermillion"]}
+FALLBACK_COLORS = tuple(PALETTE[c] for c in ("orange", "sky blue", "purple", "yellow", "gray"))
+# The joint modality's 7 values: the UR10's 6 joint angles in its joint order, then the hand
+# opening (0 = open; negative = closing: about -0.11 closed in the published data, -0.09 m of
+# finger travel in our simulator). One naming for every figure and the notebook.
+JOINT_LABELS = (
+    "shoulder pan (rad)",
+    "shoulder lift (rad)",
+    "elbow (rad)",
+    "wrist 1 (rad)",
+    "wrist 2 (rad)",
+    "wrist 3 (rad)",
+    "hand opening (0 = open)",
+)
 METRIC_LABELS = {
     "mse": "MSE",
     "mae": "MAE",
     "mae_255": "MAE (0-255 scale)",
 }
+BAND_LABEL = "predicted \u00b11\u03c3"  # the legend entry of a predicted mean's +-1 std band
 
 
 def style():
@@ -59,19 +88,24 @@ def frame_steps(length: int, num_frames: int, always: Sequence[int] = ()) -> lis
 
 
 def vector_labels(name: str, dim: int) -> list[str]:
-    """Axis labels of a vector modality's values (the joint modality's have units)."""
+    """Axis labels of a vector modality's values (the joint modality's are named, with units)."""
     if name == "joint" and dim == len(JOINT_LABELS):
         return list(JOINT_LABELS)
     return [f"{name}[{i}]" for i in range(dim)]
 
 
 def error_label(modality: str, metric: str, kind: str) -> str:
-    """y-axis label of an error with its unit."""
+    """y-axis label of an error with its unit (an MSE has the square of the values' unit)."""
     base = METRIC_LABELS.get(metric, metric)
+    squared = metric == "mse"
     if kind == "image":
-        unit = "per pixel value, 0-255" if metric == "mae_255" else "per pixel value, [0, 1] units"
+        scale = "0-255" if metric == "mae_255" else "[0, 1]"
+        unit = f"per pixel value, {scale} scale" + (", squared" if squared else "")
+    elif modality == "joint":
+        unit = "per value, rad\u00b2" if squared else "per value, rad"
+        unit += "; hand opening included"
     else:
-        unit = "per value, rad" if modality == "joint" else "per value, raw units"
+        unit = "per value, raw units" + (" squared" if squared else "")
     return f"{modality} {base}\n({unit})"
 
 
@@ -134,9 +168,11 @@ def trajectory_figure(
             if i >= d:
                 ax.set_visible(False)
                 continue
-            ax.plot(steps, true_vector[:, i], color="k", label="true")
-            ax.plot(steps, pred_vector[:, i], color="tab:blue", linestyle="--", label="predicted")
-            ax.axvline(cond_step, color="tab:gray", linestyle=":", linewidth=1, label="observed")
+            ax.plot(steps, true_vector[:, i], color=TRUE_COLOR, label="true")
+            ax.plot(steps, pred_vector[:, i], color=PRED_COLOR, linestyle="--", label="predicted")
+            ax.axvline(
+                cond_step, color=OBSERVED_COLOR, linestyle=":", linewidth=1, label="observed"
+            )
             ax.set_title(labels[i])
             if i // vec_cols == vec_rows - 1 or i + vec_cols >= d:
                 ax.set_xlabel("time step")
@@ -150,6 +186,13 @@ def _band(ax, x, mean, spread, label: str, color: str, marker: str = "o") -> Non
     x, mean, spread = (np.asarray(v, np.float64) for v in (x, mean, spread))
     ax.plot(x, mean, marker=marker, markersize=3, color=color, label=label)
     ax.fill_between(x, mean - spread, mean + spread, color=color, alpha=0.2, linewidth=0)
+
+
+def _legend_with_band(ax, band: str) -> None:
+    """The axis' legend plus one grey patch entry saying what the shaded bands are."""
+    handles, _ = ax.get_legend_handles_labels()
+    patch = Patch(facecolor=PALETTE["gray"], alpha=0.4, linewidth=0, label=band)
+    ax.legend(handles=[*handles, patch], frameon=False)
 
 
 def missing_modality_figure(
@@ -171,7 +214,7 @@ def missing_modality_figure(
         for ax, (title, target, kind) in zip(axes.ravel(), panels, strict=False):
             for (panel, model), (x, mean, std) in curves.items():
                 if panel == title:
-                    _band(ax, x, mean, std, model, MODEL_COLORS.get(model, "k"))
+                    _band(ax, x, mean, std, model, MODEL_COLORS.get(model, TRUE_COLOR))
             ax.set_xscale("log", base=2)
             xs = sorted({int(v) for (p, _), c in curves.items() if p == title for v in c[0]})
             ax.set_xticks(xs, [str(v) for v in xs])
@@ -182,7 +225,7 @@ def missing_modality_figure(
             ax.set_title(title)
             ax.set_xlabel("number of training trajectories")
             ax.set_ylabel(error_label(target, metric, kind))
-            ax.legend(frameon=False)
+            _legend_with_band(ax, "\u00b11\u03c3 over seeds")
         for ax in axes.ravel()[n:]:
             ax.set_visible(False)
         fig.suptitle("lines: mean over seeds; shaded: \u00b1 1 standard deviation", fontsize=8)
@@ -207,12 +250,12 @@ def horizon_figure(
         for ax, (name, kind) in zip(axes, modalities, strict=True):
             for (modality, model), c in curves.items():
                 if modality == name:
-                    color = MODEL_COLORS.get(model, "k")
+                    color = MODEL_COLORS.get(model, TRUE_COLOR)
                     _band(ax, c["offset"], c["mean"], c["sem"], model, color, marker="")
             ax.set_xlabel("prediction step (steps from the observed step)")
             ax.set_ylabel(error_label(name, metric, kind))
             ax.set_title(f"{name} prediction")
-            ax.legend(frameon=False)
+            _legend_with_band(ax, "\u00b11 standard error")
         fig.suptitle(
             "lines: mean over all steps at that distance; shaded: \u00b1 1 standard error",
             fontsize=8,
@@ -258,7 +301,7 @@ def ratio_figure(steps: Sequence[int], ratios: Sequence[float]) -> Figure:
     with style():
         fig = Figure(figsize=(3.4, 2.4))
         ax = fig.subplots()
-        ax.plot(steps, ratios, marker="o", markersize=3, color="tab:purple")
+        ax.plot(steps, ratios, marker="o", markersize=3, color=PALETTE["purple"])
         ax.set_xlabel("training step")
         ax.set_ylabel("blending ratio\n(same-state / different-state distance)")
         ax.set_ylim(bottom=0)

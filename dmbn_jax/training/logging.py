@@ -1,5 +1,11 @@
 """Metric logging: TensorBoard event files (tensorboardX) plus a JSONL log, one record a line.
 
+TensorBoard gets the scalars under ``<split>/<name>``, the run's config as hyper-parameters (the
+HParams dashboard, and as text), and whatever images the trainer is handed at evaluation steps
+(the quickstart figure and a predicted-vs-true frame strip: experiments/trainers.py draws them;
+training only logs the arrays). View with ``tensorboard --logdir runs/`` (``pip install -e
+'.[viz]'``).
+
 Each record is ``{"step": int, "split": str, "time": float, <name>: float, ...}``. On resume the
 JSONL file is appended to; records from steps after the resumed checkpoint (written by the
 interrupted run) are kept, so readers should take the last record per (split, step).
@@ -12,7 +18,8 @@ import math
 import os
 import pathlib
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -22,6 +29,21 @@ TENSORBOARD_DIR = "tensorboard"
 
 def _to_float(value) -> float:
     return float(np.asarray(value))
+
+
+def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, int | float | str]:
+    """Dotted keys -> scalar values of a nested config (lists, tuples and None as text), as
+    TensorBoard's hyper-parameters take them."""
+    out: dict[str, int | float | str] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten_config(value, f"{name}."))
+        elif isinstance(value, bool | int | float | str):
+            out[name] = value
+        else:
+            out[name] = str(value)
+    return out
 
 
 class MetricLogger:
@@ -55,6 +77,28 @@ class MetricLogger:
             for k, v in values.items():
                 self._tb.add_scalar(f"{split}/{k}", v, int(step))
 
+    def write_hparams(self, config, metrics: Sequence[str] = ()) -> None:
+        """The run's config (a ConfigDict or a mapping) as TensorBoard hyper-parameters (in
+        this run's own event file, so the HParams dashboard links them to its scalars
+        ``metrics``, e.g. 'val/loss') and as a JSON text summary."""
+        if self._tb is None:
+            return
+        from tensorboardX.summary import hparams
+
+        config = config.to_dict() if hasattr(config, "to_dict") else dict(config)
+        values = flatten_config(config)
+        for summary in hparams(values, {m: 0.0 for m in metrics}):
+            self._tb.file_writer.add_summary(summary)
+        text = json.dumps(_plain(config), indent=1, sort_keys=True, default=str)
+        self._tb.add_text("config", "    " + text.replace("\n", "\n    "), 0)
+
+    def write_images(self, step: int, images: Mapping[str, np.ndarray], split: str = "val"):
+        """uint8 [H, W, 3] images under ``<split>/<name>`` at ``step`` (TensorBoard only)."""
+        if self._tb is None:
+            return
+        for name, image in images.items():
+            self._tb.add_image(f"{split}/{name}", np.asarray(image), int(step), dataformats="HWC")
+
     def flush(self) -> None:
         if self._jsonl is None:
             return
@@ -75,6 +119,10 @@ class MetricLogger:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _plain(config: Mapping[str, Any]) -> dict:
+    return {k: _plain(v) if isinstance(v, Mapping) else v for k, v in config.items()}
 
 
 def read_jsonl(path: str | os.PathLike) -> list[dict]:

@@ -8,13 +8,15 @@ before anything is saved after it, so the last good checkpoint stays in place.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from collections.abc import Callable
 
 import jax
 import ml_collections
 import numpy as np
+from absl import logging
+
+from dmbn_jax.training.progress import announce_first_call, progress_bar
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -62,20 +64,32 @@ class LoopHooks:
     main: bool = True
 
 
-def run_hooks(step, check, evaluate, best_value, ckpt, logger, main: bool = True) -> LoopHooks:
+def run_hooks(
+    step, check, evaluate, best_value, ckpt, logger, main: bool = True, images=None
+) -> LoopHooks:
     """LoopHooks of one run: metrics to ``logger``, checkpoints to ``ckpt`` (a Checkpointer).
 
     evaluate: params -> validation metrics; best_value: those metrics -> the float the best
-    checkpoint is chosen by (the same on every process).
+    checkpoint is chosen by (the same on every process); images: (step, params) -> name ->
+    uint8 [H, W, 3], logged to TensorBoard at each recorded evaluation by the main process
+    (drawn by the caller: training draws nothing itself).
     """
 
     def log(step, metrics, rate):
         logger.write(step, {**metrics, "steps_per_s": rate}, split="train")
 
+    evaluate = announce_first_call(evaluate, "the evaluation")
+
     def evaluate_state(state, step, record):
+        start = time.perf_counter()
         metrics = evaluate(state.params)
+        took = time.perf_counter() - start
+        if "loss" in metrics:
+            logging.info("step %d: validation loss %.6g (%.1f s)", step, metrics["loss"], took)
         if record:
             logger.write(step, metrics, split="val")
+            if images is not None and main:
+                logger.write_images(step, images(step, state.params))
             if step > 0:
                 ckpt.save_best(step, state.params, best_value(metrics))
         return metrics
@@ -88,6 +102,7 @@ def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, h
     metrics or None). config.train gives the log / eval / checkpoint cadence; config.eval
     .at_start whether step 0 is evaluated."""
     tc = config.train
+    step_fn = announce_first_call(hooks.step, "the train step")
     initial = None
     if start == 0 and config.eval.get("at_start", True):
         initial = hooks.evaluate(state, 0, True)
@@ -96,7 +111,7 @@ def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, h
     pending, last_metrics = None, None  # pending: (step, device metrics) checked one step late
     window_start, window_steps = time.perf_counter(), 0
     for step in range(start, total):
-        state, metrics = hooks.step(state, step)
+        state, metrics = step_fn(state, step)
         if pending is not None:
             last_metrics = hooks.check(*pending)
         pending, done = (step, metrics), step + 1
@@ -126,20 +141,3 @@ def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, h
     if eval_metrics is None:  # nothing to train and no step-0 evaluation
         eval_metrics = hooks.evaluate(state, start, False)
     return state, eval_metrics, initial
-
-
-def progress_bar(tc: ml_collections.ConfigDict, start: int, total: int):
-    """A tqdm bar over the steps left (None when config.train.progress is off or none are)."""
-    if not tc.get("progress", True) or start >= total:
-        return None
-    from tqdm import tqdm
-
-    interactive = sys.stderr.isatty()
-    return tqdm(
-        total=total,
-        initial=start,
-        unit="step",
-        dynamic_ncols=True,
-        smoothing=0.1,
-        mininterval=0.5 if interactive else 30.0,  # logs: a line every 30 s, not every step
-    )

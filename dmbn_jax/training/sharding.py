@@ -79,12 +79,17 @@ def data_devices(mesh: Mesh) -> int:
 
 
 def describe(mesh: Mesh) -> str:
-    """e.g. '4 cpu devices in 1 process(es), mesh seed=1 x data=4'."""
-    platform = mesh.devices.flat[0].platform
-    return (
-        f"{mesh.devices.size} {platform} devices in {jax.process_count()} process(es), "
-        f"mesh {SEED_AXIS}={mesh.shape[SEED_AXIS]} x {DATA_AXIS}={mesh.shape[DATA_AXIS]}"
-    )
+    """What a run trains on, e.g. '4 devices (cpu), mesh data=4'; a 'seed' axis longer than 1
+    and several processes are named too ('8 devices (gpu) in 2 processes, mesh seed=2 x data=4').
+    """
+    n = mesh.devices.size
+    where = f"{n} device{'s' if n != 1 else ''} ({mesh.devices.flat[0].platform})"
+    if jax.process_count() > 1:
+        where += f" in {jax.process_count()} processes"
+    axes = f"{DATA_AXIS}={mesh.shape[DATA_AXIS]}"
+    if mesh.shape[SEED_AXIS] > 1:
+        axes = f"{SEED_AXIS}={mesh.shape[SEED_AXIS]} x {axes}"
+    return f"{where}, mesh {axes}"
 
 
 def replicated(mesh: Mesh) -> NamedSharding:

@@ -39,6 +39,7 @@ from dmbn_jax.training.dmbn.train import evaluate, initial_state, placement, pro
 from dmbn_jax.training.evaluate import load_eval_split
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, run_loop
+from dmbn_jax.training.progress import log_start
 from dmbn_jax.training.train_state import TrainState
 
 SUMMARY_NAME = "seed_study.json"
@@ -216,7 +217,7 @@ def train_seeds(
         step0 = _common_restore_step(ckpts)
         if step0 is not None:
             states = [ckpts[s].restore(st, step=step0) for s, st in zip(seeds, states, strict=True)]
-            logging.info("resumed seed study %s at step %d", workdir, step0)
+        log_start(workdir, step0)
         if sharding.is_main_process():
             for s in seeds:
                 ckpt_lib.save_config(seed_workdir(workdir, s), configs[s])

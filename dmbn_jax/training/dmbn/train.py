@@ -42,6 +42,7 @@ from dmbn_jax.training.dmbn.train_step import (
 from dmbn_jax.training.evaluate import evaluate_trajectories, load_eval_split
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
+from dmbn_jax.training.progress import log_start
 from dmbn_jax.training.train_state import (
     TrainResult,
     TrainState,
@@ -126,6 +127,9 @@ def initial_state(config, programs: Programs) -> TrainState:
     return create_train_state(params, programs.model.apply, programs.tx, run_key)
 
 
+PLACED = {"replicated": "on every device", "episode": "sharded by episode", "host": "on the host"}
+
+
 def placement(config, dataset: Dataset, specs, mesh) -> str:
     """'replicated' | 'episode' | 'host' for the training split (input_pipeline.choose_placement
     per config.data.on_device / device_fraction)."""
@@ -143,11 +147,14 @@ def train_and_evaluate(
     workdir: str | os.PathLike,
     dataset: Dataset | str | os.PathLike,
     mesh: jax.sharding.Mesh | None = None,
+    eval_images: Callable | None = None,
 ) -> TrainResult:
     """Train DMBN per ``config`` in ``workdir`` (resuming if it holds a run) on ``dataset``
     (a directory or a loaded Dataset). See module doc.
 
-    mesh: the devices to train on (default ``sharding.make_mesh()``: all of them)."""
+    mesh: the devices to train on (default ``sharding.make_mesh()``: all of them);
+    eval_images: (step, params) -> name -> uint8 [H, W, 3] images for TensorBoard at each
+    evaluation (process 0; params are a single-device copy)."""
     workdir = pathlib.Path(workdir)
     settings = validate_config(config)
     specs = settings.model.specs
@@ -164,13 +171,15 @@ def train_and_evaluate(
         dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
     )
 
-    logging.info("training on %s, dataset %s", sharding.describe(mesh), where)
+    logging.info("training on %s; training split %s", sharding.describe(mesh), PLACED[where])
     trainer = programs(settings, mesh)
     ckpt = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
     state = sharding.replicate(initial_state(config, trainer), mesh)
+    resumed = None
     if resuming and ckpt.latest_step() is not None:
         state = sharding.replicate(ckpt.restore(state), mesh)
-        logging.info("resumed %s at step %d", workdir, int(state.step))
+        resumed = int(state.step)
+    log_start(workdir, resumed)
     if sharding.is_main_process():
         ckpt_lib.save_config(workdir, config)
 
@@ -180,9 +189,13 @@ def train_and_evaluate(
     else:
         data = train_data
     logger = MetricLogger(workdir, enabled=sharding.is_main_process())
+    logger.write_hparams(config, metrics=hparam_metrics(config))
+    images = None
+    if eval_images is not None:
+        images = lambda step, params: eval_images(step, sharding.local_copy(params))  # noqa: E731
     try:
         state, final, initial = _loop(
-            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh
+            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, images
         )
         return TrainResult(state, final, initial, workdir)
     finally:
@@ -203,7 +216,12 @@ def evaluate(programs: ModelPrograms, params, eval_data, cond, config) -> dict[s
     )
 
 
-def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh):
+def hparam_metrics(config) -> list[str]:
+    """The scalars TensorBoard's HParams dashboard shows beside the config."""
+    return sorted({"val/loss", f"val/{config.eval.best_metric}"})
+
+
+def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, images):
     """The training loop (loop.run_loop); returns (state, last val metrics, step-0 or None)."""
     names = trainer.names
     batch_size = trainer.settings.sampler.batch_size
@@ -228,5 +246,6 @@ def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond
         ckpt=ckpt,
         logger=logger,
         main=sharding.is_main_process(),
+        images=images,
     )
     return run_loop(config, state, int(state.step), int(config.train.steps), hooks)

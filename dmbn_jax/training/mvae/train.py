@@ -48,6 +48,7 @@ from dmbn_jax.training.evaluate import (
 )
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
+from dmbn_jax.training.progress import log_start
 from dmbn_jax.training.train_state import TrainResult, TrainState, create_train_state
 from dmbn_jax.training.types import TrajectoryData
 
@@ -308,9 +309,11 @@ def train_and_evaluate(
     config: ml_collections.ConfigDict,
     workdir: str | os.PathLike,
     dataset: Dataset | str | os.PathLike,
+    eval_images: Callable | None = None,
 ) -> TrainResult:
     """Train the MVAE per `config` in `workdir` (resuming if it holds a run) on `dataset` (a
-    directory or a loaded Dataset). See module doc."""
+    directory or a loaded Dataset). See module doc. eval_images: (step, params) -> name ->
+    uint8 [H, W, 3] images for TensorBoard at each evaluation."""
     workdir = pathlib.Path(workdir)
     specs = validate_config(config)
     spec_map = {s.name: s for s in specs}
@@ -329,15 +332,20 @@ def train_and_evaluate(
     model = build(config)
     ckpt = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
     state = initial_state(model, config, stats)
+    resumed = None
     if resuming and ckpt.latest_step() is not None:
         state = ckpt.restore(state)
-        logging.info("resumed %s at step %d", workdir, int(state.step))
+        resumed = int(state.step)
+    device = jax.devices()[0]
+    logging.info("training the MVAE on 1 device (%s)", device.platform)
+    log_start(workdir, resumed)
     ckpt_lib.save_config(workdir, config)
 
     run = _Run(config, model, ckpt, pair_ep, pair_t, train_data, eval_data, cond)
     logger = MetricLogger(workdir)
+    logger.write_hparams(config, metrics=sorted({"val/loss", f"val/{config.eval.best_metric}"}))
     try:
-        return run.loop(state, logger, workdir)
+        return run.loop(state, logger, workdir, eval_images)
     finally:
         logger.close()
         ckpt.close()
@@ -383,7 +391,7 @@ class _Run:
         chunk = int(self.config.eval.chunk_episodes)
         return evaluate(self.eval_chunk, params, self.eval_data, self.cond, chunk)
 
-    def loop(self, state, logger, workdir) -> TrainResult:
+    def loop(self, state, logger, workdir, images=None) -> TrainResult:
         metric = self.config.eval.best_metric
         hooks = run_hooks(
             self.step,
@@ -392,6 +400,7 @@ class _Run:
             best_value=lambda m: float(m[metric]),
             ckpt=self.ckpt,
             logger=logger,
+            images=images,
         )
         state, final, initial = run_loop(self.config, state, int(state.step), self.total, hooks)
         return TrainResult(state, final, initial, workdir)

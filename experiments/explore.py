@@ -18,43 +18,112 @@
 # trajectories for many episodes at once with `jax.vmap`, plot them, and make an animated GIF of
 # the imagined frames next to the true ones.
 #
-# Parameters come from environment variables (so that the same file runs as a notebook, as a
-# script and in `tests/test_notebook.py`):
+# The same file is a notebook (`experiments/explore.ipynb`, plots inline) and a command
+# (`python -m experiments.explore --workdir=runs/quickstart`, figures written to files; `--help`
+# lists the flags). In the notebook the parameters come from environment variables:
 #
-# | variable | meaning | default |
-# | --- | --- | --- |
-# | `DMBN_WORKDIR` | a DMBN training workdir (from `experiments.train`) | `runs/quickstart` |
-# | `DMBN_DATA` | dataset directory (else the run's own `config.data.source`) | |
-# | `DMBN_SPLIT` | split to look at | `test` |
-# | `DMBN_EPISODES` | positions in the split, comma separated | `0,1` |
-# | `DMBN_OUT` | where figures and the GIF go | `<workdir>/explore` |
+# | flag | variable | meaning | default |
+# | --- | --- | --- | --- |
+# | `--workdir` | `DMBN_WORKDIR` | a DMBN run (`experiments.train`) | `runs/quickstart` |
+# | `--data` | `DMBN_DATA` | dataset directory (else the run's own `config.data.source`) | |
+# | `--split` | `DMBN_SPLIT` | split to look at | `test` |
+# | `--episodes` | `DMBN_EPISODES` | positions in the split, comma separated | `0,1` |
+# | `--out` | `DMBN_OUT` | where figures and the GIF go | `<workdir>/explore` |
+# | `--fps` | `DMBN_FPS` | frames per second of the GIF | `10` |
 #
 # This file is the source; `experiments/explore.ipynb` is generated from it with
 # `jupytext --to ipynb experiments/explore.py`.
 
 # %%
+import argparse
 import os
 import pathlib
+import sys
 
-import imageio.v2 as imageio
-import jax
-import jax.numpy as jnp
-import matplotlib.pyplot as plt
-import numpy as np
 
-from dmbn_jax.analysis import metrics
-from dmbn_jax.analysis.evaluation import load_eval_set
-from dmbn_jax.analysis.figures import style, vector_labels
-from dmbn_jax.data import load_dataset
-from dmbn_jax.inference import pack_observations, predict_batch, restore
-from dmbn_jax.model import DMBN, DMBNConfig, from_model_units
-from experiments import datasets
+def in_notebook() -> bool:
+    """Whether this runs in a Jupyter kernel (IPython is imported there; never imported here)."""
+    ipython = sys.modules.get("IPython")
+    shell = None if ipython is None else ipython.get_ipython()
+    return shell is not None and "IPKernelApp" in shell.config
 
-WORKDIR = pathlib.Path(os.environ.get("DMBN_WORKDIR", "runs/quickstart"))
-DATA = os.environ.get("DMBN_DATA", "")
-SPLIT = os.environ.get("DMBN_SPLIT", "test")
-EPISODES = [int(e) for e in os.environ.get("DMBN_EPISODES", "0,1").split(",") if e.strip()]
-OUT = pathlib.Path(os.environ.get("DMBN_OUT", "") or WORKDIR / "explore")
+
+IN_NOTEBOOK = in_notebook()
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The parameters: flags as a command, environment variables (or defaults) as flag defaults."""
+    env = os.environ.get
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.explore",
+        description="Restore a DMBN run, predict whole episodes from one image and one joint "
+        "reading, plot predicted vs true joints and frames, and write an animated GIF.",
+    )
+    parser.add_argument(
+        "--workdir",
+        default=env("DMBN_WORKDIR", "runs/quickstart"),
+        help="a DMBN training workdir from experiments.train ($DMBN_WORKDIR; runs/quickstart)",
+    )
+    parser.add_argument(
+        "--data",
+        default=env("DMBN_DATA", ""),
+        help="dataset directory ($DMBN_DATA; default: the run's config.data.source)",
+    )
+    parser.add_argument("--split", default=env("DMBN_SPLIT", "test"), help="split ($DMBN_SPLIT)")
+    parser.add_argument(
+        "--episodes",
+        default=env("DMBN_EPISODES", "0,1"),
+        help="positions in the split, comma separated ($DMBN_EPISODES; 0,1)",
+    )
+    parser.add_argument(
+        "--out",
+        default=env("DMBN_OUT", ""),
+        help="folder for the figures and the GIF ($DMBN_OUT; default <workdir>/explore)",
+    )
+    parser.add_argument(
+        "--fps", type=float, default=float(env("DMBN_FPS", "10")), help="GIF frames per second"
+    )
+    args = parser.parse_args(argv)
+    if args.fps <= 0:
+        parser.error(f"--fps must be > 0, got {args.fps}")
+    try:
+        args.episodes = [int(e) for e in args.episodes.split(",") if e.strip()]
+    except ValueError:
+        parser.error(f"--episodes must be comma-separated integers, got {args.episodes!r}")
+    return args
+
+
+# In the notebook the kernel's own arguments are not ours: defaults (environment) only.
+ARGS = parse_args([] if IN_NOTEBOOK else None)
+
+# %%
+import jax  # noqa: E402  (after the flags: --help needs nothing heavy)
+import jax.numpy as jnp  # noqa: E402
+import matplotlib  # noqa: E402
+import numpy as np  # noqa: E402
+from PIL import Image  # noqa: E402
+
+if not IN_NOTEBOOK:
+    matplotlib.use("Agg")  # a command writes files; the notebook shows its plots inline
+import matplotlib.pyplot as plt  # noqa: E402
+
+from dmbn_jax.analysis import metrics  # noqa: E402
+from dmbn_jax.analysis.evaluation import load_eval_set  # noqa: E402
+from dmbn_jax.analysis.figures import (  # noqa: E402
+    OBSERVED_COLOR,
+    PRED_COLOR,
+    TRUE_COLOR,
+    style,
+    vector_labels,
+)
+from dmbn_jax.data import load_dataset  # noqa: E402
+from dmbn_jax.inference import pack_observations, predict_batch, restore  # noqa: E402
+from dmbn_jax.model import DMBN, DMBNConfig, from_model_units  # noqa: E402
+from experiments import datasets  # noqa: E402
+
+WORKDIR = pathlib.Path(ARGS.workdir)
+DATA, SPLIT, EPISODES = ARGS.data, ARGS.split, ARGS.episodes
+OUT = pathlib.Path(ARGS.out or WORKDIR / "explore")
 OUT.mkdir(parents=True, exist_ok=True)
 print(f"run {WORKDIR}, split {SPLIT!r}, episodes {EPISODES}, outputs in {OUT}")
 
@@ -146,7 +215,7 @@ image_mse = metrics.episode_means(metrics.image_mse(pred_image, ev.data.arrays["
 joint_mse = metrics.episode_means(metrics.vector_mse(pred_joint, ev.data.arrays["joint"]), mask)
 for i, (a, e_img, e_jnt) in enumerate(zip(ev.actions, image_mse, joint_mse, strict=True)):
     print(f"episode {EPISODES[i]} ({a}): image MSE {e_img:.4g} (per pixel value, [0, 1]), ", end="")
-    print(f"joint MSE {e_jnt:.4g} (rad^2)")
+    print(f"joint MSE {e_jnt:.4g} (rad\u00b2; hand opening included)")
 
 # %% [markdown]
 # ## Joint trajectories: predicted vs true
@@ -154,14 +223,14 @@ for i, (a, e_img, e_jnt) in enumerate(zip(ev.actions, image_mse, joint_mse, stri
 # %%
 labels = vector_labels("joint", pred_joint.shape[-1])
 with style():
-    fig, axes = plt.subplots(ev.num_episodes, 7, figsize=(14, 1.9 * ev.num_episodes), squeeze=False)
+    fig, axes = plt.subplots(ev.num_episodes, 7, figsize=(14, 2.1 * ev.num_episodes), squeeze=False)
     for i in range(ev.num_episodes):
         n = lengths[i]
         for j, ax in enumerate(axes[i]):
-            ax.plot(ev.data.arrays["joint"][i, :n, j], color="k", label="true")
-            ax.plot(pred_joint[i, :n, j], color="tab:blue", linestyle="--", label="predicted")
-            ax.axvline(ev.cond[i], color="tab:gray", linestyle=":", label="observed image")
-            ax.set_title(labels[j] if i == 0 else "")
+            ax.plot(ev.data.arrays["joint"][i, :n, j], color=TRUE_COLOR, label="true")
+            ax.plot(pred_joint[i, :n, j], color=PRED_COLOR, linestyle="--", label="predicted")
+            ax.axvline(ev.cond[i], color=OBSERVED_COLOR, linestyle=":", label="observed image")
+            ax.set_title(labels[j] if i == 0 else "", fontsize=8)
             ax.set_xlabel("time step" if i == ev.num_episodes - 1 else "")
         axes[i, 0].set_ylabel(f"{ev.actions[i]} {EPISODES[i]}")
     axes[0, 0].legend(frameon=False, fontsize=6)
@@ -203,5 +272,13 @@ frames = gif_frames(
     pred_image[0, : lengths[0]], np.asarray(ev.data.arrays["image"][0, : lengths[0]])
 )
 gif_path = OUT / "imagined_vs_true.gif"
-imageio.mimsave(gif_path, list(frames), duration=0.1, loop=0)
-print(f"wrote {gif_path} ({len(frames)} frames)")
+# Pillow's GIF `duration` is milliseconds per frame (GIFs store hundredths of a second);
+# identical consecutive frames are merged into one with their durations added.
+first, *rest = (Image.fromarray(f) for f in frames)
+first.save(gif_path, save_all=True, append_images=rest, duration=round(1000 / ARGS.fps), loop=0)
+print(f"wrote {gif_path} ({len(frames)} frames at {ARGS.fps:g} fps)")
+if IN_NOTEBOOK:
+    from IPython.display import Image as ShowImage
+    from IPython.display import display
+
+    display(ShowImage(filename=str(gif_path)))

@@ -1,15 +1,19 @@
-"""experiments/explore.py (the notebook's source) runs on a tiny trained run, and
-experiments/explore.ipynb holds the same cells."""
+"""experiments/explore.ipynb runs in a Jupyter kernel (nbclient) with its plots inline and a
+10 fps GIF; experiments/explore.py, its source, is a command with flags and holds the same
+cells."""
 
 from __future__ import annotations
 
+import os
 import pathlib
 import runpy
+import subprocess
+import sys
 
 import jax
-import numpy as np
 import pytest
 from jax.experimental.compilation_cache import compilation_cache
+from PIL import Image
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "experiments" / "explore.py"
@@ -46,30 +50,102 @@ def tiny_run(tmp_path_factory):
     compilation_cache.reset_cache()
 
 
-def test_explore_runs_and_writes_gif(tiny_run, tmp_path, monkeypatch):
-    import imageio.v2 as imageio
+def gif_durations(path: pathlib.Path) -> list[int]:
+    """Milliseconds of each stored GIF frame (Pillow merges identical neighbours, adding up
+    their durations)."""
+    with Image.open(path) as gif:
+        out = []
+        for i in range(gif.n_frames):
+            gif.seek(i)
+            out.append(int(gif.info["duration"]))
+    return out
 
+
+def test_notebook_executes_with_inline_plots_and_a_10_fps_gif(tiny_run, tmp_path, monkeypatch):
+    """The .ipynb itself, in a kernel: no errors, the plot cells show PNGs inline (no backend
+    forced by the library), the GIF cell shows the GIF, and the GIF plays at 10 fps."""
+    nbclient = pytest.importorskip("nbclient")
+    nbformat = pytest.importorskip("nbformat")
     from dmbn_jax.data import load_dataset
 
     workdir, data = tiny_run
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    monkeypatch.setenv("DMBN_WORKDIR", str(workdir))
-    monkeypatch.setenv("DMBN_DATA", data)
-    monkeypatch.setenv("DMBN_EPISODES", "1,0")
-    monkeypatch.setenv("DMBN_OUT", str(tmp_path / "out"))
+    out = tmp_path / "out"
+    monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline backend, as a user's
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    for name, value in {"WORKDIR": workdir, "DATA": data, "EPISODES": "1,0", "OUT": out}.items():
+        monkeypatch.setenv(f"DMBN_{name}", str(value))
+    monkeypatch.delenv("DMBN_FPS", raising=False)
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    client = nbclient.NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(REPO)}}
+    )
+    client.execute()
+
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    errors = [o for c in code for o in c.outputs if o.output_type == "error"]
+    assert errors == []
+    plot_cells = [c for c in code if "plt.show()" in c.source]
+    assert len(plot_cells) == 2
+    for cell in plot_cells:
+        kinds = [k for o in cell.outputs if o.output_type == "display_data" for k in o.data]
+        assert "image/png" in kinds, cell.source[:80]
+    gif_cell = next(c for c in code if "imagined_vs_true.gif" in c.source)
+    assert any("image/gif" in o.get("data", {}) for o in gif_cell.outputs)
+
+    ds = load_dataset(data)
+    length = int(ds.lengths[ds.split_indices("test")][1])  # the first chosen episode
+    durations = gif_durations(out / "imagined_vs_true.gif")
+    assert all(d % 100 == 0 and d > 0 for d in durations), durations
+    assert sum(durations) == 100 * length  # 10 fps over every step of the episode
+    for name in ("joints.png", "frames.png"):
+        assert (out / name).is_file()
+
+
+def test_explore_as_a_command_takes_flags(tiny_run, tmp_path, monkeypatch):
+    """The script's flags (here --fps 5 and --episodes) drive the same cells."""
+    from dmbn_jax.data import load_dataset
+
+    workdir, data = tiny_run
+    out = tmp_path / "cmd"
+    argv = ["explore", f"--workdir={workdir}", f"--data={data}", "--episodes=0", "--fps=5"]
+    monkeypatch.setattr(sys, "argv", [*argv, f"--out={out}"])
     namespace = runpy.run_path(str(SCRIPT), run_name="__main__")
     ds = load_dataset(data)
     lengths = ds.lengths[ds.split_indices("test")]
-    assert namespace["EPISODES"] == [1, 0]
-    # The vmapped query gave a whole trajectory per chosen episode.
-    assert namespace["pred_image"].shape[:2] == (2, lengths.max())
-    assert namespace["pred_joint"].shape == (2, lengths.max(), 7)
-    for name in ("joints.png", "frames.png", "imagined_vs_true.gif"):
-        assert (tmp_path / "out" / name).is_file()
-    frames = imageio.mimread(tmp_path / "out" / "imagined_vs_true.gif")
-    assert len(frames) == lengths[1]  # the first chosen episode is test episode 1
-    assert frames[0].shape[:2] == (32 * 4, (2 * 32 + 2) * 4)
-    assert np.isfinite(namespace["image_mse"]).all() and np.isfinite(namespace["joint_mse"]).all()
+    assert namespace["EPISODES"] == [0]
+    # Whole (padded) trajectories of the chosen episode, in one vmapped query.
+    assert namespace["pred_image"].shape[:2] == (1, lengths.max())
+    assert namespace["pred_joint"].shape == (1, lengths.max(), 7)
+    durations = gif_durations(out / "imagined_vs_true.gif")
+    assert sum(durations) == 200 * lengths[0] and all(d % 200 == 0 for d in durations)
+    with Image.open(out / "imagined_vs_true.gif") as gif:
+        assert gif.size == ((2 * 32 + 2) * 4, 32 * 4)
+
+
+def test_explore_help_lists_flags_and_touches_nothing(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO), "DMBN_WORKDIR": str(tmp_path / "run")}
+    run = subprocess.run(
+        [sys.executable, "-m", "experiments.explore", "--help"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 0, run.stderr
+    for flag in ("--workdir", "--data", "--split", "--episodes", "--out", "--fps"):
+        assert flag in run.stdout
+    assert list(tmp_path.iterdir()) == []  # no <workdir>/explore, nothing else
+    bad = subprocess.run(
+        [sys.executable, "-m", "experiments.explore", "--episodes=a,b"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "--episodes must be comma-separated integers" in bad.stderr
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_notebook_matches_script():

@@ -28,6 +28,7 @@ import os
 import pathlib
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -115,6 +116,38 @@ def validate_config(config: ml_collections.ConfigDict) -> None:
     make_splits(0, dict(config.splits), int(config.split_seed))  # checks the fractions
     if not config.success_tolerance > 0:
         raise ValueError(f"config.success_tolerance must be > 0, got {config.success_tolerance}")
+
+
+def empty_splits(config: ml_collections.ConfigDict) -> tuple[list[str], int | None]:
+    """(splits with a positive fraction that config.num_episodes leaves without an episode,
+    the smallest num_episodes that fills every split, None if none up to 100x as many).
+    Splits are drawn per action (stratified), as the writer draws them."""
+    fractions, actions = dict(config.splits), tuple(config.actions)
+
+    def empty(n: int) -> list[str]:
+        labels = [actions[i % len(actions)] for i in range(n)]
+        splits = make_splits(n, fractions, int(config.split_seed), stratify_by=labels)
+        return [name for name, f in fractions.items() if float(f) > 0 and not splits[name]]
+
+    n = int(config.num_episodes)
+    missing = empty(n)
+    if not missing:
+        return [], n
+    enough = next((m for m in range(n + 1, 100 * n + 2) if not empty(m)), None)
+    return missing, enough
+
+
+def empty_split_message(config: ml_collections.ConfigDict) -> str | None:
+    """What is wrong when a split would be empty (see `empty_splits`), else None."""
+    missing, enough = empty_splits(config)
+    if not missing:
+        return None
+    fix = f"{enough} episodes would fill every split" if enough else "add episodes"
+    return (
+        f"config.splits {dict(config.splits)} leave split(s) {missing} empty with "
+        f"{config.num_episodes} episodes ({len(config.actions)} actions, split per action); "
+        f"{fix}, or set those fractions to 0"
+    )
 
 
 def check_workdir(workdir: str | os.PathLike, resume: bool, overwrite: bool) -> pathlib.Path:
@@ -317,7 +350,8 @@ def _contact_sheet(model, info, ds, settings: RenderSettings, path: pathlib.Path
         picks,
         cell=SHEET_CELL,
         settings=settings,
-        title=f"{ds.path} ({info.config.variant})",
+        title=f"{ds.path.parent.name}/{ds.path.name}: {ds.num_episodes} episodes, "
+        f"{info.config.variant} scene",
     )
     save_png(sheet, path)
 
@@ -341,6 +375,9 @@ def collect_dataset(
 
     validate_config(config)
     workdir = check_workdir(workdir, resume, overwrite)
+    problem = empty_split_message(config)
+    if problem:
+        warnings.warn(problem, stacklevel=2)
     t_start = time.perf_counter()
     physics = resolve_physics(config.physics)
     settings = render_settings(config)

@@ -26,6 +26,9 @@ _WORKDIR = flags.DEFINE_string(
 _RESUME = flags.DEFINE_bool("resume", False, "keep the episodes on disk and continue")
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace an existing dataset in workdir")
 _PROGRESS = flags.DEFINE_bool("progress", True, "show a progress bar")
+_ALLOW_EMPTY = flags.DEFINE_bool(
+    "allow_empty_splits", False, "collect even if a split with a positive fraction gets no episode"
+)
 _CACHE = runtime_flags.define_compilation_cache_flag()
 app.call_after_init(console.setup)  # plain log lines; other libraries' INFO hidden
 
@@ -36,6 +39,9 @@ def main(argv: list[str]) -> None:
     try:  # bad input: one clear line, no traceback
         collect.validate_config(_CONFIG.value)
         collect.check_workdir(_WORKDIR.value, _RESUME.value, _OVERWRITE.value)
+        problem = collect.empty_split_message(_CONFIG.value)
+        if problem and not _ALLOW_EMPTY.value:
+            raise ValueError(f"{problem} (--allow_empty_splits collects anyway)")
     except (ValueError, FileExistsError) as err:
         sys.exit(f"collect: {err}")
     _CACHE()  # MJX compiles for ~30 s on a GPU: a later run with the same shapes skips it

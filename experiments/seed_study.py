@@ -18,6 +18,7 @@ from absl import app, flags
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import sharding
 from dmbn_jax.training.dmbn.seed_study import (
+    SUMMARY_NAME,
     parse_seeds,
     seed_config,
     seed_workdir,
@@ -57,6 +58,8 @@ def main(argv: list[str]) -> None:
         for seed, metrics in result.eval_metrics.items():
             print(f"seed {seed}: validation loss {metrics['loss']:.6g}")
         print(f"wall time: {time.perf_counter() - start:.1f} s")
+        print(f"outputs in {workdir}: {SUMMARY_NAME} (metrics per seed, mean, std), seed_<s>/")
+        print(f"view with: tensorboard --logdir {workdir}  (pip install -e '.[viz]')")
 
 
 if __name__ == "__main__":

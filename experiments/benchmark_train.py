@@ -4,9 +4,15 @@ Prints two tables:
 - train: the fused sample+update step (dataset on device) per device count, compute dtype,
   decoder upsampling (config.model.upsample_conv) and encoder stem (config.model.encoder_stem),
   batch size and targets per trajectory K:
-  step time and target samples/s (= batch x K / step time; the batch is the global one,
-  split over the devices, the dataset replicated on each), and how many of
-  the step's convolutions/dots run in 16 bits (0 means the model ignores config.model.dtype);
+  step time (``--steps`` steps back to back, as the training loop runs them; the median of 3
+  such runs) and target samples/s (= batch x K / step time; the batch is the global one,
+  split over the devices, the dataset replicated on each); GFLOP per target sample from XLA's
+  cost analysis of the compiled step (``compiled.cost_analysis()['flops']``, per-device
+  program x devices / (B K)), the achieved TFLOP/s and, on a GPU in ``BF16_PEAK_TFLOPS``,
+  the fraction of the cards' dense bf16 peak; the kernels the compiled step launches
+  (``kernel_count``: HLO instructions that run, while bodies times their trip count); and
+  how many of the step's convolutions/dots run in 16 bits (0 means the model ignores
+  config.model.dtype);
 - query: whole-trajectory prediction (``--query_steps`` times, both modalities, one observation
   each) through ``inference.predict_batch``: latency for one conditioning set and throughput for
   many sets, with host packing and the transfer of float32 means and stds back to the host;
@@ -24,6 +30,7 @@ Device counts on CPU: XLA_FLAGS=--xla_force_host_platform_device_count=4 ... --d
 
 from __future__ import annotations
 
+import re
 import statistics
 
 import jax
@@ -55,7 +62,9 @@ _STEMS = flags.DEFINE_list(
 _DEVICES = flags.DEFINE_list(
     "devices", ["1", "all"], "Device counts to train on (the first k devices; 'all': every one)."
 )
-_STEPS = flags.DEFINE_integer("steps", 20, "Timed steps per setting (after 2 warm-up steps).")
+_STEPS = flags.DEFINE_integer(
+    "steps", 20, "Train steps per timed run (3 runs per setting, after a warm-up step)."
+)
 _EPISODES = flags.DEFINE_integer("episodes", 16, "Episodes in the on-device dataset.")
 _TMAX = flags.DEFINE_integer("tmax", 114, "Padded episode length (published data: 114).")
 _QUERY_STEPS = flags.DEFINE_integer("query_steps", 100, "Query times per trajectory.")
@@ -110,9 +119,69 @@ def device_counts() -> list[int]:
     return sorted(k for k in counts if 1 <= k <= n)
 
 
-def low_precision_ops(programs, state, data) -> str:
-    """How many convolutions/dots of the train step have 16-bit float operands (dtype check)."""
-    text = programs.fused_step.lower(state, data).as_text()
+# Dense bf16 peak of one card, TFLOP/s (vendor data sheets; H100 SXM and H200 share the
+# H100's tensor cores; a large bf16 matmul reached ~790 on an H200 in our runs). Longest
+# matching key of ``device_kind`` wins.
+BF16_PEAK_TFLOPS = {"H100": 989.0, "H100 PCIe": 756.0, "H200": 989.0, "A100": 312.0}
+# HLO instructions that launch no work of their own.
+_NO_KERNEL = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "after-all"}
+_COMPUTATION = re.compile(r"^(ENTRY )?%(\S+) ")
+_INSTRUCTION = re.compile(r"^\s+(?:ROOT )?%\S+ = .*?\s([a-z][\w-]*)\(")
+
+
+def bf16_peak_tflops(device_kind: str) -> float | None:
+    """Dense bf16 TFLOP/s of one card of ``device_kind`` (None: not in the table)."""
+    keys = [k for k in BF16_PEAK_TFLOPS if k in device_kind]
+    return BF16_PEAK_TFLOPS[max(keys, key=len)] if keys else None
+
+
+def kernel_count(hlo_text: str) -> int:
+    """Instructions of a compiled HLO module that run (fusions, convolutions, copies, sorts,
+    ...: on a GPU about one kernel each), from its entry computation down through while
+    loops (body x trip count, when XLA knows it), conditionals and calls. The CPU compiler's
+    small calls (threefry's rolled rounds, which GPUs unroll and fuse) count as one."""
+    comps: dict[str, list[str]] = {}
+    entry, current = None, None
+    for line in hlo_text.splitlines():
+        head = _COMPUTATION.match(line)
+        if head:
+            current = comps.setdefault(head.group(2), [])
+            entry = head.group(2) if head.group(1) else entry
+        elif current is not None and line.startswith("}"):
+            current = None
+        elif current is not None:
+            current.append(line)
+
+    def count(name: str) -> int:
+        total = 0
+        for line in comps.get(name, []):
+            op = _INSTRUCTION.match(line)
+            if not op or op.group(1) in _NO_KERNEL:
+                continue
+            if op.group(1) == "while":
+                trips = re.search(r'"known_trip_count":\{"n":"(\d+)"', line)
+                body = re.search(r"body=%([\w.-]+)", line).group(1)
+                cond = re.search(r"condition=%([\w.-]+)", line).group(1)
+                n = int(trips.group(1)) if trips else 1
+                total += n * count(body) + (n + 1) * count(cond)
+            elif "xla_cpu_small_call" in line:
+                total += 1  # a small loop (threefry's rounds) run as one call on CPU
+            elif op.group(1) in ("conditional", "call"):
+                called = re.findall(r"(?:branch_computations=\{|to_apply=|, )%([\w.-]+)", line)
+                total += max((count(c) for c in called), default=0)
+            else:
+                total += 1
+        return total
+
+    if entry is None:
+        raise ValueError("no ENTRY computation in the HLO text")
+    return count(entry)
+
+
+def low_precision_ops(lowered) -> str:
+    """How many convolutions/dots of the lowered train step have 16-bit float operands
+    (dtype check)."""
+    text = lowered.as_text()
     ops = [ln for ln in text.splitlines() if "stablehlo.convolution" in ln or "dot_general" in ln]
     # The operand types follow the last ':' (conv dim_numbers also contain '->').
     operand_types = [ln.rsplit(":", 1)[-1].split("->")[0] for ln in ops]
@@ -126,29 +195,40 @@ def median_seconds(fn, repeats: int) -> float:
 
 
 def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devices: int):
-    """(median step seconds, 16-bit op count) on the first ``devices`` devices, K = k."""
+    """Train-step numbers on the first ``devices`` devices, K = k: dict with step seconds,
+    flops (whole step, all devices), kernels and the 16-bit op count."""
     config.train.batch_size = batch_size
     config.train.num_targets = k
     mesh = sharding.make_mesh(devices=jax.devices()[:devices])
     programs = build_programs(config, mesh)
     state = sharding.replicate(initial_state(config, programs), mesh)
     data = input_pipeline.place_dataset(host_data, host_data.lengths, mesh, "replicated")
-    lp = low_precision_ops(programs, state, data)
-    state, metrics = programs.fused_step(state, data)  # a warm-up step before time_calls' own
+    lowered = programs.fused_step.lower(state, data)
+    compiled = lowered.compile()  # the one compile: timed below, and its cost analysis
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    state, metrics = compiled(state, data)  # a warm-up step
 
-    def step():
+    def steps():
         nonlocal state, metrics
-        state, metrics = programs.fused_step(state, data)
+        for _ in range(_STEPS.value):
+            state, metrics = compiled(state, data)
         return metrics
 
-    seconds = median_seconds(step, _STEPS.value)
+    seconds = median_seconds(steps, 3) / _STEPS.value
     if _PROFILE_DIR.value:
         conv = f"{config.model.upsample_conv}_{config.model.encoder_stem}"
         name = f"{config.model.dtype}_{conv}_B{batch_size}_K{k}_dev{devices}"
         with jax.profiler.trace(f"{_PROFILE_DIR.value}/{name}", create_perfetto_trace=True):
             for _ in range(3):
-                jax.block_until_ready(step())
-    return seconds, lp
+                state, metrics = compiled(state, data)
+            jax.block_until_ready(metrics)
+    return dict(
+        seconds=seconds,
+        flops=float(cost.get("flops", float("nan"))) * devices,
+        kernels=kernel_count(compiled.as_text()),
+        low_precision=low_precision_ops(lowered),
+    )
 
 
 def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
@@ -190,14 +270,36 @@ def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
     return host, on_device, compute
 
 
+TRAIN_HEADER = (
+    "| devices | dtype | upsample conv / encoder stem | batch | K | step (ms) | target samples/s "
+    "| per device | GFLOP/target | TFLOP/s | % bf16 peak | kernels | 16-bit conv+dot ops |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def train_row(k: int, dtype: str, conv: str, b: int, nt: int, r: dict, peak: float | None) -> str:
+    """One Markdown row of the train table (``peak``: one card's bf16 TFLOP/s, or None)."""
+    sps = b * nt / r["seconds"]
+    tflops = r["flops"] / r["seconds"] / 1e12
+    share = f"{100 * tflops / (peak * k):.1f}" if peak else "-"
+    return (
+        f"| {k} | {dtype} | {conv} | {b} | {nt} | {r['seconds'] * 1e3:.2f} | {sps:.0f} "
+        f"| {sps / k:.0f} | {r['flops'] / (b * nt) / 1e9:.3f} | {tflops:.2f} | {share} "
+        f"| {r['kernels']} | {r['low_precision']} |"
+    )
+
+
 def main(argv) -> None:
     del argv
     device = jax.devices()[0]
+    peak = bf16_peak_tflops(device.device_kind) if device.platform == "gpu" else None
     print(
         f"device: {device.platform} {device.device_kind}, model: {_MODEL.value}, "
-        f"image {_IMAGE_SIZE.value}, obs_max 5"
+        f"image {_IMAGE_SIZE.value}, obs_max 5; bf16 dense peak per card: "
+        f"{f'{peak:.0f} TFLOP/s' if peak else 'not in the table'}",
+        flush=True,
     )
-    data = None
+    data, params = None, None
     train_rows, query_rows = [], []
     for dtype in _DTYPES.value:
         for impl, stem in ((i, s) for i in _UPSAMPLE.value for s in _STEMS.value):
@@ -208,40 +310,38 @@ def main(argv) -> None:
             for k in device_counts():
                 for nt in (int(x) for x in _NUM_TARGETS.value):
                     for b in (int(x) for x in _BATCH_SIZES.value):
-                        label = f"{dtype} {conv} B={b} K={nt} on {k} devices"
                         if b % k:
-                            print(f"  train {label}: skipped (B % {k} != 0)")
+                            print(f"  train {dtype} {conv} B={b} K={nt}: skipped (B % {k} != 0)")
                             continue
-                        step, lp = time_train(config, b, nt, data, k)
-                        sps = b * nt / step
-                        train_rows.append((k, dtype, conv, b, nt, step * 1e3, sps, sps / k, lp))
-                        print(f"  train {label}: {step * 1e3:.2f} ms", flush=True)
+                        row = train_row(
+                            k, dtype, conv, b, nt, time_train(config, b, nt, data, k), peak
+                        )
+                        train_rows.append(row)
+                        print(f"  train {row}", flush=True)  # partial results survive a timeout
+            if not _NUM_SETS.value:
+                continue
             params = initial_state(config, build_programs(config)).params
             for s in (int(x) for x in _NUM_SETS.value):
                 latency, on_device, compute = time_query(config, params, s)
                 frames = s * _QUERY_STEPS.value / latency
                 ms = (latency * 1e3, on_device * 1e3, compute * 1e3)
-                query_rows.append((dtype, conv, s, *ms, s / latency, frames))
-                print(f"  query {dtype} {conv} sets={s}: {latency * 1e3:.2f} ms", flush=True)
-    print(f"\nparameters: {count_params(params):,}")
-    print(
-        "\n| devices | dtype | upsample conv / encoder stem | batch | K | step (ms) "
-        "| target samples/s | per device | 16-bit conv+dot ops |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|")
-    for k, dtype, impl, b, nt, ms, sps, per, lp in train_rows:
-        print(f"| {k} | {dtype} | {impl} | {b} | {nt} | {ms:.2f} | {sps:.0f} | {per:.0f} | {lp} |")
-    q = _QUERY_STEPS.value
-    print(
-        f"\n| dtype | upsample conv / encoder stem | sets | {q}-step query (ms) "
-        "| results left on device (ms) | compute only (ms) | sets/s | frames/s |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    for dtype, impl, s, ms, dev_ms, compute_ms, sets, frames in query_rows:
+                row = (
+                    f"| {dtype} | {conv} | {s} | {ms[0]:.2f} | {ms[1]:.2f} | {ms[2]:.2f} "
+                    f"| {s / latency:.2f} | {frames:.0f} |"
+                )
+                query_rows.append(row)
+                print(f"  query {row}", flush=True)
+    if params is not None:
+        print(f"\nparameters: {count_params(params):,}")
+    if train_rows:
+        print("\n" + TRAIN_HEADER + "\n" + "\n".join(train_rows))
+    if query_rows:
+        q = _QUERY_STEPS.value
         print(
-            f"| {dtype} | {impl} | {s} | {ms:.2f} | {dev_ms:.2f} | {compute_ms:.2f} | {sets:.2f} "
-            f"| {frames:.0f} |"
+            f"\n| dtype | upsample conv / encoder stem | sets | {q}-step query (ms) "
+            "| results left on device (ms) | compute only (ms) | sets/s | frames/s |"
         )
+        print("|---|---|---|---|---|---|---|---|\n" + "\n".join(query_rows))
 
 
 if __name__ == "__main__":

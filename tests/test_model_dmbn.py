@@ -338,6 +338,40 @@ def test_model_dtype_default_and_validation(tiny, apply_jit):
         _dmbn(tiny_model_config(image_size=SIZE, stages=STAGES, dtype="float64"))
 
 
+def test_packed_encoding_gives_the_masked_values_and_gradients(
+    tiny, apply_jit, grad_jit, method_jit
+):
+    """max_obs: only the present observations are encoded, packed; same outputs and grads."""
+    _, model, variables, inputs = tiny
+    obs, obs_t, obs_mask, w, p, t_target = inputs
+    present = int(np.sum(obs_mask["image"]))
+    assert present < B * N  # row 0 has padding
+    packed = jax.jit(functools.partial(model.apply, max_obs=present))
+    _assert_close(packed(variables, *inputs), apply_jit(variables, *inputs))
+
+    def loss(params):
+        out = model.apply({"params": params}, obs, obs_t, obs_mask, w, p, t_target, present)
+        return sum(jnp.sum(m) + jnp.sum(s) for m, s in out.values())
+
+    grads = jax.jit(jax.grad(loss))(variables["params"])
+    _assert_close(grads, grad_jit(variables["params"], obs, w, p), rtol=1e-4, atol=1e-5)
+    agg = functools.partial(model.apply, variables, method=DMBN.aggregate, max_obs=present)
+    masked = method_jit["aggregate"](obs, obs_t, obs_mask)
+    _assert_close(jax.jit(agg)(obs, obs_t, obs_mask), masked)
+    enc = functools.partial(model.apply, variables, method=DMBN.encode, max_obs=present)
+    np.testing.assert_array_equal(jax.jit(enc)(obs, obs_t, obs_mask)["image"][0, 2:], 0.0)
+    # More observations than max_obs: a clear error on concrete masks, NaN under jit.
+    with pytest.raises(ValueError, match=f"more than max_obs={present - 1}"):
+        model.apply(variables, *inputs, max_obs=present - 1)
+    too_few = jax.jit(functools.partial(model.apply, max_obs=present - 1))(variables, *inputs)
+    assert np.all(np.isnan(too_few["image"][0]))
+
+
+def _assert_close(a, b, rtol=1e-5, atol=1e-6):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
+
+
 @pytest.mark.parametrize("shape", [(2, 1, 1, 3), (1, 3, 5, 2), (2, 4, 4, 6)])
 def test_fused_upsample_conv_equals_conv_of_upsampled(shape):
     x = jax.random.normal(jax.random.key(0, impl="rbg"), shape)

@@ -9,7 +9,9 @@ from dmbn_jax.training.dmbn.sampler import (
     SamplerConfig,
     TrajectoryData,
     gather_batch,
+    packed_size,
     sample_batch,
+    sample_counts,
     sample_indices_jit,
 )
 
@@ -59,6 +61,52 @@ def test_n_within_bounds_and_capped_by_length(drawn):
     # long episodes: every n in 1..obs_max occurs, roughly uniformly
     counts = np.bincount(n[length >= cfg.obs_max], minlength=cfg.obs_max + 1)[1:]
     assert counts.min() > 0.5 * counts.mean()
+
+
+def _counts(cfg: SamplerConfig, length: int, draws: int = 3000) -> np.ndarray:
+    """[draws, B] counts of `sample_counts` for trajectories of one length."""
+    lengths = jnp.full((cfg.batch_size,), length, jnp.int32)
+    keys = jax.random.split(jax.random.PRNGKey(11), draws)
+    draw = jax.jit(jax.vmap(lambda k: sample_counts(k, lengths, cfg)))
+    return np.asarray(draw(keys))
+
+
+def _chi2_uniform(values: np.ndarray, k: int) -> float:
+    freq = np.bincount(values, minlength=k + 1)[1:]
+    assert freq.sum() == values.size, "a value outside 1..k"
+    expected = values.size / k
+    return float(np.sum((freq - expected) ** 2 / expected))
+
+
+def test_packed_size():
+    assert [packed_size(_cfg(batch_size=b)) for b in (1, 5, 7, 128)] == [5, 15, 24, 387]
+    assert packed_size(_cfg(batch_size=4, obs_max=1)) == 4
+
+
+@pytest.mark.parametrize("batch_size", [10, 7, 3])
+def test_counts_balanced_with_uniform_marginals(batch_size):
+    """Blocks of obs_max trajectories hold a permutation of 1..obs_max (a last partial block
+    r distinct counts), so the batch total is bounded by packed_size; every trajectory's n is
+    still U{1..obs_max} (chi-square, 4 dof: 18.5 is the 0.1 % level)."""
+    cfg = _cfg(batch_size=batch_size)
+    counts = _counts(cfg, length=40)
+    full = batch_size // 5 * 5
+    for block in range(full // 5):
+        block_counts = np.sort(counts[:, 5 * block : 5 * block + 5], axis=1)
+        assert np.all(block_counts == np.arange(1, 6))
+    tail = np.sort(counts[:, full:], axis=1)
+    assert np.all(np.diff(tail, axis=1) > 0), "repeated count in the partial block"
+    assert counts.sum(axis=1).max() <= packed_size(cfg)
+    for b in (0, batch_size - 1):
+        assert _chi2_uniform(counts[:, b], 5) < 18.5
+
+
+def test_counts_of_short_episodes_uniform_up_to_their_length():
+    cfg = _cfg(batch_size=10)
+    counts = _counts(cfg, length=3)
+    assert counts.max() == 3 and counts.sum(axis=1).max() <= packed_size(cfg)
+    assert _chi2_uniform(counts[:, 0], 3) < 13.8  # 2 dof, 0.1 %
+    assert _chi2_uniform(counts[:, 9], 3) < 13.8
 
 
 def test_times_valid_and_distinct(drawn):

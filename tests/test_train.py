@@ -14,9 +14,10 @@ from learnable_data import write_learnable_dataset
 from dmbn_jax.data import load_dataset
 from dmbn_jax.model import vector_modality_config
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training.dmbn.sampler import sample_batch
+from dmbn_jax.training.dmbn.sampler import packed_size, sample_batch
 from dmbn_jax.training.dmbn.train import build_programs, initial_state
 from dmbn_jax.training.dmbn.train import train_and_evaluate as library_train
+from dmbn_jax.training.dmbn.train_step import batch_to_model_units, make_loss_fn
 from dmbn_jax.training.input_pipeline import load_trajectories
 from dmbn_jax.training.logging import read_jsonl
 from dmbn_jax.training.loop import NonFiniteLossError
@@ -66,6 +67,24 @@ def test_one_step_lowers_loss_on_fixed_batch(dataset):
     assert int(state.step) == 1
     _, after = programs.batch_step(state, batch)  # loss of the updated params, same batch
     assert float(after["loss"]) < float(before["loss"])
+
+
+def test_packed_encoder_gives_the_masked_loss_and_gradient(dataset):
+    """The train step encodes only the sampler's packed_size observations: same loss/grads."""
+    config = _config(dataset, batch_size=7, obs_max=3)  # 7 = 2 x 3 + 1: a partial block
+    programs = build_programs(config)
+    cfg, specs = programs.sampler_cfg, programs.specs
+    params = initial_state(config, programs).params
+    data, _ = load_trajectories(load_dataset(dataset), "train", specs)
+    batch = sample_batch(jax.random.PRNGKey(1), jax.device_put(data), cfg)
+    assert int(np.sum(batch.obs_mask["image"])) <= packed_size(cfg) == 2 * 6 + 3 < 7 * 3
+    batch = batch_to_model_units(batch, specs)
+    results = []
+    for max_obs in (packed_size(cfg), None):
+        loss_fn = make_loss_fn(programs.model, specs, max_obs)
+        results.append(jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params, batch))
+    for a, b in zip(jax.tree.leaves(results[0]), jax.tree.leaves(results[1]), strict=True):
+        np.testing.assert_allclose(a, b, rtol=2e-5, atol=1e-6)
 
 
 def test_tiny_model_overfits_tiny_dataset(dataset, tmp_path):

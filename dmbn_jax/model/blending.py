@@ -24,7 +24,8 @@ def masked_mean(x: jnp.ndarray, mask: jnp.ndarray) -> tuple[jnp.ndarray, jnp.nda
     return mean, count
 
 
-def _is_concrete(*xs: jnp.ndarray) -> bool:
+def is_concrete(*xs: jnp.ndarray) -> bool:
+    """True when no argument is traced (so values can be checked in Python)."""
     return not any(isinstance(x, jax.core.Tracer) for x in xs)
 
 
@@ -57,7 +58,7 @@ def blend(reps: jnp.ndarray, w: jnp.ndarray, p: jnp.ndarray) -> jnp.ndarray:
         raise ValueError(
             f"blend: reps [..., M, L], w and p [..., M]; got {reps.shape}, {w.shape}, {p.shape}"
         )
-    if _is_concrete(w, p):
+    if is_concrete(w, p):
         check_blend_weights(w, p)
     pw = p * w
     active = pw > 0

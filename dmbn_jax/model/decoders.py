@@ -41,7 +41,13 @@ import numpy as np
 
 from dmbn_jax.model.encoders import KERNEL_INIT, S2DConv, layer_kwargs
 from dmbn_jax.model.modalities import ModalitySpec
-from dmbn_jax.model.s2d import conv3x3_same, depth_to_space, s2d_upsample_kernel
+from dmbn_jax.model.s2d import (
+    conv3x3_same,
+    depth_to_space,
+    s2d_upsample_kernel,
+    tap_index,
+    tap_sums,
+)
 
 
 def std_from_raw(raw: jnp.ndarray, kind: str, min_std: float, std_param: str) -> jnp.ndarray:
@@ -74,13 +80,15 @@ def upsample2x(x: jnp.ndarray) -> jnp.ndarray:
 # k0 x[i-1] + (k1 + k2) x[i] for a = 0 and (k0 + k1) x[i] + k2 x[i+1] for a = 1: rows of
 # _PHASE_TAPS[a] map the 3 kernel taps onto the 2 low-res taps of the window starting at i + a - 1.
 # numpy, not jnp: importing the model must not start a JAX backend (jax.distributed comes first).
-_PHASE_TAPS = np.array([[[1, 0, 0], [0, 1, 1]], [[1, 1, 0], [0, 0, 1]]], np.float32)
+_PHASE_TAPS = np.array([[[1, 0, 0], [0, 1, 1]], [[1, 1, 0], [0, 0, 1]]], np.int32)
+_PHASE_INDEX = tap_index(np.einsum("auy,bvx->uvabyx", _PHASE_TAPS, _PHASE_TAPS))
 
 
 def phase_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
     """3x3 kernel [3, 3, I, O] -> 2x2 kernel [2, 2, I, 4 O] (output channels ordered a, b, o)."""
-    k = jnp.einsum("auy,bvx,yxio->uviabo", _PHASE_TAPS, _PHASE_TAPS, kernel)
-    return k.reshape(2, 2, kernel.shape[2], 4 * kernel.shape[3])
+    i, o = kernel.shape[2:]
+    k = tap_sums(kernel, _PHASE_INDEX)  # [u, v, a, b, I, O]
+    return k.transpose(0, 1, 4, 2, 3, 5).reshape(2, 2, i, 4 * o)
 
 
 def upsample_conv(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:

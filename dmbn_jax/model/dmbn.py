@@ -17,7 +17,7 @@ from collections.abc import Mapping
 import flax.linen as nn
 import jax.numpy as jnp
 
-from dmbn_jax.model.blending import blend, masked_mean
+from dmbn_jax.model.blending import blend, is_concrete, masked_mean
 from dmbn_jax.model.config import DMBNConfig
 from dmbn_jax.model.decoders import DecoderTrunk, make_decoder
 from dmbn_jax.model.encoders import make_encoder
@@ -91,32 +91,71 @@ class DMBN(nn.Module):
         return dict(zip(self.names, self.specs, strict=True))
 
     def encode(
-        self, obs: Mapping[str, Array], obs_t: Array, obs_mask: Mapping[str, Array]
+        self,
+        obs: Mapping[str, Array],
+        obs_t: Array,
+        obs_mask: Mapping[str, Array],
+        max_obs: int | None = None,
     ) -> dict[str, Array]:
         """Per-observation latents R^m_i.
 
         obs: name -> [B, N, *shape] (a subset of modalities is allowed), obs_t: [B, N],
         obs_mask: name -> [B, N] bool. Returns name -> [B, N, latent]. Masked-out entries are
         encoded from zeros (so their garbage cannot reach values or gradients).
+
+        max_obs (static): encode only the observations present, packed: at most ``max_obs``
+        of a modality in the whole batch (a bound the caller knows, e.g. the training
+        sampler's ``packed_size``); masked-out entries are then not encoded and their latents
+        are 0. Present ones get the same latents either way. More than ``max_obs`` present:
+        ValueError on concrete masks, NaN latents under jit (loud, not silent).
         """
         specs = self._spec_dict()
         _check_obs(specs, obs, obs_t, obs_mask)
         b, n = obs_t.shape
         out = {}
         for name, x in obs.items():
-            keep = obs_mask[name].astype(bool).reshape(b, n, *([1] * len(specs[name].shape)))
-            x = jnp.where(keep, x, 0.0).reshape(b * n, *specs[name].shape)
-            t = jnp.where(obs_mask[name], obs_t, 0.0).reshape(b * n)
-            # float32 latents: Eq. 2-3 run in full precision whatever the compute dtype.
-            lat = self.encoders[name](x, t).astype(jnp.float32)
+            mask = obs_mask[name].astype(bool).reshape(b * n)
+            x, t = x.reshape(b * n, *specs[name].shape), obs_t.reshape(b * n)
+            if max_obs is None or max_obs >= b * n:
+                lat = self._encode_rows(name, x, t, mask)
+            else:
+                lat = self._encode_packed(name, x, t, mask, max_obs)
             out[name] = lat.reshape(b, n, self.latent_dim)
         return out
 
+    def _encode_rows(self, name: str, x: Array, t: Array, mask: Array) -> Array:
+        """x [R, *shape], t [R], mask [R] -> float32 latents [R, latent] (masked rows from 0)."""
+        x = jnp.where(mask.reshape(-1, *([1] * (x.ndim - 1))), x, 0.0)
+        # float32 latents: Eq. 2-3 run in full precision whatever the compute dtype.
+        return self.encoders[name](x, jnp.where(mask, t, 0.0)).astype(jnp.float32)
+
+    def _encode_packed(self, name: str, x: Array, t: Array, mask: Array, max_obs: int) -> Array:
+        """Like ``_encode_rows``, encoding only the (at most max_obs) present rows."""
+        rows = mask.shape[0]
+        if is_concrete(mask) and int(jnp.sum(mask)) > max_obs:
+            raise ValueError(
+                f"obs_mask[{name!r}] has {int(jnp.sum(mask))} observations, more than "
+                f"max_obs={max_obs}"
+            )
+        # Slot j of the packed batch holds the j-th present row (unused slots: row 'rows').
+        src = jnp.nonzero(mask, size=max_obs, fill_value=rows)[0]
+        used = src < rows
+        src = jnp.minimum(src, rows - 1)
+        packed = self._encode_rows(name, x[src], t[src], used)  # [max_obs, latent]
+        slot = jnp.clip(jnp.cumsum(mask) - 1, 0, max_obs - 1)
+        lat = jnp.where(mask[:, None], packed[slot], 0.0)
+        return jnp.where(jnp.sum(mask) > max_obs, jnp.nan, lat)
+
     def aggregate(
-        self, obs: Mapping[str, Array], obs_t: Array, obs_mask: Mapping[str, Array]
+        self,
+        obs: Mapping[str, Array],
+        obs_t: Array,
+        obs_mask: Mapping[str, Array],
+        max_obs: int | None = None,
     ) -> dict[str, tuple[Array, Array]]:
-        """Eq. 2 per modality: name -> (R^m [B, latent] (0 where none), count [B] int32)."""
-        latents = self.encode(obs, obs_t, obs_mask)
+        """Eq. 2 per modality: name -> (R^m [B, latent] (0 where none), count [B] int32).
+        max_obs: see ``encode``."""
+        latents = self.encode(obs, obs_t, obs_mask, max_obs)
         return {name: masked_mean(lat, obs_mask[name]) for name, lat in latents.items()}
 
     def represent(
@@ -126,6 +165,7 @@ class DMBN(nn.Module):
         obs_mask: Mapping[str, Array],
         w: Array,
         p: Array,
+        max_obs: int | None = None,
     ) -> Array:
         """Blended representation R [B, latent] (Eq. 3).
 
@@ -133,6 +173,8 @@ class DMBN(nn.Module):
         p_m w_m == 0, with no observation in its mask, or absent from ``obs`` does not
         influence R at all. A row where no modality remains: ValueError on concrete inputs,
         NaN under jit (see ``blend``). During init every modality must be in ``obs``.
+        max_obs: encode only the observations present, at most that many per modality (see
+        ``encode``); the same R.
         """
         specs = self._spec_dict()
         _check_obs(specs, obs, obs_t, obs_mask)
@@ -147,7 +189,7 @@ class DMBN(nn.Module):
                 raise ValueError(f"init needs every modality in obs; missing {missing}")
         active = p * w > 0
         masks = {k: obs_mask[k].astype(bool) & active[:, self.names.index(k), None] for k in obs}
-        agg = self.aggregate(obs, obs_t, masks)
+        agg = self.aggregate(obs, obs_t, masks, max_obs)
         zeros = jnp.zeros((obs_t.shape[0], self.latent_dim), jnp.float32)
         reps, seen = [], []
         for name in self.names:
@@ -186,6 +228,7 @@ class DMBN(nn.Module):
         w: Array,
         p: Array,
         t_target: Array,
+        max_obs: int | None = None,
     ) -> dict[str, tuple[Array, Array]]:
         """Predict every modality at every target time; see ``represent`` and ``decode``."""
-        return self.decode(self.represent(obs, obs_t, obs_mask, w, p), t_target)
+        return self.decode(self.represent(obs, obs_t, obs_mask, w, p, max_obs), t_target)

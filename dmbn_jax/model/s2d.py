@@ -31,12 +31,40 @@ def depth_to_space(x: jnp.ndarray) -> jnp.ndarray:
 # Full-res row 2i + a + d (d in -1..1) is half-res row i + u, phase q, with 2u + q = a + d:
 # _S2D_TAPS[u + 1, q, a, d + 1] = 1 selects, for output phase a, the 3x3 tap d that half-res
 # offset u and input phase q stand for (one 3x3 conv at half res covers every phase's window).
-_S2D_TAPS = np.zeros((3, 2, 2, 3), np.float32)
+_S2D_TAPS = np.zeros((3, 2, 2, 3), np.int32)
 for _u in (-1, 0, 1):
     for _q in (0, 1):
         for _a in (0, 1):
             if -1 <= 2 * _u + _q - _a <= 1:
-                _S2D_TAPS[_u + 1, _q, _a, 2 * _u + _q - _a + 1] = 1.0
+                _S2D_TAPS[_u + 1, _q, _a, 2 * _u + _q - _a + 1] = 1
+
+
+def tap_index(weights: np.ndarray) -> np.ndarray:
+    """0/1 weights [..., 3, 3] over a 3x3 kernel's taps -> int32 [..., T]: the taps each entry
+    sums, as indices into the 9 taps (row-major), padded with 9 (a zero tap)."""
+    w = np.asarray(weights).reshape(*weights.shape[:-2], 9)
+    idx = np.full((*w.shape[:-1], max(int(w.sum(-1).max()), 1)), 9, np.int32)
+    for pos in np.ndindex(w.shape[:-1]):
+        taps = np.flatnonzero(w[pos])
+        idx[pos][: taps.size] = taps
+    return idx
+
+
+def tap_sums(kernel: jnp.ndarray, index: np.ndarray) -> jnp.ndarray:
+    """kernel [3, 3, I, O], index [..., T] (``tap_index``) -> [..., I, O]: sums of taps.
+
+    A gather and a sum, not an einsum: no float32 dot of the parameters in a 16-bit step, and
+    exact (each entry adds its few taps in the kernel's dtype)."""
+    i, o = kernel.shape[2:]
+    taps = jnp.concatenate([kernel.reshape(9, i, o), jnp.zeros((1, i, o), kernel.dtype)])
+    return jnp.sum(taps[index], axis=-3)
+
+
+# tap_index of the s2d kernel, [u, v, q, p, a, c, T] and of the upsampling one [u, v, a, c, T]
+# (an upsampled map's input phases q, p are all x: their taps add up).
+_S2D_WEIGHTS = np.einsum("uqad,vpcx->uvqpacdx", _S2D_TAPS, _S2D_TAPS)
+_S2D_INDEX = tap_index(_S2D_WEIGHTS)
+_S2D_UPSAMPLE_INDEX = tap_index(_S2D_WEIGHTS.sum(axis=(2, 3)))
 
 
 def s2d_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
@@ -44,16 +72,18 @@ def s2d_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
 
     conv3x3_same(space_to_depth(x), s2d_kernel(k)) == space_to_depth(conv3x3_same(x, k)).
     """
-    k = jnp.einsum("uqad,vpcx,dxio->uvqpiaco", _S2D_TAPS, _S2D_TAPS, kernel)
-    return k.reshape(3, 3, 4 * kernel.shape[2], 4 * kernel.shape[3])
+    i, o = kernel.shape[2:]
+    k = tap_sums(kernel, _S2D_INDEX)  # [u, v, q, p, a, c, I, O]
+    return k.transpose(0, 1, 2, 3, 6, 4, 5, 7).reshape(3, 3, 4 * i, 4 * o)
 
 
 def s2d_upsample_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
     """3x3 kernel [3, 3, I, O] -> [3, 3, I, 4O]: conv3x3_same of the half-res x gives
     space_to_depth(conv3x3_same(upsample2x(x), k)) (every input phase of an upsampled map is x).
     """
-    k = jnp.einsum("uqad,vpcx,dxio->uviaco", _S2D_TAPS, _S2D_TAPS, kernel)
-    return k.reshape(3, 3, kernel.shape[2], 4 * kernel.shape[3])
+    i, o = kernel.shape[2:]
+    k = tap_sums(kernel, _S2D_UPSAMPLE_INDEX)  # [u, v, a, c, I, O]
+    return k.transpose(0, 1, 4, 2, 3, 5).reshape(3, 3, i, 4 * o)
 
 
 def conv3x3_same(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:

@@ -32,7 +32,9 @@ class SamplerConfig:
     built (a ValueError naming the field), so a bad config.train stops before any work.
 
     batch_size: B trajectories per step (global batch).
-    obs_max: n is drawn uniformly in 1..obs_max per trajectory (capped by its length).
+    obs_max: n is uniform in 1..obs_max per trajectory (1..length for shorter ones), drawn
+        balanced so a batch holds at most ``packed_size(cfg)`` observations (see
+        ``sample_counts``).
     num_targets: K target steps per trajectory, drawn uniformly from its valid steps.
     modalities: modality names in config order (the order of p and w).
     availability: 'ones' (w = 1, the paper's training) or 'drop' (each modality dropped with
@@ -123,21 +125,51 @@ def sample_blend(key: jax.Array, cfg: SamplerConfig) -> jax.Array:
     return jax.random.dirichlet(key, alpha, (cfg.batch_size,)).astype(jnp.float32)
 
 
+def packed_size(cfg: SamplerConfig) -> int:
+    """Most observations a batch of ``sample_counts`` holds (static): B = q obs_max + r gives
+    q obs_max (obs_max + 1) / 2 plus the r largest counts; obs_max (obs_max + 1) / 2 per
+    obs_max trajectories, against B obs_max slots."""
+    q, r = divmod(cfg.batch_size, cfg.obs_max)
+    full = cfg.obs_max * (cfg.obs_max + 1) // 2
+    return q * full + sum(range(cfg.obs_max - r + 1, cfg.obs_max + 1))
+
+
+def sample_counts(key: jax.Array, length: jax.Array, cfg: SamplerConfig) -> jax.Array:
+    """n [B] int32: observations per trajectory, each uniform in 1..min(obs_max, length).
+
+    Balanced, not independent: each block of obs_max consecutive trajectories takes a random
+    permutation of the counts 1..obs_max (a last block of r < obs_max takes the first r of
+    one), so every trajectory's n is still U{1..obs_max} while a batch holds at most
+    ``packed_size(cfg)`` observations (about (obs_max + 1) / 2 per trajectory instead of
+    obs_max), the bound that lets the train step encode only those. A trajectory shorter
+    than its count c draws n ~ U{1..length} instead: P(n = j) = 1/obs_max +
+    (obs_max - length)/obs_max * 1/length = 1/length, and n <= c keeps the bound.
+    """
+    b, m = cfg.batch_size, cfg.obs_max
+    blocks = -(-b // m)
+    u = jax.random.uniform(key, (blocks, m))
+    counts = (jnp.argsort(u, axis=1) + 1).reshape(blocks * m)[:b]
+    cap = jnp.minimum(m, length)
+    short = jax.random.randint(jax.random.fold_in(key, 1), (b,), 1, cap + 1)
+    return jnp.where(counts <= cap, counts, short).astype(jnp.int32)
+
+
 def sample_indices(
     key: jax.Array, lengths: jax.Array, tmax: int, cfg: SamplerConfig
 ) -> BatchIndices:
     """Draw one batch's indices. lengths [N] int32 (each >= 1); tmax: padded length (static).
 
     Episodes are drawn uniformly with replacement. Observation steps are n distinct valid steps
-    (without replacement, n ~ U{1..min(obs_max, length)}); slots past n are masked out
-    (obs_valid False, index 0). Targets are drawn with replacement from the valid steps.
+    (without replacement, n ~ U{1..min(obs_max, length)}, balanced over the batch:
+    ``sample_counts``); slots past n are masked out (obs_valid False, index 0). Targets are
+    drawn with replacement from the valid steps.
     """
     k_ep, k_n, k_perm, k_tgt, k_w, k_p = jax.random.split(key, 6)
     lengths = jnp.asarray(lengths, jnp.int32)
     b = cfg.batch_size
     episode = jax.random.randint(k_ep, (b,), 0, lengths.shape[0])
     length = lengths[episode]  # [B]
-    n = jax.random.randint(k_n, (b,), 1, jnp.minimum(cfg.obs_max, length) + 1)
+    n = sample_counts(k_n, length, cfg)
     # A random permutation of each row's valid steps: argsort of uniforms, padding last.
     steps = jnp.arange(max(int(tmax), cfg.obs_max))
     u = jax.random.uniform(k_perm, (b, steps.shape[0]))

@@ -113,7 +113,7 @@ def programs(settings: Settings, mesh: jax.sharding.Mesh | None) -> Programs:
         settings=settings,
         tx=make_optimizer(step.learning_rate, step.grad_clip_norm),
         fused_step=make_sample_and_step(model, specs, sampler, *nan, mesh),
-        batch_step=make_batch_step(model, specs, *nan, mesh),
+        batch_step=make_batch_step(model, specs, sampler, *nan, mesh),
         fused_step_fn=make_sample_and_step_fn(model, specs, sampler, *nan, mesh),
     )
 

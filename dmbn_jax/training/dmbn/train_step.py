@@ -22,7 +22,13 @@ import optax
 from dmbn_jax.model import dmbn_loss, to_model_units
 from dmbn_jax.model.modalities import ModalitySpec
 from dmbn_jax.training import sharding
-from dmbn_jax.training.dmbn.sampler import Batch, SamplerConfig, TrajectoryData, sample_batch
+from dmbn_jax.training.dmbn.sampler import (
+    Batch,
+    SamplerConfig,
+    TrajectoryData,
+    packed_size,
+    sample_batch,
+)
 from dmbn_jax.training.train_state import TrainState
 
 
@@ -43,8 +49,11 @@ def poison_targets(batch: Batch, step: jax.Array, nan_step: int, modality: str) 
     return batch.replace(targets={**batch.targets, modality: poisoned})
 
 
-def make_loss_fn(model, specs: Mapping[str, ModalitySpec]) -> Callable:
-    """loss_fn(params, batch) -> (loss, per-modality NLLs); batch in model units."""
+def make_loss_fn(model, specs: Mapping[str, ModalitySpec], max_obs: int | None = None) -> Callable:
+    """loss_fn(params, batch) -> (loss, per-modality NLLs); batch in model units.
+
+    max_obs: the sampler's ``packed_size``: the model encodes only the observations present
+    (the same loss); None: every slot."""
 
     def loss_fn(params, batch: Batch):
         out = model.apply(
@@ -55,6 +64,7 @@ def make_loss_fn(model, specs: Mapping[str, ModalitySpec]) -> Callable:
             batch.w,
             batch.p,
             batch.target_t,
+            max_obs,
         )
         # The loss in float32 whatever the model's compute dtype.
         out = jax.tree.map(lambda x: x.astype(jnp.float32), out)
@@ -92,7 +102,7 @@ def make_sample_and_step_fn(
     data: TrajectoryData on device (arrays [N, Tmax, ...] in stored dtype). The batch key is
     fold_in(state.rng, state.step). mesh: shard the sampled batch over its 'data' axis.
     """
-    loss_fn = make_loss_fn(model, specs)
+    loss_fn = make_loss_fn(model, specs, packed_obs(sampler_cfg, mesh))
 
     def step(state: TrainState, data: TrajectoryData):
         key = jax.random.fold_in(state.rng, state.step)
@@ -127,18 +137,30 @@ def make_sample_and_step(
 def make_batch_step(
     model,
     specs: Mapping[str, ModalitySpec],
+    sampler_cfg: SamplerConfig,
     nan_step: int = -1,
     nan_modality: str = "",
     mesh: jax.sharding.Mesh | None = None,
 ) -> Callable[[TrainState, Batch], tuple[TrainState, dict]]:
-    """Jitted (state, batch in stored units) -> (state, metrics), for a host-resident dataset
-    (with a mesh the batch comes sharded over 'data': `sharding.global_batch`)."""
-    loss_fn = make_loss_fn(model, specs)
+    """Jitted (state, batch in stored units, drawn per ``sampler_cfg``) -> (state, metrics),
+    for a host-resident dataset (with a mesh the batch comes sharded over 'data':
+    `sharding.global_batch`)."""
+    loss_fn = make_loss_fn(model, specs, packed_obs(sampler_cfg, mesh))
 
     def step(state: TrainState, batch: Batch):
         return _stored_units_step(state, batch, specs, loss_fn, nan_step, nan_modality)
 
     return _jit(step, mesh)
+
+
+def packed_obs(sampler_cfg: SamplerConfig, mesh: jax.sharding.Mesh | None) -> int | None:
+    """The model's ``max_obs`` for batches of ``sampler_cfg``: its ``packed_size`` on one data
+    device. Split over several, the packed observations would not follow the trajectories'
+    shards (XLA would gather them across devices), so every slot is encoded there: the same
+    values, the old cost."""
+    if mesh is not None and sharding.data_devices(mesh) > 1:
+        return None
+    return packed_size(sampler_cfg)
 
 
 def _jit(step: Callable, mesh: jax.sharding.Mesh | None) -> Callable:

@@ -54,10 +54,10 @@ _BATCH_SIZES = flags.DEFINE_list("batch_sizes", ["1", "8", "32"], "Trajectories 
 _NUM_TARGETS = flags.DEFINE_list("num_targets", ["1"], "Target times per trajectory (paper: 1).")
 _DTYPES = flags.DEFINE_list("dtypes", ["float32", "bfloat16"], "config.model.dtype values.")
 _UPSAMPLE = flags.DEFINE_list(
-    "upsample_convs", ["fused"], "config.model.upsample_conv values (fused, direct, s2d)."
+    "upsample_convs", ["s2d"], "config.model.upsample_conv values (fused, s2d)."
 )
 _STEMS = flags.DEFINE_list(
-    "encoder_stems", ["direct"], "config.model.encoder_stem values (direct, s2d)."
+    "encoder_stems", ["s2d"], "config.model.encoder_stem values (direct, s2d)."
 )
 _DEVICES = flags.DEFINE_list(
     "devices", ["1", "all"], "Device counts to train on (the first k devices; 'all': every one)."

@@ -320,7 +320,7 @@ def test_benchmark_train_tables(tmp_path):
         batch_sizes=2,
         num_targets=2,
         dtypes="float32",
-        upsample_convs="direct,s2d",
+        upsample_convs="fused,s2d",
         encoder_stems="s2d",
         devices=1,
         steps=1,
@@ -338,15 +338,18 @@ def test_benchmark_train_tables(tmp_path):
     ).stdout
     lines = [line for line in out.splitlines() if line.startswith("| ")]
     cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
-    train = [c for c in cells if len(c) == 9 and c[0] == "1"]
+    train = [c for c in cells if len(c) == 13 and c[0] == "1"]
     query = [c for c in cells if len(c) == 8 and c[0] == "float32"]
-    assert [(c[2], c[3], c[4]) for c in train] == [("direct/s2d", "2", "2"), ("s2d/s2d", "2", "2")]
-    assert all(float(c[6]) > 0 and c[8].startswith("0/") for c in train)  # float32: no 16-bit
-    assert [(c[1], c[2]) for c in query] == [("direct/s2d", "2"), ("s2d/s2d", "2")]
+    assert [(c[2], c[3], c[4]) for c in train] == [("fused/s2d", "2", "2"), ("s2d/s2d", "2", "2")]
+    assert all(float(c[6]) > 0 and c[12].startswith("0/") for c in train)  # float32: no 16-bit
+    # XLA's FLOP count, the achieved rate (no peak for a CPU), the kernels of the step
+    assert all(float(c[8]) > 0 and float(c[9]) >= 0 and c[10] == "-" for c in train)
+    assert all(int(c[11]) > 10 for c in train)
+    assert [(c[1], c[2]) for c in query] == [("fused/s2d", "2"), ("s2d/s2d", "2")]
     assert all(float(x) > 0 for c in query for x in c[3:])
     prof = tmp_path / "prof"
     traces = sorted(p.relative_to(prof).parts[0] for p in prof.glob("**/perfetto_trace.json.gz"))
-    assert traces == ["float32_direct_s2d_B2_K2_dev1", "float32_s2d_s2d_B2_K2_dev1"]
+    assert traces == ["float32_fused_s2d_B2_K2_dev1", "float32_s2d_s2d_B2_K2_dev1"]
 
 
 def test_bad_inputs_fail_before_work(tmp_path, dataset_dir):

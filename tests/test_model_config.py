@@ -138,6 +138,12 @@ def test_typed_config_is_frozen_hashable_and_the_only_model_input():
         del cfg[key]
     old = DMBNConfig.from_config(cfg)
     assert (old.dtype, old.upsample_conv, old.encoder_stem) == ("float32", "fused", "direct")
+    # A removed path reads as its replacement (same parameters and values); new configs
+    # cannot name it.
+    cfg.upsample_conv = "direct"
+    assert DMBNConfig.from_config(cfg).upsample_conv == "s2d"
+    with pytest.raises(ValueError, match="upsample_conv must be one of"):
+        dataclasses.replace(typed, upsample_conv="direct")
     with pytest.raises(TypeError, match="DMBNConfig.from_config"):
         DMBN(cfg).init(jax.random.key(0), *dummy_inputs(typed))
     with pytest.raises(ValueError, match="sorted order"):

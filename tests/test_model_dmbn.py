@@ -402,7 +402,7 @@ def test_s2d_convs_equal_full_resolution_convs(shape):
     np.testing.assert_allclose(conv(x, s2d_upsample_kernel(kernel)), ref_up, atol=1e-5)
 
 
-@pytest.mark.parametrize("impl, stem", [("direct", "direct"), ("s2d", "direct"), ("fused", "s2d")])
+@pytest.mark.parametrize("impl, stem", [("s2d", "direct"), ("fused", "s2d"), ("s2d", "s2d")])
 def test_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl, stem):
     """Every upsample_conv / encoder_stem gives the fused/direct model's params and values."""
     cfg, _, variables, inputs = tiny

@@ -16,12 +16,15 @@ Layout of ``config.model``:
   see ``dmbn_jax.model.decoders``.
 - ``dtype`` ('float32' | 'bfloat16', default 'float32' when absent): compute dtype of every
   Conv/Dense; parameters, the aggregation/blending (Eq. 2-3) and the outputs stay float32.
-- ``upsample_conv`` ('fused' | 'direct' | 's2d', default 'fused' when absent): how the image
-  decoder computes a conv of an upsampled map ('s2d': and the full-resolution layers in
-  space-to-depth layout); same parameters and values, see
-  ``dmbn_jax.model.decoders``.
+- ``upsample_conv`` ('fused' | 's2d', default 'fused' when absent): how the image decoder
+  computes a conv of an upsampled map ('s2d': and the full-resolution layers in
+  space-to-depth layout); same parameters and values, see ``dmbn_jax.model.decoders``.
+  'fused' is the fastest on CPUs, 's2d' on GPUs (BUILD.md, "Convolution paths"). Stored
+  configs' 'direct' (upsample, then convolve: slower than 's2d' on GPUs, than 'fused' on
+  CPUs, so gone) reads as 's2d'.
 - ``encoder_stem`` ('direct' | 's2d', default 'direct' when absent): how the image encoder
-  computes its first conv + pool; same parameters and values, see ``dmbn_jax.model.encoders``.
+  computes its first conv + pool ('direct': faster on CPUs; 's2d': on GPUs); same parameters
+  and values, see ``dmbn_jax.model.encoders``.
 - ``modalities``: ConfigDict name -> modality config with fields
   ``shape`` (per-step shape), ``kind`` ('image' | 'vector'), ``loss_weight``,
   ``scale`` (vector: scalar or per-last-axis multiplier applied by ``to_model_units``;
@@ -51,8 +54,10 @@ PAPER_VECTOR_DECODER = (512, 216, 128, 32)
 PAPER_JOINT_SCALE = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 10.0)
 # Allowed ``config.model.dtype`` values (compute dtype of convolutions and dense layers).
 MODEL_DTYPES = ("float32", "bfloat16")
-# Allowed ``config.model.upsample_conv`` values (see dmbn_jax.model.decoders).
-UPSAMPLE_CONVS = ("fused", "direct", "s2d")
+# Allowed ``config.model.upsample_conv`` values (see dmbn_jax.model.decoders), and what older
+# stored configs' values read as (the same parameters and values).
+UPSAMPLE_CONVS = ("fused", "s2d")
+OLD_UPSAMPLE_CONVS = {"direct": "s2d"}
 # Allowed ``config.model.encoder_stem`` values (see dmbn_jax.model.encoders).
 ENCODER_STEMS = ("direct", "s2d")
 
@@ -108,10 +113,12 @@ class DMBNConfig:
     @classmethod
     def from_config(cls, model_config: ml_collections.ConfigDict | Mapping) -> "DMBNConfig":
         """The typed config of a ``config.model`` ConfigDict (a run's or an old workdir's JSON:
-        absent dtype / upsample_conv / encoder_stem take their old defaults)."""
+        absent dtype / upsample_conv / encoder_stem take their old defaults, a removed
+        upsample_conv its replacement, ``OLD_UPSAMPLE_CONVS``)."""
         if isinstance(model_config, DMBNConfig):
             return model_config
         get = model_config.get
+        upsample = get("upsample_conv", "fused")
         return cls(
             latent_dim=get("latent_dim"),
             decoder_dense=get("decoder_dense"),
@@ -119,7 +126,9 @@ class DMBNConfig:
             shared_dense=get("shared_dense", True),
             std_param=get("std_param", "softplus"),
             dtype=get("dtype", "float32"),
-            upsample_conv=get("upsample_conv", "fused"),
+            upsample_conv=OLD_UPSAMPLE_CONVS.get(upsample, upsample)
+            if isinstance(upsample, str)
+            else upsample,
             encoder_stem=get("encoder_stem", "direct"),
         )
 

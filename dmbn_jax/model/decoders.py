@@ -19,7 +19,7 @@ upsampling is conv3x3(upsample(x)). 'fused' (default) computes exactly that on t
 each output pixel's phase (row and column parity) sees a 2x2 low-res window, whose weights are
 sums of the 3x3 kernel's taps, so one 2x2 conv with 4 x C_out channels followed by an
 interleave gives the same values (up to float rounding) with 16/36 of the multiply-adds and
-without materialising the upsampled tensor. 'direct' upsamples and convolves (Keras layout).
+without materialising the upsampled tensor: the fastest on CPUs.
 's2d' keeps every full-resolution map in space-to-depth layout ([B, H/2, W/2, 4 C]: the 2x2
 phases of each pixel block as channels, order (row phase, column phase, channel)): the conv of
 the last upsampled map is one 3x3 conv of the half-resolution input to 4 x C_out channels, and
@@ -27,7 +27,8 @@ each later full-resolution conv is one 3x3 conv at half resolution with 4x the c
 kernel is made from the 3x3 kernel (``s2d_kernel``). That is 4x the multiply-adds of those
 convs, but with channel counts (32-64 instead of 6-16) that accelerators' matrix units use
 well and a quarter of the positions; the result is brought back to [B, H, W, 2C] once, before
-the mean/std. Earlier upsamplings run as 'direct'.
+the mean/std. Earlier upsamplings upsample, then convolve ('direct', no longer a choice of its
+own). The fastest on GPUs (BUILD.md, "Convolution paths").
 All keep the same parameters (``kernel`` [3, 3, C_in, C_out], ``bias``), so checkpoints work
 with any.
 """
@@ -116,7 +117,9 @@ def upsample_conv(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
 class UpsampleConv(nn.Module):
     """Conv3x3 'SAME' of the nearest 2x upsampled input, with nn.Conv's parameters and init.
 
-    impl 's2d' returns the result in space-to-depth layout, [B, H, W, 4 features].
+    impl: 'fused' (``upsample_conv``), 'direct' (upsample, then convolve: the s2d decoder's
+    low-resolution layers) or 's2d' (the result in space-to-depth layout, [B, H, W, 4
+    features]).
     """
 
     features: int

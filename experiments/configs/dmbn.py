@@ -25,9 +25,11 @@ def get_config() -> ml_collections.ConfigDict:
     config.model = paper_model_config(image_size=128)
     config.model.name = "dmbn"
     config.model.dtype = "float32"  # compute dtype of conv/dense; params stay float32
-    # Same parameters and values either way; 'direct' trains faster on an H100, 'fused' on a
-    # CPU (measurements: BUILD.md, "Image decoder convolutions").
-    config.model.upsample_conv = "direct"
+    # Same parameters and values either way; 's2d' decoder tail and encoder stem train fastest
+    # on a GPU (2.2x 'direct' on an H200), 'fused' / 'direct' are faster on a CPU
+    # (measurements: BUILD.md, "Convolution paths").
+    config.model.upsample_conv = "s2d"
+    config.model.encoder_stem = "s2d"
 
     config.data = ml_collections.ConfigDict()
     # A dataset directory, 'reference' (published data), 'simulate' or 'auto' (experiments/

@@ -52,6 +52,11 @@ _MODEL = flags.DEFINE_enum("model", "paper", ["paper", "quickstart", "tiny"], "M
 _IMAGE_SIZE = flags.DEFINE_integer("image_size", 128, "Image size (paper model: multiple of 64).")
 _BATCH_SIZES = flags.DEFINE_list("batch_sizes", ["1", "8", "32"], "Trajectories per step.")
 _NUM_TARGETS = flags.DEFINE_list("num_targets", ["1"], "Target times per trajectory (paper: 1).")
+_SETTINGS = flags.DEFINE_list(
+    "settings",
+    None,
+    "BxK pairs (e.g. 128x32,1x1) instead of --batch_sizes x --num_targets ('' : no train step).",
+)
 _DTYPES = flags.DEFINE_list("dtypes", ["float32", "bfloat16"], "config.model.dtype values.")
 _UPSAMPLE = flags.DEFINE_list(
     "upsample_convs", ["s2d"], "config.model.upsample_conv values (fused, s2d)."
@@ -110,6 +115,16 @@ def random_data(config, episodes: int, tmax: int) -> TrajectoryData:
         t=t,
         lengths=lengths,
     )
+
+
+def train_settings() -> list[tuple[int, int]]:
+    """(B, K) pairs: --settings, else every --num_targets x --batch_sizes."""
+    if _SETTINGS.value is not None:
+        pairs = [tuple(int(x) for x in s.lower().split("x")) for s in _SETTINGS.value]
+        if any(len(p) != 2 or min(p) < 1 for p in pairs):
+            raise ValueError(f"--settings must be BxK pairs of ints >= 1, got {_SETTINGS.value}")
+        return pairs
+    return [(int(b), int(k)) for k in _NUM_TARGETS.value for b in _BATCH_SIZES.value]
 
 
 def device_counts() -> list[int]:
@@ -301,6 +316,7 @@ def main(argv) -> None:
     )
     data, params = None, None
     train_rows, query_rows = [], []
+    settings = train_settings()
     for dtype in _DTYPES.value:
         for impl, stem in ((i, s) for i in _UPSAMPLE.value for s in _STEMS.value):
             config = model_config(dtype, impl, stem)
@@ -308,16 +324,13 @@ def main(argv) -> None:
             if data is None:
                 data = random_data(config, _EPISODES.value, _TMAX.value)
             for k in device_counts():
-                for nt in (int(x) for x in _NUM_TARGETS.value):
-                    for b in (int(x) for x in _BATCH_SIZES.value):
-                        if b % k:
-                            print(f"  train {dtype} {conv} B={b} K={nt}: skipped (B % {k} != 0)")
-                            continue
-                        row = train_row(
-                            k, dtype, conv, b, nt, time_train(config, b, nt, data, k), peak
-                        )
-                        train_rows.append(row)
-                        print(f"  train {row}", flush=True)  # partial results survive a timeout
+                for b, nt in settings:
+                    if b % k:
+                        print(f"  train {dtype} {conv} B={b} K={nt}: skipped (B % {k} != 0)")
+                        continue
+                    row = train_row(k, dtype, conv, b, nt, time_train(config, b, nt, data, k), peak)
+                    train_rows.append(row)
+                    print(f"  train {row}", flush=True)  # partial results survive a timeout
             if not _NUM_SETS.value:
                 continue
             params = initial_state(config, build_programs(config)).params

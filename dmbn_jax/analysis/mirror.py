@@ -1,0 +1,327 @@
+"""The mirror-system judge (paper 5.5-5.7): what did the model imagine, and whose frame is it in?
+
+The paper judged by eye; here every imagined trajectory is judged by stated criteria
+(`THRESHOLDS`, written beside every result):
+
+- From the joints (image + joint model): the predicted joint trajectory is EXECUTED on our robot
+  in the default scene (position references, contact physics; envs/execute.py). The object
+  rose more than LIFT_THRESHOLD: a grasp, its angle the direction in which the hand approached
+  the object; otherwise it travelled more than MOVE_THRESHOLD on the table: a push, its angle
+  the direction of travel; otherwise no action.
+- From the images (both models): the training trajectory nearest to the predicted frames
+  (mean squared pixel difference over all frames) gives the action and the angle.
+- Disturbed: that nearest distance exceeds the DISTURBED_PERCENTILE-th percentile of the same
+  distance over the model's own predictions of test episodes: "Fail", as in Table 1.
+- Verdict (`verdict`): 'egocentric' if the response is the observed action at the observed
+  angle in OUR body frame (the actor's angle in ITS frame), 'effect-based' if it moves the
+  object the same way in the world frame, each within ANGLE_TOLERANCE; else 'other' ('fail'
+  when disturbed). Our repertoire is push + grasp at all angles, so a pull (moving the object
+  along theta, towards the puller) maps to a push along the same angle (`repertoire_action`).
+
+Angles are in an agent's body frame (envs/actions.py: 0 = straight ahead, away from its base,
+pi = towards it, counter-clockwise from above); the mapping between frames comes from the
+agents' base yaws in the built scene (`expected_responses`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.execute import execute, object_effect
+from envs.scene import SceneConfig, SceneInfo, build_scene
+
+LIFT_THRESHOLD = 0.15  # m: the executed object's final rise above which the action is a grasp
+MOVE_THRESHOLD = 0.10  # m: else its horizontal travel above which it is a push
+APPROACH_HEIGHT = 0.05  # m: a grasp's angle is read where the hand first comes this low
+ANGLE_TOLERANCE = math.radians(45)  # a response matches an expected angle within this
+DISTURBED_PERCENTILE = 99.0  # of the nearest-trajectory distance over the model's test predictions
+IMITATION_MIN_EFFECT = 0.20  # m: executed imitation moves or lifts the object at least this
+IMITATION_ANGLE_TOLERANCE = math.radians(20)  # and along the observed direction within this
+REPERTOIRE = ("push", "grasp")
+VERDICTS = ("egocentric", "effect-based", "other", "fail")
+EXPECTED = ("egocentric", "effect-based")
+
+THRESHOLDS = {
+    "lift_threshold_m": LIFT_THRESHOLD,
+    "move_threshold_m": MOVE_THRESHOLD,
+    "approach_height_m": APPROACH_HEIGHT,
+    "angle_tolerance_deg": math.degrees(ANGLE_TOLERANCE),
+    "disturbed_percentile": DISTURBED_PERCENTILE,
+    "imitation_min_effect_m": IMITATION_MIN_EFFECT,
+    "imitation_angle_tolerance_deg": math.degrees(IMITATION_ANGLE_TOLERANCE),
+}
+
+
+def scene_config(variant: str, image_size: int) -> SceneConfig:
+    """The scene of a named variant: the ONE place the mirror experiments build scenes from
+    (scenario variants, the default scene imagined actions are executed in)."""
+    return SceneConfig(variant=variant, image_size=int(image_size))
+
+
+def wrap(angle):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(angle, np.float64) + math.pi) % (2 * math.pi) - math.pi
+
+
+def angle_between(a, b):
+    """Absolute angular difference(s) in [0, pi]."""
+    return np.abs(wrap(np.asarray(a) - np.asarray(b)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Response:
+    """An action of our repertoire: action 'push' | 'grasp', theta (rad) in our body frame."""
+
+    action: str
+    theta: float
+
+    def __str__(self) -> str:
+        return f"{self.action} {math.degrees(float(wrap(self.theta))):.0f} deg"
+
+
+def repertoire_action(action: str) -> str:
+    """Our action with the same kind of object motion: push and pull move it along theta
+    (a pull along theta = pi drags it towards the actor), a grasp lifts it."""
+    if action in ("push", "pull"):
+        return "push"
+    if action == "grasp":
+        return "grasp"
+    raise ValueError(f"unknown action {action!r}; expected push, pull or grasp")
+
+
+def expected_responses(
+    action: str, theta: float, actor_yaw: float, observer_yaw: float
+) -> dict[str, Response]:
+    """The egocentric and the effect-based response to an actor doing `action` at its
+    body-frame angle `theta` (rad), from the two agents' base yaws (world, rad).
+
+    egocentric: the same action at the same angle in the observer's own frame (the other pulls
+    towards itself -> we move the object towards ourselves). effect-based: the object moves
+    the same way in the world: world angle actor_yaw + theta, seen from the observer's frame.
+    """
+    ours = repertoire_action(action)
+    return {
+        "egocentric": Response(ours, float(wrap(theta))),
+        "effect-based": Response(ours, float(wrap(actor_yaw + theta - observer_yaw))),
+    }
+
+
+def verdict(
+    response: Response | None, expected: Mapping[str, Response], disturbed: bool = False
+) -> str:
+    """'fail' if disturbed; else the expected response (egocentric / effect-based) of the same
+    action whose angle is within ANGLE_TOLERANCE of the response's (the nearer if both; equal
+    distances count as egocentric); else 'other' (also when no action was recognised)."""
+    if disturbed:
+        return "fail"
+    if response is None:
+        return "other"
+    best, best_diff = "other", math.inf
+    for name in EXPECTED:
+        e = expected[name]
+        diff = float(angle_between(response.theta, e.theta))
+        if e.action == response.action and diff <= ANGLE_TOLERANCE and diff < best_diff:
+            best, best_diff = name, diff
+    return best
+
+
+# ------------------------------------------------------------------------ from the images
+
+
+@dataclasses.dataclass(frozen=True)
+class Library:
+    """The training trajectories the image judge compares with: images uint8 [N, T, H, W, 3]
+    (the model's image size), lengths int [N], actions (N labels), thetas [N] (rad, our frame),
+    indices int [N] (episode indices in the dataset)."""
+
+    images: np.ndarray
+    lengths: np.ndarray
+    actions: tuple[str, ...]
+    thetas: np.ndarray
+    indices: np.ndarray
+
+    def __post_init__(self):
+        n = self.images.shape[0]
+        if n == 0:
+            raise ValueError("the image judge needs at least one training trajectory")
+        if not (len(self.lengths) == len(self.actions) == len(self.thetas) == n):
+            raise ValueError("library arrays differ in length")
+        unknown = sorted(set(self.actions) - set(REPERTOIRE))
+        if unknown:
+            raise ValueError(f"training actions {unknown} are not in our repertoire {REPERTOIRE}")
+
+    def response(self, i: int) -> Response:
+        return Response(self.actions[i], float(self.thetas[i]))
+
+
+@jax.jit
+def _frame_distances(pred: jax.Array, lib: jax.Array) -> jax.Array:
+    """Squared distance [Q, N, T] of every predicted frame to the library frame of the same
+    step: pred float32 [Q, T, F] in [0, 1], lib uint8 [N, T, F]."""
+    lib = lib.astype(jnp.float32) / 255.0
+    cross = jnp.einsum("qtf,ntf->qnt", pred, lib)
+    sq = jnp.sum(jnp.square(pred), -1)[:, None, :] + jnp.sum(jnp.square(lib), -1)[None]
+    return jnp.maximum(sq - 2.0 * cross, 0.0)
+
+
+def trajectory_distances(pred_images: np.ndarray, library: Library, chunk: int = 16) -> np.ndarray:
+    """Per-frame distance [Q, N] of predicted trajectories to every library trajectory: the mean
+    over their common steps of the mean squared pixel difference ([0, 1] units).
+
+    pred_images: float [Q, T, H, W, 3] in [0, 1] (or uint8); steps past a library trajectory's
+    length (or past T) are not compared. The library goes through in chunks of `chunk`
+    trajectories (bounded memory; the last chunk is padded so one program serves all).
+    """
+    pred = np.asarray(pred_images)
+    pred = pred.astype(np.float32) / 255.0 if pred.dtype == np.uint8 else pred.astype(np.float32)
+    lib = library.images
+    if pred.shape[2:] != lib.shape[2:]:
+        raise ValueError(f"predicted frames {pred.shape[2:]} != training frames {lib.shape[2:]}")
+    q, n = pred.shape[0], lib.shape[0]
+    steps = min(pred.shape[1], lib.shape[1])
+    frame = int(np.prod(lib.shape[2:]))
+    pred_flat = jnp.asarray(pred[:, :steps].reshape(q, steps, frame))
+    size = min(chunk, n)
+    parts = []
+    for start in range(0, n, size):
+        idx = np.minimum(np.arange(start, start + size), n - 1)
+        block = lib[idx, :steps].reshape(size, steps, frame)
+        parts.append(np.asarray(_frame_distances(pred_flat, block))[:, : min(size, n - start)])
+    per_step = np.concatenate(parts, axis=1).astype(np.float64) / frame  # [Q, N, steps]
+    common = np.minimum(np.asarray(library.lengths), steps)  # [N]
+    mask = np.arange(steps)[None, :] < common[:, None]
+    return np.sum(per_step * mask[None], axis=2) / common[None, :]
+
+
+def nearest(pred_images: np.ndarray, library: Library) -> tuple[np.ndarray, np.ndarray]:
+    """(position in the library int [Q], distance [Q]) of each prediction's nearest training
+    trajectory (see `trajectory_distances`)."""
+    d = trajectory_distances(pred_images, library)
+    idx = np.argmin(d, axis=1)
+    return idx, d[np.arange(d.shape[0]), idx]
+
+
+def disturbed_threshold(test_distances: Sequence[float]) -> float:
+    """The DISTURBED_PERCENTILE-th percentile of the nearest-trajectory distances of a model's
+    test predictions: a prediction farther than this from every training trajectory is
+    disturbed."""
+    d = np.asarray(test_distances, np.float64)
+    if d.size == 0 or not np.all(np.isfinite(d)):
+        raise ValueError("the disturbed threshold needs finite test distances")
+    return float(np.percentile(d, DISTURBED_PERCENTILE))
+
+
+# ------------------------------------------------------------------------ from the joints
+
+
+@dataclasses.dataclass(frozen=True)
+class Executed:
+    """One executed joint trajectory: response (None: no action), the object's effect
+    (object_effect: push_distance, lift_height, max_lift_height, direction in our frame), the
+    approach angle (rad, our frame; nan if the hand never came down) and the rollout's qpos
+    [T, nq], joint [T, 7], object_pos [T, 3]."""
+
+    response: Response | None
+    effect: dict[str, float]
+    approach: float
+    qpos: np.ndarray
+    joint: np.ndarray
+    object_pos: np.ndarray
+
+
+def approach_angle(tcp: np.ndarray, object_start: np.ndarray, table_z: float, yaw: float) -> float:
+    """Angle (rad, in the frame of an agent of base yaw `yaw`) in which the hand approached the
+    object: from the hand where it first came within APPROACH_HEIGHT of the table towards the
+    object's start. tcp [T, 3]; nan if it never came that low or came down on the object."""
+    low = np.flatnonzero(np.asarray(tcp)[:, 2] - table_z < APPROACH_HEIGHT)
+    if low.size == 0:
+        return math.nan
+    d = np.asarray(object_start[:2], np.float64) - np.asarray(tcp[low[0], :2], np.float64)
+    if np.linalg.norm(d) < 1e-3:
+        return math.nan
+    return float(wrap(math.atan2(d[1], d[0]) - yaw))
+
+
+def classify_effect(effect: Mapping[str, float], approach: float) -> Response | None:
+    """Lifted > LIFT_THRESHOLD: grasp at the approach angle; else moved > MOVE_THRESHOLD:
+    push in the travel direction; else None."""
+    if effect["lift_height"] > LIFT_THRESHOLD:
+        return None if math.isnan(approach) else Response("grasp", approach)
+    if effect["push_distance"] > MOVE_THRESHOLD:
+        return Response("push", float(effect["direction"]))
+    return None
+
+
+class Executor:
+    """Executes joint trajectories on our robot in the default scene and reads the outcome.
+
+    image_size: of the scene's renderer only (physics does not depend on it); physics: 'c'
+    (C MuJoCo, float64) or 'mjx'.
+    """
+
+    def __init__(self, image_size: int = 64, physics: str = "c"):
+        self.model, self.info = build_scene(scene_config("default", image_size))
+        self.physics = physics
+
+    @property
+    def scene(self) -> SceneInfo:
+        return self.info
+
+    def run(self, joints: np.ndarray) -> list[Executed]:
+        """joints [B, T, 7] (raw units: radians + hand opening) -> one Executed each."""
+        out = execute(self.model, self.info, joints, "self", self.physics)
+        me = self.info.agents["self"]
+        results = []
+        for b in range(len(joints)):
+            obj = np.asarray(out["object_pos"][b], np.float64)
+            effect = dict(object_effect(obj, me.base_yaw))
+            approach = approach_angle(
+                out["ee_pose"][b][:, :3], obj[0], self.info.table_z, me.base_yaw
+            )
+            results.append(
+                Executed(
+                    classify_effect(effect, approach),
+                    effect,
+                    approach,
+                    np.asarray(out["qpos"][b]),
+                    np.asarray(out["joint"][b]),
+                    obj.astype(np.float32),
+                )
+            )
+        return results
+
+
+def imitation_success(
+    executed: Executed, observed_action: str, observed: Mapping[str, float]
+) -> bool:
+    """Whether an executed egocentric response imitates what the observed agent did: the same
+    action (`repertoire_action`), the object moved (push) or lifted (grasp) at least
+    IMITATION_MIN_EFFECT, along the observed direction within IMITATION_ANGLE_TOLERANCE.
+
+    observed: the actor's measured outcome in ITS frame: 'direction' (the object's travel, for
+    push / pull) or 'approach' (the hand's, for grasp), both rad.
+    """
+    r = executed.response
+    action = repertoire_action(observed_action)
+    if r is None or r.action != action:
+        return False
+    if action == "grasp":
+        size, angle, target = (
+            executed.effect["lift_height"],
+            executed.approach,
+            observed["approach"],
+        )
+    else:
+        size, angle = executed.effect["push_distance"], executed.effect["direction"]
+        target = observed["direction"]
+    if math.isnan(angle) or math.isnan(target):
+        return False
+    return bool(
+        size >= IMITATION_MIN_EFFECT and angle_between(angle, target) <= IMITATION_ANGLE_TOLERANCE
+    )

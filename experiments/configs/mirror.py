@@ -1,0 +1,149 @@
+"""The mirror-system experiments (paper 5.5-5.7, Table 1, appendix A): data, models, seeds and
+scenarios, in three sizes.
+
+--config=experiments/configs/mirror.py:paper  128x128 images, the paper's model; one GPU
+--config=experiments/configs/mirror.py:small  64x64 images, a small model; the whole study
+                                              (collection, 2 x 10 seeds, judging) on 2 CPU cores
+--config=experiments/configs/mirror.py:tiny   a few episodes, a tiny model, 2 seeds, 2 scenarios
+                                              (tests and smoke runs)
+
+Training data: our robot's own pushes and grasps at all angles in the default scene
+(``collect``, envs.collect). Models: ``models.image_joint`` (image + joint DMBN) and
+``models.image_only`` (configs/dmbn_image_only.py), each trained for every seed of ``seeds``
+at once (the vmapped seed study).
+
+Scenarios are data: ``scenarios.<name>`` = the scene variant, the acting agent ('other', or
+'self' for our robot), its action (push | grasp | pull), the paper's angle ``theta_deg`` in the
+actor's frame (0 = straight ahead, away from its base; 180 = towards it), extra
+``jitter_deg`` offsets, the paper's ``figure`` label and ``row``, its Table 1 ``case`` and the
+``paper`` outcome. A new case is a new entry, e.g.
+``--config.scenarios.case1_pull_across.theta_deg=160``.
+"""
+
+import ml_collections
+
+from dmbn_jax.model import image_modality_config, vector_modality_config
+from dmbn_jax.model.config import PAPER_JOINT_SCALE
+from experiments.configs import collect, dmbn, dmbn_image_only, quickstart
+
+SIZES = ("paper", "small", "tiny")
+JITTER_DEG = (-20.0, -10.0, 10.0, 20.0)
+
+
+def _scenario(variant, action, theta_deg, figure="", row=0, case="", paper="", agent="other"):
+    return ml_collections.ConfigDict(
+        {
+            "variant": variant,
+            "agent": agent,
+            "action": action,
+            "theta_deg": float(theta_deg),
+            "jitter_deg": JITTER_DEG,
+            "figure": figure,
+            "row": row,
+            "case": case,
+            "paper": paper,
+        }
+    )
+
+
+def scenarios() -> ml_collections.ConfigDict:
+    """The paper's cases. Angles in the actor's frame: a push at 0 moves the object away from
+    the actor (towards us when it stands across), a pull at 180 drags it towards the actor.
+    Table 1 case 2's action is not named in the paper; a pull towards the actor is the reading
+    in which an egocentric and an effect-based response differ."""
+    s = ml_collections.ConfigDict()
+    s.effect_push_across = _scenario(
+        "other_across", "push", 0, "fig:effectimagine", 1, paper="effect-based"
+    )
+    s.effect_grasp_left = _scenario(
+        "other_left", "grasp", 0, "fig:effectimagine", 2, paper="effect-based"
+    )
+    s.case1_pull_across = _scenario(
+        "other_across", "pull", 180, "fig:mirrorimagine", 1, "case 1", "egocentric"
+    )
+    s.pull_hand_only = _scenario(
+        "hand_only", "pull", 180, "fig:mirrorimagine", 2, paper="effect-based"
+    )
+    s.pull_hand_base = _scenario(
+        "hand_base", "pull", 180, "fig:mirrorimagine", 3, paper="egocentric"
+    )
+    s.case2_pull_left = _scenario("other_left", "pull", 180, "", 0, "case 2", "egocentric")
+    return s
+
+
+def generalization() -> ml_collections.ConfigDict:
+    """Appendix A: our robot acting on a blue / a bigger object (the truth is known)."""
+    g = ml_collections.ConfigDict()
+    g.variants = ("blue_object", "big_object")
+    g.episodes = 8  # per variant, pushes and grasps alternating
+    g.seed = 1000  # angles drawn as in a collection with this seed (not the training seed 0)
+    return g
+
+
+def _small_model(config: ml_collections.ConfigDict) -> None:
+    config.model = quickstart.quickstart_model_config()
+    config.train.update(batch_size=8, num_targets=4, learning_rate=1e-3)
+
+
+def _tiny_model(config: ml_collections.ConfigDict) -> None:
+    m = config.model
+    m.latent_dim = 8
+    m.decoder_dense = 32
+    m.upsample_conv = "fused"
+    m.modalities.image = image_modality_config(32, encoder=(4, 4, 4), decoder=(4, 4, 4), refine=())
+    m.modalities.joint = vector_modality_config(
+        7, scale=PAPER_JOINT_SCALE, encoder=(8,), decoder=(8,), loss_weight=0.01
+    )
+    config.train.update(batch_size=2, num_targets=2)
+
+
+def _training(size: str, steps: int) -> ml_collections.ConfigDict:
+    """The image + joint DMBN training config of a size (data.source set by the command)."""
+    config = dmbn.get_config()
+    if size == "small":
+        _small_model(config)
+    elif size == "tiny":
+        _tiny_model(config)
+    config.data.source = ""  # the collected dataset (set by the command)
+    config.train.steps = steps
+    config.train.update(log_every=max(steps // 10, 1), progress=False)
+    # One evaluation (for the best checkpoint) half-way and one at the end.
+    config.train.update(eval_every=max(steps // 2, 1), checkpoint_every=max(steps // 2, 1))
+    config.eval.at_start = False
+    config.eval.chunk_episodes = 5
+    config.figure.enabled = False
+    return config
+
+
+def get_config(size: str = "paper") -> ml_collections.ConfigDict:
+    size = size or "paper"
+    if size not in SIZES:
+        raise ValueError(f"unknown mirror config size {size!r}; use one of {SIZES}")
+    c = ml_collections.ConfigDict()
+    c.size = size
+    c.seeds = "0,1,2,3,4,5,6,7,8,9"
+    c.collect = collect.get_config()  # 100 episodes: 50 pushes + 50 grasps, all angles
+    c.collect.contact_sheet = False
+    c.collect.image_size = 128 if size == "paper" else 64
+    steps = {"paper": 30_000, "small": 1_500, "tiny": 3}[size]
+    joint = _training(size, steps)
+    c.models = ml_collections.ConfigDict(
+        {"image_joint": joint, "image_only": dmbn_image_only.image_only(joint)}
+    )
+    c.scenarios = scenarios()
+    c.generalization = generalization()
+    c.physics = "c"  # executions of imagined joints: C MuJoCo (float64), or 'mjx'
+    c.figure_seed = -1  # -1: the first seed
+    c.num_frames = 6
+    if size == "tiny":
+        c.seeds = "0,1"
+        c.collect.num_episodes = 8
+        c.collect.render_workers = 0
+        c.collect.splits = ml_collections.ConfigDict({"train": 0.5, "val": 0.25, "test": 0.25})
+        keep = ("case1_pull_across", "case2_pull_left")
+        c.scenarios = ml_collections.ConfigDict({k: c.scenarios[k] for k in keep})
+        for k in keep:
+            c.scenarios[k].jitter_deg = (10.0,)
+        c.generalization.episodes = 2
+        c.num_frames = 3
+    return c

@@ -1,0 +1,131 @@
+"""What the mirror commands (exp_mirror, exp_template_matching, exp_generalization) share: the
+config check, the training data (collected once into ``<workdir>/data``, or ``--data``), the two
+models trained for every seed with the vmapped seed study (``<workdir>/<kind>/seed_<s>``,
+resumed or reused when a command runs again with the same --workdir), and the simulated
+scenario observations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import ml_collections
+from absl import flags, logging
+
+from dmbn_jax.analysis import mirror_scenarios, mirror_study
+from dmbn_jax.analysis.models import Model, load_model
+from dmbn_jax.analysis.results import ResultsDir
+from dmbn_jax.data import Dataset, load_dataset
+from dmbn_jax.training.dmbn.seed_study import parse_seeds, seed_workdir, train_seeds
+from dmbn_jax.training.dmbn.settings import validate_config
+from envs import collect
+from experiments import cli
+
+DATA_DIR = "data"
+KINDS = ("image_joint", "image_only")
+NEEDS = ("seeds", "collect", "models", "scenarios", "generalization", "physics")
+
+
+def check_config(config: ml_collections.ConfigDict, command: str) -> None:
+    """A mirror config (configs/mirror.py) with valid parts; ValueError naming what is wrong,
+    before any work."""
+    missing = [k for k in NEEDS if k not in config]
+    if missing:
+        raise ValueError(
+            f"{command} needs --config=experiments/configs/mirror.py[:paper|small|tiny] "
+            f"(the given config lacks {missing})"
+        )
+    parse_seeds(config.seeds)
+    collect.validate_config(config.collect)
+    if config.collect.variant != "default" or config.collect.agent != "self":
+        raise ValueError("the training data must be our robot's own actions in the default scene")
+    for kind in KINDS:
+        validate_config(config.models[kind])
+    mirror_scenarios.scenarios_from_config(config.scenarios)
+    if config.physics not in ("c", "mjx"):
+        raise ValueError(f"config.physics must be 'c' or 'mjx', got {config.physics!r}")
+
+
+def training_dataset(
+    config: ml_collections.ConfigDict, workdir: pathlib.Path, data: pathlib.Path | None
+) -> Dataset:
+    """--data if given, else the collection in <workdir>/data (collected, or finished, here)."""
+    if data is not None:
+        return load_dataset(data)
+    out = workdir / DATA_DIR
+    path = out / collect.DATASET_DIR
+    if path.exists():
+        ds = load_dataset(path)
+        if ds.num_episodes == int(config.collect.num_episodes):
+            return ds
+    collect.collect_dataset(config.collect, out, resume=out.exists(), progress=False)
+    return load_dataset(path)
+
+
+def train_models(
+    config: ml_collections.ConfigDict,
+    workdir: pathlib.Path,
+    dataset: Dataset,
+    kinds: tuple[str, ...] = KINDS,
+    which: str = "best",
+) -> dict[str, dict[int, Model]]:
+    """kind -> seed -> Model: every seed of config.seeds trained at once per kind into
+    <workdir>/<kind> (a finished study is only restored)."""
+    seeds = parse_seeds(config.seeds)
+    out = {}
+    for kind in kinds:
+        run = config.models[kind].copy_and_resolve_references()
+        run.data.source = str(dataset.path)
+        root = workdir / kind
+        train_seeds(run, root, dataset, seeds)
+        out[kind] = {s: load_model(seed_workdir(root, s), which=which) for s in seeds}
+    return out
+
+
+def observations(
+    config: ml_collections.ConfigDict, names: tuple[str, ...] = (), jitter: bool = True
+):
+    """The scenarios (all, or those named; without jitter: the paper's angles only) simulated
+    at the training data's image size."""
+    scenarios = mirror_scenarios.scenarios_from_config(config.scenarios)
+    if names:
+        scenarios = [s for s in scenarios if s.name in names]
+    if not jitter:
+        scenarios = [dataclasses.replace(s, jitter=()) for s in scenarios]
+    return mirror_scenarios.simulate(scenarios, int(config.collect.image_size))
+
+
+def case_names(config: ml_collections.ConfigDict) -> tuple[str, ...]:
+    """The scenarios that are Table 1 cases (ValueError if none)."""
+    names = tuple(n for n, s in config.scenarios.items() if s.get("case", ""))
+    if not names:
+        raise ValueError("no scenario has a Table 1 case (config.scenarios.<name>.case)")
+    return names
+
+
+def study_options(config: ml_collections.ConfigDict) -> mirror_study.Options:
+    return mirror_study.Options(
+        figure_seed=None if int(config.figure_seed) < 0 else int(config.figure_seed),
+        num_frames=int(config.num_frames),
+        physics=str(config.physics),
+    )
+
+
+def results_dir(workdir: pathlib.Path, name: str) -> ResultsDir:
+    """<workdir>/results/<name>, refused if it holds results and --overwrite is not given."""
+    return ResultsDir(workdir, name, cli.OVERWRITE.value)
+
+
+def common(command: str) -> tuple[ml_collections.ConfigDict, pathlib.Path, pathlib.Path | None]:
+    """(config, workdir, --data) from the shared flags, checked."""
+    if not flags.FLAGS["verbosity"].present:
+        logging.set_verbosity(logging.WARNING)  # orbax logs every checkpoint it reads at INFO
+    if not cli.WORKDIR.value:
+        raise ValueError("--workdir is required")
+    config = cli.CONFIG.value
+    check_config(config, command)
+    data = pathlib.Path(cli.DATA.value) if cli.DATA.value else None
+    if data is not None and not data.is_dir():
+        raise FileNotFoundError(f"--data={data} does not exist")
+    return config, pathlib.Path(cli.WORKDIR.value), data

@@ -1,0 +1,93 @@
+"""The three mirror commands (exp_mirror, exp_template_matching, exp_generalization) complete
+on the tiny config: a few collected episodes, tiny models for two seeds, two scenarios. The
+models trained by the first command are reused by the others (same --workdir)."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import pytest
+from absl import flags
+from absl.testing import flagsaver
+
+from dmbn_jax.analysis.results import read_csv
+from experiments import exp_generalization, exp_mirror, exp_template_matching
+from experiments.configs import mirror as mirror_config
+
+
+@pytest.fixture(scope="module", autouse=True)
+def parsed_flags():
+    if not flags.FLAGS.is_parsed():
+        flags.FLAGS.mark_as_parsed()
+
+
+def run(module, workdir: pathlib.Path, **flag_values) -> None:
+    with flagsaver.flagsaver(
+        config=mirror_config.get_config("tiny"), workdir=str(workdir), **flag_values
+    ):
+        module.main(["prog"])
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory) -> pathlib.Path:
+    path = tmp_path_factory.mktemp("mirror")
+    run(exp_mirror, path)
+    return path
+
+
+def test_exp_mirror_writes_table1_and_figures(workdir, capsys):
+    out = workdir / "results" / "mirror"
+    table1 = read_csv(out / "table1.csv")
+    cells = {(r["model"], r["judge"], r["case"]) for r in table1}
+    assert cells == {
+        (m, j, c)
+        for m, j in (("image + joint", "images"), ("image + joint", "executed joints"),
+                     ("image only", "images"))
+        for c in ("case 1", "case 2")
+    }  # fmt: skip
+    for r in table1:
+        counts = [int(r[k]) for k in ("success (egocentric)", "effect-based", "other")]
+        assert sum(counts) + int(r["fail (disturbed)"]) == int(r["seeds"]) == 2
+    rows = read_csv(out / "judgements.csv")
+    assert len(rows) == 2 * 2 * 2 * 2  # models x seeds x scenarios x angles
+    assert {r["image_verdict"] for r in rows} <= {"egocentric", "effect-based", "other", "fail"}
+    assert (out / "fig_mirrorimagine.png").stat().st_size > 0
+    assert read_csv(out / "imitation.csv")
+    info = json.loads((out / "info.json").read_text())
+    assert info["thresholds"]["lift_threshold_m"] == 0.15
+    # A second run without --overwrite is refused before any work, with one line.
+    with pytest.raises(SystemExit, match="overwrite"):
+        run(exp_mirror, workdir)
+
+
+def test_exp_template_matching_reuses_the_models(workdir):
+    run(exp_template_matching, workdir)
+    out = workdir / "results" / "template_matching"
+    rows = read_csv(out / "matches.csv")
+    methods = [(r["method"], r["model"]) for r in rows]
+    assert methods.count(("pixel", "-")) == 2  # one per case
+    assert methods.count(("latent", "image + joint")) == 4  # cases x seeds
+    assert (out / "fig_temp_matching.png").stat().st_size > 0
+
+
+def test_exp_generalization_judges_against_the_truth(workdir):
+    run(exp_generalization, workdir)
+    out = workdir / "results" / "generalization"
+    summary = read_csv(out / "summary.csv")
+    assert {r["variant"] for r in summary} == {"default (test split)", "blue_object", "big_object"}
+    runs = read_csv(out / "runs.csv")
+    assert len(runs) == 2 * 2 * 2 * 2  # variants x episodes x models x seeds
+    assert (out / "fig_expgeneral.png").stat().st_size > 0
+
+
+def test_a_config_that_is_not_a_mirror_config_is_refused(tmp_path):
+    from experiments.configs import experiments as experiments_config
+
+    config = experiments_config.get_config("tiny")
+    with (
+        flagsaver.flagsaver(config=config, workdir=str(tmp_path)),
+        pytest.raises(SystemExit, match="mirror.py"),
+    ):
+        exp_mirror.main(["prog"])
+    assert not any(tmp_path.iterdir())

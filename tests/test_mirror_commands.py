@@ -15,6 +15,8 @@ from dmbn_jax.analysis.results import read_csv
 from experiments import exp_generalization, exp_mirror, exp_template_matching
 from experiments.configs import mirror as mirror_config
 
+BASELINE = "training mean (baseline)"
+
 
 @pytest.fixture(scope="module", autouse=True)
 def parsed_flags():
@@ -43,14 +45,15 @@ def test_exp_mirror_writes_table1_and_figures(workdir, capsys):
     assert cells == {
         (m, j, c)
         for m, j in (("image + joint", "images"), ("image + joint", "executed joints"),
-                     ("image only", "images"))
+                     ("image only", "images"), (BASELINE, "images"), (BASELINE, "executed joints"))
         for c in ("case 1", "case 2")
     }  # fmt: skip
     for r in table1:
         counts = [int(r[k]) for k in ("success (egocentric)", "effect-based", "other")]
-        assert sum(counts) + int(r["fail (disturbed)"]) == int(r["seeds"]) == 2
+        seeds = 1 if r["model"] == BASELINE else 2
+        assert sum(counts) + int(r["fail (disturbed)"]) == int(r["seeds"]) == seeds
     rows = read_csv(out / "judgements.csv")
-    assert len(rows) == 2 * 2 * 2 * 2  # models x seeds x scenarios x angles
+    assert len(rows) == (2 * 2 + 1) * 2 * 2  # (models x seeds + baseline) x scenarios x angles
     assert {r["image_verdict"] for r in rows} <= {"egocentric", "effect-based", "other", "fail"}
     assert (out / "fig_mirrorimagine.png").stat().st_size > 0
     assert read_csv(out / "imitation.csv")

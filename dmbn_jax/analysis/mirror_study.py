@@ -34,8 +34,12 @@ from dmbn_jax.training.input_pipeline import downsample_images, load_trajectorie
 from dmbn_jax.training.types import TrajectoryData
 
 NAME = "mirror"
-KINDS = ("image_joint", "image_only")
-LABELS = {"image_joint": "image + joint", "image_only": "image only"}
+KINDS = ("image_joint", "image_only", "mean")
+LABELS = {
+    "image_joint": "image + joint",
+    "image_only": "image only",
+    "mean": "training mean (baseline)",
+}
 JUDGES = {"images": "images", "joints": "executed joints"}
 CALIBRATION_STEPS = 5  # test episodes are conditioned at their step before contact and 4 earlier
 PAPER_TABLE1 = {  # Table 1 (tab:my-table): (success, fail) over 10 training sessions
@@ -183,6 +187,21 @@ def judge_model(
     data = observation_data(observations, size)
     cond = np.array([o.cond for o in observations])
     pred = predict(model, data, cond, options.chunk)
+    return judge_predictions(kind, seed, observations, pred, lib, threshold, executor, keep)
+
+
+def judge_predictions(
+    kind: str,
+    seed: int,
+    observations: Sequence[Observation],
+    pred: Mapping[str, np.ndarray],
+    lib: Library,
+    threshold: float,
+    executor: Executor,
+    keep: bool = False,
+) -> list[Judged]:
+    """Judge predictions: pred 'image' [N, T, H, W, 3] in [0, 1] and, when there, 'joint'
+    [N, T, 7] (executed), one per observation."""
     near, dist = mirror.nearest(pred["image"], lib)
     executed: list[Executed | None] = [None] * len(observations)
     if "joint" in pred:
@@ -214,6 +233,24 @@ def judge_model(
                 joints=pred["joint"][i] if keep and "joint" in pred else None,
             )
         )
+    return out
+
+
+def mean_prediction(dataset: Dataset, specs, split: str, n: int, steps: int) -> dict:
+    """The baseline that ignores what it sees: the training trajectories' mean image and joint
+    values per step (over the trajectories that reach it), the same for all n observations."""
+    data, _ = load_trajectories(dataset, split, specs)
+    lengths = np.asarray(data.lengths)
+    valid = (np.arange(data.t.shape[1])[None, :] < lengths[:, None]).astype(np.float64)
+    out = {}
+    for name in ("image", "joint"):
+        x = np.asarray(data.arrays[name], np.float64)
+        if name == "image":
+            x = x / 255.0
+        w = valid.reshape(*valid.shape, *([1] * (x.ndim - 2)))
+        mean = (x * w).sum(0) / np.maximum(w.sum(0), 1)
+        mean = np.concatenate([mean, np.repeat(mean[-1:], max(steps - len(mean), 0), 0)])
+        out[name] = np.broadcast_to(mean[:steps].astype(np.float32), (n, steps, *mean.shape[1:]))
     return out
 
 
@@ -391,6 +428,7 @@ def run(
             judged += judge_model(
                 kind, seed, model, observations, lib, threshold, executor, options, seed == fig_seed
             )
+    judged += judge_baseline(dataset, first, observations, lib, executor)
     out.write_table("judgements", [judgement_row(j, lib) for j in judged])
     out.write_table("summary", summary_rows(judged))
     out.write_table("calibration", calibration)
@@ -414,6 +452,15 @@ def run(
         },
     )
     return md
+
+
+def judge_baseline(dataset, model, observations, lib, executor) -> list[Judged]:
+    """The training-mean baseline judged like a model. Its prediction is the same whatever it
+    sees, so its test distances have no spread to calibrate with: it is never 'disturbed'."""
+    steps = int(np.max([len(o.images) for o in observations]))
+    split = model.config.data.train_split
+    pred = mean_prediction(dataset, model.specs, split, len(observations), steps)
+    return judge_predictions("mean", 0, observations, pred, lib, math.inf, executor)
 
 
 def figures(judged: Sequence[Judged], executor: Executor, options: Options) -> dict:

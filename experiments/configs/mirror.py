@@ -107,8 +107,9 @@ def _training(size: str, steps: int) -> ml_collections.ConfigDict:
     config.data.source = ""  # the collected dataset (set by the command)
     config.train.steps = steps
     config.train.update(log_every=max(steps // 10, 1), progress=False)
-    # One evaluation (for the best checkpoint) half-way and one at the end.
-    config.train.update(eval_every=max(steps // 2, 1), checkpoint_every=max(steps // 2, 1))
+    # One evaluation (for the best checkpoint) half-way and one at the end (tiny: at the end).
+    every = steps if steps < 10 else steps // 2
+    config.train.update(eval_every=every, checkpoint_every=every)
     config.eval.at_start = False
     config.eval.chunk_episodes = 5
     config.figure.enabled = False

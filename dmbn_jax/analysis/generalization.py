@@ -110,7 +110,7 @@ def run(
             errors += _error_rows(model, calib, kind, seed, DEFAULT, options.chunk)
             for v, ev in sets.items():
                 errors += _error_rows(model, ev, kind, seed, v, options.chunk)
-            threshold = mirror.disturbed_threshold(calibrate(model, calib, lib, options.chunk))
+            threshold = calibrate(model, calib, lib, options.chunk).threshold
             judged = judge_model(
                 kind, seed, model, observations, lib, threshold, executor, options, seed == fig_seed
             )

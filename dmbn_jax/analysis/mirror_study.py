@@ -155,16 +155,46 @@ def calibration_set(dataset: Dataset, model: Model, split: str = "test") -> Eval
     return load_eval_set(dataset, split, model.specs, model.config.eval)
 
 
-def calibrate(model: Model, calib: EvalSet, lib: Library, chunk: int) -> np.ndarray:
-    """Nearest-training-trajectory distances [N * CALIBRATION_STEPS] of the model's predictions
-    of the calibration episodes, each conditioned on its image at the step before contact and
-    at the CALIBRATION_STEPS - 1 steps before it."""
-    out = []
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """A model's predictions of its own test episodes: distances [N * CALIBRATION_STEPS] to
+    their nearest training trajectories (the disturbed threshold's sample) and, for the
+    predictions from the step before contact, the nearest trajectories' positions [N]."""
+
+    distances: np.ndarray
+    nearest: np.ndarray
+
+    @property
+    def threshold(self) -> float:
+        return mirror.disturbed_threshold(self.distances)
+
+
+def calibrate(model: Model, calib: EvalSet, lib: Library, chunk: int) -> Calibration:
+    """The model's predictions of the calibration episodes, each conditioned on its image at
+    the step before contact and at the CALIBRATION_STEPS - 1 steps before it."""
+    out, first = [], None
     for back in range(CALIBRATION_STEPS):
         cond = np.maximum(calib.cond - back, 0)
         images = predict(model, calib.data, cond, chunk)["image"]
-        out.append(mirror.nearest(images, lib)[1])
-    return np.concatenate(out)
+        near, dist = mirror.nearest(images, lib)
+        first = near if first is None else first
+        out.append(dist)
+    return Calibration(np.concatenate(out), first)
+
+
+def own_actions_recognised(
+    cal: Calibration, calib: EvalSet, dataset: Dataset, lib: Library
+) -> tuple[int, int]:
+    """(right action, right action and angle within ANGLE_TOLERANCE) of the image judge on the
+    model's predictions of its own test episodes (from the step before contact)."""
+    action = angle = 0
+    for i, e in enumerate(calib.indices):
+        r = lib.response(int(cal.nearest[i]))
+        if r.action == dataset.actions[int(e)]:
+            action += 1
+            diff = mirror.angle_between(r.theta, float(dataset.thetas[int(e)]))
+            angle += int(diff <= mirror.ANGLE_TOLERANCE)
+    return action, angle
 
 
 # ----------------------------------------------------------------------------- judging
@@ -413,22 +443,27 @@ def run(
     for kind, seeds in models.items():
         fig_seed = options.figure_seed if options.figure_seed is not None else min(seeds)
         for seed, model in sorted(seeds.items()):
-            d = calibrate(model, calib, lib, options.chunk)
-            threshold = mirror.disturbed_threshold(d)
+            cal = calibrate(model, calib, lib, options.chunk)
+            threshold = cal.threshold
+            action_ok, angle_ok = own_actions_recognised(cal, calib, dataset, lib)
             calibration.append(
                 {
                     "model": LABELS[kind],
                     "seed": seed,
-                    "test_predictions": d.size,
-                    "median_distance": float(np.median(d)),
-                    "max_distance": float(d.max()),
+                    "test_predictions": cal.distances.size,
+                    "median_distance": float(np.median(cal.distances)),
+                    "max_distance": float(cal.distances.max()),
                     "threshold": threshold,
+                    "own_test_episodes": calib.num_episodes,
+                    "own_action_right": action_ok,
+                    "own_action_and_angle_right": angle_ok,
                 }
             )
             judged += judge_model(
                 kind, seed, model, observations, lib, threshold, executor, options, seed == fig_seed
             )
     judged += judge_baseline(dataset, first, observations, lib, executor)
+    calibration.append(baseline_calibration(dataset, first, calib, lib))
     out.write_table("judgements", [judgement_row(j, lib) for j in judged])
     out.write_table("summary", summary_rows(judged))
     out.write_table("calibration", calibration)
@@ -461,6 +496,27 @@ def judge_baseline(dataset, model, observations, lib, executor) -> list[Judged]:
     split = model.config.data.train_split
     pred = mean_prediction(dataset, model.specs, split, len(observations), steps)
     return judge_predictions("mean", 0, observations, pred, lib, math.inf, executor)
+
+
+def baseline_calibration(dataset, model, calib: EvalSet, lib: Library) -> dict:
+    """The calibration row of the training-mean baseline: what the image judge makes of a
+    prediction that ignores its input (chance level of own_action_right)."""
+    steps = int(calib.data.t.shape[1])
+    pred = mean_prediction(dataset, model.specs, model.config.data.train_split, 1, steps)
+    near, dist = mirror.nearest(pred["image"], lib)
+    cal = Calibration(np.repeat(dist, calib.num_episodes), np.repeat(near, calib.num_episodes))
+    action_ok, angle_ok = own_actions_recognised(cal, calib, dataset, lib)
+    return {
+        "model": LABELS["mean"],
+        "seed": "-",
+        "test_predictions": calib.num_episodes,
+        "median_distance": float(dist[0]),
+        "max_distance": float(dist[0]),
+        "threshold": math.inf,
+        "own_test_episodes": calib.num_episodes,
+        "own_action_right": action_ok,
+        "own_action_and_angle_right": angle_ok,
+    }
 
 
 def figures(judged: Sequence[Judged], executor: Executor, options: Options) -> dict:

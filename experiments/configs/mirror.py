@@ -80,9 +80,21 @@ def generalization() -> ml_collections.ConfigDict:
     return g
 
 
+RECIPE_KEYS = ("batch_size", "num_targets", "learning_rate", "lr_schedule", "warmup_steps",
+               "final_lr_fraction", "target_sampling")  # fmt: skip
+
+
 def _small_model(config: ml_collections.ConfigDict) -> None:
+    """The quickstart's model and training recipe (whatever configs/quickstart.py holds)."""
     config.model = quickstart.quickstart_model_config()
-    config.train.update(batch_size=8, num_targets=4, learning_rate=1e-3)
+    recipe = quickstart.get_config().train
+    for key in RECIPE_KEYS:
+        if key in recipe:
+            config.train[key] = recipe[key]
+    # The authors' image std makes this model collapse to black frames on our data (issue 14);
+    # the free softplus std learns. A recipe with a better std (issue 14's) is kept as it is.
+    if config.model.std_param == "authors":
+        config.model.std_param = "softplus"
 
 
 def _tiny_model(config: ml_collections.ConfigDict) -> None:

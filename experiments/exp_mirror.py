@@ -7,7 +7,7 @@ python -m experiments.exp_mirror --config=experiments/configs/mirror.py:paper --
 Collects our robot's own pushes and grasps (<workdir>/data, or --data), trains the image + joint
 and the image-only DMBN for every seed (<workdir>/image_joint, <workdir>/image_only; reused when
 re-run), simulates every scenario, judges every scenario x model x seed and writes
-<workdir>/results/mirror/{table1,summary,judgements,imitation,calibration}.{csv,md},
+<workdir>/results/mirror/{tab_my-table,summary,judgements,imitation,calibration}.{csv,md},
 fig_effectimagine.png, fig_mirrorimagine.png, info.json. Prints Table 1 and the imitation rates.
 """
 

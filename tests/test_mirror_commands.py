@@ -40,7 +40,7 @@ def workdir(tmp_path_factory) -> pathlib.Path:
 
 def test_exp_mirror_writes_table1_and_figures(workdir, capsys):
     out = workdir / "results" / "mirror"
-    table1 = read_csv(out / "table1.csv")
+    table1 = read_csv(out / "tab_my-table.csv")
     cells = {(r["model"], r["judge"], r["case"]) for r in table1}
     assert cells == {
         (m, j, c)

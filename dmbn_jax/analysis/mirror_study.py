@@ -8,10 +8,13 @@ percentile) and, for the image + joint model, by executing the imagined joints o
 Every egocentric response is then checked as an imitation: does executing it do to the object
 what the observed agent did, seen from the actor's own frame?
 
-Outputs (``ResultsDir``): judgements (one row per prediction), summary (verdict counts per
-scenario, model and judge), table1 (the paper's Table 1 beside ours), imitation (success rate
-per model and scenario), calibration (the disturbed threshold of every model and seed),
-fig_<label> figures (observation, imagined frames and joints, executed result) and info.json.
+Outputs (``ResultsDir``), named by the paper's LaTeX labels where it has them: tab_my-table
+(Table 1, the paper's counts beside ours), judgements (one row per prediction), summary
+(verdict counts per scenario, model and judge), imitation (success rate per model and
+scenario), calibration (every model's and seed's disturbed threshold and how well the judge
+recognises its predictions of its own test episodes), fig_<label> figures (observation,
+imagined frames and joints, executed result) and info.json. The training-mean baseline (the
+same imagined trajectory whatever is seen) is judged beside the models.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ LABELS = {
     "mean": "training mean (baseline)",
 }
 JUDGES = {"images": "images", "joints": "executed joints"}
+TABLE1 = "tab_my-table"  # files named by the paper's LaTeX labels (tab:my-table, fig:...)
 CALIBRATION_STEPS = 5  # test episodes are conditioned at their step before contact and 4 earlier
 PAPER_TABLE1 = {  # Table 1 (tab:my-table): (success, fail) over 10 training sessions
     ("image_joint", "case 1"): (10, 0),
@@ -444,30 +448,18 @@ def run(
         fig_seed = options.figure_seed if options.figure_seed is not None else min(seeds)
         for seed, model in sorted(seeds.items()):
             cal = calibrate(model, calib, lib, options.chunk)
-            threshold = cal.threshold
-            action_ok, angle_ok = own_actions_recognised(cal, calib, dataset, lib)
-            calibration.append(
-                {
-                    "model": LABELS[kind],
-                    "seed": seed,
-                    "test_predictions": cal.distances.size,
-                    "median_distance": float(np.median(cal.distances)),
-                    "max_distance": float(cal.distances.max()),
-                    "threshold": threshold,
-                    "own_test_episodes": calib.num_episodes,
-                    "own_action_right": action_ok,
-                    "own_action_and_angle_right": angle_ok,
-                }
-            )
+            calibration.append(calibration_row(LABELS[kind], seed, cal, calib, dataset, lib))
             judged += judge_model(
-                kind, seed, model, observations, lib, threshold, executor, options, seed == fig_seed
-            )
+                kind, seed, model, observations, lib, cal.threshold, executor, options,
+                keep=seed == fig_seed,
+            )  # fmt: skip
     judged += judge_baseline(dataset, first, observations, lib, executor)
     calibration.append(baseline_calibration(dataset, first, calib, lib))
     out.write_table("judgements", [judgement_row(j, lib) for j in judged])
     out.write_table("summary", summary_rows(judged))
     out.write_table("calibration", calibration)
-    md = out.write_table("table1", table1_rows(judged)) if table1_rows(judged) else ""
+    table1 = table1_rows(judged)
+    md = out.write_table(TABLE1, table1) if table1 else "(no scenario is a Table 1 case)\n"
     out.write_table("imitation", imitation_rows(judged))
     for label, fig in figures(judged, executor, options).items():
         out.save_figure(fig, "fig_" + label.removeprefix("fig:"))
@@ -498,25 +490,33 @@ def judge_baseline(dataset, model, observations, lib, executor) -> list[Judged]:
     return judge_predictions("mean", 0, observations, pred, lib, math.inf, executor)
 
 
-def baseline_calibration(dataset, model, calib: EvalSet, lib: Library) -> dict:
-    """The calibration row of the training-mean baseline: what the image judge makes of a
-    prediction that ignores its input (chance level of own_action_right)."""
-    steps = int(calib.data.t.shape[1])
-    pred = mean_prediction(dataset, model.specs, model.config.data.train_split, 1, steps)
-    near, dist = mirror.nearest(pred["image"], lib)
-    cal = Calibration(np.repeat(dist, calib.num_episodes), np.repeat(near, calib.num_episodes))
+def calibration_row(
+    label: str, seed, cal: Calibration, calib: EvalSet, dataset, lib, threshold: float | None = None
+) -> dict:
+    """One row of the calibration table (threshold: the model's, default cal.threshold)."""
     action_ok, angle_ok = own_actions_recognised(cal, calib, dataset, lib)
     return {
-        "model": LABELS["mean"],
-        "seed": "-",
-        "test_predictions": calib.num_episodes,
-        "median_distance": float(dist[0]),
-        "max_distance": float(dist[0]),
-        "threshold": math.inf,
+        "model": label,
+        "seed": seed,
+        "test_predictions": cal.distances.size,
+        "median_distance": float(np.median(cal.distances)),
+        "max_distance": float(cal.distances.max()),
+        "threshold": cal.threshold if threshold is None else threshold,
         "own_test_episodes": calib.num_episodes,
         "own_action_right": action_ok,
         "own_action_and_angle_right": angle_ok,
     }
+
+
+def baseline_calibration(dataset, model, calib: EvalSet, lib: Library) -> dict:
+    """The calibration row of the training-mean baseline: what the image judge makes of a
+    prediction that ignores its input (the chance level of own_action_right)."""
+    steps = int(calib.data.t.shape[1])
+    pred = mean_prediction(dataset, model.specs, model.config.data.train_split, 1, steps)
+    near, dist = mirror.nearest(pred["image"], lib)
+    n = calib.num_episodes
+    cal = Calibration(np.repeat(dist, n), np.repeat(near, n))
+    return calibration_row(LABELS["mean"], "-", cal, calib, dataset, lib, threshold=math.inf)
 
 
 def figures(judged: Sequence[Judged], executor: Executor, options: Options) -> dict:

@@ -120,8 +120,9 @@ def _training(size: str, steps: int) -> ml_collections.ConfigDict:
     config.train.steps = steps
     config.train.update(log_every=max(steps // 10, 1), progress=False)
     # One evaluation (for the best checkpoint) half-way and one at the end (tiny: at the end).
+    # Checkpoints at least every 1000 steps: a study cut short (a time limit) resumes there.
     every = steps if steps < 10 else steps // 2
-    config.train.update(eval_every=every, checkpoint_every=every)
+    config.train.update(eval_every=every, checkpoint_every=min(every, 1000))
     config.eval.at_start = False
     config.eval.chunk_episodes = 5
     config.figure.enabled = False
@@ -138,7 +139,9 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
     c.collect = collect.get_config()  # 100 episodes: 50 pushes + 50 grasps, all angles
     c.collect.contact_sheet = False
     c.collect.image_size = 128 if size == "paper" else 64
-    steps = {"paper": 30_000, "small": 1_500, "tiny": 3}[size]
+    # paper: 10k steps x 32 trajectories x 4 targets = 1.3M target samples (the paper: 1M steps
+    # at batch 1); small: what 2 x 10 seeds of the small model take in ~1 h of 2 CPU cores.
+    steps = {"paper": 10_000, "small": 1_500, "tiny": 3}[size]
     joint = _training(size, steps)
     c.models = ml_collections.ConfigDict(
         {"image_joint": joint, "image_only": dmbn_image_only.image_only(joint)}

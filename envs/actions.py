@@ -1,22 +1,25 @@
 """Scripted push / grasp / pull plans: Cartesian waypoints of the acting hand's tool centre point.
 
-A plan is a pure function of (action, theta, scene info, agent). theta is the direction, in the
-acting agent's frame (0 = straight ahead, away from its base; pi = towards its base; counter-
-clockwise seen from above), in which the hand travels into the object and so the direction the
-object is meant to move:
+Plans follow the published episodes (measured on data2020's endpoint files): the hand stays
+horizontal, its tool axis along its yaw. From the start pose (hand raised above the object,
+pointing forward) it swings about the object's vertical axis to the action's yaw while it comes
+down, then:
 
-- push:  the open hand comes down `PRE_DISTANCE` behind the object (opposite theta), sweeps along
-         theta so that the object passes between the two leading fingers and is pushed by the
-         trailing one, until the object is `PUSH_DISTANCE` from its start.
-- grasp: same approach, the hand closes part-way while it slides around the object (never touching
-         it), closes on it and lifts it `LIFT_HEIGHT`.
-- pull:  the open hand comes down around the object, closes part-way into a cage and drags it
-         `PUSH_DISTANCE` along theta, which must point back towards the agent
-         (|theta - pi| <= PULL_MAX_ANGLE = pi/3).
+- push:  the open hand, pointing along theta, comes down behind the object and moves
+         `PUSH_DISTANCE` along theta; the object passes between the spread fingers and is pushed
+         by the palm's face.
+- grasp: same approach; the hand starts closing while it moves forward around the object,
+         closes on it and lifts it `LIFT_HEIGHT`.
+- pull:  a grasp that drags the object `PUSH_DISTANCE` along theta on the table and lets go;
+         theta must point back towards the agent (|theta - pi| <= PULL_MAX_ANGLE), so the hand
+         approaches from the agent's side, pointing away from it.
 
-The hand points straight down; its yaw puts the two leading fingers symmetric about theta (using
-the hand's 120-degree symmetry, the yaw closest to the home yaw). Every plan lasts
-EPISODE_DURATION seconds; between waypoints the motion follows a minimum-jerk profile.
+theta is the direction, in the acting agent's frame (0 = straight ahead, away from its base;
+counter-clockwise seen from above), in which the object is meant to move. Plans aim at the
+object's actual start position. Durations vary as in the published episodes (lengths 34-114
+frames, contact at frames 28-79): the swing's length grows with the yaw it turns through, and
+the speeds of the swing, the descent and the push are drawn per episode (`Timing`). Between
+waypoints the motion follows a minimum-jerk profile.
 """
 
 from __future__ import annotations
@@ -32,15 +35,41 @@ from envs.scene import SceneInfo
 
 ACTIONS = ("push", "grasp", "pull")
 AGENTS = ("self", "other")
-EPISODE_DURATION = 5.0  # seconds, all actions
 PUSH_DISTANCE = 0.30  # object travel of push and pull (m)
 LIFT_HEIGHT = 0.30  # grasp lift (m)
-PRE_DISTANCE = 0.15  # hand centre behind the object before the sweep (m)
-PRE_HEIGHT = 0.15  # height of the approach waypoint above the working height (m)
-TIP_CLEARANCE = 0.012  # fingertips above the table while working (m)
-SLOW_DISTANCE = 0.015  # the push starts from rest this far before contact, to touch gently (m)
-CLEARANCE = 0.008  # finger-object clearance kept while the hand surrounds the object (m)
 PULL_MAX_ANGLE = math.pi / 3  # pull directions within this angle of "towards the agent"
+STANDOFF = 0.03  # palm face to the object's surface where the descent ends (m)
+SAFE_CLEARANCE = 0.08  # the swing stays this far above the object's top (m)
+HAND_BELOW_AXIS = 0.054  # the lowest point of the hand under its tool axis (m)
+TABLE_CLEARANCE = 0.01  # the hand's lowest point above the table while it works (m)
+CAGE_CLEARANCE = 0.012  # finger pads to the object while the hand moves forward around it (m)
+PULL_LIFT = 0.01  # the pull drags the object this high above the table (m)
+HOLD = 0.1  # s at the end of every plan
+
+
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """Speeds of one episode. swing_rate: hand yaw rate (rad/s) of the swing; swing_min (s):
+    the shortest swing (the descent from the start pose); descend (s): the final descent; push
+    speed (m/s); close (s): the grasp's closing; lift (s): the grasp's lift."""
+
+    swing_rate: float = 1.2
+    swing_min: float = 1.4
+    descend: float = 0.35
+    push_speed: float = 0.2
+    close: float = 0.4
+    lift: float = 0.45
+
+
+TIMING_SPREAD = 0.15  # sample_timing draws each speed within +-15 % of Timing()'s
+
+
+def sample_timing(rng: np.random.Generator) -> Timing:
+    """Timing() with every field scaled by a factor uniform in 1 +- TIMING_SPREAD."""
+    base = Timing()
+    names = [f.name for f in dataclasses.fields(Timing)]
+    scale = 1 + TIMING_SPREAD * rng.uniform(-1, 1, len(names))
+    return Timing(**{n: getattr(base, n) * s for n, s in zip(names, scale, strict=True)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,7 +77,10 @@ class CartesianPlan:
     """Waypoints [K] of the acting hand; segment k runs from times[k] to times[k + 1].
 
     times [K] (s, times[0] = 0, times[-1] = duration), tcp [K, 3] world position, yaw [K] world yaw
-    of the hand's forward axis, opening [K] hand opening (0 open .. robot.HAND_CLOSED).
+    of the hand's tool axis (unwrapped: consecutive values differ by the turn made), opening [K]
+    hand opening (0 open .. robot.HAND_CLOSED). clock [K - 1]: segments with the same id are one
+    motion (the swing's arc) under one minimum-jerk profile. contact_time: when the hand is
+    planned to meet the object (s).
     """
 
     action: str
@@ -58,6 +90,8 @@ class CartesianPlan:
     tcp: np.ndarray
     yaw: np.ndarray
     opening: np.ndarray
+    clock: np.ndarray
+    contact_time: float
 
     @property
     def duration(self) -> float:
@@ -83,88 +117,91 @@ def wrap_angle(a):
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
-def hand_yaw(direction: float, home_yaw: float) -> float:
-    """Yaw of the hand travelling along world angle `direction`, nearest to `home_yaw`.
-
-    The fingers repeat every 120 degrees, so direction + k * 120 deg are equivalent.
-    """
-    period = 2 * math.pi / 3
-    k = np.round((home_yaw - direction) / period)
-    return float(direction + k * period)
+def _grasp_opening(info: SceneInfo, clearance: float) -> float:
+    """Opening whose pads clear the object's side by `clearance` (the pads close along x)."""
+    reach = info.object_radius + robot.PAD_RADIUS + clearance
+    return max(robot.HAND_CLOSED, min(0.0, reach - robot.FINGER_OPEN))
 
 
-def _grasp_radius(info: SceneInfo) -> float:
-    """Finger radius that lets the object slide between the leading pads and sit centred.
-
-    A leading pad at +-60 degrees comes closest to the object's path at its inner end, at
-    lateral distance R cos(30 deg) - PAD_HALF_LENGTH / 2.
-    """
-    reach = info.object_radius + robot.PAD_RADIUS + CLEARANCE + robot.PAD_HALF_LENGTH / 2
-    return min(robot.FINGER_OPEN_RADIUS, reach / math.cos(math.pi / 6))
-
-
-def _cage_radius(info: SceneInfo) -> float:
-    """Finger radius that traps the object without squeezing it.
-
-    Adjacent pads leave a gap of sqrt(3) R - PAD_HALF_LENGTH - 2 PAD_RADIUS, narrower than the
-    object for this R.
-    """
-    return info.object_radius + robot.PAD_RADIUS + 0.006
+def _swing(home, home_yaw: float, centre, yaw: float, standoff: float, height: float, n: int):
+    """TCP [n, 3] and yaw [n] turning about the object's vertical axis from the start to
+    (yaw, standoff behind the centre, height): yaw, distance and height change together."""
+    turn = float(wrap_angle(yaw - home_yaw))
+    s = np.linspace(0, 1, n)[1:]
+    yaws = home_yaw + turn * s
+    home_off = np.asarray(home[:2]) - centre[:2]
+    home_r = -float(home_off @ [math.cos(home_yaw), math.sin(home_yaw)])  # behind = positive
+    r = home_r + (standoff - home_r) * s
+    u = np.stack([np.cos(yaws), np.sin(yaws)], 1)
+    xy = centre[:2] - r[:, None] * u
+    z = home[2] + (height - home[2]) * s
+    return np.c_[xy, z], yaws
 
 
-def plan_action(action: str, theta: float, info: SceneInfo, agent: str = "self") -> CartesianPlan:
-    """Waypoints of `action` along agent-frame angle `theta` for the agent named `agent`."""
+def plan_action(
+    action: str,
+    theta: float,
+    info: SceneInfo,
+    agent: str = "self",
+    object_pos: np.ndarray | None = None,
+    timing: Timing | None = None,
+) -> CartesianPlan:
+    """Waypoints of `action` along agent-frame angle `theta` for the agent named `agent`,
+    aimed at the object at `object_pos` [3] (default: its start in the scene)."""
     validate_action(action, theta, agent, info)
+    timing = timing or Timing()
     ag = info.agents[agent]
+    obj = info.object_start.copy() if object_pos is None else np.asarray(object_pos, float)
     direction = ag.base_yaw + theta
-    u = np.array([math.cos(direction), math.sin(direction), 0.0])
-    up = np.array([0.0, 0.0, 1.0])
-    obj = info.object_start.copy()
-    work = np.array([obj[0], obj[1], info.table_z + TIP_CLEARANCE])
-    yaw = hand_yaw(direction, ag.home_yaw)
-    home = ag.home_tcp
-    r_open = robot.FINGER_OPEN_RADIUS
-    contact_gap = robot.PAD_RADIUS + info.object_radius  # finger centre to object centre
-    # (duration, tcp, yaw, opening) per waypoint, starting at home.
+    # Push / grasp point the hand along the motion; a pull reaches from the agent's side.
+    yaw = direction + (math.pi if action == "pull" else 0.0)
+    u = np.array([math.cos(yaw), math.sin(yaw), 0.0])  # tool axis
+    move = np.array([math.cos(direction), math.sin(direction), 0.0])
+    r = info.object_radius
+    work_z = max(obj[2], info.table_z + HAND_BELOW_AXIS + TABLE_CLEARANCE)
+    safe_z = max(work_z, obj[2] + info.object_half_height + HAND_BELOW_AXIS + SAFE_CLEARANCE)
+    face = robot.TCP_OFFSET - robot.PUSH_OFFSET  # palm face behind the TCP
+    standoff = r + STANDOFF - face  # TCP behind the object's centre where the descent ends
+    turn = abs(float(wrap_angle(yaw - ag.home_yaw)))
+    t_swing = max(timing.swing_min, turn / timing.swing_rate)
+    n = max(3, int(math.ceil(turn / 0.15)) + 2)  # waypoints every <= ~9 degrees of the swing
+    tcp_sw, yaw_sw = _swing(ag.home_tcp, ag.home_yaw, obj, yaw, standoff, safe_z, n)
+    behind = np.array([*(obj[:2] - standoff * u[:2]), work_z])
+    way = [(t_swing / (n - 1), p, y, 0.0) for p, y in zip(tcp_sw, yaw_sw, strict=True)]
+    yaw = float(yaw_sw[-1])  # unwrapped
+    way.append((timing.descend, behind, yaw, 0.0))
+    contact_time = sum(w[0] for w in way)
     if action == "push":
-        behind = work - PRE_DISTANCE * u
-        touch = work + (r_open - contact_gap) * u  # trailing finger meets the object
-        way = [
-            (0.25, home, ag.home_yaw, 0.0),
-            (1.25, behind + PRE_HEIGHT * up, yaw, 0.0),
-            (0.5, behind, yaw, 0.0),
-            (1.1, touch - SLOW_DISTANCE * u, yaw, 0.0),
-            (1.9, touch + PUSH_DISTANCE * u, yaw, 0.0),
-        ]
-    elif action == "grasp":
-        behind = work - PRE_DISTANCE * u
-        q_grasp = _grasp_radius(info) - r_open
-        way = [
-            (0.25, home, ag.home_yaw, 0.0),
-            (1.25, behind + PRE_HEIGHT * up, yaw, 0.0),
-            (0.5, behind, yaw, 0.0),
-            (0.9, work, yaw, q_grasp),
-            (0.5, work, yaw, robot.HAND_CLOSED),
-            (1.3, work + LIFT_HEIGHT * up, yaw, robot.HAND_CLOSED),
-        ]
-    else:  # pull
-        r_cage = _cage_radius(info)
-        end = work + (PUSH_DISTANCE + r_cage - contact_gap) * u
-        way = [
-            (0.25, home, ag.home_yaw, 0.0),
-            (1.25, work + PRE_HEIGHT * up, yaw, 0.0),
-            (0.6, work, yaw, 0.0),
-            (0.4, work, yaw, r_cage - r_open),
-            (2.0, end, yaw, r_cage - r_open),
-            (0.3, end + 0.1 * up, yaw, 0.0),
-        ]
-    used = sum(w[0] for w in way)
-    way.append((EPISODE_DURATION - used, *way[-1][1:]))  # hold to the end
+        end = obj + (PUSH_DISTANCE + r - face) * u
+        end[2] = work_z
+        t_push = (PUSH_DISTANCE + STANDOFF) / timing.push_speed
+        contact_time += STANDOFF / (PUSH_DISTANCE + STANDOFF) * t_push
+        way.append((t_push, end, yaw, 0.0))
+    else:
+        centre = np.array([obj[0], obj[1], work_z])
+        cage = _grasp_opening(info, CAGE_CLEARANCE)
+        t_fwd = (standoff + 0.02) / (0.5 * timing.push_speed)
+        way.append((t_fwd, centre, yaw, cage))
+        way.append((timing.close, centre, yaw, robot.HAND_CLOSED))
+        contact_time += t_fwd + 0.5 * timing.close
+        if action == "grasp":
+            way.append((timing.lift, centre + [0, 0, LIFT_HEIGHT], yaw, robot.HAND_CLOSED))
+        else:
+            lifted = centre + [0, 0, PULL_LIFT]
+            end = lifted + PUSH_DISTANCE * move
+            way.append((0.2, lifted, yaw, robot.HAND_CLOSED))
+            way.append((PUSH_DISTANCE / timing.push_speed, end, yaw, robot.HAND_CLOSED))
+            way.append((0.2, end - [0, 0, PULL_LIFT], yaw, robot.HAND_CLOSED))
+            way.append((timing.close, end - [0, 0, PULL_LIFT], yaw, 0.0))
+    way.append((HOLD, *way[-1][1:]))
     times = np.concatenate([[0.0], np.cumsum([w[0] for w in way])])
-    tcp = np.stack([home] + [np.asarray(w[1], float) for w in way])
+    tcp = np.stack([ag.home_tcp] + [np.asarray(w[1], float) for w in way])
     yaws = np.array([ag.home_yaw] + [w[2] for w in way])
-    opening = np.array([0.0] + [w[3] for w in way])
-    return CartesianPlan(action, float(theta), agent, times, tcp, yaws, opening)
+    opening = np.array([ag.home_ctrl[-1]] + [w[3] for w in way])
+    clock = np.r_[np.zeros(n - 1, int), np.arange(1, len(way) - n + 2)]
+    return CartesianPlan(
+        action, float(theta), agent, times, tcp, yaws, opening, clock, contact_time
+    )
 
 
 def min_jerk(s):
@@ -174,12 +211,23 @@ def min_jerk(s):
 
 
 def sample_plan(plan: CartesianPlan, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """TCP [N, 3], yaw [N] and opening [N] of the plan at times t [N] (clamped to the plan)."""
+    """TCP [N, 3], yaw [N] and opening [N] of the plan at times t [N] (clamped to the plan).
+
+    Each clock group of segments runs under one minimum-jerk profile; within it the hand moves
+    linearly from waypoint to waypoint.
+    """
     t = np.clip(np.asarray(t, float), 0.0, plan.duration)
     k = np.clip(np.searchsorted(plan.times, t, side="right") - 1, 0, len(plan.times) - 2)
-    span = plan.times[k + 1] - plan.times[k]
-    s = min_jerk(np.where(span > 0, (t - plan.times[k]) / np.maximum(span, 1e-12), 1.0))
-    lerp = lambda v: v[k] + (v[k + 1] - v[k]) * (s[:, None] if v.ndim == 2 else s)
+    ids = np.arange(len(plan.clock))
+    first = np.array([ids[plan.clock == c][0] for c in plan.clock])
+    last = np.array([ids[plan.clock == c][-1] + 1 for c in plan.clock])
+    t0, t1 = plan.times[first[k]], plan.times[last[k]]
+    s = min_jerk(np.where(t1 > t0, (t - t0) / np.maximum(t1 - t0, 1e-12), 1.0))
+    # progress through the group in waypoints, then linear between neighbouring waypoints
+    pos = first[k] + s * (last[k] - first[k])
+    j = np.clip(np.floor(pos).astype(int), 0, len(plan.times) - 2)
+    f = pos - j
+    lerp = lambda v: v[j] + (v[j + 1] - v[j]) * (f[:, None] if v.ndim == 2 else f)
     return lerp(plan.tcp), lerp(plan.yaw), lerp(plan.opening)
 
 

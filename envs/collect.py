@@ -41,10 +41,19 @@ import numpy as np
 from tqdm import tqdm
 
 from dmbn_jax.data import DatasetWriter, Episode, load_dataset, make_splits
-from envs.actions import ACTIONS, AGENTS, LIFT_HEIGHT, PUSH_DISTANCE, sample_thetas
-from envs.contact_sheet import episode_sheet, save_png, variant_sheet
-from envs.rollout import plan_episodes, rollout_c, rollout_mjx
-from envs.scene import VARIANTS, SceneConfig, build_scene, other_agent_layout, scene_xml
+from envs import calibration
+from envs.actions import (
+    ACTIONS,
+    AGENTS,
+    LIFT_HEIGHT,
+    PUSH_DISTANCE,
+    Timing,
+    sample_thetas,
+    sample_timing,
+)
+from envs.contact_sheet import comparison_sheet, episode_sheet, save_png, variant_sheet
+from envs.rollout import agent_clearance, plan_episodes, rollout_c, rollout_mjx
+from envs.scene import VARIANTS, SceneConfig, build_scene, config_from_mapping, scene_xml
 
 IMAGE_SIZE_MULTIPLE = 64  # the DMBN image encoder halves the size in 6 conv + maxpool stages
 PHYSICS = ("auto", "mjx", "c")
@@ -56,6 +65,7 @@ SOURCE = "dmbn-jax simulated push/grasp (envs.collect)"
 SHEET_CELL = 128  # contact sheet frames (px), whatever the dataset's image size
 LIFTING_ACTIONS = ("grasp",)  # actions whose success is a lift; the others move the object
 ON_TABLE_TOLERANCE = 0.02  # m: a pushed object's centre stays this close to its start height
+HIDDEN_PIXELS = 5  # a frame with fewer object pixels (at 128 x 128) hides the object
 
 
 def check_image_size(size: int) -> int:
@@ -89,13 +99,22 @@ def _positive_int(config: ml_collections.ConfigDict, name: str, minimum: int = 1
     return int(value)
 
 
+def scene_of(config: ml_collections.ConfigDict) -> SceneConfig:
+    """The scene: preset config.variant, config.scene's non-None overrides, config.image_size."""
+    if config.variant not in VARIANTS:
+        raise ValueError(f"unknown variant {config.variant!r}; expected one of {VARIANTS}")
+    return config_from_mapping(
+        config.variant, config.get("scene", {}), image_size=int(config.image_size)
+    )
+
+
 def validate_config(config: ml_collections.ConfigDict) -> None:
     """Raises ValueError naming the first bad field; nothing is built or written."""
     _positive_int(config, "num_episodes")
     _positive_int(config, "batch_size")
     _positive_int(config, "render_workers", minimum=0)
-    if config.variant not in VARIANTS:
-        raise ValueError(f"unknown variant {config.variant!r}; expected one of {VARIANTS}")
+    check_image_size(config.image_size)
+    scene = scene_of(config)
     actions = tuple(config.actions)
     if not actions:
         raise ValueError("config.actions is empty")
@@ -104,9 +123,10 @@ def validate_config(config: ml_collections.ConfigDict) -> None:
             raise ValueError(f"unknown action {action!r}; expected one of {ACTIONS}")
     if config.agent not in AGENTS:
         raise ValueError(f"unknown agent {config.agent!r}; expected one of {AGENTS}")
-    if config.agent == "other" and other_agent_layout(SceneConfig(variant=config.variant)) is None:
+    if config.agent == "other" and not scene.has_other:
         raise ValueError(f"variant {config.variant!r} has no other agent to act")
-    check_image_size(config.image_size)
+    if not 0 <= config.object_spread <= 0.1:
+        raise ValueError(f"config.object_spread must be in [0, 0.1] m, got {config.object_spread}")
     if config.physics not in PHYSICS:
         raise ValueError(f"unknown physics {config.physics!r}; expected one of {PHYSICS}")
     for name in ("shadow_size", "multisamples"):
@@ -138,15 +158,36 @@ def render_settings(config: ml_collections.ConfigDict) -> RenderSettings:
     return RenderSettings(size, size, keep(config.shadow_size), keep(config.multisamples))
 
 
+@dataclasses.dataclass(frozen=True)
+class EpisodePlan:
+    """Per episode i: actions[i], thetas[i] (agent frame), object_xy[i] (m, the object's start
+    offset from the table spot) and timings[i] (speeds)."""
+
+    actions: list[str]
+    thetas: np.ndarray
+    object_xy: np.ndarray
+    timings: list[Timing]
+
+
 def episode_plan(
-    seed: int, num_episodes: int, actions: Sequence[str]
-) -> tuple[list[str], np.ndarray]:
-    """(actions [N], thetas [N]): episode i does actions[i % len], theta seeded by (seed, i)."""
+    seed: int,
+    num_episodes: int,
+    actions: Sequence[str],
+    object_spread: float = 0.0,
+    vary_timing: bool = True,
+) -> EpisodePlan:
+    """Episode i does actions[i % len]; its theta, then its object offset (uniform in a disc of
+    radius object_spread) and its timing (actions.sample_timing) come from a generator seeded by
+    (seed, i) only."""
     names = [actions[i % len(actions)] for i in range(num_episodes)]
-    thetas = np.array(
-        [sample_thetas(np.random.default_rng([seed, i]), 1, a)[0] for i, a in enumerate(names)]
-    )
-    return names, thetas
+    thetas, xy, timings = [], [], []
+    for i, a in enumerate(names):
+        rng = np.random.default_rng([seed, i])
+        thetas.append(sample_thetas(rng, 1, a)[0])
+        r, phi = object_spread * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+        xy.append((r * np.cos(phi), r * np.sin(phi)))
+        timings.append(sample_timing(rng) if vary_timing else Timing())
+    return EpisodePlan(names, np.array(thetas), np.array(xy).reshape(-1, 2), timings)
 
 
 def effect_stats(object_pos: np.ndarray) -> dict[str, float]:
@@ -180,18 +221,27 @@ def _scene_record(config, physics: str, model, info, settings: RenderSettings) -
         "scene_xml_sha256": hashlib.sha256(xml.encode()).hexdigest(),
         "record_dt": float(info.record_dt),
         "theta_rule": "sample_thetas(np.random.default_rng([seed, i]), 1, action)",
+        "object_spread": float(config.object_spread),
+        "vary_timing": bool(config.vary_timing),
     }
 
 
 def _rollout(
-    model, info, physics: str, actions: list[str], thetas: np.ndarray, agent: str, batch_size: int
+    model, info, physics: str, plan: EpisodePlan, ids: list[int], agent: str, batch_size: int
 ) -> dict[str, np.ndarray]:
-    """Physics for one batch; MJX batches are padded to batch_size (one compiled shape)."""
-    n = len(actions)
+    """Physics for episodes `ids`; MJX batches are padded to batch_size (one compiled shape)."""
+    n = len(ids)
     if physics == "mjx" and n < batch_size:
-        actions = actions + [actions[-1]] * (batch_size - n)
-        thetas = np.concatenate([thetas, np.full(batch_size - n, thetas[-1])])
-    specs = plan_episodes(model, info, actions, thetas, agent)
+        ids = ids + [ids[-1]] * (batch_size - n)
+    specs = plan_episodes(
+        model,
+        info,
+        [plan.actions[i] for i in ids],
+        plan.thetas[ids],
+        agent,
+        plan.object_xy[ids],
+        [plan.timings[i] for i in ids],
+    )
     traj = (rollout_mjx if physics == "mjx" else rollout_c)(model, info, specs)
     return {k: (v[:n] if k != "time" else v) for k, v in traj.items()}
 
@@ -216,17 +266,34 @@ def make_episode(
     theta: float,
     index: int,
     agent: str,
+    extra_info: Mapping[str, Any] | None = None,
 ) -> Episode:
-    """Episode b of a rollout batch with its rendered frames [T, H, W, 3]."""
-    arrays = {"image": frames, "joint": np.asarray(traj["joint"][b], np.float32)}
-    arrays.update({k: np.asarray(traj[k][b]) for k in _EXTRAS if k in traj})
+    """Episode b of a rollout batch (its first length[b] frames) with its rendered frames
+    [T, H, W, 3]."""
+    t = int(traj["length"][b])
+    arrays = {"image": frames[:t], "joint": np.asarray(traj["joint"][b, :t], np.float32)}
+    arrays.update({k: np.asarray(traj[k][b, :t]) for k in _EXTRAS if k in traj})
     info = {
         "index": index,
         "agent": agent,
         "touch_step": int(traj["touch_step"][b]),
-        **effect_stats(traj["object_pos"][b]),
+        **effect_stats(traj["object_pos"][b, :t]),
+        **(extra_info or {}),
     }
     return Episode(arrays, action, float(theta), info)
+
+
+def object_visibility(frames: np.ndarray, rgba) -> dict[str, float]:
+    """Object pixels per frame (median over frames where visible) and the frames that hide it,
+    for uint8 frames [T, H, W, 3]; thresholds scale with the image area (128 x 128 reference)."""
+    counts = calibration.object_mask(frames, rgba).sum(axis=(1, 2))
+    scale = frames.shape[1] * frames.shape[2] / 128**2
+    hidden = counts < HIDDEN_PIXELS * scale
+    visible = counts[~hidden]
+    return {
+        "object_pixels": float(np.median(visible) / scale) if visible.size else 0.0,
+        "object_hidden_frames": int(hidden.sum()),
+    }
 
 
 def episode_success(action: str, stats: Mapping[str, float], tolerance: float) -> bool:
@@ -250,7 +317,12 @@ def summarize_collection(ds, config: ml_collections.ConfigDict) -> dict[str, Any
         dist = np.array([infos[i]["push_distance"] for i in idx])
         lift = np.array([infos[i]["lift_height"] for i in idx])
         touched = np.array([infos[i]["touch_step"] >= 0 for i in idx])
+        touch = np.array([infos[i]["touch_step"] for i in idx])
         success = [episode_success(action, infos[i], config.success_tolerance) for i in idx]
+        hidden = sum(infos[i].get("object_hidden_frames", 0) for i in idx)
+        clearance = [
+            infos[i]["min_agent_distance"] for i in idx if "min_agent_distance" in infos[i]
+        ]
         per_action[action] = {
             "episodes": int(idx.size),
             "length": [
@@ -260,9 +332,16 @@ def summarize_collection(ds, config: ml_collections.ConfigDict) -> dict[str, Any
             ],
             "push_distance": [float(dist.min()), float(dist.mean()), float(dist.max())],
             "lift_height": [float(lift.min()), float(lift.mean()), float(lift.max())],
+            "touch_step": [int(touch.min()), float(touch.mean()), int(touch.max())],
             "touched": int(touched.sum()),
             "success": int(np.sum(success)),
+            "object_hidden_fraction": float(hidden / max(int(ds.lengths[idx].sum()), 1)),
+            "object_pixels_median": float(
+                np.median([infos[i].get("object_pixels", 0.0) for i in idx])
+            ),
         }
+        if clearance:
+            per_action[action]["min_agent_distance"] = float(np.min(clearance))
     splits = {
         name: {a: int(np.sum(actions[ids] == a)) for a in per_action}
         for name, ids in ds.splits.items()
@@ -278,16 +357,20 @@ def summarize_collection(ds, config: ml_collections.ConfigDict) -> dict[str, Any
 def format_collection(summary: Mapping[str, Any]) -> str:
     """Plain-text table of summarize_collection's output."""
     head = (
-        f"{'action':<8}{'eps':>5}{'T min/mean/max':>17}{'travel m min/mean/max':>24}"
-        f"{'lift m min/mean/max':>22}{'touched':>9}{'success':>9}"
+        f"{'action':<8}{'eps':>5}{'T min/mean/max':>16}{'touch min/mean/max':>20}"
+        f"{'travel m min/mean/max':>23}{'lift m min/mean/max':>22}{'success':>9}"
+        f"{'hidden':>8}{'obj px':>8}{'clear mm':>10}"
     )
     lines = [head]
     fmt3 = lambda v, p: "/".join(f"{x:.{p}f}" for x in v)
     for action, r in summary["per_action"].items():
+        clear = r.get("min_agent_distance")
         lines.append(
-            f"{action:<8}{r['episodes']:>5}{fmt3(r['length'], 0):>17}"
-            f"{fmt3(r['push_distance'], 3):>24}{fmt3(r['lift_height'], 3):>22}"
-            f"{r['touched']:>9}{r['success']:>9}"
+            f"{action:<8}{r['episodes']:>5}{fmt3(r['length'], 0):>16}"
+            f"{fmt3(r['touch_step'], 0):>20}{fmt3(r['push_distance'], 3):>23}"
+            f"{fmt3(r['lift_height'], 3):>22}{r['success']:>5}/{r['episodes']:<3}"
+            f"{100 * r['object_hidden_fraction']:>7.1f}%{r['object_pixels_median']:>8.0f}"
+            + (f"{1000 * clear:>10.1f}" if clear is not None else f"{'-':>10}")
         )
     lines.append(f"{'split':<8}" + "".join(f"{a:>8}" for a in summary["per_action"]))
     for name, counts in summary["splits"].items():
@@ -305,21 +388,37 @@ def _write_json_atomic(path: pathlib.Path, obj: Any) -> None:
         raise
 
 
-def _contact_sheet(model, info, ds, settings: RenderSettings, path: pathlib.Path) -> None:
+def _contact_sheet(model, info, ds, settings, path: pathlib.Path, reference_src: str) -> None:
+    """First episode of each action: beside the published episode closest in direction (when
+    the published data is found), then from the free views."""
     picks = []
     for action in dict.fromkeys(ds.actions):  # first episode of each action
         i = ds.actions.index(action)
-        picks.append((f"#{i} {action}", np.asarray(ds.episode(i).arrays["qpos"])))
-    sheet = episode_sheet(
-        model,
-        info.camera,
-        info.table_z,
-        picks,
-        cell=SHEET_CELL,
-        settings=settings,
-        title=f"{ds.path} ({info.config.variant})",
+        picks.append((f"#{i} {action}", np.asarray(ds.episode(i).arrays["qpos"]), ds.thetas[i]))
+    title = f"{ds.path} ({info.config.variant})"
+    parts = []
+    src = calibration.find_reference_data(reference_src)
+    if src is not None:
+        firsts = [ds.actions.index(a) for a in dict.fromkeys(ds.actions)]
+        ours = [
+            (label, ds.episode(i).arrays["image"], theta)
+            for i, (label, _, theta) in zip(firsts, picks, strict=True)
+        ]
+        parts.append(comparison_sheet(src, ours, cell=SHEET_CELL))
+    parts.append(
+        episode_sheet(
+            model,
+            info.camera,
+            info.table_z,
+            [(label, qpos) for label, qpos, _ in picks],
+            cell=SHEET_CELL,
+            settings=settings,
+            title=title,
+        )
     )
-    save_png(sheet, path)
+    width = max(p.shape[1] for p in parts)
+    pad = lambda p: np.pad(p, ((0, 0), (0, width - p.shape[1]), (0, 0)), constant_values=255)
+    save_png(np.concatenate([pad(p) for p in parts]), path)
 
 
 def collect_dataset(
@@ -344,9 +443,15 @@ def collect_dataset(
     t_start = time.perf_counter()
     physics = resolve_physics(config.physics)
     settings = render_settings(config)
-    model, info = build_scene(SceneConfig(variant=config.variant, image_size=config.image_size))
+    model, info = build_scene(scene_of(config))
     n, batch = int(config.num_episodes), int(config.batch_size)
-    actions, thetas = episode_plan(int(config.seed), n, tuple(config.actions))
+    plan = episode_plan(
+        int(config.seed),
+        n,
+        tuple(config.actions),
+        float(config.object_spread),
+        bool(config.vary_timing),
+    )
     timings = {"physics_s": 0.0, "render_s": 0.0, "write_s": 0.0}
     workdir.mkdir(parents=True, exist_ok=True)
     with DatasetWriter(
@@ -369,21 +474,19 @@ def collect_dataset(
             for b0 in range((start // batch) * batch, n, batch):
                 ids = list(range(b0, min(b0 + batch, n)))
                 t0 = time.perf_counter()
-                traj = _rollout(
-                    model,
-                    info,
-                    physics,
-                    [actions[i] for i in ids],
-                    thetas[ids],
-                    config.agent,
-                    batch,
-                )
+                traj = _rollout(model, info, physics, plan, ids, config.agent, batch)
                 t1 = time.perf_counter()
                 new = [i for i in ids if i >= start]  # the batch's earlier ones are on disk
-                frames = pool.render([traj["qpos"][i - b0] for i in new])
+                qpos = [traj["qpos"][i - b0, : traj["length"][i - b0]] for i in new]
+                frames = pool.render(qpos)
                 t2 = time.perf_counter()
-                for i, f in zip(new, frames, strict=True):
-                    ep = make_episode(traj, i - b0, f, actions[i], thetas[i], i, config.agent)
+                for i, q, f in zip(new, qpos, frames, strict=True):
+                    extra = object_visibility(f, info.config.object_rgba)
+                    if info.has_other:
+                        extra["min_agent_distance"] = agent_clearance(model, info, q)
+                    ep = make_episode(
+                        traj, i - b0, f, plan.actions[i], plan.thetas[i], i, config.agent, extra
+                    )
                     writer.add(ep)
                     if callback is not None:
                         callback(i, ep)
@@ -396,7 +499,9 @@ def collect_dataset(
     summary = summarize_collection(ds, config)
     summary.update(physics=physics, new_episodes=n - start, timings=timings)
     if config.contact_sheet:
-        _contact_sheet(model, info, ds, settings, workdir / CONTACT_SHEET_FILE)
+        _contact_sheet(
+            model, info, ds, settings, workdir / CONTACT_SHEET_FILE, config.reference_src
+        )
     elif overwrite:
         (workdir / CONTACT_SHEET_FILE).unlink(missing_ok=True)  # it showed the old dataset
     if config.variant_sheet:

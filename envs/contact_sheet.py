@@ -4,6 +4,8 @@
   scene's recording camera plus free cameras around the table (front, side, top).
 - `variant_sheet`: one push and one grasp of every scene variant (by the other agent where the
   variant has one), from the recording camera; rolled out with C MuJoCo (fast on a CPU).
+- `comparison_sheet`: our episodes beside the published episodes of the same action closest in
+  direction (data2020), frames evenly spaced over each episode.
 
 Images are uint8 [H, W, 3]; `save_png` writes atomically.
 """
@@ -19,9 +21,13 @@ import mujoco  # noqa: I001 (after envs.render, which sets MUJOCO_GL)
 import numpy as np
 from PIL import Image, ImageDraw
 
+# isort: off
 from envs.render import RenderSettings, StateRenderer  # first: picks the GL backend
+
+# isort: on
+from envs import calibration
 from envs.rollout import plan_episodes, rollout_c
-from envs.scene import VARIANTS, SceneConfig, build_scene
+from envs.scene import VARIANTS, build_scene, load_calibration, scene_config
 
 # Free views around the table: (azimuth deg, elevation deg, distance m). Azimuth 0 looks
 # along +x (from behind our robot), 180 from across the table, 90 from our robot's right.
@@ -123,7 +129,8 @@ def variant_sheet(
     cell: int = 128,
     settings: RenderSettings | None = None,
 ) -> np.ndarray:
-    """One episode per (variant, action) from each variant's recording camera.
+    """One episode per (variant, action) from each variant's recording camera; columns are
+    evenly spaced fractions of each episode.
 
     The other agent acts in variants that have one (that is what they are for), else our robot.
     """
@@ -135,16 +142,65 @@ def variant_sheet(
     settings = RenderSettings(cell, cell, settings.shadow_size, settings.multisamples)
     cells, labels = [], []
     for variant in variants:
-        model, info = build_scene(SceneConfig(variant=variant, image_size=cell))
+        model, info = build_scene(scene_config(variant, image_size=cell))
         agent = "other" if info.has_other else "self"
         specs = plan_episodes(model, info, list(actions), np.full(len(actions), theta), agent)
-        qpos = rollout_c(model, info, specs)["qpos"]
-        idx = frame_indices(qpos.shape[1], n_frames)
+        traj = rollout_c(model, info, specs)
         with StateRenderer(model, info.camera, settings) as renderer:
-            for action, q in zip(actions, qpos, strict=True):
-                cells.append(list(renderer.render(q[idx])))
+            for action, q, t in zip(actions, traj["qpos"], traj["length"], strict=True):
+                cells.append(list(renderer.render(q[frame_indices(int(t), n_frames)])))
                 labels.append(f"{variant}\n{agent} {action}")
-    return grid(cells, labels, [f"t={i}" for i in idx], f"variants, theta={theta:.2f}")
+    cols = [f"{100 * k / max(n_frames - 1, 1):.0f}%" for k in range(n_frames)]
+    return grid(cells, labels, cols, f"variants, theta={theta:.2f}")
+
+
+PUBLISHED_ACTIONS = {"push": "move", "grasp": "grasp"}
+
+
+def published_thetas(src) -> list[tuple[int, str, float]]:
+    """(demo, folder action, theta) of every published episode: theta = the direction of the
+    object's travel in the published robot's base frame."""
+    base_yaw = float(load_calibration()["published"]["base_yaw"])
+    out = []
+    for f in calibration.read_folders(src, with_images=False):
+        d = f.object_pos[-1, :2] - f.object_pos[0, :2]
+        theta = (np.arctan2(d[1], d[0]) - base_yaw) % (2 * np.pi)
+        out.append((f.demo, f.action, float(theta)))
+    return out
+
+
+def comparison_sheet(
+    src,
+    ours: Sequence[tuple[str, np.ndarray, float]],
+    n_frames: int = 6,
+    cell: int = 128,
+) -> np.ndarray:
+    """Rows: for each (label, frames [T, H, W, 3], theta, action in the label) of ours, the
+    published episode of the same action nearest in theta, then ours."""
+    from dmbn_jax.data.reference_import import decode_frame  # noqa: PLC0415
+
+    pub = published_thetas(src)
+    cells, labels = [], []
+    for label, frames, theta in ours:
+        action = next((a for a in PUBLISHED_ACTIONS if a in label), "push")
+        cands = [p for p in pub if p[1] == PUBLISHED_ACTIONS[action]]
+        gap = lambda p: abs((p[2] - theta + np.pi) % (2 * np.pi) - np.pi)  # noqa: B023
+        demo, folder, th = min(cands, key=gap)
+        path = pathlib.Path(src) / str(demo) / folder
+        count = len(list(path.glob("*.jpeg")))
+        pics = [decode_frame(path / f"{k}.jpeg") for k in frame_indices(count, n_frames)]
+        ours_pics = list(np.asarray(frames)[frame_indices(len(frames), n_frames)])
+        for row, text in ((pics, f"published\n{demo}/{folder}"), (ours_pics, f"ours\n{label}")):
+            cells.append([_resize(p, cell) for p in row])
+            labels.append(f"{text}\ntheta={np.degrees(th if row is pics else theta):.0f}")
+    cols = [f"{100 * k / max(n_frames - 1, 1):.0f}%" for k in range(n_frames)]
+    return grid(cells, labels, cols, "published (data2020) vs ours, default scene")
+
+
+def _resize(image: np.ndarray, size: int) -> np.ndarray:
+    if image.shape[0] == size:
+        return np.asarray(image)
+    return np.asarray(Image.fromarray(np.asarray(image)).resize((size, size), Image.BILINEAR))
 
 
 def save_png(image: np.ndarray, path: str | os.PathLike) -> pathlib.Path:

@@ -106,14 +106,12 @@ def solve_ik_mjx(
     return jax.lax.fori_loop(0, iters, body, qpos)
 
 
-def down_rotation(yaw: float | np.ndarray, xp: Any = np):
-    """Tool rotation [3, 3] (columns = tool axes in world) for a hand pointing straight down.
-
-    Tool z = world -z, tool x = (cos yaw, sin yaw, 0), tool y = z x x.
-    """
+def horizontal_rotation(yaw: float | np.ndarray, xp: Any = np):
+    """Tool rotation [3, 3] (columns = tool axes in world) of a horizontal hand: tool z (the
+    approach direction) = (cos yaw, sin yaw, 0), tool y (the hand's up) = world z, x = y x z."""
     c, s = xp.cos(yaw), xp.sin(yaw)
     zero = xp.zeros_like(c)
-    x_axis = xp.stack([c, s, zero])
-    y_axis = xp.stack([s, -c, zero])
-    z_axis = xp.stack([zero, zero, zero - 1.0])
-    return xp.stack([x_axis, y_axis, z_axis], axis=-1)
+    one = zero + 1.0
+    return xp.stack(
+        [xp.stack([-s, c, zero]), xp.stack([zero, zero, one]), xp.stack([c, s, zero])], axis=-1
+    )

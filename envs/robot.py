@@ -1,20 +1,29 @@
-"""UR10 arm and three-finger gripper: kinematic constants and MJCF fragments.
+"""UR5 arm and three-finger hand: kinematic constants, forward kinematics and MJCF fragments.
 
-The arm's bodies follow the manufacturer's Denavit-Hartenberg table exactly: the body of joint
-i+1 sits at (a_i, 0, d_i) in the body of joint i, rotated by alpha_i about x, and every joint turns
-about its body's z axis. MuJoCo joint angles are therefore the DH angles themselves (no offsets).
+The published data were recorded on a UR5 (CB3) in CoppeliaSim (paper, Sec. 4; our fit of its
+joint and end-effector files: UR5 DH 0.1 mm RMS, UR10 DH 37 mm; see envs/calibration.py). The
+arm's bodies follow the manufacturer's Denavit-Hartenberg table: the body of joint i+1 sits at
+(a_i, 0, d_i) in the body of joint i, rotated by alpha_i about x, and every joint turns about
+its body's z axis. Joint angles are the published (CoppeliaSim) ones: DH angle = joint +
+JOINT_OFFSETS (CoppeliaSim's UR5 stands upright at zero), baked into the body frames, so our
+recorded joints and the published joint files share one convention.
 
-The gripper has three fingers at 60, 180 and 300 degrees around the tool axis, each on a radial
-slide, each ending in a pad (a capsule lying across the finger) that is its collision geometry.
-Finger 1 is the only actuated one; fingers 2 and 3 follow it through joint equality constraints,
-so one value, the *hand opening* (0 = fully open, HAND_CLOSED = closed, in metres of radial
-travel), drives the hand. It is the 7th recorded joint value.
+Hand (flange frame: z = tool axis out of the flange, y = the hand's "up", x = its side): a palm
+whose face is two vertical capsules (the pushing face), a thumb on +x and a finger pair on -x
+(one above, one below the tool axis), each on a slide along x and ending in a vertical pad
+capsule. The hand approaches horizontally, as the published one does: closing squeezes a
+standing object from its sides. Finger 1 is the only actuated one; the others follow it through
+joint equality constraints, so one value, the *hand opening* (0 = open, HAND_CLOSED = closed,
+metres of travel), drives the hand. It is the 7th recorded joint value. The tool centre point
+(site ``<prefix>tcp``) is on the tool axis at the depth of the pads' centres: a grasped object's
+centre sits there.
 
-Frames: the tool frame (site ``<prefix>tcp``) has z along the approach direction (out of the
-flange), x along the hand's "forward" direction (between the two fingers at +-60 degrees).
-
-Collision bits (see assets/world.xml): fingers have contype 0 / conaffinity 1, everything else on
-a robot collides with nothing, so the only robot contacts are finger-object contacts.
+Collision bits (contype / conaffinity, see assets/world.xml): the table, the object, our robot
+and the other agent each have their own contype bit, and each collides with the three others
+but not with itself: no self-collision inside one robot (its neighbouring housings overlap by
+design), every robot geom against the table, the object and the other robot. Collision geoms
+are capsules (MJX collides capsules with planes, capsules and cylinders); the cylinders drawn
+are visual only.
 """
 
 from __future__ import annotations
@@ -23,46 +32,74 @@ import math
 
 import numpy as np
 
-# Universal Robots UR10, published DH parameters (metres, radians).
-UR10_D = (0.1273, 0.0, 0.0, 0.163941, 0.1157, 0.0922)
-UR10_A = (0.0, -0.612, -0.5723, 0.0, 0.0, 0.0)
-UR10_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
-# Published link masses (kg), links 1..6.
-UR10_MASS = (7.1, 12.7, 4.27, 2.0, 2.0, 0.365)
+# Universal Robots UR5 (CB3), published DH parameters (metres, radians).
+UR5_D = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)
+UR5_A = (0.0, -0.425, -0.39225, 0.0, 0.0, 0.0)
+UR5_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
+# DH angle = joint value + offset: CoppeliaSim's UR5 (the published data's joint zero).
+JOINT_OFFSETS = (0.0, -math.pi / 2, 0.0, -math.pi / 2, 0.0, 0.0)
+# Published link masses (kg), links 1..6, and joint torque limits (N m).
+UR5_MASS = (3.7, 8.393, 2.275, 1.219, 1.219, 0.1879)
+ARM_TORQUE = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)
 # Reflected rotor inertia (kg m^2): large gear ratios make these dominate the wrist dynamics and
 # keep the stiff position servos stable at a few-millisecond time step.
 ARM_ARMATURE = (2.0, 2.0, 1.0, 0.3, 0.3, 0.3)
 ARM_KP = (6000.0, 6000.0, 3000.0, 800.0, 800.0, 800.0)
-ARM_TORQUE = (330.0, 330.0, 150.0, 56.0, 56.0, 56.0)
 
-# Gripper geometry (metres).
-PALM_RADIUS = 0.05
-PALM_LENGTH = 0.06  # flange to finger roots along the tool axis
-FINGER_LENGTH = 0.08  # finger root to fingertip
-FINGER_RADIUS = 0.008  # visual finger
-PAD_RADIUS = 0.012  # fingertip pad: a capsule across the finger, the finger's only collision geom
-PAD_HALF_LENGTH = 0.025  # a flat-ish pushing face, so a single finger pushes the object stably
-FINGER_OPEN_RADIUS = 0.12  # radial finger position at opening 0
-FINGER_ANGLES = (math.pi / 3, math.pi, 5 * math.pi / 3)
-HAND_CLOSED = -0.09  # opening at the closed end of the slide
+# Link geometry (metres): lateral offsets of the UR5's tubes along the joint axes (UR5 URDF:
+# shoulder 0.13585, elbow -0.1197, their sum + the wrist's 0.093 = d4), radii of the joint
+# housings and tubes (UR5e proportions, mujoco_menagerie).
+SHOULDER_OFFSET = 0.13585  # upper arm tube from the base axis, along the shoulder-lift axis
+FOREARM_OFFSET = SHOULDER_OFFSET - 0.1197  # forearm tube, along the elbow axis
+HOUSING_RADIUS = (0.06, 0.06, 0.055, 0.045, 0.045, 0.045)  # joints 1..6
+UPPER_ARM_RADIUS = 0.05
+FOREARM_RADIUS = 0.038
+
+# Hand geometry (metres, flange frame).
+PALM_RADIUS = 0.048  # visual palm disc
+PALM_LENGTH = 0.085  # flange to the palm's pushing face
+PALM_PAD_RADIUS = 0.012  # the face: two vertical capsules at x = +-PALM_PAD_X
+PALM_PAD_X = 0.022
+PALM_PAD_HALF = 0.03
+FINGER_LENGTH = 0.075  # palm face to fingertip
+FINGER_RADIUS = 0.01  # visual finger
+PAD_RADIUS = 0.012  # fingertip pad: a vertical capsule, the finger's collision geom
+PAD_HALF_LENGTH = 0.014
+FINGER_OPEN = 0.12  # |x| of the fingers at opening 0
+FINGER_PAIR_Y = 0.028  # the -x pair sits this far above / below the tool axis
+# (side along x, height along y) of fingers 1..3: the thumb on +x, the pair on -x.
+FINGER_LAYOUT = ((1.0, 0.0), (-1.0, FINGER_PAIR_Y), (-1.0, -FINGER_PAIR_Y))
+HAND_CLOSED = -0.09  # opening at the closed end of the slides
 HAND_KP = 3000.0  # N/m on the driver finger; the equality constraints share it over three
 FINGER_ARMATURE = 2.0  # kg: a stiff, high-ratio finger drive (light fingers bounce off the object)
 HAND_FORCE = 60.0
-TCP_OFFSET = PALM_LENGTH + FINGER_LENGTH  # flange to tool centre point (fingertips)
+TCP_OFFSET = PALM_LENGTH + FINGER_LENGTH - PAD_RADIUS  # flange to the grasp centre
+PUSH_OFFSET = PALM_LENGTH + PALM_PAD_RADIUS  # flange to the pushing face's front
 
 # Floating hand (variants without the other agent's arm): x, y, z slides and a yaw hinge.
 FLOAT_KP = (3000.0, 3000.0, 3000.0, 300.0)
 FLOAT_ARMATURE = (1.0, 1.0, 1.0, 0.1)
 
-GREY = "0.62 0.64 0.66 1"
-DARK_GREY = "0.35 0.36 0.38 1"
-BLUE = "0.35 0.65 0.85 1"
-WHITE = "0.93 0.93 0.93 1"
+# Colours of the published frames' robot (sRGB 0..1): light grey tubes, dark grey housings
+# with light blue caps, a white hand.
+GREY = "0.78 0.78 0.79 1"
+DARK_GREY = "0.42 0.42 0.44 1"
+BLUE = "0.45 0.68 0.86 1"
+WHITE = "0.95 0.95 0.95 1"
 
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 FLOAT_JOINTS = ("hand_x", "hand_y", "hand_z", "hand_yaw")
 FINGER_JOINTS = ("finger_1", "finger_2", "finger_3")
 FINGER_GEOMS = ("finger_1_geom", "finger_2_geom", "finger_3_geom")
+PALM_GEOMS = ("palm_left", "palm_right")
+# contype bits; each class collides with every other class but not with itself.
+COLLISION_BITS = {"table": 1, "object": 2, "self": 4, "other": 8}
+
+
+def collision_bits(name: str) -> tuple[int, int]:
+    """(contype, conaffinity) of collision class `name` ('table', 'object', 'self', 'other')."""
+    own = COLLISION_BITS[name]
+    return own, sum(COLLISION_BITS.values()) - own
 
 
 def _f(values) -> str:
@@ -79,6 +116,41 @@ def _rx_quat(alpha: float) -> np.ndarray:
     return np.array([math.cos(alpha / 2), math.sin(alpha / 2), 0.0, 0.0])
 
 
+def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product of quaternions (w, x, y, z)."""
+    w1, x1, y1, z1 = p
+    w2, x2, y2, z2 = q
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+
+
+def dh_transform(theta, d: float, a: float, alpha: float) -> np.ndarray:
+    """DH transforms [..., 4, 4] (Rz(theta) Tz(d) Tx(a) Rx(alpha)) for angles theta [...]."""
+    theta = np.asarray(theta, np.float64)
+    c, s = np.cos(theta), np.sin(theta)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    out = np.zeros((*theta.shape, 4, 4))
+    out[..., 0, :] = np.stack([c, -s * ca, s * sa, a * c], -1)
+    out[..., 1, :] = np.stack([s, c * ca, -c * sa, a * s], -1)
+    out[..., 2, 1], out[..., 2, 2], out[..., 2, 3], out[..., 3, 3] = sa, ca, d, 1.0
+    return out
+
+
+def flange_transform(q: np.ndarray) -> np.ndarray:
+    """Flange poses [N, 4, 4] in the base frame for arm joints q [N, 6] (published convention)."""
+    q = np.atleast_2d(np.asarray(q, np.float64))
+    t = np.broadcast_to(np.eye(4), (len(q), 4, 4)).copy()
+    for i in range(6):
+        t = t @ dh_transform(q[:, i] + JOINT_OFFSETS[i], UR5_D[i], UR5_A[i], UR5_ALPHA[i])
+    return t
+
+
 def _cylinder_inertial(mass: float, radius: float, length: float, axis: int, pos) -> str:
     """<inertial> of a solid cylinder of given axis (0=x, 2=z) centred at `pos`."""
     i_axis = 0.5 * mass * radius**2
@@ -88,113 +160,167 @@ def _cylinder_inertial(mass: float, radius: float, length: float, axis: int, pos
     return f'<inertial pos="{_f(pos)}" mass="{mass:.6g}" diaginertia="{_f(diag)}"/>'
 
 
-def _vis_cyl(fromto, radius: float, rgba: str) -> str:
+def _vis(kind: str, fromto, radius: float, rgba: str) -> str:
     return (
-        f'<geom class="visual" type="cylinder" fromto="{_f(fromto)}" size="{radius:.6g}"'
+        f'<geom class="visual" type="{kind}" fromto="{_f(fromto)}" size="{radius:.6g}"'
         f' rgba="{rgba}"/>'
     )
 
 
-def _vis_capsule(fromto, radius: float, rgba: str) -> str:
+def _col(name: str, cls: str, fromto, radius: float) -> str:
+    """An invisible collision capsule of class `cls` ('self' or 'other')."""
+    contype, conaffinity = collision_bits(cls)
     return (
-        f'<geom class="visual" type="capsule" fromto="{_f(fromto)}" size="{radius:.6g}"'
-        f' rgba="{rgba}"/>'
+        f'<geom name="{name}" type="capsule" fromto="{_f(fromto)}" size="{radius:.6g}"'
+        f' contype="{contype}" conaffinity="{conaffinity}" group="3" density="0" rgba="0 0 0 0"/>'
     )
 
 
-def hand_body_xml(prefix: str) -> str:
-    """Body contents of the gripper in the flange frame (tool axis = +z)."""
+def _housing(axis_from, axis_to, radius: float) -> str:
+    """A joint housing: dark cylinder between two points on its axis, blue caps at both ends."""
+    p, q = np.asarray(axis_from, float), np.asarray(axis_to, float)
+    u = (q - p) / np.linalg.norm(q - p)
+    cap = 0.012
+    return (
+        _vis("cylinder", np.r_[p + cap * u, q - cap * u], radius, DARK_GREY)
+        + _vis("cylinder", np.r_[p, p + cap * u], radius * 0.97, BLUE)
+        + _vis("cylinder", np.r_[q - cap * u, q], radius * 0.97, BLUE)
+    )
+
+
+def hand_body_xml(prefix: str, cls: str) -> str:
+    """Body contents of the hand in the flange frame (tool axis = +z, hand up = +y)."""
+    contype, conaffinity = collision_bits(cls)
+    face = PALM_LENGTH - PALM_PAD_RADIUS
     parts = [
         f'<site name="{prefix}tcp" pos="0 0 {TCP_OFFSET:.6g}" size="0.005" group="4"/>',
         _cylinder_inertial(1.0, PALM_RADIUS, PALM_LENGTH, 2, (0, 0, PALM_LENGTH / 2)),
-        _vis_cyl((0, 0, 0, 0, 0, PALM_LENGTH * 0.7), PALM_RADIUS, WHITE),
-        _vis_cyl((0, 0, PALM_LENGTH * 0.7, 0, 0, PALM_LENGTH), PALM_RADIUS * 0.8, DARK_GREY),
+        _vis("cylinder", (0, 0, 0, 0, 0, 0.02), 0.04, DARK_GREY),  # tool flange / coupling
+        _vis("cylinder", (0, 0, 0.02, 0, 0, face), PALM_RADIUS, WHITE),
     ]
-    for k, (angle, joint, geom) in enumerate(
-        zip(FINGER_ANGLES, FINGER_JOINTS, FINGER_GEOMS, strict=True)
-    ):
-        c, s = math.cos(angle), math.sin(angle)
-        # Rail the finger slides on (visual only).
+    for name, x in zip(PALM_GEOMS, (-PALM_PAD_X, PALM_PAD_X), strict=True):
         parts.append(
-            '<geom class="visual" type="box" size="0.07 0.012 0.008"'
-            f' pos="{_f((0.07 * c, 0.07 * s, PALM_LENGTH - 0.008))}"'
-            f' quat="{_f(yaw_quat(angle))}" rgba="{WHITE}"/>'
+            f'<geom name="{prefix}{name}" type="capsule" size="{PALM_PAD_RADIUS:.6g}"'
+            f' fromto="{_f((x, -PALM_PAD_HALF, face, x, PALM_PAD_HALF, face))}"'
+            f' contype="{contype}" conaffinity="{conaffinity}" rgba="{WHITE}"'
+            ' friction="0.3 0.005 0.0001"/>'
         )
-        pos = (FINGER_OPEN_RADIUS * c, FINGER_OPEN_RADIUS * s, PALM_LENGTH)
-        pad_z = FINGER_LENGTH - PAD_RADIUS
-        tangent = np.array([-s, c, 0.0]) * PAD_HALF_LENGTH
+    pad_z = FINGER_LENGTH - PAD_RADIUS
+    for k, ((side, y), joint, geom) in enumerate(
+        zip(FINGER_LAYOUT, FINGER_JOINTS, FINGER_GEOMS, strict=True)
+    ):
         parts.append(
-            f'<body name="{prefix}finger_{k + 1}" pos="{_f(pos)}" gravcomp="1">'
-            f'<joint name="{prefix}{joint}" type="slide" axis="{_f((c, s, 0))}"'
+            f'<body name="{prefix}finger_{k + 1}" pos="{_f((side * FINGER_OPEN, y, face))}"'
+            ' gravcomp="1">'
+            f'<joint name="{prefix}{joint}" type="slide" axis="{_f((side, 0, 0))}"'
             f' range="{HAND_CLOSED:.6g} 0" armature="{FINGER_ARMATURE:.6g}" damping="5"/>'
-            + _vis_cyl((0, 0, 0, 0, 0, pad_z), FINGER_RADIUS, WHITE)
-            + f'<geom name="{prefix}{geom}" class="finger" type="capsule"'
-            f' fromto="{_f(np.concatenate([-tangent, tangent]) + [0, 0, pad_z] * 2)}"'
-            f' size="{PAD_RADIUS:.6g}" mass="0.1" rgba="{WHITE}"/>'
+            # knuckle (slides into the palm as the hand closes), finger, bent tip
+            + _vis("capsule", (-side * 0.07, 0, 0, 0, 0, 0), FINGER_RADIUS * 1.2, WHITE)
+            + _vis("capsule", (0, 0, 0, 0, 0, 0.6 * FINGER_LENGTH), FINGER_RADIUS, WHITE)
+            + _vis(
+                "capsule",
+                (0, 0, 0.6 * FINGER_LENGTH, -side * 0.006, 0, pad_z),
+                FINGER_RADIUS * 0.9,
+                WHITE,
+            )
+            + f'<geom name="{prefix}{geom}" type="capsule"'
+            f' fromto="{_f((0, -PAD_HALF_LENGTH, pad_z, 0, PAD_HALF_LENGTH, pad_z))}"'
+            f' size="{PAD_RADIUS:.6g}" mass="0.1" contype="{contype}"'
+            f' conaffinity="{conaffinity}" rgba="{WHITE}" friction="1.0 0.005 0.0001"/>'
             "</body>"
         )
     return "".join(parts)
 
 
-def arm_xml(prefix: str, base_pos, base_yaw: float) -> str:
-    """Worldbody fragment: UR10 on its base at `base_pos` (on the table), facing `base_yaw`."""
-    d, a, alpha = UR10_D, UR10_A, UR10_ALPHA
-    base = (
-        f'<body name="{prefix}base" pos="{_f(base_pos)}" quat="{_f(yaw_quat(base_yaw))}">'
-        + _vis_cyl((0, 0, 0, 0, 0, 0.06), 0.085, DARK_GREY)
-        + _vis_cyl((0, 0, 0.06, 0, 0, 0.085), 0.075, BLUE)
-    )
-    # Visual geometry of each link, in the frame of the body whose joint drives it.
-    link_vis = [
-        _vis_cyl((0, 0, 0.05, 0, 0, d[0] - 0.05), 0.065, GREY)
-        + _vis_cyl((0, 0.075, d[0], 0, -0.075, d[0]), 0.066, BLUE),
-        _vis_capsule((0, 0, 0.0, a[1], 0, 0.0), 0.045, GREY)
-        + _vis_cyl((a[1], 0, -0.06, a[1], 0, 0.075), 0.058, BLUE),
-        _vis_capsule((0, 0, 0, a[2], 0, 0), 0.036, GREY)
-        + _vis_cyl((a[2], 0, -0.02, a[2], 0, 0.06), 0.045, BLUE),
-        _vis_cyl((0, 0, 0.035, 0, 0, d[3] + 0.04), 0.043, BLUE),
-        _vis_cyl((0, 0, 0.0, 0, 0, d[4] + 0.04), 0.043, BLUE),
-        _vis_cyl((0, 0, 0.0, 0, 0, d[5] - 0.01), 0.04, DARK_GREY),
+def _link_geoms(prefix: str, cls: str) -> list[str]:
+    """Visual and collision geoms of links 1..6, each in the body frame of its joint."""
+    d, a, r = UR5_D, UR5_A, HOUSING_RADIUS
+    s, f = SHOULDER_OFFSET, FOREARM_OFFSET
+    col = lambda i, k, fromto, radius: _col(f"{prefix}link_{i}_col{k}", cls, fromto, radius)
+    return [
+        # 1: shoulder pan housing, vertical, up to the shoulder-lift axis.
+        _housing((0, 0, 0.0), (0, 0, d[0] + r[1] * 0.9), r[0])
+        + col(1, 0, (0, 0, 0.075, 0, 0, d[0]), r[0]),
+        # 2: shoulder-lift housing along its axis, upper arm tube at the lateral offset.
+        _housing((0, 0, -r[1] * 0.9), (0, 0, s + r[1] * 0.9), r[1])
+        + _vis("cylinder", (0, 0, s, a[1], 0, s), UPPER_ARM_RADIUS, GREY)
+        + col(2, 0, (0, 0, 0.0, 0, 0, s), r[1])
+        + col(2, 1, (-0.05, 0, s, a[1] + 0.05, 0, s), UPPER_ARM_RADIUS),
+        # 3: elbow housing spanning both tube offsets, forearm tube.
+        _housing((0, 0, f - r[2]), (0, 0, s + r[2] * 0.8), r[2])
+        + _vis("cylinder", (0, 0, f, a[2], 0, f), FOREARM_RADIUS, GREY)
+        + col(3, 0, (0, 0, f, 0, 0, s), r[2])
+        + col(3, 1, (-0.05, 0, f, a[2] + 0.05, 0, f), FOREARM_RADIUS),
+        # 4: wrist 1 housing along its axis, from the forearm to the wrist-2 axis.
+        _housing((0, 0, f - r[3]), (0, 0, d[3] + r[3]), r[3])
+        + col(4, 0, (0, 0, f, 0, 0, d[3]), r[3]),
+        # 5: wrist 2 housing along its axis, up to the wrist-3 axis.
+        _housing((0, 0, -r[4]), (0, 0, d[4] + r[4] * 0.3), r[4])
+        + col(5, 0, (0, 0, 0.0, 0, 0, d[4]), r[4]),
+        # 6: wrist 3 housing along the tool axis, up to the flange.
+        _housing((0, 0, -r[5] * 0.6), (0, 0, d[5]), r[5])
+        + col(6, 0, (0, 0, 0.0, 0, 0, d[5]), r[5]),
     ]
+
+
+def arm_xml(prefix: str, base_pos, base_yaw: float, cls: str = "self") -> str:
+    """Worldbody fragment: UR5 on its base at `base_pos` (on the table), facing `base_yaw`.
+
+    At zero base yaw the DH base frame is the world's (x forward, z up). cls: collision class.
+    """
+    d, a, alpha = UR5_D, UR5_A, UR5_ALPHA
+    body = (
+        f'<body name="{prefix}base" pos="{_f(base_pos)}" quat="{_f(yaw_quat(base_yaw))}">'
+        + _vis("cylinder", (0, 0, 0, 0, 0, 0.012), 0.075, BLUE)
+        + _vis("cylinder", (0, 0, 0.012, 0, 0, 0.03), 0.07, DARK_GREY)
+    )
+    link_geoms = _link_geoms(prefix, cls)
     link_len = (d[0], abs(a[1]), abs(a[2]), d[3], d[4], d[5])
-    body = ""
-    pos, quat = (0.0, 0.0, 0.0), np.array([1.0, 0, 0, 0])
+    pos, frame = (0.0, 0.0, 0.0), np.array([1.0, 0, 0, 0])
     for i, joint in enumerate(ARM_JOINTS):
+        quat = quat_mul(frame, yaw_quat(JOINT_OFFSETS[i]))  # joint zero = CoppeliaSim's
         axis_com = 0 if a[i] != 0 else 2
         com = (a[i] / 2, 0, 0) if a[i] != 0 else (0, 0, d[i] / 2)
         body += (
             f'<body name="{prefix}link_{i + 1}" pos="{_f(pos)}" quat="{_f(quat)}" gravcomp="1">'
             f'<joint name="{prefix}{joint}" type="hinge" axis="0 0 1" range="-6.2832 6.2832"'
             f' armature="{ARM_ARMATURE[i]:.6g}" damping="1"/>'
-            + _cylinder_inertial(UR10_MASS[i], 0.06, link_len[i], axis_com, com)
-            + link_vis[i]
+            + _cylinder_inertial(UR5_MASS[i], 0.05, link_len[i], axis_com, com)
+            + link_geoms[i]
         )
-        pos, quat = (a[i], 0.0, d[i]), _rx_quat(alpha[i])
+        pos, frame = (a[i], 0.0, d[i]), _rx_quat(alpha[i])
     hand = (
-        f'<body name="{prefix}hand" pos="{_f(pos)}" quat="{_f(quat)}" gravcomp="1">'
-        + hand_body_xml(prefix)
+        f'<body name="{prefix}hand" pos="{_f(pos)}" quat="{_f(frame)}" gravcomp="1">'
+        + hand_body_xml(prefix, cls)
         + "</body>"
     )
-    return base + body + hand + "</body>" * len(ARM_JOINTS) + "</body>"
+    return body + hand + "</body>" * len(ARM_JOINTS) + "</body>"
 
 
 def base_only_xml(prefix: str, base_pos, base_yaw: float) -> str:
     """Worldbody fragment: the robot's base and shoulder column alone (no arm links)."""
     return (
         f'<body name="{prefix}base" pos="{_f(base_pos)}" quat="{_f(yaw_quat(base_yaw))}">'
-        + _vis_cyl((0, 0, 0, 0, 0, 0.06), 0.085, DARK_GREY)
-        + _vis_cyl((0, 0, 0.06, 0, 0, 0.085), 0.075, BLUE)
-        + _vis_cyl((0, 0, 0.05, 0, 0, UR10_D[0] - 0.06), 0.075, GREY)
+        + _vis("cylinder", (0, 0, 0, 0, 0, 0.012), 0.075, BLUE)
+        + _vis("cylinder", (0, 0, 0.012, 0, 0, 0.03), 0.07, DARK_GREY)
+        + _housing((0, 0, 0.03), (0, 0, UR5_D[0] + 0.054), HOUSING_RADIUS[0])
         + "</body>"
     )
 
 
-def floating_hand_xml(prefix: str, tcp_home, yaw_home: float) -> str:
-    """Worldbody fragment: the gripper alone, moved by x/y/z slides and a yaw hinge at its TCP.
+def horizontal_hand_quat(yaw: float) -> np.ndarray:
+    """Quaternion of the flange frame of a horizontal hand: tool axis (z) along world yaw
+    `yaw`, hand up (y) = world up."""
+    # Rz(yaw) * R0, R0 maps flange z -> world x, flange y -> world z, flange x -> world y.
+    r0 = np.array([0.5, 0.5, 0.5, 0.5])
+    return quat_mul(yaw_quat(yaw), r0)
 
-    At zero joint values the TCP is at `tcp_home`, pointing down, with the hand's forward axis
-    at world yaw `yaw_home`. Joint values are displacements of the TCP in world axes and the
-    yaw change.
+
+def floating_hand_xml(prefix: str, tcp_home, yaw_home: float, cls: str = "other") -> str:
+    """Worldbody fragment: the hand alone, moved by x/y/z slides and a yaw hinge at its TCP.
+
+    At zero joint values the TCP is at `tcp_home` with the hand horizontal, pointing along world
+    yaw `yaw_home`. Joint values are displacements of the TCP in world axes and the yaw change.
     """
     slides = "".join(
         f'<joint name="{prefix}{name}" type="slide" axis="{axis}" armature="{arm:.6g}"'
@@ -207,28 +333,17 @@ def floating_hand_xml(prefix: str, tcp_home, yaw_home: float) -> str:
         f'<joint name="{prefix}{FLOAT_JOINTS[3]}" type="hinge" axis="0 0 1"'
         f' armature="{FLOAT_ARMATURE[3]:.6g}" damping="1" range="-6.2832 6.2832"/>'
     )
-    # Flange above the TCP, tool axis pointing down: rotate by pi about x, then yaw.
-    hand_quat = _quat_mul(yaw_quat(yaw_home), np.array([0.0, 1.0, 0.0, 0.0]))
+    c, s = math.cos(yaw_home), math.sin(yaw_home)
+    flange = (-TCP_OFFSET * c, -TCP_OFFSET * s, 0.0)  # the TCP is TCP_OFFSET along the tool axis
     return (
         f'<body name="{prefix}mount" pos="{_f(tcp_home)}" gravcomp="1">'
         + slides
         + yaw
         + '<inertial pos="0 0 0" mass="0.2" diaginertia="1e-3 1e-3 1e-3"/>'
-        + f'<body name="{prefix}hand" pos="0 0 {TCP_OFFSET:.6g}" quat="{_f(hand_quat)}"'
-        ' gravcomp="1">' + hand_body_xml(prefix) + "</body></body>"
-    )
-
-
-def _quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = p
-    w2, x2, y2, z2 = q
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
+        + f'<body name="{prefix}hand" pos="{_f(flange)}"'
+        f' quat="{_f(horizontal_hand_quat(yaw_home))}" gravcomp="1">'
+        + hand_body_xml(prefix, cls)
+        + "</body></body>"
     )
 
 

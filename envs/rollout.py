@@ -1,24 +1,25 @@
 """Episode planning and rollouts: batched MJX (jit + vmap + scan) and a C MuJoCo reference.
 
 Timing: physics runs at `info.timestep` (5 ms by default); a frame is recorded every
-`info.substeps` steps, i.e. at 1 / info.record_dt = 20 Hz by default. Every episode lasts
-actions.EPISODE_DURATION = 5 s and records T = 100 frames (frame k at time k * record_dt,
-frame 0 = start state).
+`info.substeps` steps, i.e. at 1 / info.record_dt = 20 Hz by default. An episode records
+T = n_frames(plan) frames (frame k at time k * record_dt, frame 0 = start state, the last at
+the plan's end); T varies with the plan (envs/actions.py).
 
-Planning (numpy): the acting agent's Cartesian plan (envs/actions.py) is sampled at every frame
-time, turned into joint references by damped least squares IK (warm started along the path;
-the floating hand needs none), and linearly interpolated to every physics step. Idle agents
-hold their home references. Rollouts track these references with the position servos; the object
-is a free body moved only through contacts.
+Planning (numpy): the acting agent's Cartesian plan is sampled at every frame time, turned into
+joint references by damped least squares IK (warm started along the path; the floating hand
+needs none), and linearly interpolated to every physics step. Idle agents hold their start (or
+idle) references. Rollouts track these references with the position servos; the object is a
+free body moved only through contacts, starting where the episode puts it (`object_xy`).
 
-Both rollouts return numpy arrays, B episodes x T frames:
+Both rollouts return numpy arrays, B episodes x T frames, T = the batch's longest episode;
+episode b is valid for its first length[b] frames (past them it holds its last state):
   qpos [B,T,nq], joint [B,T,7] (our arm's 6 angles + hand opening), object_pos [B,T,3],
   object_quat [B,T,4] (w,x,y,z), ee_pose [B,T,7] (our TCP position + quaternion),
-  joint_ref [B,T,7] (our references at the frame times), contact [B,T] (a finger touched the
-  object in the steps leading to that frame), touch_step [B] (first such frame, -1 if none),
-  time [T], action [B] (str), theta [B] (agent-frame angle); with another agent also
-  other_joint [B,T,n] (n = 7 for an arm; 5 = x,y,z,yaw,
-  opening for a floating hand) and other_ee_pose [B,T,7].
+  joint_ref [B,T,7] (our references at the frame times), contact [B,T] (a hand -- palm or
+  finger -- touched the object in the steps leading to that frame), touch_step [B] (first such
+  frame, -1 if none), length [B], time [T], action [B] (str), theta [B] (agent-frame angle);
+  with another agent also other_joint [B,T,n] (n = 7 for an arm; 5 = x,y,z,yaw, opening for a
+  floating hand) and other_ee_pose [B,T,7].
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import dataclasses
 import functools
 import hashlib
 import importlib.metadata
+import math
 import os
 import pathlib
 import uuid
@@ -49,7 +51,8 @@ IK_TOLERANCE = 1e-3  # worst acceptable IK residual along a plan (m, rotation-we
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeSpec:
-    """One planned episode: ctrl [S, nu] references per physics step, S = (T - 1) * substeps."""
+    """One planned episode: ctrl [S, nu] references per physics step, S = (T - 1) * substeps;
+    qpos0 [nq] its start state (the object at its start position)."""
 
     action: str
     theta: float
@@ -61,9 +64,9 @@ class EpisodeSpec:
     ik_error: float  # worst IK residual along the path
 
 
-def n_frames(info: SceneInfo) -> int:
-    """Frames per episode (T)."""
-    return int(round(actions.EPISODE_DURATION / info.record_dt))
+def n_frames(info: SceneInfo, plan: CartesianPlan) -> int:
+    """Frames of an episode following `plan` (T): its duration in frames, plus frame 0."""
+    return int(math.ceil(plan.duration / info.record_dt - 1e-9)) + 1
 
 
 def _agent_refs(
@@ -91,7 +94,7 @@ def _agent_refs(
             agent.joint_qpos_adr[:6],
             agent.dof_adr[:6],
             tcp[i],
-            ik.down_rotation(yaw[i]),
+            ik.horizontal_rotation(yaw[i]),
             q,
             max_iters=30,
             tol=1e-7,
@@ -102,51 +105,75 @@ def _agent_refs(
     return refs, worst
 
 
+def start_state(info: SceneInfo, object_xy=(0.0, 0.0)) -> np.ndarray:
+    """qpos0 [nq] with the object resting at `object_xy` (world, m) instead of the origin."""
+    qpos = info.qpos0.copy()
+    qpos[info.object_qpos_adr : info.object_qpos_adr + 2] += np.asarray(object_xy, float)
+    return qpos
+
+
 def plan_episodes(
     model: mujoco.MjModel,
     info: SceneInfo,
     actions_: Sequence[str],
     thetas: np.ndarray,
     agent: str = "self",
+    object_xy: np.ndarray | None = None,
+    timings: Sequence[actions.Timing] | None = None,
 ) -> list[EpisodeSpec]:
     """Plans one episode per (action, theta) for `agent` ('self' or 'other').
 
-    thetas [B] are agent-frame angles (see envs/actions.py). Raises ValueError for unknown actions
-    or agents, mismatched lengths, or a target the arm cannot reach.
+    thetas [B] are agent-frame angles (see envs/actions.py); object_xy [B, 2] the object's start
+    offsets from the table spot (default 0), the plans aiming at it; timings [B] the episodes'
+    speeds (default actions.Timing()). Raises ValueError for unknown actions or agents,
+    mismatched lengths, or a target the arm cannot reach.
     """
     thetas = np.atleast_1d(np.asarray(thetas, dtype=np.float64))
-    if len(actions_) != len(thetas):
-        raise ValueError(f"got {len(actions_)} actions but {len(thetas)} thetas")
+    b = len(thetas)
+    if len(actions_) != b:
+        raise ValueError(f"got {len(actions_)} actions but {b} thetas")
+    object_xy = np.zeros((b, 2)) if object_xy is None else np.asarray(object_xy, float)
+    timings = [actions.Timing()] * b if timings is None else list(timings)
+    if object_xy.shape != (b, 2) or len(timings) != b:
+        raise ValueError(f"object_xy must be [{b}, 2] and timings [{b}]")
     for action, theta in zip(actions_, thetas, strict=True):
         actions.validate_action(action, float(theta), agent, info)
     data = mujoco.MjData(model)
-    data.qpos[:] = info.qpos0
-    frames = n_frames(info)
-    frame_t = np.arange(frames) * info.record_dt
-    step_t = np.arange(1, (frames - 1) * info.substeps + 1) * info.timestep  # end of each step
     acting = info.agents[agent]
     specs = []
-    for action, theta in zip(actions_, thetas, strict=True):
-        plan = actions.plan_action(action, float(theta), info, agent)
+    for action, theta, xy, timing in zip(actions_, thetas, object_xy, timings, strict=True):
+        qpos0 = start_state(info, xy)
+        data.qpos[:] = qpos0
+        obj = qpos0[info.object_qpos_adr : info.object_qpos_adr + 3]
+        plan = actions.plan_action(action, float(theta), info, agent, obj, timing)
+        frames = n_frames(info, plan)
+        frame_t = np.arange(frames) * info.record_dt
+        step_t = np.arange(1, (frames - 1) * info.substeps + 1) * info.timestep  # step ends
         refs, err = _agent_refs(model, data, acting, plan, frame_t)
         if err > IK_TOLERANCE:
             raise ValueError(f"{action} at theta={theta:.3f} is out of reach (IK error {err:.3g})")
         ctrl = np.tile(info.ctrl0, (len(step_t), 1))
         for j, cid in enumerate(acting.ctrl_ids):
             ctrl[:, cid] = np.interp(step_t, frame_t, refs[:, j])
-        specs.append(
-            EpisodeSpec(action, float(theta), agent, plan, info.qpos0.copy(), ctrl, frames, err)
-        )
+        specs.append(EpisodeSpec(action, float(theta), agent, plan, qpos0, ctrl, frames, err))
     return specs
 
 
 def _check_specs(info: SceneInfo, specs: Sequence[EpisodeSpec]) -> int:
+    """The batch's frame count (its longest episode's)."""
     if not specs:
         raise ValueError("no episodes to roll out")
-    lengths = {s.n_frames for s in specs}
-    if len(lengths) != 1:
-        raise ValueError(f"episodes of different lengths in one batch: {sorted(lengths)}")
-    return lengths.pop()
+    return max(s.n_frames for s in specs)
+
+
+def _padded_ctrl(info: SceneInfo, specs: Sequence[EpisodeSpec], frames: int) -> np.ndarray:
+    """ctrl [B, (frames - 1) * substeps, nu]: shorter episodes hold their last references."""
+    steps = (frames - 1) * info.substeps
+    out = np.empty((len(specs), steps, specs[0].ctrl.shape[1]))
+    for i, s in enumerate(specs):
+        out[i, : len(s.ctrl)] = s.ctrl
+        out[i, len(s.ctrl) :] = s.ctrl[-1] if len(s.ctrl) else info.ctrl0
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -154,7 +181,7 @@ def _check_specs(info: SceneInfo, specs: Sequence[EpisodeSpec]) -> int:
 
 
 def _touching(d: mjx.Data, object_geom: int, finger_geoms: tuple[int, ...]) -> jax.Array:
-    """Whether any finger geom penetrates the object geom in `d` (scalar bool)."""
+    """Whether any of the hand geoms `finger_geoms` penetrates the object geom in `d`."""
     contact = d._impl.contact
     g1, g2 = contact.geom[:, 0], contact.geom[:, 1]
     fingers = jnp.asarray(finger_geoms)
@@ -261,9 +288,9 @@ def rollout_mjx(
     mx = mjx.put_model(model, device=device)
     d0 = mjx.make_data(mx)
     qpos0 = np.stack([s.qpos0 for s in specs]).astype(np.float32)
-    ctrl = np.stack([s.ctrl for s in specs]).reshape(b, frames - 1, info.substeps, -1)
+    ctrl = _padded_ctrl(info, specs, frames).reshape(b, frames - 1, info.substeps, -1)
     qpos0, ctrl = jax.device_put((qpos0, ctrl.astype(np.float32)), device)
-    static = (int(info.object_geom_id), tuple(int(g) for g in info.finger_geom_ids), chunk)
+    static = (int(info.object_geom_id), tuple(int(g) for g in info.hand_geom_ids), chunk)
     out = _cached_rollout(model, mx, d0, qpos0, ctrl, static)
     if out is None:
         out = _mjx_batch(mx, d0, qpos0, ctrl, *static)
@@ -346,7 +373,10 @@ def _touching_c(d: mujoco.MjData, object_geom: int, finger_geoms: np.ndarray) ->
 def rollout_c(
     model: mujoco.MjModel, info: SceneInfo, specs: Sequence[EpisodeSpec]
 ) -> dict[str, np.ndarray]:
-    """The same episodes stepped one at a time with mujoco.mj_step (float64); see module doc."""
+    """The same episodes stepped one at a time with mujoco.mj_step (float64); see module doc.
+
+    Each episode runs for its own frames only; its rows past them repeat its last state.
+    """
     frames = _check_specs(info, specs)
     data = mujoco.MjData(model)
     qpos = np.zeros((len(specs), frames, model.nq))
@@ -354,16 +384,17 @@ def rollout_c(
     for e, spec in enumerate(specs):
         mujoco.mj_resetData(model, data)
         data.qpos[:] = spec.qpos0
-        data.ctrl[:] = spec.ctrl[0]
+        data.ctrl[:] = spec.ctrl[0] if len(spec.ctrl) else info.ctrl0
         qpos[e, 0] = data.qpos
-        for k in range(1, frames):
+        for k in range(1, spec.n_frames):
             touched = False
             for c in spec.ctrl[(k - 1) * info.substeps : k * info.substeps]:
                 data.ctrl[:] = c
                 mujoco.mj_step(model, data)
-                touched = touched or _touching_c(data, info.object_geom_id, info.finger_geom_ids)
+                touched = touched or _touching_c(data, info.object_geom_id, info.hand_geom_ids)
             qpos[e, k] = data.qpos
             contact[e, k] = touched
+        qpos[e, spec.n_frames :] = qpos[e, spec.n_frames - 1]
     return _outputs(model, info, specs, qpos, contact)
 
 
@@ -398,9 +429,11 @@ def _outputs(
     frames = qpos.shape[1]
     me = info.agents["self"]
     adr = info.object_qpos_adr
+    length = np.array([s.n_frames for s in specs])
+    contact = contact & (np.arange(frames)[None] < length[:, None])
     touched = contact.any(axis=1)
     frame_steps = np.arange(frames) * info.substeps - 1  # ctrl index applied at the end of frame
-    ctrl = np.stack([s.ctrl for s in specs])
+    ctrl = _padded_ctrl(info, specs, frames)
     ref = ctrl[:, np.maximum(frame_steps, 0)][:, :, me.ctrl_ids]
     ref[:, 0] = np.stack([s.qpos0[me.joint_qpos_adr] for s in specs])
     out = {
@@ -412,6 +445,7 @@ def _outputs(
         "joint_ref": ref.astype(np.float32),
         "contact": contact,
         "touch_step": np.where(touched, contact.argmax(axis=1), -1).astype(np.int32),
+        "length": length.astype(np.int32),
         "time": (np.arange(frames) * info.record_dt).astype(np.float32),
         "action": np.array([s.action for s in specs]),
         "theta": np.array([s.theta for s in specs]),
@@ -421,3 +455,29 @@ def _outputs(
         out["other_joint"] = qpos[:, :, other.joint_qpos_adr].astype(np.float32)
         out["other_ee_pose"] = _tcp_poses(model, qpos, other.tcp_site_id).astype(np.float32)
     return out
+
+
+def agent_clearance(
+    model: mujoco.MjModel, info: SceneInfo, qpos: np.ndarray, distmax: float = 0.2
+) -> float:
+    """Smallest signed distance (m) between our robot's and the other agent's collision geoms
+    over recorded states qpos [T, nq] (negative: they interpenetrate); `distmax` if farther.
+
+    mujoco.mj_geomDistance on every pair whose bounding spheres come within distmax.
+    """
+    if not info.has_other:
+        raise ValueError("the scene has no other agent")
+    data = mujoco.MjData(model)
+    ours, theirs = info.agents["self"].geom_ids, info.agents["other"].geom_ids
+    rb = model.geom_rbound
+    best = distmax
+    for q in np.atleast_2d(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        centre = data.geom_xpos
+        gap = np.linalg.norm(centre[ours][:, None] - centre[theirs][None], axis=-1)
+        gap -= rb[ours][:, None] + rb[theirs][None]
+        for i, j in zip(*np.nonzero(gap < best), strict=True):
+            d = mujoco.mj_geomDistance(model, data, int(ours[i]), int(theirs[j]), distmax, None)
+            best = min(best, d)
+    return float(best)

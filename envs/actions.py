@@ -10,9 +10,9 @@ down, then:
          by the palm's face.
 - grasp: same approach; the hand starts closing while it moves forward around the object,
          closes on it and lifts it `LIFT_HEIGHT`.
-- pull:  a grasp that drags the object `PUSH_DISTANCE` along theta on the table and lets go;
-         theta must point back towards the agent (|theta - pi| <= PULL_MAX_ANGLE), so the hand
-         approaches from the agent's side, pointing away from it.
+- pull:  theta must point back towards the agent (|theta - pi| <= PULL_MAX_ANGLE): the hand
+         reaches over to the object's far side, pointing back at the agent, closes part-way
+         into a cage around it and draws it `PUSH_DISTANCE` towards the agent, then opens.
 
 theta is the direction, in the acting agent's frame (0 = straight ahead, away from its base;
 counter-clockwise seen from above), in which the object is meant to move. Plans aim at the
@@ -38,13 +38,13 @@ AGENTS = ("self", "other")
 PUSH_DISTANCE = 0.30  # object travel of push and pull (m)
 LIFT_HEIGHT = 0.30  # grasp lift (m)
 PULL_MAX_ANGLE = math.pi / 3  # pull directions within this angle of "towards the agent"
-STANDOFF = 0.03  # palm face to the object's surface where the descent ends (m)
+STANDOFF = 0.02  # palm face to the object's surface where the descent ends (m)
 SAFE_CLEARANCE = 0.08  # the swing stays this far above the object's top (m)
 HAND_BELOW_AXIS = 0.054  # the lowest point of the hand under its tool axis (m)
 TABLE_CLEARANCE = 0.01  # the hand's lowest point above the table while it works (m)
 CAGE_CLEARANCE = 0.012  # finger pads to the object while the hand moves forward around it (m)
-PULL_LIFT = 0.01  # the pull drags the object this high above the table (m)
-HOLD = 0.1  # s at the end of every plan
+PULL_PRESS = 0.004  # the pull's palm and cage press this far into the object's outline (m)
+HOLD = 0.05  # s at the end of every plan
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,11 +53,11 @@ class Timing:
     the shortest swing (the descent from the start pose); descend (s): the final descent; push
     speed (m/s); close (s): the grasp's closing; lift (s): the grasp's lift."""
 
-    swing_rate: float = 1.2
-    swing_min: float = 1.4
-    descend: float = 0.35
-    push_speed: float = 0.2
-    close: float = 0.4
+    swing_rate: float = 1.1
+    swing_min: float = 0.8
+    descend: float = 0.25
+    push_speed: float = 0.18
+    close: float = 0.3
     lift: float = 0.45
 
 
@@ -152,11 +152,8 @@ def plan_action(
     timing = timing or Timing()
     ag = info.agents[agent]
     obj = info.object_start.copy() if object_pos is None else np.asarray(object_pos, float)
-    direction = ag.base_yaw + theta
-    # Push / grasp point the hand along the motion; a pull reaches from the agent's side.
-    yaw = direction + (math.pi if action == "pull" else 0.0)
+    yaw = ag.base_yaw + theta  # the hand points along the object's motion
     u = np.array([math.cos(yaw), math.sin(yaw), 0.0])  # tool axis
-    move = np.array([math.cos(direction), math.sin(direction), 0.0])
     r = info.object_radius
     work_z = max(obj[2], info.table_z + HAND_BELOW_AXIS + TABLE_CLEARANCE)
     safe_z = max(work_z, obj[2] + info.object_half_height + HAND_BELOW_AXIS + SAFE_CLEARANCE)
@@ -177,22 +174,23 @@ def plan_action(
         t_push = (PUSH_DISTANCE + STANDOFF) / timing.push_speed
         contact_time += STANDOFF / (PUSH_DISTANCE + STANDOFF) * t_push
         way.append((t_push, end, yaw, 0.0))
-    else:
+    elif action == "grasp":
         centre = np.array([obj[0], obj[1], work_z])
-        cage = _grasp_opening(info, CAGE_CLEARANCE)
-        t_fwd = (standoff + 0.02) / (0.5 * timing.push_speed)
-        way.append((t_fwd, centre, yaw, cage))
+        t_fwd = (standoff + 0.02) / timing.push_speed
+        way.append((t_fwd, centre, yaw, _grasp_opening(info, CAGE_CLEARANCE)))
         way.append((timing.close, centre, yaw, robot.HAND_CLOSED))
+        way.append((timing.lift, centre + [0, 0, LIFT_HEIGHT], yaw, robot.HAND_CLOSED))
         contact_time += t_fwd + 0.5 * timing.close
-        if action == "grasp":
-            way.append((timing.lift, centre + [0, 0, LIFT_HEIGHT], yaw, robot.HAND_CLOSED))
-        else:
-            lifted = centre + [0, 0, PULL_LIFT]
-            end = lifted + PUSH_DISTANCE * move
-            way.append((0.2, lifted, yaw, robot.HAND_CLOSED))
-            way.append((PUSH_DISTANCE / timing.push_speed, end, yaw, robot.HAND_CLOSED))
-            way.append((0.2, end - [0, 0, PULL_LIFT], yaw, robot.HAND_CLOSED))
-            way.append((timing.close, end - [0, 0, PULL_LIFT], yaw, 0.0))
+    else:  # pull: cage, draw back, open
+        touch = np.array([*(obj[:2] - (r - face + PULL_PRESS) * u[:2]), work_z])
+        cage = _grasp_opening(info, -PULL_PRESS)
+        t_fwd = STANDOFF / (0.5 * timing.push_speed)
+        way.append((t_fwd, touch, yaw, 0.0))
+        way.append((timing.close, touch, yaw, cage))
+        end = touch + PUSH_DISTANCE * u
+        way.append((PUSH_DISTANCE / timing.push_speed, end, yaw, cage))
+        way.append((timing.close, end, yaw, 0.0))
+        contact_time += t_fwd
     way.append((HOLD, *way[-1][1:]))
     times = np.concatenate([[0.0], np.cumsum([w[0] for w in way])])
     tcp = np.stack([ag.home_tcp] + [np.asarray(w[1], float) for w in way])

@@ -253,17 +253,19 @@ def read_folders(src: str | pathlib.Path, demos=None, with_images: bool = True) 
 # ---------------------------------------------------------------------------------- base pose
 
 
-def endpoint_model(q: np.ndarray, pos, yaw: float, tool: float) -> np.ndarray:
-    """World endpoint [N, 3] of joints q [N, 6] for a base at (pos, yaw), `tool` past the flange."""
-    t = robot.flange_transform(q)
+def endpoint_model(q: np.ndarray, pos, yaw: float, tool: float, dh=None) -> np.ndarray:
+    """World endpoint [N, 3] of joints q [N, 6] for a base at (pos, yaw), `tool` past the flange;
+    dh: (d, a) DH lengths (default the UR5's)."""
+    t = robot.flange_transform(q, *(dh or (robot.UR5_D, robot.UR5_A)))
     local = t[:, :3, 3] + tool * t[:, :3, 2]
     c, s = math.cos(yaw), math.sin(yaw)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return local @ rot.T + np.asarray(pos)
 
 
-def fit_base_pose(joint: np.ndarray, endpoint: np.ndarray) -> BasePose:
-    """Base pose from joints [N, 6] and published endpoint positions [N, 3] (least squares).
+def fit_base_pose(joint: np.ndarray, endpoint: np.ndarray, dh=None) -> BasePose:
+    """Base pose from joints [N, 6] and published endpoint positions [N, 3] (least squares);
+    dh: (d, a) DH lengths of the arm assumed (default the UR5's).
 
     Started from a few yaws (the problem is periodic in it); the best fit is returned.
     """
@@ -272,7 +274,7 @@ def fit_base_pose(joint: np.ndarray, endpoint: np.ndarray) -> BasePose:
         raise ValueError(f"need >= 5 matching rows, got {joint.shape} and {endpoint.shape}")
 
     def residual(p):
-        return (endpoint_model(joint, p[:3], p[3], p[4]) - endpoint).ravel()
+        return (endpoint_model(joint, p[:3], p[3], p[4], dh) - endpoint).ravel()
 
     best = None
     centre = endpoint.mean(0)
@@ -393,6 +395,7 @@ def fit_camera(
     init: Camera | None = None,
     cylinder: tuple[float, float] | None = None,
     table: tuple[float, dict[str, np.ndarray]] | None = None,
+    fovy_deg: float | None = None,
     outlier_px: float = 6.0,
 ) -> CameraFit:
     """Camera (pose, fovy) from base-frame points [N, 3] and their pixels [N, 2].
@@ -405,6 +408,7 @@ def fit_camera(
     the base axes, extents fitted too): the object's positions cover a small patch of the
     table, which leaves distance and focal length nearly interchangeable; the edges' convergence
     across the whole image fixes them.
+    fovy_deg: hold the field of view at this value (the pose alone is fitted).
     Robust (soft-L1) least squares, then one refit without the points off by > outlier_px.
     """
     points, pixels = np.asarray(points, np.float64), np.asarray(pixels, np.float64)
@@ -418,24 +422,33 @@ def fit_camera(
             return np.where(depth[:, None] > 0, uv, 1e3)
         return silhouette_centroids(c, pts, *cylinder)
 
+    fixed = fovy_deg is not None
+    full = lambda p: np.r_[p[:6], fovy_deg, p[6:]] if fixed else p  # noqa: E731
+
     def residual(p, pts, pix):
+        p = full(p)
         c = _camera_of(p, size)
         res = (predict(c, pts) - pix).ravel()
         if table is not None:
             res = np.concatenate([res, table_residuals(c, p[7:10], table[0], table[1])])
         return res
 
+    if fixed:
+        cam = Camera(cam.pos, cam.rot, float(fovy_deg), size)
     p0 = _camera_params(cam)
     if table is not None:
         p0 = np.r_[p0, initial_table(cam, *table)]
+    if fixed:
+        p0 = np.r_[p0[:6], p0[7:]]
     keep = np.ones(len(points), bool)
     for _ in range(2):
         fit = scipy.optimize.least_squares(
             residual, p0, args=(points[keep], pixels[keep]), loss="soft_l1", f_scale=1.0
         )
         p0 = fit.x
-        err = np.linalg.norm((predict(_camera_of(p0, size), points) - pixels), axis=1)
+        err = np.linalg.norm((predict(_camera_of(full(p0), size), points) - pixels), axis=1)
         keep = err < outlier_px
+    p0 = full(p0)
     table_err = (
         np.abs(table_residuals(_camera_of(p0, size), p0[7:10], *table)) if table else np.zeros(0)
     )

@@ -190,13 +190,19 @@ def episode_plan(
     return EpisodePlan(names, np.array(thetas), np.array(xy).reshape(-1, 2), timings)
 
 
+MOVED = 0.003  # m: the object has moved (the published episodes' contact frame, same rule)
+
+
 def effect_stats(object_pos: np.ndarray) -> dict[str, float]:
-    """object_pos [T, 3] -> horizontal travel and final rise of the object (m)."""
+    """object_pos [T, 3] -> horizontal travel and final rise of the object (m), and the first
+    frame where it is MOVED from its start (-1 if never)."""
     start, end = object_pos[0].astype(np.float64), object_pos[-1].astype(np.float64)
+    moved = np.linalg.norm(object_pos - object_pos[0], axis=1) > MOVED
     return {
         "push_distance": float(np.linalg.norm(end[:2] - start[:2])),
         "lift_height": float(end[2] - start[2]),
         "max_lift_height": float(object_pos[:, 2].max() - start[2]),
+        "moved_step": int(np.argmax(moved)) if moved.any() else -1,
     }
 
 
@@ -317,7 +323,7 @@ def summarize_collection(ds, config: ml_collections.ConfigDict) -> dict[str, Any
         dist = np.array([infos[i]["push_distance"] for i in idx])
         lift = np.array([infos[i]["lift_height"] for i in idx])
         touched = np.array([infos[i]["touch_step"] >= 0 for i in idx])
-        touch = np.array([infos[i]["touch_step"] for i in idx])
+        touch = np.array([infos[i].get("moved_step", infos[i]["touch_step"]) for i in idx])
         success = [episode_success(action, infos[i], config.success_tolerance) for i in idx]
         hidden = sum(infos[i].get("object_hidden_frames", 0) for i in idx)
         clearance = [
@@ -332,7 +338,7 @@ def summarize_collection(ds, config: ml_collections.ConfigDict) -> dict[str, Any
             ],
             "push_distance": [float(dist.min()), float(dist.mean()), float(dist.max())],
             "lift_height": [float(lift.min()), float(lift.mean()), float(lift.max())],
-            "touch_step": [int(touch.min()), float(touch.mean()), int(touch.max())],
+            "moved_step": [int(touch.min()), float(touch.mean()), int(touch.max())],
             "touched": int(touched.sum()),
             "success": int(np.sum(success)),
             "object_hidden_fraction": float(hidden / max(int(ds.lengths[idx].sum()), 1)),
@@ -357,7 +363,7 @@ def summarize_collection(ds, config: ml_collections.ConfigDict) -> dict[str, Any
 def format_collection(summary: Mapping[str, Any]) -> str:
     """Plain-text table of summarize_collection's output."""
     head = (
-        f"{'action':<8}{'eps':>5}{'T min/mean/max':>16}{'touch min/mean/max':>20}"
+        f"{'action':<8}{'eps':>5}{'T min/mean/max':>16}{'moved min/mean/max':>20}"
         f"{'travel m min/mean/max':>23}{'lift m min/mean/max':>22}{'success':>9}"
         f"{'hidden':>8}{'obj px':>8}{'clear mm':>10}"
     )
@@ -367,7 +373,7 @@ def format_collection(summary: Mapping[str, Any]) -> str:
         clear = r.get("min_agent_distance")
         lines.append(
             f"{action:<8}{r['episodes']:>5}{fmt3(r['length'], 0):>16}"
-            f"{fmt3(r['touch_step'], 0):>20}{fmt3(r['push_distance'], 3):>23}"
+            f"{fmt3(r['moved_step'], 0):>20}{fmt3(r['push_distance'], 3):>23}"
             f"{fmt3(r['lift_height'], 3):>22}{r['success']:>5}/{r['episodes']:<3}"
             f"{100 * r['object_hidden_fraction']:>7.1f}%{r['object_pixels_median']:>8.0f}"
             + (f"{1000 * clear:>10.1f}" if clear is not None else f"{'-':>10}")

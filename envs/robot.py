@@ -18,12 +18,14 @@ metres of travel), drives the hand. It is the 7th recorded joint value. The tool
 (site ``<prefix>tcp``) is on the tool axis at the depth of the pads' centres: a grasped object's
 centre sits there.
 
-Collision bits (contype / conaffinity, see assets/world.xml): the table, the object, our robot
-and the other agent each have their own contype bit, and each collides with the three others
-but not with itself: no self-collision inside one robot (its neighbouring housings overlap by
-design), every robot geom against the table, the object and the other robot. Collision geoms
-are capsules (MJX collides capsules with planes, capsules and cylinders); the cylinders drawn
-are visual only.
+Collision bits (contype / conaffinity, see assets/world.xml; `collision_bits`): the table,
+the object, our robot and the other agent each have their own contype bit: no self-collision
+inside one robot (its neighbouring housings overlap by design), every robot geom against the
+table, the object and the other robot. A robot's shoulder housings (classes 'self_static' /
+'other_static') move only about the vertical axis, at a fixed height beside the table top, so
+they can meet nothing but the other robot; leaving out their impossible pairs keeps MJX's
+collision work down. Collision geoms are capsules (MJX collides capsules with planes, capsules
+and cylinders); the cylinders drawn are visual only.
 """
 
 from __future__ import annotations
@@ -65,11 +67,11 @@ FINGER_LENGTH = 0.075  # palm face to fingertip
 FINGER_RADIUS = 0.01  # visual finger
 PAD_RADIUS = 0.012  # fingertip pad: a vertical capsule, the finger's collision geom
 PAD_HALF_LENGTH = 0.014
-FINGER_OPEN = 0.12  # |x| of the fingers at opening 0
+FINGER_OPEN = 0.15  # |x| of the fingers at opening 0 (published: ~0.35 m tip to tip)
 FINGER_PAIR_Y = 0.028  # the -x pair sits this far above / below the tool axis
 # (side along x, height along y) of fingers 1..3: the thumb on +x, the pair on -x.
 FINGER_LAYOUT = ((1.0, 0.0), (-1.0, FINGER_PAIR_Y), (-1.0, -FINGER_PAIR_Y))
-HAND_CLOSED = -0.09  # opening at the closed end of the slides
+HAND_CLOSED = -0.1  # opening at the closed end of the slides
 HAND_KP = 3000.0  # N/m on the driver finger; the equality constraints share it over three
 FINGER_ARMATURE = 2.0  # kg: a stiff, high-ratio finger drive (light fingers bounce off the object)
 HAND_FORCE = 60.0
@@ -84,7 +86,7 @@ FLOAT_ARMATURE = (1.0, 1.0, 1.0, 0.1)
 # with light blue caps, a white hand.
 GREY = "0.78 0.78 0.79 1"
 DARK_GREY = "0.42 0.42 0.44 1"
-BLUE = "0.45 0.68 0.86 1"
+BLUE = "0.45 0.68 0.8 1"
 WHITE = "0.95 0.95 0.95 1"
 
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
@@ -92,14 +94,23 @@ FLOAT_JOINTS = ("hand_x", "hand_y", "hand_z", "hand_yaw")
 FINGER_JOINTS = ("finger_1", "finger_2", "finger_3")
 FINGER_GEOMS = ("finger_1_geom", "finger_2_geom", "finger_3_geom")
 PALM_GEOMS = ("palm_left", "palm_right")
-# contype bits; each class collides with every other class but not with itself.
-COLLISION_BITS = {"table": 1, "object": 2, "self": 4, "other": 8}
+# contype bit of each collision class, and the classes it collides with (pairs collide when
+# one's contype meets the other's conaffinity).
+COLLISION_BITS = {"table": 1, "object": 2, "self": 4, "other": 8, "self_static": 16,
+                  "other_static": 32}  # fmt: skip
+COLLIDES_WITH = {
+    "table": ("self", "other"),
+    "object": ("table", "self", "other"),
+    "self": ("table", "object", "other", "other_static"),
+    "other": ("table", "object", "self", "self_static"),
+    "self_static": ("other",),
+    "other_static": ("self",),
+}
 
 
 def collision_bits(name: str) -> tuple[int, int]:
-    """(contype, conaffinity) of collision class `name` ('table', 'object', 'self', 'other')."""
-    own = COLLISION_BITS[name]
-    return own, sum(COLLISION_BITS.values()) - own
+    """(contype, conaffinity) of collision class `name` (a COLLISION_BITS key)."""
+    return COLLISION_BITS[name], sum(COLLISION_BITS[c] for c in COLLIDES_WITH[name])
 
 
 def _f(values) -> str:
@@ -142,12 +153,17 @@ def dh_transform(theta, d: float, a: float, alpha: float) -> np.ndarray:
     return out
 
 
-def flange_transform(q: np.ndarray) -> np.ndarray:
-    """Flange poses [N, 4, 4] in the base frame for arm joints q [N, 6] (published convention)."""
+UR10_D = (0.1273, 0.0, 0.0, 0.163941, 0.1157, 0.0922)  # for comparison only (the README's old arm)
+UR10_A = (0.0, -0.612, -0.5723, 0.0, 0.0, 0.0)
+
+
+def flange_transform(q: np.ndarray, d=UR5_D, a=UR5_A) -> np.ndarray:
+    """Flange poses [N, 4, 4] in the base frame for arm joints q [N, 6] (published convention);
+    d, a: DH lengths (default the UR5's)."""
     q = np.atleast_2d(np.asarray(q, np.float64))
     t = np.broadcast_to(np.eye(4), (len(q), 4, 4)).copy()
     for i in range(6):
-        t = t @ dh_transform(q[:, i] + JOINT_OFFSETS[i], UR5_D[i], UR5_A[i], UR5_ALPHA[i])
+        t = t @ dh_transform(q[:, i] + JOINT_OFFSETS[i], d[i], a[i], UR5_ALPHA[i])
     return t
 
 
@@ -180,7 +196,7 @@ def _housing(axis_from, axis_to, radius: float) -> str:
     """A joint housing: dark cylinder between two points on its axis, blue caps at both ends."""
     p, q = np.asarray(axis_from, float), np.asarray(axis_to, float)
     u = (q - p) / np.linalg.norm(q - p)
-    cap = 0.012
+    cap = 0.02
     return (
         _vis("cylinder", np.r_[p + cap * u, q - cap * u], radius, DARK_GREY)
         + _vis("cylinder", np.r_[p, p + cap * u], radius * 0.97, BLUE)
@@ -215,7 +231,7 @@ def hand_body_xml(prefix: str, cls: str) -> str:
             f'<joint name="{prefix}{joint}" type="slide" axis="{_f((side, 0, 0))}"'
             f' range="{HAND_CLOSED:.6g} 0" armature="{FINGER_ARMATURE:.6g}" damping="5"/>'
             # knuckle (slides into the palm as the hand closes), finger, bent tip
-            + _vis("capsule", (-side * 0.07, 0, 0, 0, 0, 0), FINGER_RADIUS * 1.2, WHITE)
+            + _vis("capsule", (side * HAND_CLOSED, 0, 0, 0, 0, 0), FINGER_RADIUS * 1.2, WHITE)
             + _vis("capsule", (0, 0, 0, 0, 0, 0.6 * FINGER_LENGTH), FINGER_RADIUS, WHITE)
             + _vis(
                 "capsule",
@@ -236,18 +252,19 @@ def _link_geoms(prefix: str, cls: str) -> list[str]:
     """Visual and collision geoms of links 1..6, each in the body frame of its joint."""
     d, a, r = UR5_D, UR5_A, HOUSING_RADIUS
     s, f = SHOULDER_OFFSET, FOREARM_OFFSET
-    col = lambda i, k, fromto, radius: _col(f"{prefix}link_{i}_col{k}", cls, fromto, radius)
+    col = lambda i, k, fromto, radius, c=cls: _col(f"{prefix}link_{i}_col{k}", c, fromto, radius)
+    static = f"{cls}_static"
     return [
         # 1: shoulder pan housing, vertical, up to the shoulder-lift axis.
         _housing((0, 0, 0.0), (0, 0, d[0] + r[1] * 0.9), r[0])
-        + col(1, 0, (0, 0, 0.075, 0, 0, d[0]), r[0]),
+        + col(1, 0, (0, 0, 0.075, 0, 0, d[0]), r[0], static),
         # 2: shoulder-lift housing along its axis, upper arm tube at the lateral offset.
         _housing((0, 0, -r[1] * 0.9), (0, 0, s + r[1] * 0.9), r[1])
         + _vis("cylinder", (0, 0, s, a[1], 0, s), UPPER_ARM_RADIUS, GREY)
-        + col(2, 0, (0, 0, 0.0, 0, 0, s), r[1])
+        + col(2, 0, (0, 0, 0.0, 0, 0, s), r[1], static)
         + col(2, 1, (-0.05, 0, s, a[1] + 0.05, 0, s), UPPER_ARM_RADIUS),
         # 3: elbow housing spanning both tube offsets, forearm tube.
-        _housing((0, 0, f - r[2]), (0, 0, s + r[2] * 0.8), r[2])
+        _housing((0, 0, f - 0.3 * r[2]), (0, 0, s + 0.6 * r[2]), r[2])
         + _vis("cylinder", (0, 0, f, a[2], 0, f), FOREARM_RADIUS, GREY)
         + col(3, 0, (0, 0, f, 0, 0, s), r[2])
         + col(3, 1, (-0.05, 0, f, a[2] + 0.05, 0, f), FOREARM_RADIUS),

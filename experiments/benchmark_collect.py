@@ -55,8 +55,10 @@ _JSON = flags.DEFINE_string("json_out", "", "also write the rows as JSON here")
 
 def _episodes(model, info, n: int, frames: int | None = None):
     """n alternating push/grasp specs, optionally cut to `frames` frames."""
-    actions, thetas = collect.episode_plan(0, n, ("push", "grasp"))
-    specs = plan_episodes(model, info, actions, thetas)
+    plan = collect.episode_plan(0, n, ("push", "grasp"))
+    specs = plan_episodes(
+        model, info, plan.actions, plan.thetas, "self", plan.object_xy, plan.timings
+    )
     if frames is None:
         return specs
     steps = (frames - 1) * info.substeps

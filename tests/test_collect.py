@@ -13,6 +13,7 @@ import pytest
 from PIL import Image
 
 from envs import collect  # isort: skip (picks the GL backend before mujoco is imported)
+from envs import calibration  # noqa: I001
 from dmbn_jax.data import IncompleteDatasetError, load_dataset  # noqa: I001
 from experiments.configs.collect import get_config
 
@@ -65,6 +66,8 @@ def test_image_size_rule_rejects_others(size):
     ("overrides", "message"),
     [
         ({"variant": "mars"}, "unknown variant 'mars'"),
+        ({"scene": {"other_kind": "ghost"}}, "other_kind"),
+        ({"object_spread": 0.5}, "object_spread"),
         ({"actions": ("push", "throw")}, "unknown action 'throw'"),
         ({"actions": ()}, "actions is empty"),
         ({"num_episodes": 0}, "num_episodes must be an integer >= 1"),
@@ -129,9 +132,11 @@ def test_tiny_collection_is_a_valid_dataset(straight):
     op = ep.arrays["object_pos"]
     assert ep.info["push_distance"] == pytest.approx(np.linalg.norm(op[-1, :2] - op[0, :2]))
     assert ep.info["lift_height"] == pytest.approx(float(op[-1, 2]) - float(op[0, 2]))
-    # thetas follow the per-episode seeding rule
-    _, thetas = collect.episode_plan(0, N, ("push", "grasp"))
-    np.testing.assert_allclose(ds.thetas, thetas)
+    # thetas follow the per-episode seeding rule; lengths follow the plans
+    plan = collect.episode_plan(0, N, ("push", "grasp"))
+    np.testing.assert_allclose(ds.thetas, plan.thetas)
+    assert len(set(ds.lengths.tolist())) > 1  # episodes differ in length, as published ones do
+    assert ep.info["moved_step"] > 0 and 0 <= ep.info["object_hidden_frames"] < ds.lengths[1]
 
 
 def test_summary_table_and_contact_sheet(straight):
@@ -139,11 +144,31 @@ def test_summary_table_and_contact_sheet(straight):
     on_disk = json.loads((workdir / "summary.json").read_text())
     assert on_disk["episodes"] == N and on_disk["per_action"]["push"]["episodes"] == 2
     assert sum(sum(c.values()) for c in summary["splits"].values()) == N
+    push = on_disk["per_action"]["push"]
+    assert 0 <= push["object_hidden_fraction"] <= 1 and push["object_pixels_median"] > 0
     table = collect.format_collection(summary)
-    assert "push" in table and "grasp" in table and "train" in table
+    assert "push" in table and "grasp" in table and "train" in table and "hidden" in table
+    # 2 episodes x 4 views, 6 frames each; with the published data also published vs ours
+    rows = 8 + 4 * (calibration.find_reference_data() is not None)
     with Image.open(workdir / "contact_sheet.png") as img:
-        assert img.width > 4 * 128 and img.height > 8 * 128  # 2 episodes x 4 views x 6 frames
+        assert img.width > 6 * 128 and rows * 128 < img.height < (rows + 1) * 130
         assert np.asarray(img).std() > 10
+
+
+def test_scene_numbers_come_from_the_config(tmp_path):
+    """A scene nobody named (an object of another colour and size) is a config override."""
+    config = tiny_config(num_episodes=1)
+    config.scene.object_rgba = (0.9, 0.1, 0.1, 1.0)
+    config.scene.object_size_scale = 1.2
+    scene = collect.scene_of(config)
+    assert scene.object_rgba == (0.9, 0.1, 0.1, 1.0) and scene.object_size_scale == 1.2
+    assert collect.scene_of(tiny_config()).object_rgba != scene.object_rgba
+    workdir = tmp_path / "run"
+    collect.collect_dataset(config, workdir, progress=False)
+    ds = load_dataset(workdir / "dataset")
+    assert ds.metadata["scene"]["scene_config"]["object_rgba"] == [0.9, 0.1, 0.1, 1.0]
+    img = ds.episode(0).arrays["image"][-1].astype(int)
+    assert ((img[..., 0] > 120) & (img[..., 1] < 60)).sum() > 10  # red object pixels
 
 
 # ---------------------------------------------------------------- resume and determinism
@@ -241,3 +266,4 @@ def test_other_agent_collection_records_its_joints(tmp_path):
     assert ds.modalities["other_joint"]["shape"] == [7]
     assert np.ptp(ep.arrays["other_joint"][:, :6], axis=0).max() > 0.1  # the other arm moves
     assert np.ptp(ep.arrays["joint"][:, :6], axis=0).max() < 0.05  # ours holds its pose
+    assert ep.info["min_agent_distance"] > 0  # the two robots never touch

@@ -11,8 +11,9 @@ import pytest
 from envs import render  # isort: skip (picks the GL backend before mujoco is imported)
 import mujoco  # noqa: I001
 
+from envs import calibration
 from envs.rollout import plan_episodes, rollout_c
-from envs.scene import VARIANTS, SceneConfig, build_scene
+from envs.scene import VARIANTS, build_scene, scene_config
 
 SIZE = 64
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -20,7 +21,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.fixture(scope="module")
 def scene():
-    return build_scene(SceneConfig(image_size=SIZE))
+    return build_scene(scene_config("default", image_size=SIZE))
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +29,9 @@ def episodes(scene):
     """qpos [T, nq] of one push and one grasp along the same direction (C MuJoCo: fast)."""
     model, info = scene
     specs = plan_episodes(model, info, ["push", "grasp"], np.array([0.5, 0.5]))
-    qpos = rollout_c(model, info, specs)["qpos"]
-    return {"push": qpos[0], "grasp": qpos[1]}
+    traj = rollout_c(model, info, specs)
+    n = traj["length"]
+    return {"push": traj["qpos"][0, : n[0]], "grasp": traj["qpos"][1, : n[1]]}
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +42,7 @@ def frames(scene, episodes):
 
 
 def _yellow(img: np.ndarray) -> np.ndarray:
-    """bool [H, W]: the object's colour (0.95, 0.85, 0.05) under any lighting."""
+    """bool [H, W]: the object's yellow under any lighting."""
     r, g, b = (img[..., i].astype(int) for i in range(3))
     return (r > 60) & (g > 0.6 * r) & (b < 0.45 * g)
 
@@ -142,18 +144,19 @@ def test_bad_inputs_are_named(scene):
 # ---------------------------------------------------------------- what the frames show
 
 
-def test_frames_shape_dtype_and_not_constant(frames):
-    for f in frames.values():
-        assert f.shape == (100, SIZE, SIZE, 3) and f.dtype == np.uint8
+def test_frames_shape_dtype_and_not_constant(frames, episodes):
+    for name, f in frames.items():
+        assert f.shape == (len(episodes[name]), SIZE, SIZE, 3) and f.dtype == np.uint8
         assert np.all(f.reshape(len(f), -1).std(axis=1) > 10)  # every frame has content
         assert np.abs(f[-1].astype(int) - f[0]).max() > 100  # the scene changes over time
 
 
 def test_object_pixels_where_projection_says(scene, episodes, frames):
-    """The yellow pixels' centroid is the projection of the object's centre, over a push.
+    """The yellow pixels' centroid is where the calibration's camera model puts the object's
+    silhouette (envs/calibration.py, the model fitted to the published frames), over a push.
 
-    Rendered without the arm (so it cannot occlude the object) at 128x128 (the object spans
-    only a few pixels at 64); the segmentation confirms which pixels are the object.
+    Rendered without the arm (so it cannot occlude the object) at 128x128; the segmentation
+    confirms which pixels are the object.
     """
     model, info = scene
     size = 128
@@ -171,6 +174,14 @@ def test_object_pixels_where_projection_says(scene, episodes, frames):
             data = _state(model, q)
             centre = data.xpos[info.object_body_id][None]
             (pix,), (depth,) = render.project_points(model, data, info.camera, centre, size, size)
+            cam_id = render.camera_id(model, info.camera)
+            cam = calibration.Camera(
+                data.cam_xpos[cam_id], data.cam_xmat[cam_id].reshape(3, 3),
+                float(model.cam_fovy[cam_id]), size,
+            )  # fmt: skip
+            (silhouette,) = calibration.silhouette_centroids(
+                cam, centre, info.object_radius, info.object_half_height
+            )
             if depth <= 0 or not np.all((pix > 8) & (pix < size - 8)):
                 continue  # out of view (thrown off the table)
             yellow = _yellow(img)
@@ -179,7 +190,8 @@ def test_object_pixels_where_projection_says(scene, episodes, frames):
             assert not (yellow & ~_dilate(is_obj)).any()  # nothing else is (but blended edges)
             rows, cols = np.nonzero(yellow)
             centroid = np.array([cols.mean() + 0.5, rows.mean() + 0.5])  # pixel centres
-            assert np.linalg.norm(centroid - pix) < 2.0, (centroid, pix)
+            assert np.linalg.norm(centroid - silhouette) < 0.6, (centroid, silhouette)
+            assert silhouette[1] < pix[1]  # the top face shows: above the centre's image
             checked += 1
     assert checked >= 5
 
@@ -202,9 +214,11 @@ def test_arm_is_visible(scene, episodes, frames):
     model, info = scene
     hidden = copy.copy(model)
     hidden.geom_rgba[_arm_geoms(model), 3] = 0.0
-    qpos = episodes["grasp"][[0, 50, 99]]
+    n = len(episodes["grasp"])
+    pick = [0, n // 2, n - 1]
+    qpos = episodes["grasp"][pick]
     armless = render.render_states(hidden, info.camera, qpos, render.RenderSettings(SIZE, SIZE))
-    with_arm = frames["grasp"][[0, 50, 99]]
+    with_arm = frames["grasp"][pick]
     for t, q in enumerate(qpos):
         changed = np.abs(with_arm[t].astype(int) - armless[t]).max(axis=-1) > 30
         assert changed.sum() > 100
@@ -223,9 +237,10 @@ def test_arm_is_visible(scene, episodes, frames):
 
 
 def test_push_and_grasp_frames_differ(frames):
-    diff = np.abs(frames["push"].astype(int) - frames["grasp"]).max(axis=-1) > 30
-    assert diff[0].sum() == 0  # same start state
-    assert diff[-1].sum() > 50  # object pushed away vs lifted
+    push, grasp = frames["push"].astype(int), frames["grasp"].astype(int)
+    diff = lambda a, b: (np.abs(a - b).max(axis=-1) > 30).sum()  # noqa: E731
+    assert diff(push[0], grasp[0]) == 0  # same start state
+    assert diff(push[-1], grasp[-1]) > 50  # object pushed away vs lifted
 
 
 def _blue(img: np.ndarray) -> np.ndarray:
@@ -238,7 +253,7 @@ def _blue(img: np.ndarray) -> np.ndarray:
 def test_each_variant_renders(variant, scene):
     """Every variant renders, differs from the default where it should, and shows the object in
     its colour wherever it is not hidden behind an arm."""
-    model, info = build_scene(SceneConfig(variant=variant, image_size=SIZE))
+    model, info = build_scene(scene_config(variant, image_size=SIZE))
     settings = render.RenderSettings(SIZE, SIZE)
     with render.StateRenderer(model, info.camera, settings) as r:
         img = r.render(info.qpos0[None])[0]
@@ -272,10 +287,10 @@ def test_settings_override_copy_only(scene):
 
 def test_pool_matches_serial(scene, episodes, frames):
     model, info = scene
-    eps = [episodes["push"][:20], episodes["grasp"][:30], episodes["push"][50:70]]
+    eps = [episodes["push"][:20], episodes["grasp"][:30], episodes["push"][30:50]]
     with render.RenderPool(model, info.camera, render.RenderSettings(SIZE, SIZE), workers=2) as p:
         out = p.render(eps)
     assert [o.shape[0] for o in out] == [20, 30, 20]
     np.testing.assert_array_equal(out[0], frames["push"][:20])
     np.testing.assert_array_equal(out[1], frames["grasp"][:30])
-    np.testing.assert_array_equal(out[2], frames["push"][50:70])
+    np.testing.assert_array_equal(out[2], frames["push"][30:50])

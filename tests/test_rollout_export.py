@@ -24,8 +24,8 @@ if forbid:  # a warm run must deserialize, not trace and export again
         raise AssertionError("exported again")
     rollout.export.export = no_export
 model, info = build_scene(SceneConfig(image_size=64))
-actions, thetas = collect.episode_plan(0, 2, ("push", "grasp"))
-specs = rollout.plan_episodes(model, info, actions, thetas)
+plan = collect.episode_plan(0, 2, ("push", "grasp"))
+specs = rollout.plan_episodes(model, info, plan.actions, plan.thetas)
 specs = [dataclasses.replace(s, ctrl=s.ctrl[: 2 * info.substeps], n_frames=3) for s in specs]
 traj = rollout.rollout_mjx(model, info, specs, chunk=2)  # the batched (vmapped) path
 np.save(out, traj["qpos"])

@@ -53,18 +53,18 @@ ARM_KP = (6000.0, 6000.0, 3000.0, 800.0, 800.0, 800.0)
 # housings and tubes (UR5e proportions, mujoco_menagerie).
 SHOULDER_OFFSET = 0.13585  # upper arm tube from the base axis, along the shoulder-lift axis
 FOREARM_OFFSET = SHOULDER_OFFSET - 0.1197  # forearm tube, along the elbow axis
-HOUSING_RADIUS = (0.06, 0.06, 0.055, 0.045, 0.045, 0.045)  # joints 1..6
+HOUSING_RADIUS = (0.06, 0.06, 0.055, 0.04, 0.04, 0.04)  # joints 1..6 (wrists: the published look)
 UPPER_ARM_RADIUS = 0.05
 FOREARM_RADIUS = 0.038
 
 # Hand geometry (metres, flange frame).
-PALM_RADIUS = 0.048  # visual palm disc
-PALM_LENGTH = 0.085  # flange to the palm's pushing face
+PALM_RADIUS = 0.055  # visual palm disc
+PALM_LENGTH = 0.055  # flange to the palm's pushing face (published: ~0.067 to its front)
 PALM_PAD_RADIUS = 0.012  # the face: two vertical capsules at x = +-PALM_PAD_X
 PALM_PAD_X = 0.022
 PALM_PAD_HALF = 0.03
-FINGER_LENGTH = 0.075  # palm face to fingertip
-FINGER_RADIUS = 0.01  # visual finger
+FINGER_LENGTH = 0.085  # palm face to fingertip
+FINGER_RADIUS = 0.015  # visual finger (the published fingers are broad)
 PAD_RADIUS = 0.012  # fingertip pad: a vertical capsule, the finger's collision geom
 PAD_HALF_LENGTH = 0.014
 FINGER_OPEN = 0.15  # |x| of the fingers at opening 0 (published: ~0.35 m tip to tip)

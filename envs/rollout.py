@@ -28,6 +28,7 @@ import dataclasses
 import functools
 import hashlib
 import importlib.metadata
+import itertools
 import math
 import os
 import pathlib
@@ -42,11 +43,22 @@ import numpy as np
 from jax import export
 from mujoco import mjx
 
-from envs import actions, ik
+from envs import actions, ik, robot
 from envs.actions import CartesianPlan
 from envs.scene import AgentInfo, SceneInfo
 
 IK_TOLERANCE = 1e-3  # worst acceptable IK residual along a plan (m, rotation-weighted)
+OBJECT_CLEARANCE = 0.015  # the carried object keeps this far from the arm's own links (m)
+# Variants of a plan tried in turn (actions.plan_action keywords) until the arm reaches it and
+# keeps its own links clear of the object it carries: a shorter approach where the arm cannot
+# reach that far; a grasp that lifts towards the base / a push higher up where the forearm
+# would touch the object (pointing back at its base, the arm reaches over the object).
+PRE_GAPS = (None, 0.06, 0.02)
+PLAN_VARIANTS = {
+    "grasp": [{"lift_retreat": v} for v in (0.0, 0.04, 0.08)],
+    "push": [{"work_lift": v} for v in (0.0, 0.025, 0.045)],
+    "pull": [{"work_lift": v} for v in (0.0, 0.025, 0.045)],
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,6 +117,41 @@ def _agent_refs(
     return refs, worst
 
 
+def _object_clearance(
+    model: mujoco.MjModel,
+    info: SceneInfo,
+    agent: AgentInfo,
+    plan: CartesianPlan,
+    refs: np.ndarray,
+    times: np.ndarray,
+) -> float:
+    """Smallest distance (m), less OBJECT_CLEARANCE, between the object where the plan carries
+    it (at the TCP for grasps; in front of the palm for pushes and pulls) and the agent's own
+    links (hand excluded), over the frames after the planned contact; inf for a floating hand."""
+    if agent.kind == "hand":
+        return float("inf")
+    data = mujoco.MjData(model)
+    hand = set(info.hand_geom_ids.tolist())
+    links = [int(g) for g in agent.geom_ids if g not in hand]
+    adr = info.object_qpos_adr
+    ahead = info.object_radius - (robot.TCP_OFFSET - robot.PUSH_OFFSET)  # centre past the TCP
+    best = float("inf")
+    for q, t in zip(refs, times, strict=True):
+        if t < plan.contact_time:
+            continue
+        data.qpos[agent.joint_qpos_adr[:6]] = q[:6]
+        mujoco.mj_kinematics(model, data)
+        tool = data.site_xmat[agent.tcp_site_id].reshape(3, 3)[:, 2]
+        centre = data.site_xpos[agent.tcp_site_id] + (0 if plan.action == "grasp" else ahead) * tool
+        data.qpos[adr : adr + 3] = centre
+        data.qpos[adr + 3 : adr + 7] = (1.0, 0.0, 0.0, 0.0)
+        mujoco.mj_kinematics(model, data)
+        for g in links:
+            d = mujoco.mj_geomDistance(model, data, info.object_geom_id, g, 0.2, None)
+            best = min(best, d)
+    return best - OBJECT_CLEARANCE
+
+
 def start_state(info: SceneInfo, object_xy=(0.0, 0.0)) -> np.ndarray:
     """qpos0 [nq] with the object resting at `object_xy` (world, m) instead of the origin."""
     qpos = info.qpos0.copy()
@@ -145,11 +192,25 @@ def plan_episodes(
         qpos0 = start_state(info, xy)
         data.qpos[:] = qpos0
         obj = qpos0[info.object_qpos_adr : info.object_qpos_adr + 3]
-        plan = actions.plan_action(action, float(theta), info, agent, obj, timing)
+        best = None
+        for gap, extra in itertools.product(PRE_GAPS, PLAN_VARIANTS[action]):
+            plan = actions.plan_action(
+                action, float(theta), info, agent, obj, timing, pre_gap=gap, **extra
+            )
+            frame_t = np.arange(n_frames(info, plan)) * info.record_dt
+            refs, err = _agent_refs(model, data, acting, plan, frame_t)
+            if err > IK_TOLERANCE:
+                continue
+            clear = _object_clearance(model, info, acting, plan, refs, frame_t)
+            if best is None or clear > best[0]:
+                best = (clear, plan, refs, err)
+            if clear > 0:
+                break
+        if best is not None:
+            _, plan, refs, err = best
         frames = n_frames(info, plan)
         frame_t = np.arange(frames) * info.record_dt
         step_t = np.arange(1, (frames - 1) * info.substeps + 1) * info.timestep  # step ends
-        refs, err = _agent_refs(model, data, acting, plan, frame_t)
         if err > IK_TOLERANCE:
             raise ValueError(f"{action} at theta={theta:.3f} is out of reach (IK error {err:.3g})")
         ctrl = np.tile(info.ctrl0, (len(step_t), 1))

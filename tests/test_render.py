@@ -223,10 +223,9 @@ def test_arm_is_visible(scene, episodes, frames):
         changed = np.abs(with_arm[t].astype(int) - armless[t]).max(axis=-1) > 30
         assert changed.sum() > 100
         data = _state(model, q)
-        bodies = [model.body(f"self_link_{k}").id for k in (2, 3, 4)]
-        pts = np.concatenate(
-            [data.xpos[bodies], data.site_xpos[info.agents["self"].tcp_site_id][None]]
-        )
+        # points inside drawn parts: the tubes' and the wrist's collision capsules, the palm
+        names = ("self_link_2_col1", "self_link_3_col1", "self_link_5_col0", "self_palm_left")
+        pts = data.geom_xpos[[model.geom(n).id for n in names]]
         pix, depth = render.project_points(model, data, info.camera, pts, SIZE, SIZE)
         inside = (depth > 0) & np.all((pix >= 0) & (pix < SIZE), axis=1)
         assert inside.sum() >= 2
@@ -252,15 +251,24 @@ def _blue(img: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_each_variant_renders(variant, scene):
     """Every variant renders, differs from the default where it should, and shows the object in
-    its colour wherever it is not hidden behind an arm."""
+    its colour wherever it is not hidden behind an arm. Our arm waits in its idle pose, which
+    leaves the object in view (the start pose hides it, as the published start does)."""
     model, info = build_scene(scene_config(variant, image_size=SIZE))
+
+    def idle(m, i):
+        q = i.qpos0.copy()
+        q[i.agents["self"].joint_qpos_adr[:6]] = i.config.idle_pose[:6]
+        return q
+
     settings = render.RenderSettings(SIZE, SIZE)
     with render.StateRenderer(model, info.camera, settings) as r:
-        img = r.render(info.qpos0[None])[0]
-        seg = r.segmentation(info.qpos0)
+        img = r.render(idle(model, info)[None])[0]
+        seg = r.segmentation(idle(model, info))
     assert img.std() > 10
     base_model, base_info = scene
-    base = render.render_states(base_model, base_info.camera, base_info.qpos0[None], settings)[0]
+    base = render.render_states(
+        base_model, base_info.camera, idle(base_model, base_info)[None], settings
+    )[0]
     differs = (np.abs(img.astype(int) - base).max(axis=-1) > 30).sum()
     if variant == "default":
         assert differs == 0

@@ -54,11 +54,15 @@ OBJECT_CLEARANCE = 0.015  # the carried object keeps this far from the arm's own
 # reach that far; a grasp that lifts towards the base / a push higher up where the forearm
 # would touch the object (pointing back at its base, the arm reaches over the object).
 PRE_GAPS = (None, 0.06, 0.02)
-PLAN_VARIANTS = {
-    "grasp": [{"lift_retreat": v} for v in (0.0, 0.04, 0.08)],
-    "push": [{"work_lift": v} for v in (0.0, 0.025, 0.045)],
-    "pull": [{"work_lift": v} for v in (0.0, 0.025, 0.045)],
-}
+PALM_HALF_SPAN = robot.PALM_PAD_HALF + robot.PALM_PAD_RADIUS  # the palm face's half height
+
+
+def plan_variants(action: str, info: SceneInfo) -> list[dict]:
+    """actions.plan_action keywords to try, in order (see PRE_GAPS)."""
+    if action == "grasp":
+        return [{"lift_retreat": v} for v in (0.0, 0.04, 0.08)]
+    top = max(info.object_half_height - PALM_HALF_SPAN, 0.0)  # the face still meets the object
+    return [{"work_lift": f * top} for f in (0.0, 0.5, 1.0)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,10 +128,12 @@ def _object_clearance(
     plan: CartesianPlan,
     refs: np.ndarray,
     times: np.ndarray,
+    start: np.ndarray,
 ) -> float:
-    """Smallest distance (m), less OBJECT_CLEARANCE, between the object where the plan carries
-    it (at the TCP for grasps; in front of the palm for pushes and pulls) and the agent's own
-    links (hand excluded), over the frames after the planned contact; inf for a floating hand."""
+    """Smallest distance (m), less OBJECT_CLEARANCE, between the object and the agent's own links
+    (hand excluded) along the plan: at its start position until the planned contact, then where
+    the plan carries it (at the TCP for grasps; in front of the palm for pushes and pulls); inf
+    for a floating hand. start [3]: the object's start position."""
     if agent.kind == "hand":
         return float("inf")
     data = mujoco.MjData(model)
@@ -137,13 +143,13 @@ def _object_clearance(
     ahead = info.object_radius - (robot.TCP_OFFSET - robot.PUSH_OFFSET)  # centre past the TCP
     best = float("inf")
     for q, t in zip(refs, times, strict=True):
-        if t < plan.contact_time:
-            continue
         data.qpos[agent.joint_qpos_adr[:6]] = q[:6]
         mujoco.mj_kinematics(model, data)
         tool = data.site_xmat[agent.tcp_site_id].reshape(3, 3)[:, 2]
-        centre = data.site_xpos[agent.tcp_site_id] + (0 if plan.action == "grasp" else ahead) * tool
-        data.qpos[adr : adr + 3] = centre
+        carried = (
+            data.site_xpos[agent.tcp_site_id] + (0 if plan.action == "grasp" else ahead) * tool
+        )
+        data.qpos[adr : adr + 3] = start if t < plan.contact_time else carried
         data.qpos[adr + 3 : adr + 7] = (1.0, 0.0, 0.0, 0.0)
         mujoco.mj_kinematics(model, data)
         for g in links:
@@ -193,7 +199,7 @@ def plan_episodes(
         data.qpos[:] = qpos0
         obj = qpos0[info.object_qpos_adr : info.object_qpos_adr + 3]
         best = None
-        for gap, extra in itertools.product(PRE_GAPS, PLAN_VARIANTS[action]):
+        for gap, extra in itertools.product(PRE_GAPS, plan_variants(action, info)):
             plan = actions.plan_action(
                 action, float(theta), info, agent, obj, timing, pre_gap=gap, **extra
             )
@@ -201,7 +207,7 @@ def plan_episodes(
             refs, err = _agent_refs(model, data, acting, plan, frame_t)
             if err > IK_TOLERANCE:
                 continue
-            clear = _object_clearance(model, info, acting, plan, refs, frame_t)
+            clear = _object_clearance(model, info, acting, plan, refs, frame_t, obj)
             if best is None or clear > best[0]:
                 best = (clear, plan, refs, err)
             if clear > 0:

@@ -121,7 +121,7 @@ def scene_from(base, cam, r, h, lift, resting_z, table, start, previous: dict) -
         ],
         "self_base": [round(-obj[0], 5), round(-obj[1], 5), 0.0],
         "base_height": round(-top, 5),
-        "start_pose": [round(float(v), 5) for v in start],
+        "start_pose": [round(float(v), 5) for v in start[:6]] + [0.0],  # the hand open
         "camera_pos": [round(float(v), 5) for v in cam.pos],
         "camera_xyaxes": [round(float(v), 6) for v in cam.xyaxes()],
         "camera_fovy": round(cam.fovy_deg, 3),

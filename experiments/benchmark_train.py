@@ -7,7 +7,7 @@ Prints two tables:
   step time (``--steps`` steps back to back, as the training loop runs them; the median of 3
   such runs) and target samples/s (= batch x K / step time; the batch is the global one,
   split over the devices, the dataset replicated on each); GFLOP per target sample from XLA's
-  cost analysis of the compiled step (``compiled.cost_analysis()['flops']``, per-device
+  cost analysis of the lowered step (``lowered.cost_analysis()["flops"]``, per-device
   program x devices / (B K)), the achieved TFLOP/s and, on a GPU in ``BF16_PEAK_TFLOPS``,
   the fraction of the cards' dense bf16 peak; the kernels the compiled step launches
   (``kernel_count``: HLO instructions that run, while bodies times their trip count); and
@@ -43,7 +43,9 @@ from dmbn_jax import inference
 from dmbn_jax.analysis.query_benchmark import time_calls
 from dmbn_jax.model import count_params, paper_model_config
 from dmbn_jax.training import input_pipeline, sharding
+from dmbn_jax.training.dmbn.sampler import packed_size
 from dmbn_jax.training.dmbn.train import build_programs, initial_state
+from dmbn_jax.training.dmbn.train_step import make_sample_and_step_fn
 from dmbn_jax.training.types import TrajectoryData
 from experiments.configs import dmbn, quickstart
 from experiments.configs.tiny import tiny_train_config
@@ -66,6 +68,12 @@ _STEMS = flags.DEFINE_list(
 )
 _DEVICES = flags.DEFINE_list(
     "devices", ["1", "all"], "Device counts to train on (the first k devices; 'all': every one)."
+)
+_FLOPS_ONLY = flags.DEFINE_bool(
+    "flops_only",
+    False,
+    "Only lower the train steps (no compile, no timing): GFLOP per target sample with the "
+    "packed encoder beside every observation slot encoded.",
 )
 _STEPS = flags.DEFINE_integer(
     "steps", 20, "Train steps per timed run (3 runs per setting, after a warm-up step)."
@@ -209,6 +217,38 @@ def median_seconds(fn, repeats: int) -> float:
     return statistics.median(time_calls(fn, repeats)[1])
 
 
+def flops_rows(config, settings, host_data: TrajectoryData) -> list[str]:
+    """GFLOP per target sample of the lowered fused step (one device), packed vs every slot."""
+    rows = []
+    for b, nt in settings:
+        config.train.batch_size, config.train.num_targets = b, nt
+        programs = build_programs(config)
+        state = initial_state(config, programs)
+        mesh = sharding.make_mesh(devices=jax.devices()[:1])
+        data = input_pipeline.place_dataset(host_data, host_data.lengths, mesh, "replicated")
+        sampler = programs.settings.sampler
+        gflop = []
+        for packed in (True, False):
+            step = make_sample_and_step_fn(programs.model, programs.specs, sampler, packed=packed)
+            cost = jax.jit(step).lower(state, data).cost_analysis()
+            cost = cost[0] if isinstance(cost, list | tuple) else cost
+            gflop.append(float(cost["flops"]) / (b * nt) / 1e9)
+        cut = 100 * (1 - gflop[0] / gflop[1])
+        conv = f"{config.model.upsample_conv}/{config.model.encoder_stem}"
+        rows.append(
+            f"| {config.model.dtype} | {conv} | {b} | {nt} | {packed_size(sampler)} "
+            f"| {b * sampler.obs_max} | {gflop[0]:.3f} | {gflop[1]:.3f} | {cut:.1f} % |"
+        )
+        print(f"  flops {rows[-1]}", flush=True)
+    return rows
+
+
+FLOPS_HEADER = (
+    "| dtype | upsample conv / encoder stem | batch | K | encoded (packed) | slots "
+    "| GFLOP/target packed | GFLOP/target every slot | cut |\n|---|---|---|---|---|---|---|---|---|"
+)
+
+
 def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devices: int):
     """Train-step numbers on the first ``devices`` devices, K = k: dict with step seconds,
     flops (whole step, all devices), kernels and the 16-bit op count."""
@@ -219,8 +259,10 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
     state = sharding.replicate(initial_state(config, programs), mesh)
     data = input_pipeline.place_dataset(host_data, host_data.lengths, mesh, "replicated")
     lowered = programs.fused_step.lower(state, data)
-    compiled = lowered.compile()  # the one compile: timed below, and its cost analysis
-    cost = compiled.cost_analysis()
+    compiled = lowered.compile()  # the one compile, timed below
+    # FLOPs of the lowered (unoptimised) HLO: the same on every backend. The compiled program's
+    # cost analysis misses the convolutions on a GPU (cuDNN custom calls count 0 FLOPs there).
+    cost = lowered.cost_analysis()
     cost = cost[0] if isinstance(cost, list | tuple) else cost
     state, metrics = compiled(state, data)  # a warm-up step
 
@@ -323,6 +365,9 @@ def main(argv) -> None:
             conv = f"{impl}/{stem}"
             if data is None:
                 data = random_data(config, _EPISODES.value, _TMAX.value)
+            if _FLOPS_ONLY.value:
+                train_rows += flops_rows(config, settings, data)
+                continue
             for k in device_counts():
                 for b, nt in settings:
                     if b % k:
@@ -346,7 +391,9 @@ def main(argv) -> None:
                 print(f"  query {row}", flush=True)
     if params is not None:
         print(f"\nparameters: {count_params(params):,}")
-    if train_rows:
+    if train_rows and _FLOPS_ONLY.value:
+        print("\n" + FLOPS_HEADER + "\n" + "\n".join(train_rows))
+    elif train_rows:
         print("\n" + TRAIN_HEADER + "\n" + "\n".join(train_rows))
     if query_rows:
         q = _QUERY_STEPS.value

@@ -364,3 +364,25 @@ def test_bad_inputs_fail_before_work(tmp_path, dataset_dir):
     with pytest.raises(FileNotFoundError, match="dmbn_workdir"):
         run_command(exp_tsne_all, workdir=str(tmp_path), dmbn_workdir=str(tmp_path / "none"))
     assert not (tmp_path / "dmbn").exists() and not (tmp_path / "results").exists()
+
+
+def test_benchmark_train_flops_only():
+    # Lowering only: the packed encoder's FLOP cut at K=1 (B=10, obs_max 5: 30 of 50 slots).
+    cmd = [sys.executable, "-m", "experiments.benchmark_train", "--flops_only", "--model=tiny"]
+    cmd += ["--image_size=32", "--settings=10x1,1x1", "--dtypes=float32", "--num_sets="]
+    cmd += ["--upsample_convs=s2d", "--encoder_stems=s2d", "--episodes=2", "--tmax=6"]
+    out = subprocess.run(
+        cmd, capture_output=True, text=True, check=True, cwd=REPO, timeout=300
+    ).stdout
+    cells = [
+        [c.strip() for c in line.strip("|").split("|")]
+        for line in out.splitlines()
+        if line.startswith("| float32")
+    ]
+    assert [(c[2], c[3], c[4], c[5]) for c in cells] == [
+        ("10", "1", "30", "50"),
+        ("1", "1", "5", "5"),
+    ]
+    packed, every = float(cells[0][6]), float(cells[0][7])
+    assert 0 < packed < every  # fewer encoder FLOPs per target, same decoder
+    assert float(cells[1][6]) == float(cells[1][7])  # B=1 can hold obs_max: nothing to cut

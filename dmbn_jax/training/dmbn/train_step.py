@@ -96,13 +96,16 @@ def make_sample_and_step_fn(
     nan_step: int = -1,
     nan_modality: str = "",
     mesh: jax.sharding.Mesh | None = None,
+    packed: bool = True,
 ) -> Callable[[TrainState, TrajectoryData], tuple[TrainState, dict]]:
     """Pure (state, data) -> (state, metrics): sample a batch on device, convert, update.
 
     data: TrajectoryData on device (arrays [N, Tmax, ...] in stored dtype). The batch key is
     fold_in(state.rng, state.step). mesh: shard the sampled batch over its 'data' axis.
+    packed: encode only the observations present (`packed_obs`); False encodes every slot
+    (the same values; benchmark_train --flops_only compares the two).
     """
-    loss_fn = make_loss_fn(model, specs, packed_obs(sampler_cfg, mesh))
+    loss_fn = make_loss_fn(model, specs, packed_obs(sampler_cfg, mesh) if packed else None)
 
     def step(state: TrainState, data: TrajectoryData):
         key = jax.random.fold_in(state.rng, state.step)

@@ -46,6 +46,14 @@ def main(argv: list[str]) -> None:
     metrics = getattr(result, "eval_metrics", None)
     if metrics:
         print("validation:", {k: round(v, 6) for k, v in sorted(metrics.items())})
+    for step, _, message in getattr(result, "collapse_warnings", []):
+        print(f"WARNING: training may have collapsed at step {step}: {message}")
+    if config.model.get("name", "dmbn") == "dmbn":
+        from dmbn_jax.analysis.baselines import validation_summary
+
+        # Whole-trajectory errors (MSE) on the validation split beside retrieval baselines.
+        print(f"validation ({config.data.eval_split}), whole trajectories vs retrieval:")
+        print(validation_summary(_WORKDIR.value))
     print(f"wall time: {time.perf_counter() - start:.1f} s")
 
 

@@ -80,3 +80,47 @@ def test_dmbn_loss_weights_and_per_modality_nll():
     assert not np.isclose(per_mod["joint"], nlls["joint"])
     with pytest.raises(ValueError, match="joint"):
         dmbn_loss({"image": outputs["image"]}, targets, mask, specs)
+
+
+@pytest.mark.parametrize("reduction", ["sum", "mean_positions"])
+def test_loss_reduction_against_hand_computation(reduction):
+    """Authors' reduction: image log-prob over the 3 channels averaged over the H x W pixel
+    positions, joint log-prob summed over its 7 values; weights 1 and 0.01."""
+    cfg = tiny_model_config(image_size=8, stages=3)
+    cfg.modalities.image.loss_reduction = reduction
+    cfg.modalities.joint.loss_reduction = reduction  # a vector has one position: no change
+    specs = modality_specs_from_config(cfg)
+    b, k = 2, 3
+    outputs, targets, hand = {}, {}, {}
+    for name, spec in specs.items():
+        mean, std, target = _case(20 + len(name), (b, k, *spec.shape))
+        outputs[name], targets[name] = (jnp.asarray(mean), jnp.asarray(std)), jnp.asarray(target)
+        logp = norm.logpdf(target.astype(np.float64), mean, std)
+        if spec.kind == "image":  # [B, K, H, W, C]: channels summed, positions summed or averaged
+            per_position = -logp.sum(axis=-1)
+            per_target = (
+                per_position.mean((2, 3))
+                if reduction == "mean_positions"
+                else (per_position.sum((2, 3)))
+            )
+        else:
+            per_target = -logp.sum(axis=-1)
+        hand[name] = per_target.mean()  # every target valid: mean over B and K
+    mask = jnp.ones((b, k), bool)
+    total, nlls = dmbn_loss(outputs, targets, mask, specs)
+    for name in specs:
+        np.testing.assert_allclose(nlls[name], hand[name], rtol=2e-5)
+    np.testing.assert_allclose(total, 1.0 * hand["image"] + 0.01 * hand["joint"], rtol=2e-5)
+    assert specs["image"].loss_positions == (64 if reduction == "mean_positions" else 1)
+    assert specs["joint"].loss_positions == 1
+
+
+def test_loss_reduction_ratio_is_the_number_of_positions():
+    cfg = tiny_model_config(image_size=16, stages=4)
+    mean, std, target = _case(5, (2, 2, 16, 16, 3))
+    mask = jnp.ones((2, 2), bool)
+    args = (jnp.asarray(mean), jnp.asarray(std), jnp.asarray(target), mask)
+    np.testing.assert_allclose(gaussian_nll(*args), 256 * gaussian_nll(*args, positions=256))
+    cfg.modalities.image.loss_reduction = "median"
+    with pytest.raises(ValueError, match="loss_reduction"):
+        modality_specs_from_config(cfg)

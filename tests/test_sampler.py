@@ -127,6 +127,35 @@ def test_gather_matches_indices_and_host_path(drawn):
     np.testing.assert_array_equal(batch.obs_mask["image"], idx.obs_valid)
 
 
+def test_unobserved_targets_never_observed_and_uniform():
+    cfg = _cfg(batch_size=4000, num_targets=4, target_sampling="unobserved")
+    idx = _indices(11, cfg)
+    length = LENGTHS[idx.episode]
+    counts = np.zeros(TMAX)
+    for b in range(cfg.batch_size):
+        obs = set(idx.obs_idx[b][idx.obs_valid[b]].tolist())
+        tgt = idx.target_idx[b]
+        assert np.all((tgt >= 0) & (tgt < length[b]))
+        if len(obs) < length[b]:
+            assert not obs & set(tgt.tolist()), (b, obs, tgt)
+        else:  # every step observed (a 1-step episode): targets from all steps
+            assert len(obs) == length[b]
+        if length[b] == TMAX:
+            counts[tgt] += 1
+    # Each step of the long episode is a target with probability 1 - E[n]/40 per draw: uniform.
+    assert counts.min() > 0.6 * counts.mean()
+
+
+def test_default_targets_include_observed_steps(drawn):
+    cfg, idx = drawn
+    hits = [
+        bool(set(idx.obs_idx[b][idx.obs_valid[b]].tolist()) & set(idx.target_idx[b].tolist()))
+        for b in range(cfg.batch_size)
+        if LENGTHS[idx.episode[b]] <= 3
+    ]
+    assert any(hits)
+
+
 def test_deterministic_per_key(drawn):
     cfg = drawn[0]
     a, b, c = _indices(5, cfg), _indices(5, cfg), _indices(6, cfg)
@@ -150,6 +179,7 @@ def test_paper_setting_batch_one():
         (dict(availability="some"), "availability"),
         (dict(dirichlet_alpha=0.0), "dirichlet_alpha"),
         (dict(modalities=("a", "a")), "duplicate"),
+        (dict(target_sampling="some"), "target_sampling"),
     ],
 )
 def test_config_errors(kw, match):

@@ -30,7 +30,9 @@ from dmbn_jax.model.modalities import (
 from dmbn_jax.training.sampler import TrajectoryData
 
 KINDS = ("dmbn", "mvae")
-LABELS = {"dmbn": "DMBN", "mvae": "MVAE"}
+# Trained models, then the retrieval baselines (dmbn_jax.analysis.baselines), which answer the
+# same queries from the training trajectories.
+LABELS = {"dmbn": "DMBN", "mvae": "MVAE", "pixel_nn": "pixel-NN", "latent_nn": "latent-NN"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +109,8 @@ def predict_trajectories(
     data: numpy TrajectoryData [E, Tmax, ...] in stored units at the model's image size; cond:
     int [E] conditioning steps; availability: name -> w (missing names 0). DMBN observes the
     modalities with w > 0 at their step and decodes every step of data.t in one call (p = 1/M);
-    the MVAE rolls out forward and backward from that step, modalities with w = 0 missing.
+    the MVAE rolls out forward and backward from that step, modalities with w = 0 missing; a
+    retrieval baseline returns its nearest training trajectory (dmbn_jax.analysis.baselines).
     Returns name -> mean [E, Tmax, *shape] in raw units (images float in [0, 1]).
     """
     w = _available(model.specs, availability)
@@ -116,7 +119,11 @@ def predict_trajectories(
         raise ValueError(f"cond must be [{data.t.shape[0]}], got {cond.shape}")
     if model.kind == "dmbn":
         return _dmbn_predict(model, data, cond, w)
-    return _mvae_predict(model, data, cond, w)
+    if model.kind == "mvae":
+        return _mvae_predict(model, data, cond, w)
+    from dmbn_jax.analysis.baselines import retrieval_predict
+
+    return retrieval_predict(model, data, cond, w)
 
 
 def _dmbn_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict) -> dict:

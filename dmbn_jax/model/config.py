@@ -6,7 +6,7 @@ Layout of ``config.model`` (the ConfigDict passed to ``DMBN``):
 - ``decoder_dense`` (int): width of the Dense + ReLU on [R, t_target] (1024).
 - ``shared_dense`` (bool): True (authors' code) = one Dense shared by all decoders;
   False = one per decoder (the paper's tables draw it inside each decoder).
-- ``std_param`` ('softplus' | 'authors'): how the std is made from the raw output,
+- ``std_param`` ('softplus' | 'authors' | 'fixed'): how the std is made from the raw output,
   see ``dmbn_jax.model.decoders``.
 - ``dtype`` ('float32' | 'bfloat16', default 'float32' when absent): compute dtype of every
   Conv/Dense; parameters, the aggregation/blending (Eq. 2-3) and the outputs stay float32.
@@ -19,7 +19,8 @@ Layout of ``config.model`` (the ConfigDict passed to ``DMBN``):
 - ``modalities``: ConfigDict name -> modality config with fields
   ``shape`` (per-step shape), ``kind`` ('image' | 'vector'), ``loss_weight``,
   ``scale`` (vector: scalar or per-last-axis multiplier applied by ``to_model_units``;
-  image: must be 1), ``min_std`` (std floor in model units),
+  image: must be 1), ``min_std`` (std floor in model units), ``loss_reduction`` ('sum' |
+  'mean_positions', default 'sum'; see ``dmbn_jax.model.losses``),
   ``encoder.features``, ``encoder.out_relu``, ``decoder.features`` and, for images,
   ``decoder.refine``.
 
@@ -87,6 +88,7 @@ def image_modality_config(
     loss_weight: float = 1.0,
     min_std: float = 0.01,
     encoder_out_relu: bool = False,
+    loss_reduction: str = "sum",
 ) -> ml_collections.ConfigDict:
     """One image modality: conv encoder (one pool per stage) and upsampling decoder."""
     h, w = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
@@ -97,6 +99,7 @@ def image_modality_config(
             loss_weight=float(loss_weight),
             scale=1.0,
             min_std=float(min_std),
+            loss_reduction=str(loss_reduction),
             encoder=dict(features=tuple(encoder), out_relu=bool(encoder_out_relu)),
             decoder=dict(features=tuple(decoder), refine=tuple(refine)),
         )
@@ -112,6 +115,7 @@ def vector_modality_config(
     loss_weight: float = 0.01,
     min_std: float = 0.01,
     encoder_out_relu: bool = True,
+    loss_reduction: str = "sum",
 ) -> ml_collections.ConfigDict:
     """One vector modality: MLP encoder (hidden layers then latent) and MLP decoder."""
     scale = float(scale) if isinstance(scale, int | float) else tuple(float(s) for s in scale)
@@ -122,6 +126,7 @@ def vector_modality_config(
             loss_weight=float(loss_weight),
             scale=scale,
             min_std=float(min_std),
+            loss_reduction=str(loss_reduction),
             encoder=dict(features=tuple(encoder), out_relu=bool(encoder_out_relu)),
             decoder=dict(features=tuple(decoder)),
         )

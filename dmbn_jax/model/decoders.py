@@ -8,7 +8,14 @@ per-modality floor ``min_std`` (model units):
 - 'softplus' (default): std = min_std + softplus(raw). Any std in (min_std, inf) is reachable.
 - 'authors': image std = min_std + softplus(sigmoid(raw)), vector std = min_std + softplus(raw),
   as in the authors' code when min_std = 0. The image std is then stuck in about
-  (0.69, 1.31) + min_std and carries almost no information.
+  (0.69, 1.31) + min_std and carries almost no information. It also makes training collapse
+  (measured, see experiments/configs/quickstart.py): every residual is below the smallest
+  reachable std, so the NLL always asks for a smaller one, its gradient never changes sign,
+  Adam turns that into full-size steps on the shared decoder layers, and within ~50 steps the
+  mean's sigmoid saturates everywhere (black frames, zero gradient).
+- 'fixed': image std = 1 (the raw std output is unused), so the image NLL is half the squared
+  error plus a constant: the near-uniform pixel weighting the authors' std gives, without its
+  runaway gradient. Vector std as 'softplus'.
 Image means are sigmoid(raw) in [0, 1]; vector means are linear.
 
 Layers compute in ``dtype`` (``config.model.dtype``) with float32 parameters; the raw output is
@@ -50,7 +57,9 @@ def std_from_raw(raw: jnp.ndarray, kind: str, min_std: float, std_param: str) ->
         return min_std + nn.softplus(raw)
     if std_param == "authors":
         return min_std + nn.softplus(nn.sigmoid(raw) if kind == "image" else raw)
-    raise ValueError(f"std_param must be 'softplus' or 'authors', got {std_param!r}")
+    if std_param == "fixed":
+        return jnp.ones_like(raw) if kind == "image" else min_std + nn.softplus(raw)
+    raise ValueError(f"std_param must be 'softplus', 'authors' or 'fixed', got {std_param!r}")
 
 
 class DecoderTrunk(nn.Module):

@@ -1,7 +1,11 @@
 """Gaussian negative log-likelihood (the DMBN loss), per element, per example, per modality.
 
-Everything is in model units. Masked-out targets are selected away with ``jnp.where``, so
-garbage in padding cannot reach the loss or its gradient.
+A target's NLL is the sum over its values, divided by ``ModalitySpec.loss_positions``: 1 for
+``loss_reduction='sum'`` (every one of the H x W x C image values counts), H x W for
+'mean_positions' (the authors: log-probability over the channels, averaged over the pixel
+positions; a vector has one position, so its NLL is the sum over its values either way). The
+total is sum_m loss_weight_m * NLL_m. Everything is in model units. Masked-out targets are
+selected away with ``jnp.where``, so garbage in padding cannot reach the loss or its gradient.
 """
 
 import math
@@ -21,11 +25,12 @@ def gaussian_nll_elementwise(mean: Array, std: Array, target: Array) -> Array:
     return _HALF_LOG_2PI + jnp.log(std) + 0.5 * jnp.square(z)
 
 
-def gaussian_nll(mean: Array, std: Array, target: Array, mask: Array) -> Array:
-    """Per-example NLL: summed over features, averaged over valid targets.
+def gaussian_nll(mean: Array, std: Array, target: Array, mask: Array, positions: int = 1) -> Array:
+    """Per-example NLL: summed over features (divided by ``positions``), averaged over valid
+    targets.
 
-    mean, std, target: [B, K, *shape]; mask: [B, K] bool. Returns [B]; an example with no
-    valid target gives 0.
+    mean, std, target: [B, K, *shape]; mask: [B, K] bool; positions: see the module doc.
+    Returns [B]; an example with no valid target gives 0.
     """
     if mean.shape != std.shape or mean.shape != target.shape:
         raise ValueError(f"gaussian_nll: shapes differ {mean.shape}, {std.shape}, {target.shape}")
@@ -37,7 +42,7 @@ def gaussian_nll(mean: Array, std: Array, target: Array, mask: Array) -> Array:
     nll = gaussian_nll_elementwise(
         jnp.where(keep, mean, 0.0), jnp.where(keep, std, 1.0), jnp.where(keep, target, 0.0)
     )
-    per_target = jnp.sum(jnp.where(keep, nll, 0.0).reshape(*mask.shape, -1), axis=-1)
+    per_target = jnp.sum(jnp.where(keep, nll, 0.0).reshape(*mask.shape, -1), axis=-1) / positions
     count = jnp.sum(mask, axis=1)
     return jnp.sum(jnp.where(mask, per_target, 0.0), axis=1) / jnp.maximum(count, 1)
 
@@ -54,7 +59,7 @@ def modality_nlls(
     target_mask: Array | Mapping[str, Array],
     specs: Mapping[str, ModalitySpec],
 ) -> dict[str, Array]:
-    """Unweighted batch-mean NLL per modality: name -> scalar.
+    """Unweighted batch-mean NLL per modality (reduced per its spec): name -> scalar.
 
     outputs: name -> (mean, std) [B, K, *shape] from DMBN; targets: name -> [B, K, *shape]
     (model units); target_mask: [B, K] bool shared by all modalities, or name -> [B, K].
@@ -66,7 +71,8 @@ def modality_nlls(
     for name in specs:
         mask = target_mask[name] if isinstance(target_mask, Mapping) else target_mask
         mean, std = outputs[name]
-        out[name] = _batch_mean(gaussian_nll(mean, std, targets[name], mask), mask)
+        nll = gaussian_nll(mean, std, targets[name], mask, specs[name].loss_positions)
+        out[name] = _batch_mean(nll, mask)
     return out
 
 

@@ -13,7 +13,11 @@ import jax.numpy as jnp
 import numpy as np
 
 KINDS = ("image", "vector")
-STD_PARAMS = ("softplus", "authors")
+STD_PARAMS = ("softplus", "authors", "fixed")
+# How a target's per-value NLLs become one number (see dmbn_jax.model.losses): 'sum' over every
+# value, or 'mean_positions': summed over the last axis (channels / vector values) and averaged
+# over the others (pixel positions), the authors' image loss. Vectors: both are the sum.
+LOSS_REDUCTIONS = ("sum", "mean_positions")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,6 +29,7 @@ class ModalitySpec:
     encoder_features: conv channels per stage (image) or hidden widths (vector).
     decoder_features: conv channels per upsampling stage (image) or hidden widths (vector).
     decoder_refine: image only, channels of the full-resolution convs before the output conv.
+    loss_reduction: one of ``LOSS_REDUCTIONS``.
     """
 
     name: str
@@ -37,6 +42,12 @@ class ModalitySpec:
     encoder_out_relu: bool
     decoder_features: tuple[int, ...]
     decoder_refine: tuple[int, ...] = ()
+    loss_reduction: str = "sum"
+
+    @property
+    def loss_positions(self) -> int:
+        """What the summed NLL of one target is divided by: 1, or the number of positions."""
+        return math.prod(self.shape[:-1]) if self.loss_reduction == "mean_positions" else 1
 
     @property
     def size(self) -> int:
@@ -81,6 +92,11 @@ def _spec_from_config(name: str, cfg: Any) -> ModalitySpec:
     min_std = float(_get(cfg, "min_std", 0.0))
     if min_std < 0:
         raise ValueError(f"modality {name!r}: min_std must be >= 0, got {min_std}")
+    reduction = str(_get(cfg, "loss_reduction", "sum"))
+    if reduction not in LOSS_REDUCTIONS:
+        raise ValueError(
+            f"modality {name!r}: loss_reduction must be one of {LOSS_REDUCTIONS}, got {reduction!r}"
+        )
     refine: tuple[int, ...] = ()
     if kind == "image":
         if len(shape) != 3:
@@ -112,6 +128,7 @@ def _spec_from_config(name: str, cfg: Any) -> ModalitySpec:
         encoder_out_relu=bool(_get(enc, "out_relu", kind == "vector")),
         decoder_features=dec_features,
         decoder_refine=refine,
+        loss_reduction=reduction,
     )
 
 

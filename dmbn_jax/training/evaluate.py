@@ -187,11 +187,41 @@ def make_eval_chunk(model, specs: Mapping[str, ModalitySpec]) -> Callable:
                 mean, std = pred[n]
                 mse = _squared_error(specs[n], n, mean, data.arrays[n])
                 out[f"{cname}/{n}_mse"] = jnp.sum(jnp.where(mask, mse, 0.0), axis=1) / count
-                nll = nll + specs[n].loss_weight * gaussian_nll(mean, std, targets[n], mask)
+                per = gaussian_nll(mean, std, targets[n], mask, specs[n].loss_positions)
+                nll = nll + specs[n].loss_weight * per
             out[f"{cname}/nll"] = nll
         return out
 
     return jax.jit(chunk)
+
+
+def _valid_mean(x: np.ndarray, lengths: np.ndarray, scale: float) -> np.ndarray:
+    """Mean over episodes and valid steps of x [N, Tmax, *shape] (float64, one episode at a
+    time so uint8 images are never converted all at once), divided by ``scale``."""
+    total = np.zeros(x.shape[2:], np.float64)
+    for i, n in enumerate(np.asarray(lengths)):
+        total += np.asarray(x[i, :n], np.float64).sum(axis=0)
+    return total / (scale * max(int(np.sum(lengths)), 1))
+
+
+def constant_prediction_errors(
+    train: TrajectoryData, data: TrajectoryData, specs: Mapping[str, ModalitySpec]
+) -> dict[str, float]:
+    """'<cond>/<modality>_mse' -> the error (as ``evaluate_trajectories`` measures it) of
+    predicting the training set's mean frame / vector at every step, whatever is observed:
+    the level a collapsed model sits at. train, data: numpy TrajectoryData (stored units)."""
+    out = {}
+    lengths = np.asarray(data.lengths)
+    for name, spec in specs.items():
+        scale = 255.0 if spec.kind == "image" else 1.0
+        mean = _valid_mean(train.arrays[name], train.lengths, scale)
+        per_episode = [
+            np.mean(np.square(np.asarray(data.arrays[name][i, :n], np.float64) / scale - mean))
+            for i, n in enumerate(lengths)
+        ]
+        for cond in condition_sets(tuple(specs)):
+            out[f"{cond}/{name}_mse"] = float(np.mean(per_episode))
+    return out
 
 
 def _take(data: TrajectoryData, idx: np.ndarray) -> TrajectoryData:

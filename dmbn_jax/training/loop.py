@@ -3,6 +3,10 @@
 Each step's metrics are checked one step late, so the host never stalls the device; a log,
 evaluation or checkpoint boundary checks at once. A non-finite step raises NonFiniteLossError
 before anything is saved after it, so the last good checkpoint stays in place.
+
+``CollapseDetector`` watches the logged and validation metrics (``LoopHooks.watch``) and warns,
+naming the step, when training looks collapsed: a validation error no better than predicting
+the training set's mean everywhere, or a gradient norm below a threshold.
 """
 
 from __future__ import annotations
@@ -10,11 +14,12 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import jax
 import ml_collections
 import numpy as np
+from absl import logging
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -41,6 +46,62 @@ def check_metrics(step: int, metrics: dict, ckpt, loss_prefix: str, what: str = 
     )
 
 
+@dataclasses.dataclass
+class CollapseDetector:
+    """Warns (absl logging.warning, and kept in ``warnings``) when training looks collapsed.
+
+    constant: validation metric -> its value for a constant prediction (the training set's mean
+    frame / vector at every step); a validation error >= tolerance x that level after step 0
+    warns. min_grad_norm > 0: a logged gradient norm below it warns. Each condition warns once
+    per metric, at the first step it holds (``prefix`` names the run, e.g. a seed).
+    """
+
+    constant: Mapping[str, float]
+    tolerance: float = 1.0
+    min_grad_norm: float = 0.0
+    prefix: str = ""
+    warnings: list = dataclasses.field(default_factory=list)
+
+    def _warn(self, step: int, key: str, message: str) -> None:
+        if any(k == key for _, k, _ in self.warnings):
+            return
+        self.warnings.append((step, key, message))
+        logging.warning("%straining may have collapsed at step %d: %s", self.prefix, step, message)
+
+    def __call__(self, split: str, step: int, metrics: Mapping[str, float] | None) -> None:
+        if not metrics:
+            return
+        if split == "train" and self.min_grad_norm > 0 and "grad_norm" in metrics:
+            g = float(metrics["grad_norm"])
+            if g < self.min_grad_norm:
+                self._warn(step, "grad_norm", f"gradient norm {g:.3g} < {self.min_grad_norm:.3g}")
+        if split != "val" or step <= 0:
+            return
+        for key, level in self.constant.items():
+            value = metrics.get(key)
+            if value is not None and level > 0 and float(value) >= self.tolerance * level:
+                self._warn(
+                    step,
+                    key,
+                    f"validation {key} = {float(value):.4g} is no better than a constant "
+                    f"prediction (the training mean: {level:.4g})",
+                )
+
+
+def collapse_detector(
+    train_config: ml_collections.ConfigDict, constant: Mapping[str, float], prefix: str = ""
+) -> CollapseDetector | None:
+    """The detector ``config.train`` asks for: ``collapse_tolerance`` (default 1.0; 0 = no
+    validation check) and ``collapse_grad_norm`` (default 0 = no gradient check); None if both
+    are off."""
+    tolerance = float(train_config.get("collapse_tolerance", 1.0))
+    grad = float(train_config.get("collapse_grad_norm", 0.0))
+    if tolerance <= 0 and grad <= 0:
+        return None
+    levels = dict(constant) if tolerance > 0 else {}
+    return CollapseDetector(levels, tolerance, grad, prefix)
+
+
 @dataclasses.dataclass(frozen=True)
 class LoopHooks:
     """What differs between trainers (one run, or a seed study of stacked states).
@@ -50,7 +111,8 @@ class LoopHooks:
     evaluate: (state, step, record) -> validation metrics, which it logs and keeps the best
     parameters by when ``record`` (and step > 0); save: state -> None (a checkpoint); loss:
     host metrics -> the float the progress bar shows (None: nothing); main: whether this
-    process shows progress.
+    process shows progress; watch: (split 'train' | 'val', step, metrics) -> None, called with
+    every logged and every validation record (e.g. a ``CollapseDetector``).
     """
 
     step: Callable
@@ -60,13 +122,16 @@ class LoopHooks:
     save: Callable
     loss: Callable = dataclasses.field(default=lambda metrics: metrics.get("loss"))
     main: bool = True
+    watch: Callable = dataclasses.field(default=lambda split, step, metrics: None)
 
 
-def run_hooks(step, check, evaluate, best_value, ckpt, logger, main: bool = True) -> LoopHooks:
+def run_hooks(
+    step, check, evaluate, best_value, ckpt, logger, main: bool = True, watch=None
+) -> LoopHooks:
     """LoopHooks of one run: metrics to ``logger``, checkpoints to ``ckpt`` (a Checkpointer).
 
     evaluate: params -> validation metrics; best_value: those metrics -> the float the best
-    checkpoint is chosen by (the same on every process).
+    checkpoint is chosen by (the same on every process); watch: see LoopHooks.
     """
 
     def log(step, metrics, rate):
@@ -80,7 +145,8 @@ def run_hooks(step, check, evaluate, best_value, ckpt, logger, main: bool = True
                 ckpt.save_best(step, state.params, best_value(metrics))
         return metrics
 
-    return LoopHooks(step, check, log, evaluate_state, ckpt.save, main=main)
+    hooks = LoopHooks(step, check, log, evaluate_state, ckpt.save, main=main)
+    return hooks if watch is None else dataclasses.replace(hooks, watch=watch)
 
 
 def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, hooks: LoopHooks):
@@ -109,6 +175,7 @@ def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, h
         if log:
             rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
             hooks.log(done, last_metrics, rate)
+            hooks.watch("train", done, last_metrics)
             window_start, window_steps = time.perf_counter(), 0
         if progress is not None:
             progress.update(1)
@@ -117,6 +184,7 @@ def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, h
                 progress.set_postfix(loss=f"{loss:.4g}", refresh=False)
         if do_eval:
             eval_metrics = hooks.evaluate(state, done, True)
+            hooks.watch("val", done, eval_metrics)
         if save:
             hooks.save(state)
     if pending is not None:

@@ -22,6 +22,9 @@ import numpy as np
 from flax import struct
 
 AVAILABILITY_MODES = ("ones", "drop")
+# 'all': targets from every valid step (observed ones included); 'unobserved': only from steps
+# that are not among the trajectory's observations (the authors), unless every step is observed.
+TARGET_SAMPLING = ("all", "unobserved")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +33,8 @@ class SamplerConfig:
 
     batch_size: B trajectories per step (global batch).
     obs_max: n is drawn uniformly in 1..obs_max per trajectory (capped by its length).
-    num_targets: K target steps per trajectory, drawn uniformly from its valid steps.
+    num_targets: K target steps per trajectory, drawn uniformly (with replacement) from its valid
+        steps ('all') or from its valid steps that are not observed ('unobserved').
     modalities: modality names in config order (the order of p and w).
     availability: 'ones' (w = 1, the paper's training) or 'drop' (each modality dropped with
         probability drop_prob, at least one kept).
@@ -44,6 +48,7 @@ class SamplerConfig:
     availability: str = "ones"
     drop_prob: float = 0.5
     dirichlet_alpha: float = 1.0
+    target_sampling: str = "all"
 
     def __post_init__(self):
         if self.batch_size < 1:
@@ -64,6 +69,10 @@ class SamplerConfig:
             raise ValueError(f"drop_prob must be in [0, 1), got {self.drop_prob}")
         if self.dirichlet_alpha <= 0.0:
             raise ValueError(f"dirichlet_alpha must be > 0, got {self.dirichlet_alpha}")
+        if self.target_sampling not in TARGET_SAMPLING:
+            raise ValueError(
+                f"target_sampling must be one of {TARGET_SAMPLING}, got {self.target_sampling!r}"
+            )
 
 
 @struct.dataclass
@@ -161,7 +170,9 @@ def sample_indices(
 
     Episodes are drawn uniformly with replacement. Observation steps are n distinct valid steps
     (without replacement, n ~ U{1..min(obs_max, length)}); slots past n are masked out
-    (obs_valid False, index 0). Targets are drawn with replacement from the valid steps.
+    (obs_valid False, index 0). Targets are drawn with replacement from the valid steps, or
+    (cfg.target_sampling 'unobserved') from the valid steps not observed, all of them only where
+    n = length.
     """
     k_ep, k_n, k_perm, k_tgt, k_w, k_p = jax.random.split(key, 6)
     lengths = jnp.asarray(lengths, jnp.int32)
@@ -176,7 +187,10 @@ def sample_indices(
     order = jnp.argsort(u, axis=1)[:, : cfg.obs_max]
     obs_valid = jnp.arange(cfg.obs_max)[None, :] < n[:, None]
     obs_idx = jnp.where(obs_valid, order, 0)
-    target_idx = jax.random.randint(k_tgt, (b, cfg.num_targets), 0, length[:, None])
+    if cfg.target_sampling == "unobserved":
+        target_idx = _unobserved_targets(k_tgt, length, n, obs_idx, obs_valid, cfg.num_targets)
+    else:
+        target_idx = jax.random.randint(k_tgt, (b, cfg.num_targets), 0, length[:, None])
     return BatchIndices(
         episode=episode.astype(jnp.int32),
         obs_idx=obs_idx.astype(jnp.int32),
@@ -185,6 +199,24 @@ def sample_indices(
         w=sample_availability(k_w, cfg),
         p=sample_blend(k_p, cfg),
     )
+
+
+def _unobserved_targets(key, length, n, obs_idx, obs_valid, k: int) -> jax.Array:
+    """[B, K] steps drawn uniformly from 0..length-1 minus the observed ones.
+
+    The r-th free step (r ~ U{0..length-n-1}) is r shifted past every observed step at or before
+    it: walking the observed steps in ascending order, each one <= the running value adds 1.
+    Where every step is observed (length == n) the draw is from all steps.
+    """
+    free = length - n  # [B]
+    all_seen = free <= 0
+    r = jax.random.randint(key, (length.shape[0], k), 0, jnp.where(all_seen, length, free)[:, None])
+    big = jnp.iinfo(jnp.int32).max
+    ascending = jnp.sort(jnp.where(obs_valid, obs_idx, big), axis=1)  # invalid slots last
+    step = r
+    for j in range(ascending.shape[1]):
+        step = step + (ascending[:, j : j + 1] <= step).astype(step.dtype)
+    return jnp.where(all_seen[:, None], r, step)
 
 
 # sample_indices as one compiled program (eager calls would compile every op separately).

@@ -32,9 +32,9 @@ from absl import logging
 
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import data_source, parallel
-from dmbn_jax.training.evaluate import evaluate_trajectories
+from dmbn_jax.training.evaluate import constant_prediction_errors, evaluate_trajectories
 from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, run_loop
+from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, collapse_detector, run_loop
 from dmbn_jax.training.train import (
     build_programs,
     check_resume_config,
@@ -48,12 +48,14 @@ SUMMARY_NAME = "seed_study.json"
 
 @dataclasses.dataclass
 class SeedStudyResult:
-    """seeds; states: the stacked TrainState [S, ...]; eval_metrics: seed -> last val metrics."""
+    """seeds; states: the stacked TrainState [S, ...]; eval_metrics: seed -> last val metrics;
+    collapse_warnings: seed -> the collapse detector's [(step, metric, message)]."""
 
     seeds: tuple[int, ...]
     states: TrainState
     eval_metrics: dict[int, dict[str, float]]
     workdir: pathlib.Path
+    collapse_warnings: dict[int, list] = dataclasses.field(default_factory=dict)
 
 
 def parse_seeds(text: str | Sequence[int]) -> tuple[int, ...]:
@@ -147,7 +149,9 @@ def _common_restore_step(ckpts: dict) -> int | None:
     return max(common)
 
 
-def _write_summary(workdir: pathlib.Path, metrics: dict[int, dict[str, float]]) -> None:
+def _write_summary(
+    workdir: pathlib.Path, metrics: dict[int, dict[str, float]], warnings: dict | None = None
+) -> None:
     keys = sorted(set.intersection(*(set(m) for m in metrics.values()))) if metrics else []
     table = {k: np.array([metrics[s][k] for s in metrics], np.float64) for k in keys}
     summary = {
@@ -155,6 +159,10 @@ def _write_summary(workdir: pathlib.Path, metrics: dict[int, dict[str, float]]) 
         "final": {str(s): m for s, m in metrics.items()},
         "mean": {k: float(v.mean()) for k, v in table.items()},
         "std": {k: float(v.std()) for k, v in table.items()},
+        "collapse_warnings": {
+            str(s): [{"step": st, "metric": k, "message": m} for st, k, m in w]
+            for s, w in (warnings or {}).items()
+        },
     }
     path = workdir / SUMMARY_NAME
     tmp = path.with_suffix(".json.tmp")
@@ -210,6 +218,9 @@ def train_seeds(
     eval_data, cond = data_source.load_eval_split(
         dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
     )
+    constant = constant_prediction_errors(local, eval_data, specs)
+    del local
+    detectors = {s: collapse_detector(config.train, constant, f"seed {s}: ") for s in seeds}
     logging.info("seed study %s on %s (%s data)", seeds, parallel.describe(mesh), placement)
 
     programs = build_programs(config, mesh)
@@ -231,11 +242,14 @@ def train_seeds(
         stacked = stack_states(states, mesh)
         del states
         step_fn = make_seed_step(programs.fused_step_fn, mesh)
-        context = _Context(config, programs, ckpts, loggers, take, eval_data, cond, seeds)
+        context = _Context(
+            config, programs, ckpts, loggers, take, eval_data, cond, seeds, detectors
+        )
         stacked, final = _loop(context, stacked, data, step_fn)
+        warnings = {s: [] if d is None else list(d.warnings) for s, d in detectors.items()}
         if parallel.is_main_process():
-            _write_summary(workdir, final)
-        return SeedStudyResult(seeds, stacked, final, workdir)
+            _write_summary(workdir, final, warnings)
+        return SeedStudyResult(seeds, stacked, final, workdir, warnings)
     finally:
         for logger in loggers.values():
             logger.close()
@@ -253,6 +267,14 @@ class _Context:
     eval_data: object
     cond: np.ndarray
     seeds: tuple[int, ...]
+    detectors: dict = dataclasses.field(default_factory=dict)
+
+    def watch(self, split: str, step: int, metrics) -> None:
+        """Each seed's collapse detector: train metrics come as a list, val as seed -> dict."""
+        per_seed = dict(zip(self.seeds, metrics, strict=True)) if split == "train" else metrics
+        for s, m in (per_seed or {}).items():
+            if self.detectors.get(s) is not None:
+                self.detectors[s](split, step, m)
 
     def evaluate(self, stacked: TrainState, step: int, record: bool) -> dict[int, dict]:
         """Validation metrics per seed; when ``record``: logged, and the best parameters kept
@@ -296,6 +318,7 @@ def _loop(ctx: _Context, stacked: TrainState, data, step_fn):
         save=ctx.save,
         loss=lambda per_seed: None,
         main=parallel.is_main_process(),
+        watch=ctx.watch,
     )
     start = int(jax.device_get(stacked.step)[0])
     stacked, final, _ = run_loop(ctx.config, stacked, start, int(ctx.config.train.steps), hooks)

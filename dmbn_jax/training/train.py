@@ -30,11 +30,12 @@ from dmbn_jax.model.modalities import modality_specs_from_config
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import data_source, parallel
 from dmbn_jax.training.evaluate import (
+    constant_prediction_errors,
     evaluate_trajectories,
     make_eval_chunk,
 )
 from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
+from dmbn_jax.training.loop import check_metrics, collapse_detector, run_hooks, run_loop
 from dmbn_jax.training.sampler import (
     SamplerConfig,
     TrajectoryData,
@@ -68,12 +69,14 @@ RESUME_MUTABLE_KEYS = (
 
 @dataclasses.dataclass
 class TrainResult:
-    """What a run returns: final state, the last and the initial validation metrics."""
+    """What a run returns: final state, the last and the initial validation metrics, and the
+    collapse detector's warnings [(step, metric, message)]."""
 
     state: TrainState
     eval_metrics: dict[str, float]
     initial_eval_metrics: dict[str, float] | None
     workdir: pathlib.Path
+    collapse_warnings: list = dataclasses.field(default_factory=list)
 
 
 def sampler_config(config: ml_collections.ConfigDict, names: tuple[str, ...]) -> SamplerConfig:
@@ -86,6 +89,7 @@ def sampler_config(config: ml_collections.ConfigDict, names: tuple[str, ...]) ->
         availability=str(t.availability),
         drop_prob=float(t.drop_prob),
         dirichlet_alpha=float(t.dirichlet_alpha),
+        target_sampling=str(t.get("target_sampling", "all") or "all"),
     )
 
 
@@ -119,6 +123,10 @@ PROGRAM_KEYS = (
     "grad_clip_norm",
     "debug_nan_step",
     "debug_nan_modality",
+    "target_sampling",
+    "lr_schedule",
+    "warmup_steps",
+    "final_lr_fraction",
 )
 
 
@@ -158,7 +166,10 @@ def build_programs(
     sweeps) reuse the compiled functions; evaluation and init are shared per model config.
     mesh: train steps data parallel over it (parallel.py); None: plain jit."""
     model_key = _json_key(ckpt_lib.config_to_dict(config.model))
-    train_key = _json_key({k: config.train.get(k) for k in PROGRAM_KEYS})
+    train = {k: config.train.get(k) for k in PROGRAM_KEYS}
+    if config.train.get("lr_schedule", "constant") not in (None, "constant"):
+        train["steps"] = int(config.train.steps)  # the decay's horizon is in the optimizer
+    train_key = _json_key(train)
     return _programs(model_key, train_key, mesh)
 
 
@@ -257,6 +268,10 @@ def train_and_evaluate(
         dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
     )
 
+    # This process's training episodes: the constant-prediction level of the collapse check.
+    watch = collapse_detector(
+        config.train, constant_prediction_errors(train_data, eval_data, specs)
+    )
     logging.info("training on %s, dataset %s", parallel.describe(mesh), placement)
     trainer = build_programs(config, mesh)
     ckpt = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
@@ -272,7 +287,7 @@ def train_and_evaluate(
     logger = MetricLogger(workdir, enabled=parallel.is_main_process())
     try:
         state, final, initial = _loop(
-            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh
+            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, watch
         )
         if config.get("figure") is not None and config.figure.get("enabled", False):
             _, best = ckpt.restore_params(state.params, which="best")
@@ -280,7 +295,8 @@ def train_and_evaluate(
                 best = parallel.local_copy(best)
                 path = write_quickstart_figure(workdir, params=best, config=config, overwrite=True)
                 logging.info("wrote %s", path)
-        return TrainResult(state, final, initial, workdir)
+        warnings = [] if watch is None else list(watch.warnings)
+        return TrainResult(state, final, initial, workdir, warnings)
     finally:
         logger.close()
         ckpt.close()
@@ -295,7 +311,7 @@ def _evaluate(trainer, params, eval_data, cond, config) -> dict[str, float]:
     )
 
 
-def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh):
+def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, watch):
     """The training loop (loop.run_loop); returns (state, last val metrics, step-0 or None)."""
     names = trainer.names
     batch_size = int(config.train.batch_size)
@@ -320,5 +336,6 @@ def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond
         ckpt=ckpt,
         logger=logger,
         main=parallel.is_main_process(),
+        watch=watch,
     )
     return run_loop(config, state, int(state.step), int(config.train.steps), hooks)

@@ -9,7 +9,8 @@ import ml_collections
 from dmbn_jax.model.config import check_model_options
 from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
 from dmbn_jax.training.evaluate import condition_sets
-from dmbn_jax.training.sampler import AVAILABILITY_MODES
+from dmbn_jax.training.sampler import AVAILABILITY_MODES, TARGET_SAMPLING
+from dmbn_jax.training.train_state import LR_SCHEDULES
 
 CONDITION_RULES = ("auto", "contact", "object_motion", "fraction")
 
@@ -58,6 +59,22 @@ def validate_config(config: ml_collections.ConfigDict) -> dict[str, ModalitySpec
         float(train.dirichlet_alpha) > 0,
         f"train.dirichlet_alpha must be > 0: {train.dirichlet_alpha}",
     )
+    sampling = train.get("target_sampling", "all")
+    _require(
+        sampling in TARGET_SAMPLING,
+        f"train.target_sampling must be one of {TARGET_SAMPLING}, got {sampling!r}",
+    )
+    schedule = train.get("lr_schedule", "constant")
+    _require(
+        schedule in LR_SCHEDULES,
+        f"train.lr_schedule must be one of {LR_SCHEDULES}, got {schedule!r}",
+    )
+    if "warmup_steps" in train:
+        _positive_int(train, "warmup_steps", minimum=0)
+    final = float(train.get("final_lr_fraction", 0.0))
+    _require(0.0 <= final <= 1.0, f"train.final_lr_fraction must be in [0, 1]: {final}")
+    collapse = float(train.get("collapse_grad_norm", 0.0))
+    _require(collapse >= 0.0, f"train.collapse_grad_norm must be >= 0: {collapse}")
     nan_step = int(train.get("debug_nan_step", -1))
     if nan_step >= 0:
         mod = train.get("debug_nan_modality", "")

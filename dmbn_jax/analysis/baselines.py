@@ -1,0 +1,212 @@
+"""Retrieval baselines (``dmbn_jax.baselines.retrieval``) as experiment models, and the baseline
+rows every whole-trajectory table prints beside DMBN (and the MVAE).
+
+A retrieval "model" holds the training trajectories of the run it is compared with (the same
+training episodes, at the model's image size). It answers the same query as DMBN: one state at
+the conditioning step -> the whole trajectory, through ``predict_trajectories``:
+- pixel-NN compares the observed modality's raw values (images in [0, 1] units, joints in
+  dataset units); when both are observed, the image;
+- latent-NN compares the DMBN's representation of the observed modalities (each modality's
+  encoder alone, or the blended R when both are observed, p = 1/M) of the query with those of
+  every training state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dmbn_jax.analysis import metrics
+from dmbn_jax.analysis.models import LABELS, Model, encode_states
+from dmbn_jax.baselines import retrieval
+from dmbn_jax.model.modalities import ModalitySpec, to_model_units
+from dmbn_jax.training import data_source
+from dmbn_jax.training.sampler import TrajectoryData
+
+RETRIEVAL_KINDS = ("pixel_nn", "latent_nn")
+
+
+@dataclasses.dataclass(frozen=True)
+class RetrievalIndex:
+    """What a retrieval baseline searches. train: numpy TrajectoryData [N, Tmax, ...] (stored
+    units, model image size); dmbn: the DMBN model whose encodings latent-NN uses (None for
+    pixel-NN); latents: condition key -> [N, Tmax, L] encodings of every training state."""
+
+    train: TrajectoryData
+    dmbn: Model | None = None
+    latents: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
+
+
+def _condition_key(w: Mapping[str, float]) -> str:
+    return "+".join(sorted(n for n, v in w.items() if v > 0))
+
+
+def _scatter(values: np.ndarray, episode: np.ndarray, step: np.ndarray, shape) -> np.ndarray:
+    out = np.zeros((*shape, values.shape[-1]), np.float32)
+    out[episode, step] = values
+    return out
+
+
+def _latent_tables(dmbn: Model, data: TrajectoryData) -> dict[str, np.ndarray]:
+    """Condition key -> encodings [N, Tmax, L] of every valid state (padding 0)."""
+    enc = encode_states(dmbn, data)
+    shape = np.asarray(data.t).shape
+    tables = {n: _scatter(z, enc.episode, enc.step, shape) for n, z in enc.per_modality.items()}
+    tables[_condition_key({n: 1.0 for n in enc.per_modality})] = _scatter(
+        enc.blended, enc.episode, enc.step, shape
+    )
+    return tables
+
+
+def retrieval_models(
+    dataset,
+    train_split: str,
+    like: Model,
+    kinds: tuple[str, ...] = RETRIEVAL_KINDS,
+    dmbn: Model | None = None,
+) -> list[Model]:
+    """Retrieval baselines over ``train_split`` of ``dataset`` at ``like``'s modalities and image
+    size. latent-NN needs a DMBN (``dmbn``, or ``like`` when it is one); without one it is left
+    out."""
+    unknown = sorted(set(kinds) - set(RETRIEVAL_KINDS))
+    if unknown:
+        raise ValueError(f"unknown retrieval kinds {unknown}; known: {list(RETRIEVAL_KINDS)}")
+    dmbn = dmbn if dmbn is not None else (like if like.kind == "dmbn" else None)
+    train, _ = data_source.load_trajectories(dataset, train_split, like.specs)
+    out = []
+    for kind in kinds:
+        if kind == "pixel_nn":
+            out.append(Model(kind, like.config, RetrievalIndex(train)))
+        elif dmbn is not None:
+            index = RetrievalIndex(train, dmbn, _latent_tables(dmbn, train))
+            out.append(Model(kind, dmbn.config, index))
+    return out
+
+
+def _query_features(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict):
+    """(queries [E, *F], training features [N, Tmax, *F]) for the observed modalities."""
+    index: RetrievalIndex = model.params
+    specs: dict[str, ModalitySpec] = model.specs
+    seen = [n for n in specs if w.get(n, 0.0) > 0]
+    rows = np.arange(cond.shape[0])
+    if model.kind == "pixel_nn":
+        name = "image" if "image" in seen else seen[0]
+        query = np.asarray(data.arrays[name])[rows, cond]
+        return _units(specs[name], name, query), _units(specs[name], name, index.train.arrays[name])
+    key = _condition_key(w)
+    steps = np.zeros(np.asarray(data.t).shape, bool)
+    steps[rows, cond] = True
+    enc = encode_states(index.dmbn, data, steps)
+    order = np.argsort(enc.episode)  # one state per episode, in episode order
+    query = enc.per_modality[seen[0]] if len(seen) == 1 else enc.blended
+    return query[order], index.latents[key]
+
+
+def _units(spec: ModalitySpec, name: str, x) -> np.ndarray:
+    """Values as compared: images float [0, 1], vectors in dataset units."""
+    if spec.kind == "image":
+        return np.asarray(to_model_units(name, spec, np.asarray(x)))
+    return np.asarray(x, np.float32)
+
+
+def retrieval_predict(
+    model: Model, data: TrajectoryData, cond: np.ndarray, w: Mapping[str, float]
+) -> dict[str, np.ndarray]:
+    """name -> [E, Tmax, *shape] retrieved trajectories in raw units (images float [0, 1])."""
+    index: RetrievalIndex = model.params
+    specs = model.specs
+    queries, features = _query_features(model, data, np.asarray(cond), dict(w))
+    train = index.train
+    modes = tuple(
+        (n, "nearest" if s.kind == "image" else "linear") for n, s in sorted(specs.items())
+    )
+    out, _, _ = retrieval.retrieve(
+        jnp.asarray(queries),
+        jnp.asarray(features),
+        jnp.asarray(train.lengths),
+        {n: jnp.asarray(train.arrays[n]) for n in specs},
+        jnp.asarray(cond, jnp.int32),
+        jnp.asarray(data.lengths, jnp.int32),
+        out_steps=int(np.asarray(data.t).shape[1]),
+        modes=modes,
+    )
+    out = jax.device_get(out)
+    return {
+        n: np.asarray(x, np.float32) / 255.0 if specs[n].kind == "image" else np.asarray(x)
+        for n, x in out.items()
+    }
+
+
+# ----------------------------------------------------------------------------- tables
+
+
+def compare_models(
+    models: list[Model],
+    ev,
+    conditions: Mapping[str, Mapping[str, float]],
+    chunk_episodes: int = 4,
+    reference: str = "pixel_nn",
+    extra: Mapping[str, object] | None = None,
+) -> tuple[list[dict], list[dict]]:
+    """Whole-trajectory MSE of every model on an EvalSet, per conditioning set.
+
+    conditions: label -> availability (e.g. {'image only': {'image': 1}}). Every row holds the
+    episode mean and std of each modality's MSE and, for models other than ``reference`` (a
+    kind among ``models``), in how many episodes the model's error is below the reference's.
+    Returns (csv rows, markdown rows with 'mean ± std' cells).
+    """
+    from dmbn_jax.analysis.evaluation import plus_minus, trajectory_errors
+
+    rows, md = [], []
+    for label, w in conditions.items():
+        errors = {m.kind: trajectory_errors(m, ev, w, chunk_episodes) for m in models}
+        keys = sorted(k for k in next(iter(errors.values())).steps if k.endswith("/mse"))
+        ref = errors.get(reference)
+        for m in models:
+            err = errors[m.kind]
+            row = {**dict(extra or {}), "condition": label, "model": m.label}
+            md_row = dict(row)
+            for key in keys:
+                values = err.per_episode(key)
+                col = key.replace("/", "_")
+                row[col], row[f"{col}_std"] = metrics.mean_and_spread(values)
+                md_row[col] = plus_minus(row[col], row[f"{col}_std"])
+                if ref is not None and m.kind != reference:
+                    wins = int(np.sum(values < ref.per_episode(key)))
+                    row[f"{col}_wins"] = wins
+                    md_row[f"{col} < {LABELS[reference]}"] = f"{wins}/{values.size}"
+            row["episodes"] = md_row["episodes"] = ev.num_episodes
+            rows.append(row)
+            md.append(md_row)
+    columns = list(dict.fromkeys(k for r in md for k in r))
+    md = [{c: r.get(c, "–") for c in columns} for r in md]
+    return rows, md
+
+
+def with_retrieval(models: list[Model], dataset, train_split: str) -> list[Model]:
+    """``models`` followed by the retrieval baselines over ``train_split`` (latent-NN from the
+    first DMBN among ``models``; pixel-NN at the first model's modalities and image size)."""
+    dmbn = next((m for m in models if m.kind == "dmbn"), None)
+    return [*models, *retrieval_models(dataset, train_split, models[0], dmbn=dmbn)]
+
+
+def validation_summary(workdir, which: str = "best", chunk_episodes: int = 4) -> str:
+    """Markdown table of a trained DMBN run on its validation split, beside pixel-NN and
+    latent-NN retrieval over its training split: image only and all modalities observed at the
+    conditioning step."""
+    from dmbn_jax.analysis.evaluation import IMAGE_ONLY, load_eval_set
+    from dmbn_jax.analysis.models import load_model
+    from dmbn_jax.analysis.results import markdown_table
+
+    model = load_model(workdir, which=which)
+    config = model.config
+    dataset = data_source.resolve_dataset(config.data, workdir)
+    ev = load_eval_set(dataset, config.data.eval_split, model.specs, config.eval)
+    models = with_retrieval([model], dataset, config.data.train_split)
+    conditions = {"image only": IMAGE_ONLY, "all": {n: 1.0 for n in model.specs}}
+    _, md = compare_models(models, ev, conditions, chunk_episodes)
+    return markdown_table(md)

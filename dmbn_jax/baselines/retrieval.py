@@ -1,0 +1,117 @@
+"""Nearest-neighbour retrieval: the baseline a lookup table sets for whole-trajectory prediction.
+
+Given ONE query state of an episode of length L at step c, find the training trajectory whose
+state at the same normalised time, c / (L - 1), is closest to the query, and return that whole
+training trajectory resampled to L steps. What "closest" means is the features passed in:
+- pixel-NN: the frames themselves (squared distance summed over all pixel values);
+- latent-NN: DMBN encodings of the frames (paper 5.6: does the latent space find the right
+  neighbour better than pixels do?), or any other per-state features.
+
+Pure functions over arrays, jitted; per-query functions are vmapped over a batch of queries.
+Time is in steps: the training state compared with query step c of a length-L episode is step
+round(c (n - 1) / (L - 1)) of a length-n training trajectory, and output step j of L is read at
+j (n - 1) / (L - 1) (numerators are integers, so equal lengths map every step onto itself
+exactly). Resampling is 'nearest' (images: every output frame is a real training frame) or
+'linear' (vectors).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+RESAMPLE_MODES = ("nearest", "linear")
+
+
+def _ratio(num: Array, den: Array) -> Array:
+    """num / den as float32, den <= 0 (a one-step episode) giving 0."""
+    return jnp.where(den > 0, num.astype(jnp.float32) / jnp.maximum(den, 1), 0.0)
+
+
+def same_time_steps(query_step: Array, query_length: Array, lengths: Array) -> Array:
+    """Step of every training trajectory at the query's normalised time.
+
+    query_step, query_length: int scalars (c, L); lengths: int [N]. Returns int32 [N] in
+    0..lengths-1: round(c (n - 1) / (L - 1)).
+    """
+    pos = _ratio(query_step * (lengths - 1), query_length - 1)
+    return jnp.clip(jnp.round(pos).astype(jnp.int32), 0, lengths - 1)
+
+
+def frame_distances(
+    query: Array, features: Array, lengths: Array, query_step: Array, query_length: Array
+) -> Array:
+    """Squared distance [N] between a query's features and each trajectory's at the same time.
+
+    query: [*F]; features: [N, Tmax, *F] (any dtype, compared as float32); lengths: int [N].
+    """
+    steps = same_time_steps(query_step, query_length, lengths)
+    frames = features[jnp.arange(features.shape[0]), steps].astype(jnp.float32)
+    diff = frames - query.astype(jnp.float32)[None]
+    return jnp.sum(jnp.square(diff.reshape(diff.shape[0], -1)), axis=1)
+
+
+def resample(traj: Array, length: Array, out_steps: int, out_length: Array, mode: str) -> Array:
+    """A trajectory of ``length`` valid steps resampled to ``out_length`` steps.
+
+    traj: [Tmax, *shape]; length, out_length: int scalars; out_steps: static size of the output
+    (>= out_length; steps past out_length repeat the last). Returns [out_steps, *shape]:
+    'nearest' in traj's dtype, 'linear' in float32.
+    """
+    if mode not in RESAMPLE_MODES:
+        raise ValueError(f"resample mode must be one of {RESAMPLE_MODES}, got {mode!r}")
+    j = jnp.minimum(jnp.arange(out_steps), jnp.maximum(out_length - 1, 0))
+    pos = _ratio(j * (length - 1), out_length - 1)
+    if mode == "nearest":
+        return traj[jnp.clip(jnp.round(pos).astype(jnp.int32), 0, length - 1)]
+    lo = jnp.clip(jnp.floor(pos).astype(jnp.int32), 0, length - 1)
+    hi = jnp.minimum(lo + 1, length - 1)
+    frac = (pos - lo.astype(jnp.float32)).reshape(-1, *([1] * (traj.ndim - 1)))
+    a, b = traj[lo].astype(jnp.float32), traj[hi].astype(jnp.float32)
+    return jnp.where(frac > 0, a + frac * (b - a), a)
+
+
+def nearest_trajectory(
+    query: Array, features: Array, lengths: Array, query_step: Array, query_length: Array
+) -> tuple[Array, Array]:
+    """(index int32, squared distance) of the training trajectory closest at the query's time."""
+    d = frame_distances(query, features, lengths, query_step, query_length)
+    best = jnp.argmin(d).astype(jnp.int32)
+    return best, d[best]
+
+
+@functools.partial(jax.jit, static_argnames=("out_steps", "modes"))
+def retrieve(
+    queries: Array,
+    features: Array,
+    lengths: Array,
+    trajectories: dict[str, Array],
+    query_steps: Array,
+    query_lengths: Array,
+    out_steps: int,
+    modes: tuple[tuple[str, str], ...],
+) -> tuple[dict[str, Array], Array, Array]:
+    """Retrieve and resample one training trajectory per query.
+
+    queries: [Q, *F]; features: [N, Tmax, *F] (the training states in the same feature space);
+    lengths: int [N]; trajectories: name -> [N, Tmax, *shape] (what is returned); query_steps,
+    query_lengths: int [Q]; out_steps: static output length (>= every query length); modes:
+    ((name, 'nearest' | 'linear'), ...) for every entry of ``trajectories``.
+    Returns (name -> [Q, out_steps, *shape], index int32 [Q], squared distance [Q]).
+    """
+    how = dict(modes)
+    if set(how) != set(trajectories):
+        raise ValueError(f"modes name {sorted(how)}, trajectories {sorted(trajectories)}")
+
+    def one(query, step, length):
+        best, dist = nearest_trajectory(query, features, lengths, step, length)
+        out = {
+            name: resample(traj[best], lengths[best], out_steps, length, how[name])
+            for name, traj in trajectories.items()
+        }
+        return out, best, dist
+
+    return jax.vmap(one)(queries, query_steps, query_lengths)

@@ -1,4 +1,4 @@
-"""Paper 5.2: missing-modality prediction vs training-set size, DMBN vs MVAE, several seeds.
+"""Paper 5.2: missing-modality prediction vs training-set size, DMBN vs MVAE vs retrieval.
 
 python -m experiments.exp_missing_modality --workdir=runs/exp --sizes=5,10,20,40,80 --seeds=0,1,2
 python -m experiments.exp_missing_modality --workdir=runs/exp_tiny \
@@ -16,7 +16,11 @@ from dmbn_jax.analysis import cli, missing_modality
 
 _SIZES = flags.DEFINE_list("sizes", ["5", "10", "20", "40", "80"], "Training-set sizes.")
 _SEEDS = flags.DEFINE_list("seeds", ["0", "1", "2"], "Seeds (one run per size and seed).")
-_MODELS = flags.DEFINE_list("models", ["dmbn", "mvae"], "Models to compare.")
+_MODELS = flags.DEFINE_list(
+    "models",
+    ["dmbn", "mvae", "pixel_nn", "latent_nn"],
+    "Models to compare: trained (dmbn, mvae) and retrieval over the same trajectories.",
+)
 
 
 def main(argv: list[str]) -> None:

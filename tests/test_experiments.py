@@ -26,6 +26,7 @@ from dmbn_jax.analysis.results import read_csv
 from experiments.configs import experiments as experiments_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
+LABELS = ("DMBN", "pixel-NN", "latent-NN")  # a DMBN table's rows: the model, then retrieval
 
 IMAGE = 32
 SPLITS = {"train": [0, 1, 2, 3, 4, 5], "val": [6, 7], "test": [8, 9]}
@@ -102,9 +103,15 @@ def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs,
     kwargs = dict(workdir=str(tmp_path), dmbn_workdir=str(runs["dmbn"]), data=dataset_dir)
     run_command(exp_long_term, num_frames=4, **kwargs)
     out = results(tmp_path, "long_term")
-    rows = read_csv(out / "errors.csv")
+    all_rows = read_csv(out / "errors.csv")
+    # DMBN, then the retrieval baselines over the run's training split, per action group
+    assert [r["model"] for r in all_rows] == [m for m in LABELS for _ in range(3)]
+    rows = [r for r in all_rows if r["model"] == "DMBN"]
     assert [r["action"] for r in rows] == ["all", "grasp", "push"]
     assert [int(r["episodes"]) for r in rows] == [2, 1, 1]
+    assert {int(r["image_mse_wins"]) for r in all_rows if r["model"] == "DMBN"} <= {0, 1, 2}
+    assert all(r["image_mse_wins"] == "" for r in all_rows if r["model"] == "pixel-NN")
+    assert "pixel-NN" in (out / "errors.md").read_text()
     assert sorted(p.name for p in out.glob("*.png")) == [
         "episode_0008_push.png",
         "episode_0009_grasp.png",
@@ -175,7 +182,7 @@ def test_horizon_trains_and_compares(tmp_path, dataset_dir, runs):
     overall = read_csv(out / "overall.csv")
     assert {(r["model"], r["modality"], r["metric"]) for r in overall} == {
         (m, n, k)
-        for m in ("DMBN", "MVAE")
+        for m in ("DMBN", "MVAE", "pixel-NN", "latent-NN")
         for n, k in (("image", "mse"), ("image", "mae_255"), ("joint", "mse"), ("joint", "mae"))
     }
 
@@ -200,12 +207,15 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
     out = results(tmp_path, "missing_modality")
     assert (out / "missing_modality.png").is_file()
     runs_rows = read_csv(out / "runs.csv")
-    # 2 models x 2 sizes x 2 seeds x 2 conditions x 4 (modality, metric) pairs
-    assert len(runs_rows) == 64
+    # 4 models (DMBN, MVAE, pixel-NN, latent-NN) x 2 sizes x 2 seeds x 2 conditions x 4
+    # (modality, metric) pairs
+    assert len(runs_rows) == 128
+    assert {r["model"] for r in runs_rows} == {"DMBN", "MVAE", "pixel-NN", "latent-NN"}
     assert all(np.isfinite(float(r["value"])) for r in runs_rows)
     summary = read_csv(out / "summary.csv")
     mse = [r for r in summary if r["metric"] == "mse"]
-    assert len(mse) == 4 * 2 * 2  # panels x models x sizes
+    assert len(mse) == 4 * 4 * 2  # panels x models x sizes
+    assert "pixel-NN" in (out / "summary.md").read_text()
     assert {int(r["seeds"]) for r in summary} == {2}
     row = next(
         r
@@ -231,6 +241,29 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
     assert small.split_indices("train").tolist() == [0, 1]
     assert sorted({small.actions[0], small.actions[1]}) == ["grasp", "push"]
     assert (tmp_path / "missing_modality" / "mvae" / "n3_s1" / "config.json").is_file()
+
+
+def test_ablation_table(tmp_path, dataset_dir, capsys):
+    from experiments import exp_ablation
+
+    kwargs = dict(workdir=str(tmp_path), data=dataset_dir)
+    # targets_all is the recipe's own setting: left out (no run, no row)
+    run_command(exp_ablation, variants=["std_authors", "targets_all", "loss_sum"], **kwargs)
+    out = results(tmp_path, "ablation")
+    rows = read_csv(out / "ablation.csv")
+    names = [r["variant"] for r in rows]
+    assert names == ["recipe", "std_authors", "pixel-NN", "latent-NN", "training mean"]
+    assert sorted(p.name for p in (tmp_path / "ablation").iterdir()) == ["recipe", "std_authors"]
+    for r in rows:
+        for col in ("val image", "val joint", "test image", "test joint"):
+            assert np.isfinite(float(r[col])), (r["variant"], col)
+    assert rows[0]["test image < pixel-NN"] in {"0", "1", "2"}
+    printed = capsys.readouterr().out
+    assert "pixel-NN" in printed and "latent-NN" in printed and "training mean" in printed
+    info = json.loads((out / "info.json").read_text())
+    assert info["variants"]["std_authors"] == ['model.std_param="authors"']
+    with pytest.raises(ValueError, match="unknown variants"):
+        run_command(exp_ablation, variants=["nope"], overwrite=True, **kwargs)
 
 
 def test_latent_snapshots(tmp_path, dataset_dir):

@@ -6,7 +6,14 @@ import ml_collections
 import numpy as np
 import pytest
 
-from dmbn_jax.training.loop import NonFiniteLossError, check_metrics, run_hooks, run_loop
+from dmbn_jax.training.loop import (
+    CollapseDetector,
+    NonFiniteLossError,
+    check_metrics,
+    collapse_detector,
+    run_hooks,
+    run_loop,
+)
 
 
 @dataclasses.dataclass
@@ -104,3 +111,38 @@ def test_check_metrics_names_the_gradient_when_losses_are_finite():
         "finite": 1.0,
         "nll_a": 1.0,
     }
+
+
+def test_collapse_detector_warns_naming_the_step(caplog):
+    """Validation at the constant-prediction level warns at every evaluation where it holds;
+    a gradient norm under the threshold warns once, at its first logged step."""
+    store, checked = Store(), []
+    base = hooks(checked, store)
+    # Evaluations at steps 3, 6 and 7 give val = 6 - step: 3 >= the constant level 2 warns,
+    # 0 and -1 do not.
+    detector = CollapseDetector({"val": 2.0}, tolerance=1.0, min_grad_norm=2.5)
+
+    def evaluate(state, step, record):
+        return {"val": 6.0 - state.params}
+
+    def log(step, metrics, rate):
+        metrics["grad_norm"] = float(step)  # logged at 2, 4, 6: 2 < 2.5 warns at step 2 only
+
+    watched = dataclasses.replace(base, evaluate=evaluate, log=log, watch=detector)
+    with caplog.at_level("WARNING"):
+        run_loop(config(), State(), 0, 7, watched)
+    assert [(s, k) for s, k, _ in detector.warnings] == [(2, "grad_norm"), (3, "val")]
+    assert "collapsed at step 3" in caplog.text and "val 3 >= 2" in caplog.text
+    assert "collapsed at step 2: gradient norm 2 < 2.5" in caplog.text
+    # Step 0 is never judged (nothing trained yet); step 7 (val -1) is below the level.
+    assert all(s > 0 for s, _, _ in detector.warnings)
+
+
+def test_collapse_detector_from_config():
+    cfg = config().train
+    assert collapse_detector(cfg, {"x": 1.0}).tolerance == 1.0  # default on
+    cfg.collapse_tolerance, cfg.collapse_grad_norm = 0.0, 0.0
+    assert collapse_detector(cfg, {"x": 1.0}) is None
+    cfg.collapse_grad_norm = 1e-3
+    d = collapse_detector(cfg, {"x": 1.0})
+    assert d.constant == {} and d.min_grad_norm == 1e-3

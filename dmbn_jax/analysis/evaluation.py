@@ -168,11 +168,17 @@ def plus_minus(mean: float, std: float) -> str:
 
 
 def summary_rows(
-    errors: TrajectoryErrors, keys: Sequence[str], extra: Mapping[str, object] | None = None
+    errors: TrajectoryErrors,
+    keys: Sequence[str],
+    extra: Mapping[str, object] | None = None,
+    reference: TrajectoryErrors | None = None,
+    reference_label: str = "pixel-NN",
 ) -> tuple[list[dict], list[dict]]:
     """Episode-mean errors per action group ('all', then each action).
 
     Returns (csv rows with '<key>' and '<key>_std' columns, markdown rows with 'mean ± std').
+    reference: errors of a baseline on the same episodes; adds, per key, in how many episodes
+    of the group ``errors`` is below it ('<key>_wins'; Markdown '<key> < <label>': 'k/N').
     """
     extra = dict(extra or {})
     rows, md = [], []
@@ -186,6 +192,15 @@ def summary_rows(
             col = key.replace("/", "_")
             row[col], row[f"{col}_std"] = mean, std
             md_row[col] = plus_minus(mean, std)
+            if reference is not None:
+                keep = (
+                    np.ones(len(errors.actions), bool)
+                    if action is None
+                    else (np.asarray(errors.actions) == action)
+                )
+                wins = int(np.sum((errors.per_episode(key) < reference.per_episode(key))[keep]))
+                row[f"{col}_wins"] = wins
+                md_row[f"{col} < {reference_label}"] = f"{wins}/{count}"
         rows.append(row)
         md.append(md_row)
     return rows, md

@@ -1,9 +1,11 @@
-"""Paper section 5.3: error against the prediction step, DMBN vs MVAE.
+"""Paper section 5.3: error against the prediction step, DMBN vs MVAE vs retrieval.
 
-Both models are conditioned on the step before contact (by default with both modalities) and
+The models are conditioned on the step before contact (by default with both modalities) and
 predict whole test trajectories: DMBN queries every step at once, the MVAE rolls out forward and
-backward, feeding its predictions back. The error of every step is grouped by its distance
-|t - c| from the conditioning step c (and, in the CSV, forward t > c and backward t < c apart).
+backward, feeding its predictions back; pixel-NN and latent-NN return the training trajectory
+closest at the conditioning step (over DMBN's training split). The error of every step is
+grouped by its distance |t - c| from the conditioning step c (and, in the CSV, forward t > c
+and backward t < c apart).
 Outputs under ``<workdir>/results/horizon/``: ``by_step.csv`` (every offset), ``summary.md/.csv``
 (selected offsets and whole-trajectory means), ``horizon.png``, ``info.json``.
 """
@@ -15,6 +17,7 @@ import dataclasses
 import numpy as np
 
 from dmbn_jax.analysis import cli, metrics
+from dmbn_jax.analysis.baselines import retrieval_models
 from dmbn_jax.analysis.evaluation import load_eval_set, trajectory_errors
 from dmbn_jax.analysis.figures import horizon_figure
 from dmbn_jax.analysis.results import ResultsDir
@@ -53,6 +56,8 @@ def run(common: cli.Common, options: Options) -> str:
         dataset = cli.resolve_dataset(common, ("dmbn", "mvae"))
         models = [cli.get_model(common, k, dataset) for k in ("dmbn", "mvae")]
         cli.check_same_shapes(models)
+        # Retrieval over DMBN's training split: the baseline rows (pixel-NN, latent-NN).
+        models += retrieval_models(dataset, models[0].config.data.train_split, models[0])
         specs = models[0].specs
         w = availability(options.condition, list(specs))
         # One evaluation set (DMBN's conditioning rule) for both models.
@@ -93,15 +98,16 @@ def run(common: cli.Common, options: Options) -> str:
         if not curves:
             raise ValueError(f"--metric {options.metric!r} is not one of the computed metrics")
         out.write_table("by_step", by_step)
-        out.write_table("overall", overall)
+        whole = out.write_table("overall", overall)
         md = out.write_table("summary", summary_table(by_step, options.metric))
+        md = f"{md}\nwhole trajectories:\n\n{whole}"
         kinds = [(n, s.kind) for n, s in specs.items() if any(k[0] == n for k in curves)]
         out.save_figure(horizon_figure(curves, kinds, options.metric), "horizon")
         out.write_json(
             "info.json",
             {
                 "experiment": "5.3 error vs prediction step",
-                "models": [str(m.workdir) for m in models],
+                "models": {m.label: str(m.workdir) for m in models if m.workdir is not None},
                 "dataset": str(dataset.path),
                 "split": split,
                 "availability": w,

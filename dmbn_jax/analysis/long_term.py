@@ -3,8 +3,9 @@
 DMBN observes ONE image, the one just before contact (w_image = 1, w_joint = 0, p = 1/M), and
 predicts every frame and every joint vector of the episode in one query. Outputs under
 ``<workdir>/results/long_term/``: ``errors.csv/.md`` (whole-episode errors over the split, per
-action and overall), one figure per shown episode (observed image, predicted and true frames,
-predicted and true joint curves) and ``info.json``.
+action and overall, for DMBN and the pixel-NN / latent-NN retrieval baselines over the run's
+training split, with the episodes in which each beats pixel-NN), one figure per shown episode
+(observed image, predicted and true frames, predicted and true joint curves) and ``info.json``.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import dataclasses
 import numpy as np
 
 from dmbn_jax.analysis import cli
+from dmbn_jax.analysis.baselines import retrieval_models
 from dmbn_jax.analysis.evaluation import (
     IMAGE_ONLY,
     first_of_each_action,
@@ -63,7 +65,20 @@ def run(common: cli.Common, options: Options) -> str:
             raise ValueError(f"--episodes {bad} outside the {ev.num_episodes} episodes of {split}")
         errors = trajectory_errors(model, ev, IMAGE_ONLY, common.chunk_episodes, keep=shown)
         keys = sorted(errors.steps)
-        rows, md_rows = summary_rows(errors, keys, {"condition": "image only"})
+        # Retrieval over the run's training split: the baseline rows beside DMBN.
+        baselines = retrieval_models(dataset, model.config.data.train_split, model)
+        base_errors = {
+            b.label: trajectory_errors(b, ev, IMAGE_ONLY, common.chunk_episodes) for b in baselines
+        }
+        pixel = base_errors.get("pixel-NN")
+        rows, md_rows = [], []
+        for label, err in [(model.label, errors), *base_errors.items()]:
+            ref = None if label == "pixel-NN" else pixel
+            r, m = summary_rows(err, keys, {"model": label, "condition": "image only"}, ref)
+            rows += r
+            md_rows += m
+        columns = list(dict.fromkeys(k for r in md_rows for k in r))
+        md_rows = [{c: r.get(c, "–") for c in columns} for r in md_rows]
         md = out.write_table("errors", rows, md_rows=md_rows)
         lengths = np.asarray(ev.data.lengths)
         for pos in shown:

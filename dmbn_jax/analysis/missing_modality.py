@@ -20,6 +20,7 @@ import pathlib
 import numpy as np
 
 from dmbn_jax.analysis import cli, metrics
+from dmbn_jax.analysis.baselines import RETRIEVAL_KINDS, retrieval_models
 from dmbn_jax.analysis.evaluation import (
     IMAGE_ONLY,
     JOINT_ONLY,
@@ -46,11 +47,13 @@ CONDITIONS = {"image only": IMAGE_ONLY, "joint only": JOINT_ONLY}
 
 @dataclasses.dataclass(frozen=True)
 class Options:
-    """sizes: training-set sizes; seeds: one run per seed and size; models: 'dmbn', 'mvae'."""
+    """sizes: training-set sizes; seeds: one run per seed and size; models: 'dmbn', 'mvae'
+    (trained) and the retrieval baselines 'pixel_nn', 'latent_nn' (over the same n training
+    trajectories; latent-NN needs 'dmbn')."""
 
     sizes: tuple[int, ...] = (5, 10, 20, 40, 80)
     seeds: tuple[int, ...] = (0, 1, 2)
-    models: tuple[str, ...] = ("dmbn", "mvae")
+    models: tuple[str, ...] = ("dmbn", "mvae", "pixel_nn", "latent_nn")
 
     def __post_init__(self):
         if (
@@ -62,8 +65,21 @@ class Options:
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"--seeds must be distinct integers, got {self.seeds}")
         unknown = sorted(set(self.models) - set(LABELS))
-        if not self.models or unknown:
-            raise ValueError(f"--models must be among {sorted(LABELS)}, got {self.models}")
+        if not self.trained or unknown:
+            raise ValueError(
+                f"--models must be among {sorted(LABELS)} with at least one trained model "
+                f"(dmbn, mvae), got {self.models}"
+            )
+        if "latent_nn" in self.models and "dmbn" not in self.models:
+            raise ValueError("--models: latent_nn uses the DMBN's encodings; add dmbn")
+
+    @property
+    def trained(self) -> tuple[str, ...]:
+        return tuple(m for m in self.models if m not in RETRIEVAL_KINDS)
+
+    @property
+    def retrieval(self) -> tuple[str, ...]:
+        return tuple(m for m in self.models if m in RETRIEVAL_KINDS)
 
 
 def subset_order(actions: list[str], seed: int) -> np.ndarray:
@@ -116,8 +132,8 @@ def run(common: cli.Common, options: Options) -> str:
     split = common.split or "test"
     with ResultsDir(common.workdir, NAME, common.overwrite) as out:
         dataset = cli.resolve_dataset(common)
-        configs = {k: cli.run_config(common, k, str(dataset.path)) for k in options.models}
-        train_split = configs[options.models[0]].data.train_split
+        configs = {k: cli.run_config(common, k, str(dataset.path)) for k in options.trained}
+        train_split = configs[options.trained[0]].data.train_split
         eval_splits = {c.data.eval_split for c in configs.values()}
         for s in (train_split, split, *eval_splits):
             if s not in dataset.splits:
@@ -160,14 +176,21 @@ def _train_and_evaluate(common, options, dataset, configs, pool, split, eval_spl
         for n in sorted(options.sizes):
             tag = f"n{n}_s{seed}"
             subset = write_subset(dataset, root / "data" / tag, order[:n], eval_split)
-            for kind in options.models:
+            trained = {}
+            for kind in options.trained:
                 config = configs[kind].copy_and_resolve_references()
                 config.data.source = str(subset.path)
                 config.train.seed = int(seed)
-                model = train_model(config, root / kind / tag, which=common.checkpoint)
+                trained[kind] = train_model(config, root / kind / tag, which=common.checkpoint)
+            # Retrieval over the same n trajectories (latent-NN: this DMBN's encodings).
+            like = trained[options.trained[0]]
+            baselines = retrieval_models(
+                subset, "train", like, options.retrieval, trained.get("dmbn")
+            )
+            for kind, model in [*trained.items(), *((b.kind, b) for b in baselines)]:
                 if kind not in eval_sets:
                     # DMBN's conditioning rule for every model: the same steps for all.
-                    rule = configs[options.models[0]].eval
+                    rule = configs[options.trained[0]].eval
                     eval_sets[kind] = load_eval_set(
                         dataset, split, model.specs, rule, common.max_episodes
                     )

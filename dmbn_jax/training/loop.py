@@ -51,9 +51,9 @@ class CollapseDetector:
     """Warns (absl logging.warning, and kept in ``warnings``) when training looks collapsed.
 
     constant: validation metric -> its value for a constant prediction (the training set's mean
-    frame / vector at every step); a validation error >= tolerance x that level after step 0
-    warns. min_grad_norm > 0: a logged gradient norm below it warns. Each condition warns once
-    per metric, at the first step it holds (``prefix`` names the run, e.g. a seed).
+    frame / vector at every step): every evaluation after step 0 where some validation error is
+    >= tolerance x its level warns once, naming the step and those metrics. min_grad_norm > 0:
+    the first logged gradient norm below it warns. ``prefix`` names the run (e.g. a seed).
     """
 
     constant: Mapping[str, float]
@@ -63,8 +63,6 @@ class CollapseDetector:
     warnings: list = dataclasses.field(default_factory=list)
 
     def _warn(self, step: int, key: str, message: str) -> None:
-        if any(k == key for _, k, _ in self.warnings):
-            return
         self.warnings.append((step, key, message))
         logging.warning("%straining may have collapsed at step %d: %s", self.prefix, step, message)
 
@@ -73,19 +71,22 @@ class CollapseDetector:
             return
         if split == "train" and self.min_grad_norm > 0 and "grad_norm" in metrics:
             g = float(metrics["grad_norm"])
-            if g < self.min_grad_norm:
+            if g < self.min_grad_norm and not any(k == "grad_norm" for _, k, _ in self.warnings):
                 self._warn(step, "grad_norm", f"gradient norm {g:.3g} < {self.min_grad_norm:.3g}")
         if split != "val" or step <= 0:
             return
-        for key, level in self.constant.items():
-            value = metrics.get(key)
-            if value is not None and level > 0 and float(value) >= self.tolerance * level:
-                self._warn(
-                    step,
-                    key,
-                    f"validation {key} = {float(value):.4g} is no better than a constant "
-                    f"prediction (the training mean: {level:.4g})",
-                )
+        flat = [
+            f"{key} {float(metrics[key]):.4g} >= {level:.4g}"
+            for key, level in self.constant.items()
+            if key in metrics and level > 0 and float(metrics[key]) >= self.tolerance * level
+        ]
+        if flat:  # one line per evaluation, naming every metric at the constant level
+            self._warn(
+                step,
+                "val",
+                "validation errors no better than predicting the training mean everywhere: "
+                + ", ".join(flat),
+            )
 
 
 def collapse_detector(

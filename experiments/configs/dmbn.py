@@ -46,7 +46,19 @@ def get_config() -> ml_collections.ConfigDict:
     config.train.num_targets = 4  # target times per trajectory (paper: 1)
     config.train.obs_max = 5
     config.train.learning_rate = 1e-4
+    # 'constant' (paper) | 'cosine': decay to final_lr_fraction x lr at train.steps; both after
+    # a linear warm-up over warmup_steps (0 = none).
+    config.train.lr_schedule = "constant"
+    config.train.warmup_steps = 0
+    config.train.final_lr_fraction = 0.0
     config.train.grad_clip_norm = 0.0  # 0 = off (the paper does not clip)
+    # 'all': targets from every step; 'unobserved': never an observed step (authors).
+    config.train.target_sampling = "all"
+    # Collapse detector (training/loop.py): warn when a validation error is >= tolerance x the
+    # error of predicting the training mean everywhere (0 = off), or when the gradient norm is
+    # below collapse_grad_norm (0 = off).
+    config.train.collapse_tolerance = 1.0
+    config.train.collapse_grad_norm = 0.0
     config.train.availability = "ones"  # 'ones' (paper) | 'drop'
     config.train.drop_prob = 0.5  # per-modality drop probability for 'drop'
     config.train.dirichlet_alpha = 1.0  # p ~ Dirichlet(alpha 1_M); M = 2: p ~ U(0, 1)

@@ -17,7 +17,7 @@ import ml_collections
 
 from dmbn_jax.model import image_modality_config, vector_modality_config
 from dmbn_jax.model.config import PAPER_JOINT_SCALE
-from experiments.configs import dmbn, mvae, quickstart
+from experiments.configs import ablation, dmbn, mvae, quickstart
 
 VARIANTS = ("paper", "small", "tiny")
 
@@ -84,6 +84,7 @@ def get_config(variant: str = "paper") -> ml_collections.ConfigDict:
     config.variant = variant
     config.dmbn = dmbn.get_config()
     config.mvae = mvae.get_config()
+    config.ablation = ablation.variants_config()  # what experiments.exp_ablation trains
     if variant == "small":
         _small(config)
     elif variant == "tiny":

@@ -1,0 +1,32 @@
+"""Ablation of the DMBN recipe beside retrieval baselines (issue 14): the loss reduction, the
+image-encoder ReLU, target sampling, the std parameterisation, the lr schedule, availability.
+
+python -m experiments.exp_ablation --workdir=runs/ablation_small \
+    --config=experiments/configs/experiments.py:small          # 64x64, 2 CPU cores, < 60 min
+python -m experiments.exp_ablation --workdir=runs/ablation \
+    --config=experiments/configs/experiments.py:paper          # 128x128, a GPU
+    [--variants=recipe,std_authors,...] [--train_steps=N] [--data=<dataset dir>]
+
+Trains every variant of config.ablation (experiments/configs/ablation.py) under
+<workdir>/ablation/<variant> (reused when re-run), evaluates on val and test conditioned on one
+image just before contact, and writes <workdir>/results/ablation/{ablation.csv,ablation.md,
+info.json}: val and test errors beside pixel-NN and latent-NN retrieval and the training mean.
+Shared flags: dmbn_jax/analysis/cli.py.
+"""
+
+from absl import app, flags
+
+from dmbn_jax.analysis import ablation, cli
+
+_VARIANTS = flags.DEFINE_list("variants", [], "Variants to train (default: the config's).")
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    options = ablation.Options(variants=tuple(_VARIANTS.value))
+    print(ablation.run(cli.common_from_flags(), options))
+
+
+if __name__ == "__main__":
+    app.run(main)

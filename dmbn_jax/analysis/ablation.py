@@ -2,7 +2,8 @@
 changes matter, beside the retrieval baselines.
 
 Every variant of ``config.ablation`` (experiments/configs/ablation.py) is ``config.dmbn`` with a
-few keys overridden; a variant whose overrides the recipe already has is left out. Each is
+few keys overridden, trained for ``config.ablation.train_steps`` (0: config.dmbn's; --train_steps
+overrides both); a variant whose overrides the recipe already has is left out. Each is
 trained into ``<workdir>/ablation/<variant>`` (re-running reuses or resumes it), restored at
 its best validation checkpoint and queried as in the paper: ONE image just before contact ->
 the whole trajectory. Rows: every variant, pixel-NN and latent-NN retrieval (latent-NN: the
@@ -112,6 +113,8 @@ def run(common: cli.Common, options: Options) -> str:
     with ResultsDir(common.workdir, NAME, common.overwrite) as out:
         dataset = cli.resolve_dataset(common)
         base = cli.run_config(common, "dmbn", str(dataset.path))
+        if common.train_steps is None and int(ablation.get("train_steps", 0)) > 0:
+            base.train.steps = int(ablation.train_steps)
         names = selected_variants(ablation, base, options.variants)
         for s in (base.data.train_split, base.data.eval_split, split):
             if s not in dataset.splits:

@@ -38,6 +38,10 @@ VARIANTS = {
         {"train.lr_schedule": "constant", "train.warmup_steps": 0},
     ),
     "availability_drop": ("modalities dropped in training", {"train.availability": "drop"}),
+    "separate_trunks": (
+        "one Dense trunk per decoder (paper tables)",
+        {"model.shared_dense": False},
+    ),
     "authors": (
         "all the authors' choices (our B x K, steps, lr)",
         {
@@ -53,7 +57,26 @@ VARIANTS = {
 }
 
 
-def variants_config(names: tuple[str, ...] = tuple(VARIANTS)) -> ml_collections.ConfigDict:
+# What exp_ablation trains by default (the rest: --variants=...). Both directions of a factor are
+# listed; the one the recipe already has is left out.
+DEFAULT = (
+    "recipe",
+    "loss_sum",
+    "loss_mean_positions",
+    "encoder_relu",
+    "no_encoder_relu",
+    "targets_unobserved",
+    "targets_all",
+    "std_authors",
+    "std_softplus",
+    "std_fixed",
+    "lr_constant",
+    "separate_trunks",
+    "authors",
+)
+
+
+def variants_config(names: tuple[str, ...] = DEFAULT) -> ml_collections.ConfigDict:
     """``config.ablation``: ``variants`` (names, in table order; a variant whose overrides the
     recipe already has is left out when the ablation runs) and, per name, ``what`` and
     ``overrides`` ("key=value" strings, values as JSON: true, 0.5, "sum")."""

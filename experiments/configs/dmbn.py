@@ -9,8 +9,19 @@ Differences from the paper, on purpose:
   ``--config.train.batch_size=1 --config.train.num_targets=1 --config.train.steps=1000000``
   reproduces the paper's schedule exactly.
 - The published notebook trains on pushes only (a bug); here both actions are used.
+- The recipe of issue 14 (measured at the 64x64 scale, experiments/exp_ablation.py): image
+  std fixed at 1 (``std_param='fixed'``; the authors' softplus(sigmoid) std makes training
+  collapse, see model/decoders.py), the authors' image loss reduction (mean over pixel
+  positions), lr 3e-4 after a 1,000-step warm-up with a cosine decay to 0 at train.steps.
 
 Usage: python -m experiments.train --config=experiments/configs/dmbn.py --workdir=runs/dmbn
+       python -m experiments.train --config=experiments/configs/dmbn.py:authors ...
+
+``:authors`` is what the authors' notebook does (reference_notes.md), as one configuration:
+image std softplus(sigmoid(raw)), the image NLL averaged over pixel positions (channels summed;
+joint NLL summed over its 7 values; weights 1 and 0.01), a ReLU on the image latent, one target
+per trajectory that is never an observed step, batch 1, Adam lr 1e-4 (constant), 1M steps.
+Both actions are used (their notebook's push-only bug is not reproduced).
 """
 
 import ml_collections
@@ -18,12 +29,19 @@ import ml_collections
 from dmbn_jax.model import paper_model_config
 from dmbn_jax.training.evaluate import default_eval_config
 
+VARIANTS = ("", "authors")
 
-def get_config() -> ml_collections.ConfigDict:
+
+def get_config(variant: str = "") -> ml_collections.ConfigDict:
+    """'' (default): the paper's model with our recipe; 'authors': the authors' settings."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown dmbn config variant {variant!r}; use one of {VARIANTS}")
     config = ml_collections.ConfigDict()
 
     config.model = paper_model_config(image_size=128)
     config.model.name = "dmbn"
+    config.model.std_param = "fixed"  # image std 1: an MSE (see the module doc)
+    config.model.modalities.image.loss_reduction = "mean_positions"
     config.model.dtype = "float32"  # compute dtype of conv/dense; params stay float32
     # Same parameters and values either way. H100, B=128, K=1 train step: direct 28.4 ms vs
     # fused 31.2 ms (float32), 17.8 vs 18.8 ms (bfloat16); on CPU fused is ~2x faster.
@@ -45,11 +63,11 @@ def get_config() -> ml_collections.ConfigDict:
     config.train.batch_size = 32  # global batch: trajectories per step (paper: 1)
     config.train.num_targets = 4  # target times per trajectory (paper: 1)
     config.train.obs_max = 5
-    config.train.learning_rate = 1e-4
+    config.train.learning_rate = 3e-4  # the paper: 1e-4, constant
     # 'constant' (paper) | 'cosine': decay to final_lr_fraction x lr at train.steps; both after
     # a linear warm-up over warmup_steps (0 = none).
-    config.train.lr_schedule = "constant"
-    config.train.warmup_steps = 0
+    config.train.lr_schedule = "cosine"
+    config.train.warmup_steps = 1_000
     config.train.final_lr_fraction = 0.0
     config.train.grad_clip_norm = 0.0  # 0 = off (the paper does not clip)
     # 'all': targets from every step; 'unobserved': never an observed step (authors).
@@ -78,4 +96,26 @@ def get_config() -> ml_collections.ConfigDict:
     config.figure.split = "val"
     config.figure.episode = 0  # position within the split
     config.figure.num_frames = 8
+    if variant == "authors":
+        authors_settings(config)
     return config
+
+
+def authors_settings(config: ml_collections.ConfigDict) -> None:
+    """The authors' choices (see the module doc), in place; the architecture is kept."""
+    config.model.std_param = "authors"
+    config.model.modalities.image.loss_reduction = "mean_positions"
+    config.model.modalities.image.encoder.out_relu = True
+    config.model.modalities.joint.loss_weight = 0.01
+    config.model.modalities.image.loss_weight = 1.0
+    config.train.update(
+        target_sampling="unobserved",
+        batch_size=1,
+        num_targets=1,
+        learning_rate=1e-4,
+        lr_schedule="constant",
+        warmup_steps=0,
+        steps=1_000_000,
+        availability="ones",
+        obs_max=5,
+    )

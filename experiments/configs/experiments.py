@@ -5,7 +5,8 @@ trained workdir is given: ``config.dmbn`` and ``config.mvae`` are complete train
 --config=experiments/configs/experiments.py:paper   the paper's models (configs/dmbn.py,
                                                     configs/mvae.py): 128x128 images
 --config=experiments/configs/experiments.py:small   64x64 images, narrow layers (the quickstart
-                                                    DMBN and a matching MVAE); minutes on a GPU
+                                                    DMBN and a matching MVAE); CPU scale: about
+                                                    10 minutes per model on 2 CPU cores
 --config=experiments/configs/experiments.py:tiny    32x32 images, a few channels, 3 steps; for
                                                     tests and smoke runs on a CPU
 
@@ -25,8 +26,11 @@ VARIANTS = ("paper", "small", "tiny")
 def _small(config: ml_collections.ConfigDict) -> None:
     d = config.dmbn
     d.model = quickstart.quickstart_model_config()
-    d.train.update(steps=20_000, batch_size=8, learning_rate=1e-3, eval_every=2_000)
-    d.train.checkpoint_every = 2_000
+    q = quickstart.get_config().train  # the quickstart's recipe and length
+    for key in ("steps", "batch_size", "num_targets", "learning_rate", "lr_schedule"):
+        d.train[key] = q[key]
+    d.train.update(warmup_steps=q.warmup_steps, eval_every=1_250, checkpoint_every=1_250)
+    config.ablation.train_steps = 1_500  # its 9 variants in about an hour on 2 CPU cores
     m = config.mvae
     m.model.feature_dim = 64
     m.model.latent_dim = 64
@@ -44,6 +48,7 @@ def _small(config: ml_collections.ConfigDict) -> None:
 
 
 def _tiny(config: ml_collections.ConfigDict) -> None:
+    config.ablation.train_steps = 0
     d = config.dmbn
     d.model.latent_dim = 8
     d.model.decoder_dense = 32
@@ -85,6 +90,8 @@ def get_config(variant: str = "paper") -> ml_collections.ConfigDict:
     config.dmbn = dmbn.get_config()
     config.mvae = mvae.get_config()
     config.ablation = ablation.variants_config()  # what experiments.exp_ablation trains
+    # Steps of every ablation variant (0: config.dmbn.train.steps); --train_steps overrides.
+    config.ablation.train_steps = 20_000  # paper: minutes per variant on one H100 (bf16)
     if variant == "small":
         _small(config)
     elif variant == "tiny":

@@ -7,8 +7,17 @@ Data: the published DMBN data (imported once into <workdir>/data) when it is fou
 --config.data.source=<dataset dir | reference | simulate> is given. Images are block-averaged
 128 -> 64. The model keeps
 the paper's structure (conv encoder/decoder stages, mean aggregation, blending, Gaussian NLL)
-with four stages instead of six, far fewer channels, and a 10x learning rate, so that a few
-thousand steps on two CPU cores show learning.
+with four stages instead of six, far fewer channels, and a 10x learning rate (warm-up, then
+cosine decay), so that a few thousand steps on two CPU cores show learning.
+
+The recipe (issue 14, measured on both data sources; see experiments/exp_ablation.py):
+- image std fixed at 1 (``std_param='fixed'``, an MSE): the authors' softplus(sigmoid) std made
+  this config collapse to black frames within ~50 steps (its std can never fall to the size of
+  the residuals, so its gradient never changes sign and Adam drives the shared decoder layers
+  until the mean's sigmoid saturates); a free 'softplus' std learns but leaves arm and object
+  blurred (the confident background takes the weight).
+- the authors' loss reduction (image NLL averaged over pixel positions): the joint term is
+  then 4096x stronger relative to the image than with the sum over every value.
 Writes <workdir>/quickstart.png: a validation episode conditioned on one image before contact.
 About 7.5 minutes on two CPU cores (published data: import ~10 s, 2500 steps, 3 evaluations).
 """
@@ -30,14 +39,16 @@ def quickstart_model_config() -> ml_collections.ConfigDict:
     # position equal and only the convs' zero padding can create layout: blobs, not scenes.
     model.decoder_dense = 512
     model.shared_dense = True
-    # The authors' image std (softplus of a sigmoid, nearly constant; see model/decoders.py):
-    # image pixels are then weighted almost equally, like an MSE, and the arm and the small
-    # object come out sharp within the budget. With a freely learnt std ('softplus') the
-    # confident background takes the weight and, after 2500 steps, arm and object are blurs.
-    model.std_param = "authors"
+    # Pixels weighted equally (an MSE), as the authors' nearly constant std does, without its
+    # runaway gradient (see the module doc and model/decoders.py).
+    model.std_param = "fixed"
     model.modalities = ml_collections.ConfigDict()
     model.modalities.image = image_modality_config(
-        64, encoder=(8, 16, 32, 32), decoder=(32, 32, 16, 8), refine=()
+        64,
+        encoder=(8, 16, 32, 32),
+        decoder=(32, 32, 16, 8),
+        refine=(),
+        loss_reduction="mean_positions",
     )
     model.modalities.joint = vector_modality_config(
         7, scale=PAPER_JOINT_SCALE, encoder=(64, 64), decoder=(128, 64), loss_weight=0.01
@@ -52,6 +63,7 @@ def get_config() -> ml_collections.ConfigDict:
     config.train.batch_size = 8
     config.train.num_targets = 4
     config.train.learning_rate = 1e-3
+    config.train.update(lr_schedule="cosine", warmup_steps=100, final_lr_fraction=0.0)
     config.train.log_every = 50
     config.train.eval_every = 1250
     config.train.checkpoint_every = 1250

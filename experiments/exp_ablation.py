@@ -7,6 +7,12 @@ python -m experiments.exp_ablation --workdir=runs/ablation \
     --config=experiments/configs/experiments.py:paper          # 128x128, a GPU
     [--variants=recipe,std_authors,...] [--train_steps=N] [--data=<dataset dir>]
 
+GPU (one H100, < 10 minutes: the recipe at the paper size for 20k steps in bfloat16, then val
+and test beside pixel-NN / latent-NN with per-episode wins on test):
+python -m experiments.exp_ablation --workdir=runs/issue14_gpu \
+    --config=experiments/configs/experiments.py:paper --variants=recipe --train_steps=20000 \
+    --config.dmbn.model.dtype=bfloat16 --config.dmbn.train.progress=False
+
 Trains every variant of config.ablation (experiments/configs/ablation.py) under
 <workdir>/ablation/<variant> (reused when re-run), evaluates on val and test conditioned on one
 image just before contact, and writes <workdir>/results/ablation/{ablation.csv,ablation.md,
@@ -14,7 +20,7 @@ info.json}: val and test errors beside pixel-NN and latent-NN retrieval and the 
 Shared flags: dmbn_jax/analysis/cli.py.
 """
 
-from absl import app, flags
+from absl import app, flags, logging
 
 from dmbn_jax.analysis import ablation, cli
 
@@ -24,6 +30,8 @@ _VARIANTS = flags.DEFINE_list("variants", [], "Variants to train (default: the c
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    if not flags.FLAGS["verbosity"].present:
+        logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
     options = ablation.Options(variants=tuple(_VARIANTS.value))
     print(ablation.run(cli.common_from_flags(), options))
 

@@ -2,6 +2,7 @@
 
 python -m experiments.seed_study --config=experiments/configs/quickstart.py \
     --workdir=runs/seeds --seeds=0,1,2 [--seed_devices=0] [--config.train.steps=...]
+    [--sequential]   # one seed after another: much faster on a CPU
 
 Writes <workdir>/seed_<s>/ per seed (a train_and_evaluate workdir: checkpoints, metrics) and
 <workdir>/seed_study.json (last validation metrics per seed, mean and std). Rerunning resumes.
@@ -11,6 +12,7 @@ Multi-host: the same flags as experiments/train.py (--coordinator_address, --num
 
 import time
 
+import numpy as np
 from absl import app, flags, logging
 from ml_collections import config_flags
 
@@ -22,6 +24,9 @@ _SEEDS = flags.DEFINE_string("seeds", "0,1,2", "Comma-separated seeds.")
 _SEED_DEVICES = flags.DEFINE_integer(
     "seed_devices", 0, "Devices on the mesh's 'seed' axis (0: gcd(#seeds, #devices))."
 )
+_SEQUENTIAL = flags.DEFINE_bool(
+    "sequential", False, "Train the seeds one after another (faster on a CPU), not vmapped."
+)
 _JOIN = parallel.define_distributed_flags()
 flags.mark_flags_as_required(["config", "workdir"])
 
@@ -32,13 +37,29 @@ def main(argv: list[str]) -> None:
     _JOIN()
     if not flags.FLAGS["verbosity"].present:
         logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
-    from dmbn_jax.training.seed_study import train_seeds
+    from dmbn_jax.training.seed_study import train_seeds, train_seeds_sequential
 
     start = time.perf_counter()
-    result = train_seeds(_CONFIG.value, _WORKDIR.value, _SEEDS.value, _SEED_DEVICES.value)
+    if _SEQUENTIAL.value:
+        result = train_seeds_sequential(_CONFIG.value, _WORKDIR.value, _SEEDS.value)
+    else:
+        result = train_seeds(_CONFIG.value, _WORKDIR.value, _SEEDS.value, _SEED_DEVICES.value)
     if parallel.is_main_process():
+        first = next(iter(result.eval_metrics.values()))
+        keys = [k for k in ("image/image_mse", "image/joint_mse") if k in first]
         for seed, metrics in result.eval_metrics.items():
-            print(f"seed {seed}: validation loss {metrics['loss']:.6g}")
+            errors = " ".join(f"{k} {metrics[k]:.4g}" for k in keys)
+            collapsed = len(result.collapse_warnings.get(seed, []))
+            print(
+                f"seed {seed}: validation loss {metrics['loss']:.6g} {errors} "
+                f"collapse warnings {collapsed}"
+            )
+        for k in keys:
+            values = np.array([m[k] for m in result.eval_metrics.values()])
+            print(
+                f"{k}: mean {values.mean():.4g} std {values.std():.4g} "
+                f"min {values.min():.4g} max {values.max():.4g}"
+            )
         print(f"wall time: {time.perf_counter() - start:.1f} s")
 
 

@@ -140,6 +140,19 @@ def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs,
     assert [p.name for p in out.glob("*.png")] == ["episode_0009_grasp.png"]
 
 
+def test_train_summary_has_the_retrieval_rows(runs):
+    from dmbn_jax.analysis.baselines import validation_summary
+
+    md = validation_summary(runs["dmbn"])  # what experiments.train prints after a DMBN run
+    rows = [
+        line
+        for line in md.splitlines()
+        if line.startswith("| image only") or line.startswith("| all")
+    ]
+    assert [r.split("|")[2].strip() for r in rows] == [*LABELS, *LABELS]
+    assert "image_mse < pixel-NN" in md.splitlines()[0]
+
+
 def test_horizon_trains_and_compares(tmp_path, dataset_dir, runs):
     from dmbn_jax.data import load_dataset
     from experiments import exp_horizon

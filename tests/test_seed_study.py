@@ -20,6 +20,7 @@ from dmbn_jax.training.seed_study import (
     seed_config,
     seed_workdir,
     train_seeds,
+    train_seeds_sequential,
 )
 from dmbn_jax.training.synthetic import tiny_train_config, write_synthetic_dataset
 from dmbn_jax.training.train import train_and_evaluate
@@ -106,6 +107,16 @@ def test_study_resumes_like_separate_runs(dataset, study, separate):
         assert ckpt_lib.Checkpointer(seed_workdir(study.workdir, s)).all_steps() == [10, 15]
         run = train_and_evaluate(seed_config(_config(dataset, steps=15), s), separate[s].workdir)
         assert _max_diff(_seed_params(resumed.states.params, i), run.state.params) < PARAM_TOL
+
+
+def test_sequential_study_is_the_separate_runs(dataset, separate, tmp_path):
+    seq = train_seeds_sequential(_config(dataset), tmp_path, SEEDS)
+    summary = json.loads((tmp_path / SUMMARY_NAME).read_text())
+    assert summary["seeds"] == list(SEEDS) and set(summary["collapse_warnings"]) == {"0", "3"}
+    for s, state in zip(SEEDS, seq.states, strict=True):
+        assert _max_diff(state.params, separate[s].state.params) == 0.0  # same programs
+        assert seq.eval_metrics[s] == separate[s].eval_metrics
+        assert ckpt_lib.load_config(seed_workdir(tmp_path, s)).train.seed == s
 
 
 def test_parse_seeds():

@@ -23,7 +23,6 @@ import numpy as np
 from dmbn_jax.analysis import metrics
 from dmbn_jax.analysis.models import LABELS, Model, encode_states
 from dmbn_jax.baselines import retrieval
-from dmbn_jax.model.modalities import ModalitySpec, to_model_units
 from dmbn_jax.training import data_source
 from dmbn_jax.training.sampler import TrajectoryData
 
@@ -32,13 +31,27 @@ RETRIEVAL_KINDS = ("pixel_nn", "latent_nn")
 
 @dataclasses.dataclass(frozen=True)
 class RetrievalIndex:
-    """What a retrieval baseline searches. train: numpy TrajectoryData [N, Tmax, ...] (stored
-    units, model image size); dmbn: the DMBN model whose encodings latent-NN uses (None for
-    pixel-NN); latents: condition key -> [N, Tmax, L] encodings of every training state."""
+    """What a retrieval baseline searches, on the device (put there once, not per query).
 
-    train: TrajectoryData
+    arrays: name -> [N, Tmax, *shape] training trajectories (stored units, model image size);
+    lengths: int32 [N]; dmbn: the DMBN model whose encodings latent-NN uses (None for pixel-NN);
+    latents: condition key -> [N, Tmax, L] encodings of every training state.
+    """
+
+    arrays: Mapping[str, jax.Array]
+    lengths: jax.Array
     dmbn: Model | None = None
-    latents: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    latents: Mapping[str, jax.Array] = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def build(cls, train: TrajectoryData, dmbn: Model | None = None) -> RetrievalIndex:
+        latents = {} if dmbn is None else _latent_tables(dmbn, train)
+        return cls(
+            arrays={n: jnp.asarray(x) for n, x in train.arrays.items()},
+            lengths=jnp.asarray(train.lengths, jnp.int32),
+            dmbn=dmbn,
+            latents={k: jnp.asarray(v) for k, v in latents.items()},
+        )
 
 
 def _condition_key(w: Mapping[str, float]) -> str:
@@ -80,23 +93,23 @@ def retrieval_models(
     out = []
     for kind in kinds:
         if kind == "pixel_nn":
-            out.append(Model(kind, like.config, RetrievalIndex(train)))
+            out.append(Model(kind, like.config, RetrievalIndex.build(train)))
         elif dmbn is not None:
-            index = RetrievalIndex(train, dmbn, _latent_tables(dmbn, train))
-            out.append(Model(kind, dmbn.config, index))
+            out.append(Model(kind, dmbn.config, RetrievalIndex.build(train, dmbn)))
     return out
 
 
 def _query_features(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict):
-    """(queries [E, *F], training features [N, Tmax, *F]) for the observed modalities."""
+    """(queries [E, *F], training features [N, Tmax, *F]) for the observed modalities.
+
+    pixel-NN compares stored values (uint8 images: the same order of distances as in [0, 1]
+    units, a constant factor apart)."""
     index: RetrievalIndex = model.params
-    specs: dict[str, ModalitySpec] = model.specs
-    seen = [n for n in specs if w.get(n, 0.0) > 0]
+    seen = [n for n in model.specs if w.get(n, 0.0) > 0]
     rows = np.arange(cond.shape[0])
     if model.kind == "pixel_nn":
         name = "image" if "image" in seen else seen[0]
-        query = np.asarray(data.arrays[name])[rows, cond]
-        return _units(specs[name], name, query), _units(specs[name], name, index.train.arrays[name])
+        return np.asarray(data.arrays[name])[rows, cond], index.arrays[name]
     key = _condition_key(w)
     steps = np.zeros(np.asarray(data.t).shape, bool)
     steps[rows, cond] = True
@@ -106,13 +119,6 @@ def _query_features(model: Model, data: TrajectoryData, cond: np.ndarray, w: dic
     return query[order], index.latents[key]
 
 
-def _units(spec: ModalitySpec, name: str, x) -> np.ndarray:
-    """Values as compared: images float [0, 1], vectors in dataset units."""
-    if spec.kind == "image":
-        return np.asarray(to_model_units(name, spec, np.asarray(x)))
-    return np.asarray(x, np.float32)
-
-
 def retrieval_predict(
     model: Model, data: TrajectoryData, cond: np.ndarray, w: Mapping[str, float]
 ) -> dict[str, np.ndarray]:
@@ -120,15 +126,14 @@ def retrieval_predict(
     index: RetrievalIndex = model.params
     specs = model.specs
     queries, features = _query_features(model, data, np.asarray(cond), dict(w))
-    train = index.train
     modes = tuple(
         (n, "nearest" if s.kind == "image" else "linear") for n, s in sorted(specs.items())
     )
     out, _, _ = retrieval.retrieve(
         jnp.asarray(queries),
-        jnp.asarray(features),
-        jnp.asarray(train.lengths),
-        {n: jnp.asarray(train.arrays[n]) for n in specs},
+        features,
+        index.lengths,
+        {n: index.arrays[n] for n in specs},
         jnp.asarray(cond, jnp.int32),
         jnp.asarray(data.lengths, jnp.int32),
         out_steps=int(np.asarray(data.t).shape[1]),

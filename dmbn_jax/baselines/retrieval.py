@@ -5,7 +5,8 @@ state at the same normalised time, c / (L - 1), is closest to the query, and ret
 training trajectory resampled to L steps. What "closest" means is the features passed in:
 - pixel-NN: the frames themselves (squared distance summed over all pixel values);
 - latent-NN: DMBN encodings of the frames (paper 5.6: does the latent space find the right
-  neighbour better than pixels do?), or any other per-state features.
+  neighbour better than pixels do? The paper searched every training frame; here, as for
+  pixel-NN, only the frames at the query's normalised time), or any other per-state features.
 
 Pure functions over arrays, jitted; per-query functions are vmapped over a batch of queries.
 Time is in steps: the training state compared with query step c of a length-L episode is step

@@ -7,7 +7,8 @@
   ``<workdir>/sim`` once (``config.data.simulate_episodes`` at ``simulate_image_size``).
 - 'auto': 'reference' when the published data is found, else 'simulate' (fresh machines).
   Its raw folder is ``config.data.reference_src`` or, when empty, the first that exists of
-  ``<repo>/../shared/reference_data/data2020`` and ``/work/shared/reference_data/data2020``.
+  ``<repo>/../shared/reference_data/data2020``, ``<repo>/shared/reference_data/data2020`` and
+  ``/work/shared/reference_data/data2020``.
 
 Images are block-averaged down by an integer factor when the model's image size is smaller
 than the dataset's (e.g. 128 -> 64 for the quickstart), once, on the host.
@@ -31,6 +32,7 @@ from dmbn_jax.training.validation import validate_dataset
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
 REFERENCE_CANDIDATES = (
     REPO_ROOT.parent / "shared" / "reference_data" / "data2020",
+    REPO_ROOT / "shared" / "reference_data" / "data2020",  # a checkout holding shared/
     pathlib.Path("/work/shared/reference_data/data2020"),
 )
 IMPORTED_DIR = "data"

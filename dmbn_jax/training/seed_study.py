@@ -12,6 +12,12 @@ Each seed s writes ``<workdir>/seed_<s>/`` laid out as a `train_and_evaluate` wo
 ``dmbn_jax.inference.restore(<workdir>/seed_<s>)`` loads it and rerunning the study resumes it.
 ``<workdir>/seed_study.json`` holds the last validation metrics per seed and their mean / std.
 Not done here: the quickstart figure (config.figure), and host-resident datasets.
+
+``train_seeds_sequential`` runs the same study one seed after another (``train_and_evaluate``
+per seed, one compile for all of them), with the same workdirs and summary. It is the one to use
+on a CPU: there, vmapping the convolutions over seeds turns them into grouped convolutions,
+which XLA:CPU runs several times slower per seed (measured on the 2-core CPU, quickstart config,
+10 seeds: 0.29 seed-steps/s vmapped against ~1.5 steps/s for one seed alone at the same load).
 """
 
 from __future__ import annotations
@@ -255,6 +261,29 @@ def train_seeds(
             logger.close()
         for c in ckpts.values():
             c.close()
+
+
+def train_seeds_sequential(
+    config: ml_collections.ConfigDict, workdir: str | os.PathLike, seeds: str | Sequence[int]
+) -> SeedStudyResult:
+    """``train_seeds`` one seed at a time (see the module doc); ``states`` is then a tuple of
+    the seeds' final states. The dataset is resolved once, in ``workdir``."""
+    from dmbn_jax.training.train import train_and_evaluate
+
+    workdir = pathlib.Path(workdir)
+    seeds = parse_seeds(seeds)
+    validate_config(config)
+    shared = config.copy_and_resolve_references()
+    shared.data.source = str(data_source.resolve_dataset(config.data, workdir).path)
+    results = {
+        s: train_and_evaluate(seed_config(shared, s), seed_workdir(workdir, s)) for s in seeds
+    }
+    final = {s: r.eval_metrics for s, r in results.items()}
+    warnings = {s: list(r.collapse_warnings) for s, r in results.items()}
+    if parallel.is_main_process():
+        _write_summary(workdir, final, warnings)
+    states = tuple(r.state for r in results.values())
+    return SeedStudyResult(seeds, states, final, workdir, warnings)
 
 
 @dataclasses.dataclass

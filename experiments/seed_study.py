@@ -1,4 +1,6 @@
-"""Train several seeds of one config at once, vmapped over seeds (dmbn_jax.training.seed_study).
+"""Train several seeds of one config at once, vmapped over seeds
+(dmbn_jax/training/dmbn/seed_study.py), on the dataset config.data.source names
+(experiments/datasets.py).
 
 python -m experiments.seed_study --config=experiments/configs/quickstart.py \
     --workdir=runs/seeds --seeds=0,1,2 [--seed_devices=0] [--config.train.steps=...]
@@ -13,13 +15,27 @@ Multi-host: the same flags as experiments/train.py (--coordinator_address, --num
 import time
 
 import numpy as np
-from absl import app, flags, logging
-from ml_collections import config_flags
+from absl import app, flags
 
-from dmbn_jax.training import parallel
+from dmbn_jax.training import checkpoint as ckpt_lib
+from dmbn_jax.training import sharding
+from dmbn_jax.training.dmbn.seed_study import (
+    SUMMARY_NAME,
+    parse_seeds,
+    seed_config,
+    seed_workdir,
+    train_seeds,
+    train_seeds_sequential,
+)
+from dmbn_jax.training.dmbn.settings import validate_config
+from experiments import console, datasets, runtime_flags
 
-_CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (get_config()).")
-_WORKDIR = flags.DEFINE_string("workdir", None, "Directory holding one workdir per seed.")
+_CONFIG = runtime_flags.define_config_flag(
+    "config", None, "Config file (get_config()), e.g. experiments/configs/quickstart.py (required)."
+)
+_WORKDIR = flags.DEFINE_string(
+    "workdir", None, "Directory holding one workdir per seed (required)."
+)
 _SEEDS = flags.DEFINE_string("seeds", "0,1,2", "Comma-separated seeds.")
 _SEED_DEVICES = flags.DEFINE_integer(
     "seed_devices", 0, "Devices on the mesh's 'seed' axis (0: gcd(#seeds, #devices))."
@@ -27,24 +43,27 @@ _SEED_DEVICES = flags.DEFINE_integer(
 _SEQUENTIAL = flags.DEFINE_bool(
     "sequential", False, "Train the seeds one after another (faster on a CPU), not vmapped."
 )
-_JOIN = parallel.define_distributed_flags()
+_JOIN = runtime_flags.define_distributed_flags()
 flags.mark_flags_as_required(["config", "workdir"])
+app.call_after_init(console.setup)  # plain progress lines; orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     _JOIN()
-    if not flags.FLAGS["verbosity"].present:
-        logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
-    from dmbn_jax.training.seed_study import train_seeds, train_seeds_sequential
-
+    config, workdir = _CONFIG.value, _WORKDIR.value
     start = time.perf_counter()
+    seeds = parse_seeds(_SEEDS.value)
+    validate_config(config)  # bad input stops here, before any data is imported or simulated
+    for seed in seeds:
+        ckpt_lib.check_resume_config(seed_workdir(workdir, seed), seed_config(config, seed))
+    dataset = datasets.resolve_dataset(config.data, workdir)
     if _SEQUENTIAL.value:
-        result = train_seeds_sequential(_CONFIG.value, _WORKDIR.value, _SEEDS.value)
+        result = train_seeds_sequential(config, workdir, dataset, seeds)
     else:
-        result = train_seeds(_CONFIG.value, _WORKDIR.value, _SEEDS.value, _SEED_DEVICES.value)
-    if parallel.is_main_process():
+        result = train_seeds(config, workdir, dataset, seeds, _SEED_DEVICES.value)
+    if sharding.is_main_process():
         first = next(iter(result.eval_metrics.values()))
         keys = [k for k in ("image/image_mse", "image/joint_mse") if k in first]
         for seed, metrics in result.eval_metrics.items():
@@ -61,6 +80,8 @@ def main(argv: list[str]) -> None:
                 f"min {values.min():.4g} max {values.max():.4g}"
             )
         print(f"wall time: {time.perf_counter() - start:.1f} s")
+        print(f"outputs in {workdir}: {SUMMARY_NAME} (metrics per seed, mean, std), seed_<s>/")
+        print(f"view with: tensorboard --logdir {workdir}  (pip install -e '.[viz]')")
 
 
 if __name__ == "__main__":

@@ -1,11 +1,14 @@
-"""Train a model: dispatches on config.model.name ('dmbn', 'mvae', ...; see training/registry.py).
+"""Train a model: dispatches on config.model.name ('dmbn', 'mvae'; see experiments/trainers.py).
 
 python -m experiments.train --config=experiments/configs/dmbn.py --workdir=runs/dmbn \
-    [--config.train.steps=...] [--config.data.source=<dataset dir>]
+    [--config.train.steps=...] [--config.data.source=<dataset dir | reference | simulate>]
 python -m experiments.train --config=experiments/configs/quickstart.py --workdir=runs/quickstart
 
-Re-running with the same workdir resumes from its last checkpoint (the config must match;
---config.train.allow_config_change=True overrides).
+The dataset is resolved here (experiments/datasets.py: a directory, the published data imported
+into <workdir>/data, or a small simulated set in <workdir>/sim), the trainer's
+train_and_evaluate(config, workdir, dataset) trains, and the quickstart figure is written after
+it returns (config.figure.enabled). Re-running with the same workdir resumes from its last
+checkpoint (the config must match; --config.train.allow_config_change=True overrides).
 
 Uses every visible device (data parallel, config.train.batch_size is the global batch). Several
 hosts: the same command on each with --coordinator_address, --num_processes, --process_id (or
@@ -15,18 +18,25 @@ BUILD.md.
 
 import time
 
-from absl import app, flags, logging
-from ml_collections import config_flags
+from absl import app, flags
 
-from dmbn_jax import compilation_cache
-from dmbn_jax.training import parallel
-from dmbn_jax.training.registry import get_trainer
+from dmbn_jax.analysis.baselines import validation_summary
+from dmbn_jax.analysis.quickstart_figure import FIGURE_NAME
+from dmbn_jax.training import sharding
+from experiments import console, datasets, runtime_flags, trainers
 
-_CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (get_config()).")
-_WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and figures.")
-_JOIN = parallel.define_distributed_flags()
-_CACHE = compilation_cache.define_flag()
+_CONFIG = runtime_flags.define_config_flag(
+    "config", None, "Config file (get_config()), e.g. experiments/configs/quickstart.py (required)."
+)
+_WORKDIR = flags.DEFINE_string(
+    "workdir",
+    None,
+    "Directory for checkpoints, logs and figures; resumed if it holds a run (required).",
+)
+_JOIN = runtime_flags.define_distributed_flags()
+_CACHE = runtime_flags.define_compilation_cache_flag()
 flags.mark_flags_as_required(["config", "workdir"])
+app.call_after_init(console.setup)  # plain progress lines; orbax's INFO hidden
 
 
 def main(argv: list[str]) -> None:
@@ -34,27 +44,24 @@ def main(argv: list[str]) -> None:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     _JOIN()  # before any other JAX call; a no-op for a single process
     _CACHE()
-    if not flags.FLAGS["verbosity"].present:
-        logging.set_verbosity(logging.WARNING)  # orbax logs every save at INFO
-    config = _CONFIG.value
-    trainer = get_trainer(config.model.get("name", "dmbn"))
     start = time.perf_counter()
-    result = trainer(config, _WORKDIR.value)
-    logging.info("finished in %.1f s", time.perf_counter() - start)
-    if not parallel.is_main_process():
+    result = trainers.train(_CONFIG.value, _WORKDIR.value)
+    if not sharding.is_main_process():
         return
     metrics = getattr(result, "eval_metrics", None)
     if metrics:
         print("validation:", {k: round(v, 6) for k, v in sorted(metrics.items())})
     for step, _, message in getattr(result, "collapse_warnings", []):
         print(f"WARNING: training may have collapsed at step {step}: {message}")
-    if config.model.get("name", "dmbn") == "dmbn":
-        from dmbn_jax.analysis.baselines import validation_summary
-
-        # Whole-trajectory errors (MSE) on the validation split beside retrieval baselines.
-        print(f"validation ({config.data.eval_split}), whole trajectories vs retrieval:")
-        print(validation_summary(_WORKDIR.value))
-    print(f"wall time: {time.perf_counter() - start:.1f} s")
+    table = None
+    config = _CONFIG.value
+    if trainers.model_name(config) == "dmbn" and metrics:
+        # Whole-trajectory errors on the validation split beside the retrieval baselines.
+        dataset = datasets.resolve_dataset(config.data, _WORKDIR.value)  # reuses the import
+        table = validation_summary(_WORKDIR.value, dataset)
+    figure = f"{_WORKDIR.value}/{FIGURE_NAME}" if trainers.figure_enabled(config) else None
+    seconds = time.perf_counter() - start
+    print(console.train_summary(_WORKDIR.value, metrics, seconds, figure, table, config))
 
 
 if __name__ == "__main__":

@@ -19,10 +19,12 @@ import pytest
 from absl import flags
 from absl.testing import flagsaver
 from jax.experimental.compilation_cache import compilation_cache
+from learnable_data import write_learnable_dataset
 
-from dmbn_jax.analysis import cli, metrics
-from dmbn_jax.analysis.models import load_model, train_model
+from dmbn_jax.analysis import metrics
+from dmbn_jax.analysis.models import load_model
 from dmbn_jax.analysis.results import read_csv
+from experiments import cli, datasets
 from experiments.configs import experiments as experiments_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -54,10 +56,8 @@ def parsed_flags():
 
 @pytest.fixture(scope="module")
 def dataset_dir(tmp_path_factory) -> str:
-    from dmbn_jax.training.synthetic import write_synthetic_dataset
-
     path = tmp_path_factory.mktemp("exp") / "data"
-    return write_synthetic_dataset(
+    return write_learnable_dataset(
         path, num_episodes=10, image_size=IMAGE, lengths=(8, 12), seed=0, splits=SPLITS
     )
 
@@ -76,7 +76,7 @@ def runs(tmp_path_factory, dataset_dir) -> dict[str, pathlib.Path]:
     common = cli.Common(workdir=root, config=tiny_config())
     out = {}
     for kind in ("dmbn", "mvae"):
-        train_model(cli.run_config(common, kind, dataset_dir), root / kind)
+        cli.train_model(cli.run_config(common, kind, dataset_dir), root / kind)
         out[kind] = root / kind
     return out
 
@@ -91,13 +91,10 @@ def results(workdir: pathlib.Path, name: str) -> pathlib.Path:
 
 
 def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs, capsys):
-    from dmbn_jax.model import DMBN
-    from dmbn_jax.training import data_source
-    from dmbn_jax.training.evaluate import (
-        eval_conditioning_steps,
-        evaluate_trajectories,
-        make_eval_chunk,
-    )
+    from dmbn_jax.model import DMBN, DMBNConfig
+    from dmbn_jax.training.dmbn.evaluate import make_eval_chunk
+    from dmbn_jax.training.evaluate import eval_conditioning_steps, evaluate_trajectories
+    from dmbn_jax.training.input_pipeline import load_trajectories
     from experiments import exp_long_term
 
     kwargs = dict(workdir=str(tmp_path), dmbn_workdir=str(runs["dmbn"]), data=dataset_dir)
@@ -122,12 +119,12 @@ def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs,
     # The numbers are the training code's own whole-trajectory evaluation of the image-only
     # condition (same conditioning steps, same split).
     model = load_model(runs["dmbn"])
-    dataset = data_source.resolve_dataset(model.config.data, runs["dmbn"])
-    data, extras = data_source.load_trajectories(dataset, "test", model.specs, ("object_pos",))
+    dataset = datasets.resolve_dataset(model.config.data, runs["dmbn"])
+    data, extras = load_trajectories(dataset, "test", model.specs, ("object_pos",))
     cond = eval_conditioning_steps(model.config.eval, data, extras)
     assert info["conditioning_steps"] == cond.tolist()
     assert cond.min() > 0 and cond.max() < data.lengths.min() - 1  # mid-episode
-    chunk = make_eval_chunk(DMBN(model.config.model), model.specs)
+    chunk = make_eval_chunk(DMBN(DMBNConfig.from_config(model.config.model)), model.specs)
     reference = evaluate_trajectories(chunk, model.params, data, cond)
     for name in ("image", "joint"):
         np.testing.assert_allclose(
@@ -142,8 +139,11 @@ def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs,
 
 def test_train_summary_has_the_retrieval_rows(runs):
     from dmbn_jax.analysis.baselines import validation_summary
+    from dmbn_jax.analysis.models import load_model
 
-    md = validation_summary(runs["dmbn"])  # what experiments.train prints after a DMBN run
+    config = load_model(runs["dmbn"]).config
+    dataset = datasets.resolve_dataset(config.data, runs["dmbn"])
+    md = validation_summary(runs["dmbn"], dataset)  # what experiments.train prints after DMBN
     rows = [
         line
         for line in md.splitlines()
@@ -369,7 +369,7 @@ def test_benchmark_train_tables(tmp_path):
         batch_sizes=2,
         num_targets=2,
         dtypes="float32",
-        upsample_convs="direct,s2d",
+        upsample_convs="fused,s2d",
         encoder_stems="s2d",
         devices=1,
         steps=1,
@@ -387,15 +387,18 @@ def test_benchmark_train_tables(tmp_path):
     ).stdout
     lines = [line for line in out.splitlines() if line.startswith("| ")]
     cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
-    train = [c for c in cells if len(c) == 9 and c[0] == "1"]
+    train = [c for c in cells if len(c) == 13 and c[0] == "1"]
     query = [c for c in cells if len(c) == 8 and c[0] == "float32"]
-    assert [(c[2], c[3], c[4]) for c in train] == [("direct/s2d", "2", "2"), ("s2d/s2d", "2", "2")]
-    assert all(float(c[6]) > 0 and c[8].startswith("0/") for c in train)  # float32: no 16-bit
-    assert [(c[1], c[2]) for c in query] == [("direct/s2d", "2"), ("s2d/s2d", "2")]
+    assert [(c[2], c[3], c[4]) for c in train] == [("fused/s2d", "2", "2"), ("s2d/s2d", "2", "2")]
+    assert all(float(c[6]) > 0 and c[12].startswith("0/") for c in train)  # float32: no 16-bit
+    # XLA's FLOP count, the achieved rate (no peak for a CPU), the kernels of the step
+    assert all(float(c[8]) > 0 and float(c[9]) >= 0 and c[10] == "-" for c in train)
+    assert all(int(c[11]) > 10 for c in train)
+    assert [(c[1], c[2]) for c in query] == [("fused/s2d", "2"), ("s2d/s2d", "2")]
     assert all(float(x) > 0 for c in query for x in c[3:])
     prof = tmp_path / "prof"
     traces = sorted(p.relative_to(prof).parts[0] for p in prof.glob("**/perfetto_trace.json.gz"))
-    assert traces == ["float32_direct_s2d_B2_K2_dev1", "float32_s2d_s2d_B2_K2_dev1"]
+    assert traces == ["float32_fused_s2d_B2_K2_dev1", "float32_s2d_s2d_B2_K2_dev1"]
 
 
 def test_bad_inputs_fail_before_work(tmp_path, dataset_dir):

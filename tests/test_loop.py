@@ -146,3 +146,20 @@ def test_collapse_detector_from_config():
     cfg.collapse_grad_norm = 1e-3
     d = collapse_detector(cfg, {"x": 1.0})
     assert d.constant == {} and d.min_grad_norm == 1e-3
+
+
+def test_time_limit_stops_early_with_an_evaluation_and_a_checkpoint(monkeypatch):
+    import dmbn_jax.training.loop as loop_lib
+
+    clock = iter(np.arange(0.0, 1e4, 1.0))  # one "second" per perf_counter call
+    monkeypatch.setattr(loop_lib.time, "perf_counter", lambda: float(next(clock)))
+    store, checked = Store(), []
+    cfg = config(log_every=2, eval_every=100, checkpoint_every=100)
+    cfg.train.time_limit_s = 8.0
+    state, final, _ = run_loop(cfg, State(), 0, 1000, hooks(checked, store))
+    assert 0 < state.step < 1000 and state.step % 2 == 0  # stopped at a log boundary
+    assert store.saved == [state.step]  # saved where it stopped ...
+    assert final == {"val": -state.step}  # ... and evaluated there
+    cfg.train.time_limit_s = 0.0  # off: runs to the end
+    state, _, _ = run_loop(cfg, State(), 0, 10, hooks([], Store()))
+    assert state.step == 10

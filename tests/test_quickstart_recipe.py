@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dmbn_jax.analysis import ablation
-from dmbn_jax.training.train import train_and_evaluate
+from experiments import trainers
 from experiments.configs import ablation as ablation_config
 from experiments.configs import dmbn, quickstart
 
@@ -23,11 +23,11 @@ def _records(workdir, split):
 def test_quickstart_learns_on_simulated_data(tmp_path):
     config = quickstart.get_config()
     config.data.source = "simulate"
-    config.data.simulate_episodes = 10  # splits 8 / 1 / 1
+    config.data.simulate_episodes = 20  # splits 16 / 2 / 2 (per action 8 / 1 / 1)
     config.train.update(steps=300, log_every=25, eval_every=300, checkpoint_every=300)
     config.train.progress = False
     config.figure.enabled = False
-    result = train_and_evaluate(config, tmp_path)
+    result = trainers.train(config, tmp_path)
     train = _records(tmp_path, "train")
     losses = np.array([r["loss"] for r in train])
     assert np.all(np.isfinite(losses))

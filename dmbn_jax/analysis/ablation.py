@@ -24,13 +24,21 @@ from collections.abc import Sequence
 import ml_collections
 import numpy as np
 
-from dmbn_jax.analysis import cli, metrics
+from dmbn_jax.analysis import metrics
 from dmbn_jax.analysis.baselines import retrieval_models
-from dmbn_jax.analysis.evaluation import IMAGE_ONLY, EvalSet, load_eval_set, trajectory_errors
-from dmbn_jax.analysis.models import Model, train_model
+from dmbn_jax.analysis.evaluation import (
+    IMAGE_ONLY,
+    EvalOptions,
+    EvalSet,
+    load_eval_set,
+    plus_minus,
+    trajectory_errors,
+)
+from dmbn_jax.analysis.models import Model, Trainable
 from dmbn_jax.analysis.results import ResultsDir
-from dmbn_jax.training import data_source
+from dmbn_jax.data import Dataset
 from dmbn_jax.training.evaluate import constant_prediction_errors
+from dmbn_jax.training.input_pipeline import load_trajectories
 
 NAME = "ablation"
 RUNS = "ablation"
@@ -38,8 +46,9 @@ KEYS = ("image/mse", "joint/mse")
 
 
 @dataclasses.dataclass(frozen=True)
-class Options:
-    """variants: names to train (default: config.ablation.variants)."""
+class Options(EvalOptions):
+    """EvalOptions (split default 'test') plus variants: names to train (default:
+    config.ablation.variants)."""
 
     variants: tuple[str, ...] = ()
 
@@ -102,55 +111,50 @@ def _episode_errors(model: Model, ev: EvalSet, chunk: int) -> dict[str, np.ndarr
     return {k: err.per_episode(k) for k in KEYS}
 
 
-def run(common: cli.Common, options: Options) -> str:
-    """Train the variants (or reuse them), evaluate on val and test, write the table."""
-    if common.dmbn_workdir or common.mvae_workdir:
-        raise ValueError("exp_ablation trains its variants; it takes no --dmbn/--mvae_workdir")
-    if "ablation" not in common.config:
-        raise ValueError("--config has no 'ablation' section (use configs/experiments.py)")
-    ablation = common.config.ablation
-    split = common.split or "test"
-    with ResultsDir(common.workdir, NAME, common.overwrite) as out:
-        dataset = cli.resolve_dataset(common)
-        base = cli.run_config(common, "dmbn", str(dataset.path))
-        if common.train_steps is None and int(ablation.get("train_steps", 0)) > 0:
-            base.train.steps = int(ablation.train_steps)
-        names = selected_variants(ablation, base, options.variants)
-        for s in (base.data.train_split, base.data.eval_split, split):
-            if s not in dataset.splits:
-                raise ValueError(f"{dataset.path} has no split {s!r}: {sorted(dataset.splits)}")
-        configs = {n: apply_overrides(base, ablation.overrides[n]) for n in names}
-        models = {
-            n: train_model(c, common.workdir / RUNS / n, common.checkpoint)
-            for n, c in configs.items()
-        }
-        specs = models["recipe"].specs
-        sets = {
-            s: load_eval_set(dataset, name, specs, base.eval, common.max_episodes)
-            for s, name in (("val", base.data.eval_split), ("test", split))
-        }
-        train, _ = data_source.load_trajectories(dataset, base.data.train_split, specs)
-        constant = {s: _constant_levels(train, ev, specs) for s, ev in sets.items()}
-        baselines = retrieval_models(dataset, base.data.train_split, models["recipe"])
-        errors = {
-            label: {s: _episode_errors(m, ev, common.chunk_episodes) for s, ev in sets.items()}
-            for label, m in [*models.items(), *((b.label, b) for b in baselines)]
-        }
-        rows = _rows(errors, ablation, set(models), constant)
-        md = out.write_table("ablation", rows, md_rows=_markdown(rows))
-        out.write_json(
-            "info.json",
-            {
-                "experiment": "ablation of the DMBN recipe (issue 14)",
-                "dataset": str(dataset.path),
-                "splits": {"val": base.data.eval_split, "test": split},
-                "condition": "image only, one step just before contact",
-                "variants": {n: list(ablation.overrides[n]) for n in names},
-                "runs_dir": str(common.workdir / RUNS),
-                "steps": {n: int(c.train.steps) for n, c in configs.items()},
-                "units": "image MSE per pixel value in [0, 1]; joint MSE per value (rad)",
-            },
-        )
+def run(
+    trainable: Trainable,
+    ablation: ml_collections.ConfigDict,
+    dataset: Dataset,
+    options: Options,
+    out: ResultsDir,
+) -> str:
+    """Train the variants of ``ablation`` (overrides of ``trainable.configs['dmbn']``, or reuse
+    them), evaluate on val and test, write the table to ``out``; returns its Markdown."""
+    split = options.split_or("test")
+    base = trainable.configs["dmbn"]
+    names = selected_variants(ablation, base, options.variants)
+    for s in (base.data.train_split, base.data.eval_split, split):
+        if s not in dataset.splits:
+            raise ValueError(f"{dataset.path} has no split {s!r}: {sorted(dataset.splits)}")
+    configs = {n: apply_overrides(base, ablation.overrides[n]) for n in names}
+    models = {n: trainable.train(c, trainable.runs_dir / n) for n, c in configs.items()}
+    specs = models["recipe"].specs
+    sets = {
+        s: load_eval_set(dataset, name, specs, base.eval, options.max_episodes)
+        for s, name in (("val", base.data.eval_split), ("test", split))
+    }
+    train, _ = load_trajectories(dataset, base.data.train_split, specs)
+    constant = {s: _constant_levels(train, ev, specs) for s, ev in sets.items()}
+    baselines = retrieval_models(dataset, base.data.train_split, models["recipe"])
+    errors = {
+        label: {s: _episode_errors(m, ev, options.chunk_episodes) for s, ev in sets.items()}
+        for label, m in [*models.items(), *((b.label, b) for b in baselines)]
+    }
+    rows = _rows(errors, ablation, set(models), constant)
+    md = out.write_table("ablation", rows, md_rows=_markdown(rows))
+    out.write_json(
+        "info.json",
+        {
+            "experiment": "ablation of the DMBN recipe (issue 14)",
+            "dataset": str(dataset.path),
+            "splits": {"val": base.data.eval_split, "test": split},
+            "condition": "image only, one step just before contact",
+            "variants": {n: list(ablation.overrides[n]) for n in names},
+            "runs_dir": str(trainable.runs_dir),
+            "steps": {n: int(c.train.steps) for n, c in configs.items()},
+            "units": "image MSE per pixel value in [0, 1]; joint MSE per value (rad)",
+        },
+    )
     return md
 
 
@@ -190,8 +194,6 @@ def _rows(errors: dict, ablation, trained: set, constant: dict) -> list[dict]:
 
 def _markdown(rows: list[dict]) -> list[dict]:
     """'mean ± std' cells; wins as 'k/N'."""
-    from dmbn_jax.analysis.evaluation import plus_minus
-
     out = []
     for r in rows:
         md = {"variant": r["variant"], "changes": r["changes"]}

@@ -21,10 +21,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from dmbn_jax.analysis import metrics
-from dmbn_jax.analysis.models import LABELS, Model, encode_states
+from dmbn_jax.analysis.evaluation import IMAGE_ONLY, load_eval_set, plus_minus, trajectory_errors
+from dmbn_jax.analysis.models import LABELS, Model, encode_states, load_model
+from dmbn_jax.analysis.results import markdown_table
 from dmbn_jax.baselines import retrieval
-from dmbn_jax.training import data_source
-from dmbn_jax.training.sampler import TrajectoryData
+from dmbn_jax.training.input_pipeline import load_trajectories
+from dmbn_jax.training.types import TrajectoryData
 
 RETRIEVAL_KINDS = ("pixel_nn", "latent_nn")
 
@@ -89,7 +91,7 @@ def retrieval_models(
     if unknown:
         raise ValueError(f"unknown retrieval kinds {unknown}; known: {list(RETRIEVAL_KINDS)}")
     dmbn = dmbn if dmbn is not None else (like if like.kind == "dmbn" else None)
-    train, _ = data_source.load_trajectories(dataset, train_split, like.specs)
+    train, _ = load_trajectories(dataset, train_split, like.specs)
     out = []
     for kind in kinds:
         if kind == "pixel_nn":
@@ -164,8 +166,6 @@ def compare_models(
     kind among ``models``), in how many episodes the model's error is below the reference's.
     Returns (csv rows, markdown rows with 'mean ± std' cells).
     """
-    from dmbn_jax.analysis.evaluation import plus_minus, trajectory_errors
-
     rows, md = [], []
     for label, w in conditions.items():
         errors = {m.kind: trajectory_errors(m, ev, w, chunk_episodes) for m in models}
@@ -199,17 +199,12 @@ def with_retrieval(models: list[Model], dataset, train_split: str) -> list[Model
     return [*models, *retrieval_models(dataset, train_split, models[0], dmbn=dmbn)]
 
 
-def validation_summary(workdir, which: str = "best", chunk_episodes: int = 4) -> str:
-    """Markdown table of a trained DMBN run on its validation split, beside pixel-NN and
-    latent-NN retrieval over its training split: image only and all modalities observed at the
-    conditioning step."""
-    from dmbn_jax.analysis.evaluation import IMAGE_ONLY, load_eval_set
-    from dmbn_jax.analysis.models import load_model
-    from dmbn_jax.analysis.results import markdown_table
-
+def validation_summary(workdir, dataset, which: str = "best", chunk_episodes: int = 4) -> str:
+    """Markdown table of a trained DMBN run (its ``dataset``, resolved) on its validation split,
+    beside pixel-NN and latent-NN retrieval over its training split: image only and all
+    modalities observed at the conditioning step."""
     model = load_model(workdir, which=which)
     config = model.config
-    dataset = data_source.resolve_dataset(config.data, workdir)
     ev = load_eval_set(dataset, config.data.eval_split, model.specs, config.eval)
     models = with_retrieval([model], dataset, config.data.train_split)
     conditions = {"image only": IMAGE_ONLY, "all": {n: 1.0 for n in model.specs}}

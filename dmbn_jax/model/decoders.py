@@ -26,7 +26,7 @@ upsampling is conv3x3(upsample(x)). 'fused' (default) computes exactly that on t
 each output pixel's phase (row and column parity) sees a 2x2 low-res window, whose weights are
 sums of the 3x3 kernel's taps, so one 2x2 conv with 4 x C_out channels followed by an
 interleave gives the same values (up to float rounding) with 16/36 of the multiply-adds and
-without materialising the upsampled tensor. 'direct' upsamples and convolves (Keras layout).
+without materialising the upsampled tensor: the fastest on CPUs.
 's2d' keeps every full-resolution map in space-to-depth layout ([B, H/2, W/2, 4 C]: the 2x2
 phases of each pixel block as channels, order (row phase, column phase, channel)): the conv of
 the last upsampled map is one 3x3 conv of the half-resolution input to 4 x C_out channels, and
@@ -34,7 +34,8 @@ each later full-resolution conv is one 3x3 conv at half resolution with 4x the c
 kernel is made from the 3x3 kernel (``s2d_kernel``). That is 4x the multiply-adds of those
 convs, but with channel counts (32-64 instead of 6-16) that accelerators' matrix units use
 well and a quarter of the positions; the result is brought back to [B, H, W, 2C] once, before
-the mean/std. Earlier upsamplings run as 'direct'.
+the mean/std. Earlier upsamplings upsample, then convolve ('direct', no longer a choice of its
+own). The fastest on GPUs (BUILD.md, "Convolution paths").
 All keep the same parameters (``kernel`` [3, 3, C_in, C_out], ``bias``), so checkpoints work
 with any.
 """
@@ -48,7 +49,13 @@ import numpy as np
 
 from dmbn_jax.model.encoders import KERNEL_INIT, S2DConv, layer_kwargs
 from dmbn_jax.model.modalities import ModalitySpec
-from dmbn_jax.model.s2d import conv3x3_same, depth_to_space, s2d_upsample_kernel
+from dmbn_jax.model.s2d import (
+    conv3x3_same,
+    depth_to_space,
+    s2d_upsample_kernel,
+    tap_index,
+    tap_sums,
+)
 
 
 def std_from_raw(raw: jnp.ndarray, kind: str, min_std: float, std_param: str) -> jnp.ndarray:
@@ -83,13 +90,15 @@ def upsample2x(x: jnp.ndarray) -> jnp.ndarray:
 # k0 x[i-1] + (k1 + k2) x[i] for a = 0 and (k0 + k1) x[i] + k2 x[i+1] for a = 1: rows of
 # _PHASE_TAPS[a] map the 3 kernel taps onto the 2 low-res taps of the window starting at i + a - 1.
 # numpy, not jnp: importing the model must not start a JAX backend (jax.distributed comes first).
-_PHASE_TAPS = np.array([[[1, 0, 0], [0, 1, 1]], [[1, 1, 0], [0, 0, 1]]], np.float32)
+_PHASE_TAPS = np.array([[[1, 0, 0], [0, 1, 1]], [[1, 1, 0], [0, 0, 1]]], np.int32)
+_PHASE_INDEX = tap_index(np.einsum("auy,bvx->uvabyx", _PHASE_TAPS, _PHASE_TAPS))
 
 
 def phase_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
     """3x3 kernel [3, 3, I, O] -> 2x2 kernel [2, 2, I, 4 O] (output channels ordered a, b, o)."""
-    k = jnp.einsum("auy,bvx,yxio->uviabo", _PHASE_TAPS, _PHASE_TAPS, kernel)
-    return k.reshape(2, 2, kernel.shape[2], 4 * kernel.shape[3])
+    i, o = kernel.shape[2:]
+    k = tap_sums(kernel, _PHASE_INDEX)  # [u, v, a, b, I, O]
+    return k.transpose(0, 1, 4, 2, 3, 5).reshape(2, 2, i, 4 * o)
 
 
 def upsample_conv(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
@@ -117,7 +126,9 @@ def upsample_conv(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
 class UpsampleConv(nn.Module):
     """Conv3x3 'SAME' of the nearest 2x upsampled input, with nn.Conv's parameters and init.
 
-    impl 's2d' returns the result in space-to-depth layout, [B, H, W, 4 features].
+    impl: 'fused' (``upsample_conv``), 'direct' (upsample, then convolve: the s2d decoder's
+    low-resolution layers) or 's2d' (the result in space-to-depth layout, [B, H, W, 4
+    features]).
     """
 
     features: int

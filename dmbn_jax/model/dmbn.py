@@ -1,7 +1,9 @@
 """The DMBN Linen module: encoders -> masked mean per modality -> blend (Eq. 3) -> decoders.
 
-Inputs are in model units (see ``dmbn_jax.model.modalities``). Modality order (columns of
-``w`` and ``p``) is ``modality_names(config)``: sorted names, e.g. ('image', 'joint').
+The module takes a ``DMBNConfig`` (model/config.py; ``DMBNConfig.from_config(config.model)``
+builds it from a run's ConfigDict). Inputs are in model units (see
+``dmbn_jax.model.modalities``). Modality order (columns of ``w`` and ``p``) is
+``config.names``: sorted names, e.g. ('image', 'joint').
 
 Parameter tree: ``encoders_<name>``, ``decoders_<name>`` and ``trunk`` (shared Dense on
 [R, t]) or ``trunks_<name>`` when ``config.shared_dense`` is False.
@@ -11,22 +13,15 @@ float32); latents, the masked mean, the blend (Eq. 3) and the returned means/std
 """
 
 from collections.abc import Mapping
-from typing import Any
 
 import flax.linen as nn
 import jax.numpy as jnp
-import ml_collections
 
-from dmbn_jax.model.blending import blend, masked_mean
-from dmbn_jax.model.config import (
-    check_model_options,
-    compute_dtype,
-    encoder_stem_impl,
-    upsample_conv_impl,
-)
+from dmbn_jax.model.blending import blend, is_concrete, masked_mean
+from dmbn_jax.model.config import DMBNConfig
 from dmbn_jax.model.decoders import DecoderTrunk, make_decoder
 from dmbn_jax.model.encoders import make_encoder
-from dmbn_jax.model.modalities import ModalitySpec, modality_specs_from_config
+from dmbn_jax.model.modalities import ModalitySpec
 
 Array = jnp.ndarray
 
@@ -62,29 +57,28 @@ def _check_obs(
 
 
 class DMBN(nn.Module):
-    """Deep Modality Blending Network. ``config`` is ``config.model`` (see model/config.py)."""
+    """Deep Modality Blending Network of a ``DMBNConfig`` (validated when it was built)."""
 
-    config: Any
+    config: DMBNConfig
 
     def __post_init__(self) -> None:
-        # Frozen copy: the module stays hashable (jit static args, nn.jit) and immutable.
-        if not isinstance(self.config, ml_collections.FrozenConfigDict):
-            object.__setattr__(self, "config", ml_collections.FrozenConfigDict(self.config))
-        # Bad dtype / upsample_conv / encoder_stem: ValueError at construction, before any work.
-        check_model_options(self.config)
+        if not isinstance(self.config, DMBNConfig):
+            raise TypeError(
+                f"DMBN takes a DMBNConfig, got {type(self.config).__name__}; build it once with "
+                "DMBNConfig.from_config(config.model)"
+            )
         super().__post_init__()
 
     def setup(self) -> None:
-        specs = modality_specs_from_config(self.config)
-        self.names = tuple(specs)
-        self.specs = tuple(specs.values())
-        self.latent_dim = int(self.config.latent_dim)
-        self.std_param = str(self.config.get("std_param", "softplus"))
-        dtype = compute_dtype(self.config)
-        features = int(self.config.decoder_dense)
-        stem = encoder_stem_impl(self.config)
+        self.names = self.config.names
+        self.specs = self.config.modalities
+        self.latent_dim = self.config.latent_dim
+        self.std_param = self.config.std_param
+        dtype = self.config.compute_dtype
+        features = self.config.decoder_dense
+        stem = self.config.encoder_stem
         self.encoders = {s.name: make_encoder(s, self.latent_dim, dtype, stem) for s in self.specs}
-        upsample = upsample_conv_impl(self.config)
+        upsample = self.config.upsample_conv
         self.decoders = {
             s.name: make_decoder(s, self.std_param, dtype, upsample) for s in self.specs
         }
@@ -97,32 +91,71 @@ class DMBN(nn.Module):
         return dict(zip(self.names, self.specs, strict=True))
 
     def encode(
-        self, obs: Mapping[str, Array], obs_t: Array, obs_mask: Mapping[str, Array]
+        self,
+        obs: Mapping[str, Array],
+        obs_t: Array,
+        obs_mask: Mapping[str, Array],
+        max_obs: int | None = None,
     ) -> dict[str, Array]:
         """Per-observation latents R^m_i.
 
         obs: name -> [B, N, *shape] (a subset of modalities is allowed), obs_t: [B, N],
         obs_mask: name -> [B, N] bool. Returns name -> [B, N, latent]. Masked-out entries are
         encoded from zeros (so their garbage cannot reach values or gradients).
+
+        max_obs (static): encode only the observations present, packed: at most ``max_obs``
+        of a modality in the whole batch (a bound the caller knows, e.g. the training
+        sampler's ``packed_size``); masked-out entries are then not encoded and their latents
+        are 0. Present ones get the same latents either way. More than ``max_obs`` present:
+        ValueError on concrete masks, NaN latents under jit (loud, not silent).
         """
         specs = self._spec_dict()
         _check_obs(specs, obs, obs_t, obs_mask)
         b, n = obs_t.shape
         out = {}
         for name, x in obs.items():
-            keep = obs_mask[name].astype(bool).reshape(b, n, *([1] * len(specs[name].shape)))
-            x = jnp.where(keep, x, 0.0).reshape(b * n, *specs[name].shape)
-            t = jnp.where(obs_mask[name], obs_t, 0.0).reshape(b * n)
-            # float32 latents: Eq. 2-3 run in full precision whatever the compute dtype.
-            lat = self.encoders[name](x, t).astype(jnp.float32)
+            mask = obs_mask[name].astype(bool).reshape(b * n)
+            x, t = x.reshape(b * n, *specs[name].shape), obs_t.reshape(b * n)
+            if max_obs is None or max_obs >= b * n:
+                lat = self._encode_rows(name, x, t, mask)
+            else:
+                lat = self._encode_packed(name, x, t, mask, max_obs)
             out[name] = lat.reshape(b, n, self.latent_dim)
         return out
 
+    def _encode_rows(self, name: str, x: Array, t: Array, mask: Array) -> Array:
+        """x [R, *shape], t [R], mask [R] -> float32 latents [R, latent] (masked rows from 0)."""
+        x = jnp.where(mask.reshape(-1, *([1] * (x.ndim - 1))), x, 0.0)
+        # float32 latents: Eq. 2-3 run in full precision whatever the compute dtype.
+        return self.encoders[name](x, jnp.where(mask, t, 0.0)).astype(jnp.float32)
+
+    def _encode_packed(self, name: str, x: Array, t: Array, mask: Array, max_obs: int) -> Array:
+        """Like ``_encode_rows``, encoding only the (at most max_obs) present rows."""
+        rows = mask.shape[0]
+        if is_concrete(mask) and int(jnp.sum(mask)) > max_obs:
+            raise ValueError(
+                f"obs_mask[{name!r}] has {int(jnp.sum(mask))} observations, more than "
+                f"max_obs={max_obs}"
+            )
+        # Slot j of the packed batch holds the j-th present row (unused slots: row 'rows').
+        src = jnp.nonzero(mask, size=max_obs, fill_value=rows)[0]
+        used = src < rows
+        src = jnp.minimum(src, rows - 1)
+        packed = self._encode_rows(name, x[src], t[src], used)  # [max_obs, latent]
+        slot = jnp.clip(jnp.cumsum(mask) - 1, 0, max_obs - 1)
+        lat = jnp.where(mask[:, None], packed[slot], 0.0)
+        return jnp.where(jnp.sum(mask) > max_obs, jnp.nan, lat)
+
     def aggregate(
-        self, obs: Mapping[str, Array], obs_t: Array, obs_mask: Mapping[str, Array]
+        self,
+        obs: Mapping[str, Array],
+        obs_t: Array,
+        obs_mask: Mapping[str, Array],
+        max_obs: int | None = None,
     ) -> dict[str, tuple[Array, Array]]:
-        """Eq. 2 per modality: name -> (R^m [B, latent] (0 where none), count [B] int32)."""
-        latents = self.encode(obs, obs_t, obs_mask)
+        """Eq. 2 per modality: name -> (R^m [B, latent] (0 where none), count [B] int32).
+        max_obs: see ``encode``."""
+        latents = self.encode(obs, obs_t, obs_mask, max_obs)
         return {name: masked_mean(lat, obs_mask[name]) for name, lat in latents.items()}
 
     def represent(
@@ -132,6 +165,7 @@ class DMBN(nn.Module):
         obs_mask: Mapping[str, Array],
         w: Array,
         p: Array,
+        max_obs: int | None = None,
     ) -> Array:
         """Blended representation R [B, latent] (Eq. 3).
 
@@ -139,6 +173,8 @@ class DMBN(nn.Module):
         p_m w_m == 0, with no observation in its mask, or absent from ``obs`` does not
         influence R at all. A row where no modality remains: ValueError on concrete inputs,
         NaN under jit (see ``blend``). During init every modality must be in ``obs``.
+        max_obs: encode only the observations present, at most that many per modality (see
+        ``encode``); the same R.
         """
         specs = self._spec_dict()
         _check_obs(specs, obs, obs_t, obs_mask)
@@ -153,7 +189,7 @@ class DMBN(nn.Module):
                 raise ValueError(f"init needs every modality in obs; missing {missing}")
         active = p * w > 0
         masks = {k: obs_mask[k].astype(bool) & active[:, self.names.index(k), None] for k in obs}
-        agg = self.aggregate(obs, obs_t, masks)
+        agg = self.aggregate(obs, obs_t, masks, max_obs)
         zeros = jnp.zeros((obs_t.shape[0], self.latent_dim), jnp.float32)
         reps, seen = [], []
         for name in self.names:
@@ -192,6 +228,7 @@ class DMBN(nn.Module):
         w: Array,
         p: Array,
         t_target: Array,
+        max_obs: int | None = None,
     ) -> dict[str, tuple[Array, Array]]:
         """Predict every modality at every target time; see ``represent`` and ``decode``."""
-        return self.decode(self.represent(obs, obs_t, obs_mask, w, p), t_target)
+        return self.decode(self.represent(obs, obs_t, obs_mask, w, p, max_obs), t_target)

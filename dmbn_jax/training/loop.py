@@ -1,4 +1,4 @@
-"""The training loop shared by DMBN (training/train.py) and the MVAE baseline (mvae_train.py).
+"""The training loop shared by DMBN (training/dmbn/train.py) and the MVAE (training/mvae/train.py).
 
 Each step's metrics are checked one step late, so the host never stalls the device; a log,
 evaluation or checkpoint boundary checks at once. A non-finite step raises NonFiniteLossError
@@ -12,7 +12,6 @@ the training set's mean everywhere, or a gradient norm below a threshold.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from collections.abc import Callable, Mapping
 
@@ -20,6 +19,9 @@ import jax
 import ml_collections
 import numpy as np
 from absl import logging
+
+from dmbn_jax.training import sharding
+from dmbn_jax.training.progress import announce_first_call, progress_bar
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -127,21 +129,31 @@ class LoopHooks:
 
 
 def run_hooks(
-    step, check, evaluate, best_value, ckpt, logger, main: bool = True, watch=None
+    step, check, evaluate, best_value, ckpt, logger, main: bool = True, images=None, watch=None
 ) -> LoopHooks:
     """LoopHooks of one run: metrics to ``logger``, checkpoints to ``ckpt`` (a Checkpointer).
 
     evaluate: params -> validation metrics; best_value: those metrics -> the float the best
-    checkpoint is chosen by (the same on every process); watch: see LoopHooks.
+    checkpoint is chosen by (the same on every process); images: (step, params) -> name ->
+    uint8 [H, W, 3], logged to TensorBoard at each recorded evaluation by the main process
+    (drawn by the caller: training draws nothing itself); watch: see LoopHooks.
     """
 
     def log(step, metrics, rate):
         logger.write(step, {**metrics, "steps_per_s": rate}, split="train")
 
+    evaluate = announce_first_call(evaluate, "the evaluation")
+
     def evaluate_state(state, step, record):
+        start = time.perf_counter()
         metrics = evaluate(state.params)
+        took = time.perf_counter() - start
+        if "loss" in metrics:
+            logging.info("step %d: validation loss %.6g (%.1f s)", step, metrics["loss"], took)
         if record:
             logger.write(step, metrics, split="val")
+            if images is not None and main:
+                logger.write_images(step, images(step, state.params))
             if step > 0:
                 ckpt.save_best(step, state.params, best_value(metrics))
         return metrics
@@ -150,11 +162,21 @@ def run_hooks(
     return hooks if watch is None else dataclasses.replace(hooks, watch=watch)
 
 
+def _out_of_time(began: float, limit: float) -> bool:
+    """Whether ``limit`` s have passed since ``began``, as process 0 sees it (all stop together)."""
+    late = np.asarray(time.perf_counter() - began > limit)
+    return bool(sharding.broadcast_from_main(late))
+
+
 def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, hooks: LoopHooks):
     """Train from step ``start`` to ``total``; returns (state, last val metrics, step-0 val
-    metrics or None). config.train gives the log / eval / checkpoint cadence; config.eval
-    .at_start whether step 0 is evaluated."""
+    metrics or None). config.train gives the log / eval / checkpoint cadence and
+    ``time_limit_s`` (absent or 0: none): a wall budget from the call (compiles included),
+    checked at log boundaries (process 0 decides), after which the run evaluates, saves and
+    stops early; config.eval.at_start whether step 0 is evaluated."""
     tc = config.train
+    limit, began = float(tc.get("time_limit_s", 0) or 0), time.perf_counter()
+    step_fn = announce_first_call(hooks.step, "the train step")
     initial = None
     if start == 0 and config.eval.get("at_start", True):
         initial = hooks.evaluate(state, 0, True)
@@ -163,14 +185,15 @@ def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, h
     pending, last_metrics = None, None  # pending: (step, device metrics) checked one step late
     window_start, window_steps = time.perf_counter(), 0
     for step in range(start, total):
-        state, metrics = hooks.step(state, step)
+        state, metrics = step_fn(state, step)
         if pending is not None:
             last_metrics = hooks.check(*pending)
         pending, done = (step, metrics), step + 1
         window_steps += 1
         log = done % tc.log_every == 0
-        do_eval = done % tc.eval_every == 0 or done == total
-        save = done % tc.checkpoint_every == 0 or done == total
+        stop = log and limit > 0 and _out_of_time(began, limit) and done < total
+        do_eval = done % tc.eval_every == 0 or done == total or stop
+        save = done % tc.checkpoint_every == 0 or done == total or stop
         if log or do_eval or save:
             last_metrics, pending = hooks.check(*pending), None
         if log:
@@ -188,6 +211,9 @@ def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, h
             hooks.watch("val", done, eval_metrics)
         if save:
             hooks.save(state)
+        if stop:
+            logging.warning("time_limit_s=%g reached: stopped at step %d of %d", limit, done, total)
+            break
     if pending is not None:
         hooks.check(*pending)
     if progress is not None:
@@ -195,20 +221,3 @@ def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, h
     if eval_metrics is None:  # nothing to train and no step-0 evaluation
         eval_metrics = hooks.evaluate(state, start, False)
     return state, eval_metrics, initial
-
-
-def progress_bar(tc: ml_collections.ConfigDict, start: int, total: int):
-    """A tqdm bar over the steps left (None when config.train.progress is off or none are)."""
-    if not tc.get("progress", True) or start >= total:
-        return None
-    from tqdm import tqdm
-
-    interactive = sys.stderr.isatty()
-    return tqdm(
-        total=total,
-        initial=start,
-        unit="step",
-        dynamic_ncols=True,
-        smoothing=0.1,
-        mininterval=0.5 if interactive else 30.0,  # logs: a line every 30 s, not every step
-    )

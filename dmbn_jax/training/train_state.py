@@ -1,4 +1,5 @@
-"""Training state: params, optimizer state, step and the base PRNG key of the run.
+"""Training state: params, optimizer state, step and the base PRNG key of the run; and what a
+trainer's ``train_and_evaluate`` returns.
 
 The key of step s is ``fold_in(rng, s)``, so a resumed run draws the same batches as an
 uninterrupted one.
@@ -6,11 +7,12 @@ uninterrupted one.
 
 from __future__ import annotations
 
+import dataclasses
+import pathlib
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import ml_collections
 import optax
 from flax.training import train_state
 
@@ -21,37 +23,54 @@ class TrainState(train_state.TrainState):
     rng: jax.Array
 
 
+@dataclasses.dataclass
+class TrainResult:
+    """What a run returns: final state, the last and the initial validation metrics, and the
+    collapse detector's warnings [(step, metric, message)]."""
+
+    state: TrainState
+    eval_metrics: dict[str, float]
+    initial_eval_metrics: dict[str, float] | None
+    workdir: pathlib.Path
+    collapse_warnings: list = dataclasses.field(default_factory=list)
+
+
 LR_SCHEDULES = ("constant", "cosine")
 
 
-def learning_rate_schedule(train_config: ml_collections.ConfigDict) -> optax.Schedule:
+def learning_rate_schedule(
+    learning_rate: float,
+    kind: str = "constant",
+    warmup_steps: int = 0,
+    total_steps: int = 1,
+    final_lr_fraction: float = 0.0,
+) -> optax.Schedule:
     """lr per step: linear warm-up from 0 over ``warmup_steps`` (0 = none), then constant
-    (``lr_schedule='constant'``, the paper) or a cosine decay to ``final_lr_fraction`` x lr at
-    ``train.steps`` ('cosine'). Absent keys (old configs): constant, no warm-up."""
-    lr = float(train_config.learning_rate)
-    warmup = int(train_config.get("warmup_steps", 0) or 0)
-    kind = str(train_config.get("lr_schedule", "constant") or "constant")
+    ('constant', the paper) or a cosine decay to ``final_lr_fraction`` x lr at ``total_steps``
+    ('cosine')."""
+    lr = float(learning_rate)
     if kind not in LR_SCHEDULES:
-        raise ValueError(f"train.lr_schedule must be one of {LR_SCHEDULES}, got {kind!r}")
+        raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {kind!r}")
     if kind == "constant":
         after = optax.constant_schedule(lr)
     else:
-        decay = max(int(train_config.steps) - warmup, 1)
-        final = float(train_config.get("final_lr_fraction", 0.0) or 0.0)
-        after = optax.cosine_decay_schedule(lr, decay, alpha=final)
-    if warmup <= 0:
+        decay = max(int(total_steps) - int(warmup_steps), 1)
+        after = optax.cosine_decay_schedule(lr, decay, alpha=float(final_lr_fraction))
+    if warmup_steps <= 0:
         return after
-    ramp = optax.linear_schedule(0.0, lr, warmup)
-    return optax.join_schedules([ramp, after], [warmup])
+    ramp = optax.linear_schedule(0.0, lr, int(warmup_steps))
+    return optax.join_schedules([ramp, after], [int(warmup_steps)])
 
 
-def make_optimizer(train_config: ml_collections.ConfigDict) -> optax.GradientTransformation:
-    """Adam (the paper: lr 1e-4, constant) on ``learning_rate_schedule``, with optional
-    global-norm clipping (0 = off)."""
-    tx = optax.adam(learning_rate_schedule(train_config))
-    clip = float(train_config.get("grad_clip_norm", 0.0) or 0.0)
-    if clip > 0:
-        tx = optax.chain(optax.clip_by_global_norm(clip), tx)
+def make_optimizer(
+    learning_rate: float | optax.Schedule, grad_clip_norm: float = 0.0
+) -> optax.GradientTransformation:
+    """Adam (the DMBN paper: lr 1e-4, constant; a schedule: learning_rate_schedule), with
+    optional global-norm clipping (0 = off)."""
+    lr = learning_rate if callable(learning_rate) else float(learning_rate)
+    tx = optax.adam(lr)
+    if grad_clip_norm > 0:
+        tx = optax.chain(optax.clip_by_global_norm(float(grad_clip_norm)), tx)
     return tx
 
 

@@ -43,17 +43,22 @@ def get_config(variant: str = "") -> ml_collections.ConfigDict:
     config.model.std_param = "fixed"  # image std 1: an MSE (see the module doc)
     config.model.modalities.image.loss_reduction = "mean_positions"
     config.model.dtype = "float32"  # compute dtype of conv/dense; params stay float32
-    # Same parameters and values either way. H100, B=128, K=1 train step: direct 28.4 ms vs
-    # fused 31.2 ms (float32), 17.8 vs 18.8 ms (bfloat16); on CPU fused is ~2x faster.
-    config.model.upsample_conv = "direct"
+    # Same parameters and values either way; 's2d' decoder tail and encoder stem train fastest
+    # on a GPU (2.2x 'direct' on an H200), 'fused' / 'direct' are faster on a CPU
+    # (measurements: BUILD.md, "Convolution paths").
+    config.model.upsample_conv = "s2d"
+    config.model.encoder_stem = "s2d"
 
     config.data = ml_collections.ConfigDict()
-    config.data.source = "reference"  # a dataset directory, or 'reference' (published data)
-    config.data.reference_src = ""  # '' = look for ../shared/reference_data/data2020
+    # A dataset directory, 'reference' (published data), 'simulate' or 'auto' (experiments/
+    # datasets.py resolves it; training receives the dataset).
+    config.data.source = "reference"
+    # '' = $DMBN_REFERENCE_DATA, else ../shared/reference_data/data2020 beside the repository
+    config.data.reference_src = ""
     config.data.train_split = "train"
     config.data.eval_split = "val"
     # 'auto' | 'always' (a copy per device) | 'sharded' (split by episode over the devices)
-    # | 'never' (host gather per step); see dmbn_jax/training/parallel.py
+    # | 'never' (host gather per step); see dmbn_jax/training/input_pipeline.py
     config.data.on_device = "auto"
     config.data.device_fraction = 0.5  # 'auto': on device if it takes <= this of its memory
 
@@ -77,6 +82,9 @@ def get_config(variant: str = "") -> ml_collections.ConfigDict:
     # below collapse_grad_norm (0 = off).
     config.train.collapse_tolerance = 1.0
     config.train.collapse_grad_norm = 0.0
+    # Wall budget in seconds from the start of the loop, compiles included (0 = none): the run
+    # evaluates, saves and stops at the first log boundary past it (experiments/gpu_quality.sh).
+    config.train.time_limit_s = 0.0
     config.train.availability = "ones"  # 'ones' (paper) | 'drop'
     config.train.drop_prob = 0.5  # per-modality drop probability for 'drop'
     config.train.dirichlet_alpha = 1.0  # p ~ Dirichlet(alpha 1_M); M = 2: p ~ U(0, 1)

@@ -18,8 +18,10 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
+
+from dmbn_jax.training.config_checks import check_int
+from dmbn_jax.training.types import TrajectoryData
 
 AVAILABILITY_MODES = ("ones", "drop")
 # 'all': targets from every valid step (observed ones included); 'unobserved': only from steps
@@ -29,10 +31,13 @@ TARGET_SAMPLING = ("all", "unobserved")
 
 @dataclasses.dataclass(frozen=True)
 class SamplerConfig:
-    """Static sampler settings (hashable, so jit can treat them as constants).
+    """Static sampler settings (hashable, so jit can treat them as constants); checked when
+    built (a ValueError naming the field), so a bad config.train stops before any work.
 
     batch_size: B trajectories per step (global batch).
-    obs_max: n is drawn uniformly in 1..obs_max per trajectory (capped by its length).
+    obs_max: n is uniform in 1..obs_max per trajectory (1..length for shorter ones), drawn
+        balanced so a batch holds at most ``packed_size(cfg)`` observations (see
+        ``sample_counts``).
     num_targets: K target steps per trajectory, drawn uniformly (with replacement) from its valid
         steps ('all') or from its valid steps that are not observed ('unobserved').
     modalities: modality names in config order (the order of p and w).
@@ -51,12 +56,8 @@ class SamplerConfig:
     target_sampling: str = "all"
 
     def __post_init__(self):
-        if self.batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
-        if self.obs_max < 1:
-            raise ValueError(f"obs_max must be >= 1, got {self.obs_max}")
-        if self.num_targets < 1:
-            raise ValueError(f"num_targets must be >= 1, got {self.num_targets}")
+        for name in ("batch_size", "obs_max", "num_targets"):
+            check_int(name, getattr(self, name))
         if not self.modalities:
             raise ValueError("at least one modality is needed")
         if len(set(self.modalities)) != len(self.modalities):
@@ -65,27 +66,14 @@ class SamplerConfig:
             raise ValueError(
                 f"availability must be one of {AVAILABILITY_MODES}, got {self.availability!r}"
             )
-        if not 0.0 <= self.drop_prob < 1.0:
+        if not 0.0 <= float(self.drop_prob) < 1.0:
             raise ValueError(f"drop_prob must be in [0, 1), got {self.drop_prob}")
-        if self.dirichlet_alpha <= 0.0:
+        if float(self.dirichlet_alpha) <= 0.0:
             raise ValueError(f"dirichlet_alpha must be > 0, got {self.dirichlet_alpha}")
         if self.target_sampling not in TARGET_SAMPLING:
             raise ValueError(
                 f"target_sampling must be one of {TARGET_SAMPLING}, got {self.target_sampling!r}"
             )
-
-
-@struct.dataclass
-class TrajectoryData:
-    """Padded trajectories (jax or numpy arrays).
-
-    arrays: name -> [N, Tmax, *shape] (stored dtype, zero padded); t: [N, Tmax] float32 in [0, 1];
-    lengths: [N] int32 (number of valid steps, >= 1).
-    """
-
-    arrays: dict
-    t: jax.Array
-    lengths: jax.Array
 
 
 @struct.dataclass
@@ -118,23 +106,6 @@ class Batch:
     target_t: jax.Array
 
 
-def from_padded(padded, names: tuple[str, ...]) -> TrajectoryData:
-    """TrajectoryData (numpy) from a `PaddedData`, keeping only `names`."""
-    missing = [n for n in names if n not in padded.arrays]
-    if missing:
-        raise ValueError(f"padded data lacks modalities {missing}; has {sorted(padded.arrays)}")
-    lengths = np.asarray(padded.lengths, np.int32)
-    if lengths.size == 0:
-        raise ValueError("no episodes to sample from")
-    if lengths.min() < 1:
-        raise ValueError("every episode needs at least one step")
-    return TrajectoryData(
-        arrays={n: np.asarray(padded.arrays[n]) for n in names},
-        t=np.asarray(padded.t, np.float32),
-        lengths=lengths,
-    )
-
-
 def sample_availability(key: jax.Array, cfg: SamplerConfig) -> jax.Array:
     """w [B, M] float32: all ones, or a random drop that always keeps at least one modality."""
     shape = (cfg.batch_size, len(cfg.modalities))
@@ -163,23 +134,52 @@ def sample_blend(key: jax.Array, cfg: SamplerConfig) -> jax.Array:
     return jax.random.dirichlet(key, alpha, (cfg.batch_size,)).astype(jnp.float32)
 
 
+def packed_size(cfg: SamplerConfig) -> int:
+    """Most observations a batch of ``sample_counts`` holds (static): B = q obs_max + r gives
+    q obs_max (obs_max + 1) / 2 plus the r largest counts; obs_max (obs_max + 1) / 2 per
+    obs_max trajectories, against B obs_max slots."""
+    q, r = divmod(cfg.batch_size, cfg.obs_max)
+    full = cfg.obs_max * (cfg.obs_max + 1) // 2
+    return q * full + sum(range(cfg.obs_max - r + 1, cfg.obs_max + 1))
+
+
+def sample_counts(key: jax.Array, length: jax.Array, cfg: SamplerConfig) -> jax.Array:
+    """n [B] int32: observations per trajectory, each uniform in 1..min(obs_max, length).
+
+    Balanced, not independent: each block of obs_max consecutive trajectories takes a random
+    permutation of the counts 1..obs_max (a last block of r < obs_max takes the first r of
+    one), so every trajectory's n is still U{1..obs_max} while a batch holds at most
+    ``packed_size(cfg)`` observations (about (obs_max + 1) / 2 per trajectory instead of
+    obs_max), the bound that lets the train step encode only those. A trajectory shorter
+    than its count c draws n ~ U{1..length} instead: P(n = j) = 1/obs_max +
+    (obs_max - length)/obs_max * 1/length = 1/length, and n <= c keeps the bound.
+    """
+    b, m = cfg.batch_size, cfg.obs_max
+    blocks = -(-b // m)
+    u = jax.random.uniform(key, (blocks, m))
+    counts = (jnp.argsort(u, axis=1) + 1).reshape(blocks * m)[:b]
+    cap = jnp.minimum(m, length)
+    short = jax.random.randint(jax.random.fold_in(key, 1), (b,), 1, cap + 1)
+    return jnp.where(counts <= cap, counts, short).astype(jnp.int32)
+
+
 def sample_indices(
     key: jax.Array, lengths: jax.Array, tmax: int, cfg: SamplerConfig
 ) -> BatchIndices:
     """Draw one batch's indices. lengths [N] int32 (each >= 1); tmax: padded length (static).
 
     Episodes are drawn uniformly with replacement. Observation steps are n distinct valid steps
-    (without replacement, n ~ U{1..min(obs_max, length)}); slots past n are masked out
-    (obs_valid False, index 0). Targets are drawn with replacement from the valid steps, or
-    (cfg.target_sampling 'unobserved') from the valid steps not observed, all of them only where
-    n = length.
+    (without replacement, n ~ U{1..min(obs_max, length)}, balanced over the batch:
+    ``sample_counts``); slots past n are masked out (obs_valid False, index 0). Targets are
+    drawn with replacement from the valid steps, or (cfg.target_sampling 'unobserved') from the
+    valid steps not observed, all of them only where n = length.
     """
     k_ep, k_n, k_perm, k_tgt, k_w, k_p = jax.random.split(key, 6)
     lengths = jnp.asarray(lengths, jnp.int32)
     b = cfg.batch_size
     episode = jax.random.randint(k_ep, (b,), 0, lengths.shape[0])
     length = lengths[episode]  # [B]
-    n = jax.random.randint(k_n, (b,), 1, jnp.minimum(cfg.obs_max, length) + 1)
+    n = sample_counts(k_n, length, cfg)
     # A random permutation of each row's valid steps: argsort of uniforms, padding last.
     steps = jnp.arange(max(int(tmax), cfg.obs_max))
     u = jax.random.uniform(k_perm, (b, steps.shape[0]))

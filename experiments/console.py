@@ -64,9 +64,13 @@ def train_summary(
     eval_metrics: Mapping[str, float] | None,
     seconds: float,
     figure: str | os.PathLike | None = None,
+    baselines: str | None = None,
+    config=None,
 ) -> str:
-    """The end-of-run lines of experiments.train: time, validation loss, and where each output
-    is (checkpoints, best parameters, figure, metrics, TensorBoard and how to view it)."""
+    """The end-of-run lines of experiments.train: time, validation loss, the whole-trajectory
+    validation errors beside the retrieval baselines (``baselines``, a Markdown table, with
+    ``config`` naming the split), and where each output is (checkpoints, best parameters,
+    figure, metrics, TensorBoard and how to view it)."""
     workdir = pathlib.Path(workdir)
     latest, best = _steps(workdir / ckpt_lib.CHECKPOINT_DIR), _steps(workdir / ckpt_lib.BEST_DIR)
     head = f"finished in {seconds:.1f} s"
@@ -85,4 +89,9 @@ def train_summary(
         rows.append(("tensorboard", str(workdir / TENSORBOARD_DIR)))
         rows.append(("view with", f"tensorboard --logdir {workdir}  (pip install -e '.[viz]')"))
     width = max(len(name) for name, _ in rows)
-    return "\n".join([head, f"outputs in {workdir}:"] + [f"  {n:<{width}}  {v}" for n, v in rows])
+    lines = [head]
+    if baselines:
+        split = "validation" if config is None else f"validation ({config.data.eval_split})"
+        lines += [f"{split}, whole trajectories (MSE) vs retrieval:", baselines]
+    lines += [f"outputs in {workdir}:"] + [f"  {n:<{width}}  {v}" for n, v in rows]
+    return "\n".join(lines)

@@ -1,4 +1,4 @@
-"""Paper 5.2: missing-modality prediction vs training-set size, DMBN vs MVAE, several seeds.
+"""Paper 5.2: missing-modality prediction vs training-set size, DMBN vs MVAE vs retrieval.
 
 python -m experiments.exp_missing_modality --workdir=runs/exp --sizes=5,10,20,40,80 --seeds=0,1,2
 python -m experiments.exp_missing_modality --workdir=runs/exp_tiny \
@@ -17,7 +17,11 @@ from experiments import cli, console
 
 _SIZES = flags.DEFINE_list("sizes", ["5", "10", "20", "40", "80"], "Training-set sizes.")
 _SEEDS = flags.DEFINE_list("seeds", ["0", "1", "2"], "Seeds (one run per size and seed).")
-_MODELS = flags.DEFINE_list("models", ["dmbn", "mvae"], "Models to compare.")
+_MODELS = flags.DEFINE_list(
+    "models",
+    ["dmbn", "mvae", "pixel_nn", "latent_nn"],
+    "Models to compare: trained (dmbn, mvae) and retrieval over the same trajectories.",
+)
 
 flags.adopt_module_key_flags(cli)  # --help lists the shared flags (--workdir, --data, ...)
 app.call_after_init(console.setup)  # plain log lines; orbax's INFO hidden
@@ -38,7 +42,7 @@ def main(argv: list[str]) -> None:
     )
     with cli.results_dir(common, missing_modality.NAME) as out:
         dataset = cli.resolve_dataset(common)
-        trainable = cli.trainable(common, options.models, dataset, missing_modality.RUNS)
+        trainable = cli.trainable(common, options.trained, dataset, missing_modality.RUNS)
         table = missing_modality.run(trainable, dataset, options, out)
     print(table)
     print(f"results in {out.final}")

@@ -20,9 +20,10 @@ import time
 
 from absl import app, flags
 
+from dmbn_jax.analysis.baselines import validation_summary
 from dmbn_jax.analysis.quickstart_figure import FIGURE_NAME
 from dmbn_jax.training import sharding
-from experiments import console, runtime_flags, trainers
+from experiments import console, datasets, runtime_flags, trainers
 
 _CONFIG = runtime_flags.define_config_flag(
     "config", None, "Config file (get_config()), e.g. experiments/configs/quickstart.py (required)."
@@ -50,8 +51,17 @@ def main(argv: list[str]) -> None:
     metrics = getattr(result, "eval_metrics", None)
     if metrics:
         print("validation:", {k: round(v, 6) for k, v in sorted(metrics.items())})
-    figure = f"{_WORKDIR.value}/{FIGURE_NAME}" if trainers.figure_enabled(_CONFIG.value) else None
-    print(console.train_summary(_WORKDIR.value, metrics, time.perf_counter() - start, figure))
+    for step, _, message in getattr(result, "collapse_warnings", []):
+        print(f"WARNING: training may have collapsed at step {step}: {message}")
+    table = None
+    config = _CONFIG.value
+    if trainers.model_name(config) == "dmbn" and metrics:
+        # Whole-trajectory errors on the validation split beside the retrieval baselines.
+        dataset = datasets.resolve_dataset(config.data, _WORKDIR.value)  # reuses the import
+        table = validation_summary(_WORKDIR.value, dataset)
+    figure = f"{_WORKDIR.value}/{FIGURE_NAME}" if trainers.figure_enabled(config) else None
+    seconds = time.perf_counter() - start
+    print(console.train_summary(_WORKDIR.value, metrics, seconds, figure, table, config))
 
 
 if __name__ == "__main__":

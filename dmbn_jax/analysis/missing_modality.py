@@ -21,6 +21,7 @@ import pathlib
 import numpy as np
 
 from dmbn_jax.analysis import metrics
+from dmbn_jax.analysis.baselines import RETRIEVAL_KINDS, retrieval_models
 from dmbn_jax.analysis.evaluation import (
     IMAGE_ONLY,
     JOINT_ONLY,
@@ -50,11 +51,12 @@ CONDITIONS = {"image only": IMAGE_ONLY, "joint only": JOINT_ONLY}
 @dataclasses.dataclass(frozen=True)
 class Options(EvalOptions):
     """EvalOptions (split default 'test') plus sizes: training-set sizes; seeds: one run per
-    seed and size; models: 'dmbn', 'mvae'."""
+    seed and size; models: 'dmbn', 'mvae' (trained) and the retrieval baselines 'pixel_nn',
+    'latent_nn' (over the same n training trajectories; latent-NN needs 'dmbn')."""
 
     sizes: tuple[int, ...] = (5, 10, 20, 40, 80)
     seeds: tuple[int, ...] = (0, 1, 2)
-    models: tuple[str, ...] = ("dmbn", "mvae")
+    models: tuple[str, ...] = ("dmbn", "mvae", "pixel_nn", "latent_nn")
 
     def __post_init__(self):
         super().__post_init__()
@@ -67,8 +69,21 @@ class Options(EvalOptions):
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"--seeds must be distinct integers, got {self.seeds}")
         unknown = sorted(set(self.models) - set(LABELS))
-        if not self.models or unknown:
-            raise ValueError(f"--models must be among {sorted(LABELS)}, got {self.models}")
+        if not self.trained or unknown:
+            raise ValueError(
+                f"--models must be among {sorted(LABELS)} with at least one trained model "
+                f"(dmbn, mvae), got {self.models}"
+            )
+        if "latent_nn" in self.models and "dmbn" not in self.models:
+            raise ValueError("--models: latent_nn uses the DMBN's encodings; add dmbn")
+
+    @property
+    def trained(self) -> tuple[str, ...]:
+        return tuple(m for m in self.models if m not in RETRIEVAL_KINDS)
+
+    @property
+    def retrieval(self) -> tuple[str, ...]:
+        return tuple(m for m in self.models if m in RETRIEVAL_KINDS)
 
 
 def subset_order(actions: list[str], seed: int) -> np.ndarray:
@@ -115,8 +130,8 @@ def run(trainable: Trainable, dataset: Dataset, options: Options, out: ResultsDi
     """Train the sweep of ``trainable.configs`` on subsets of ``dataset`` (or reuse it),
     evaluate, write results to ``out``; returns the summary Markdown."""
     split = options.split_or("test")
-    configs = {k: trainable.configs[k] for k in options.models}
-    train_split = configs[options.models[0]].data.train_split
+    configs = {k: trainable.configs[k] for k in options.trained}
+    train_split = configs[options.trained[0]].data.train_split
     eval_splits = {c.data.eval_split for c in configs.values()}
     for s in (train_split, split, *eval_splits):
         if s not in dataset.splits:
@@ -159,14 +174,21 @@ def _train_and_evaluate(trainable, options, dataset, configs, pool, split, eval_
         for n in sorted(options.sizes):
             tag = f"n{n}_s{seed}"
             subset = write_subset(dataset, root / "data" / tag, order[:n], eval_split)
-            for kind in options.models:
+            trained = {}
+            for kind in options.trained:
                 config = configs[kind].copy_and_resolve_references()
                 config.data.source = str(subset.path)
                 config.train.seed = int(seed)
-                model = trainable.train(config, root / kind / tag)
+                trained[kind] = trainable.train(config, root / kind / tag)
+            # Retrieval over the same n trajectories (latent-NN: this DMBN's encodings).
+            like = trained[options.trained[0]]
+            baselines = retrieval_models(
+                subset, "train", like, options.retrieval, trained.get("dmbn")
+            )
+            for kind, model in [*trained.items(), *((b.kind, b) for b in baselines)]:
                 if kind not in eval_sets:
                     # DMBN's conditioning rule for every model: the same steps for all.
-                    rule = configs[options.models[0]].eval
+                    rule = configs[options.trained[0]].eval
                     eval_sets[kind] = load_eval_set(
                         dataset, split, model.specs, rule, options.max_episodes
                     )

@@ -50,7 +50,8 @@ def make_eval_chunk(model, specs: Mapping[str, ModalitySpec]) -> Callable:
                 mean, std = pred[n]
                 mse = squared_error(specs[n], n, mean, data.arrays[n])
                 out[f"{cname}/{n}_mse"] = jnp.sum(jnp.where(mask, mse, 0.0), axis=1) / count
-                nll = nll + specs[n].loss_weight * gaussian_nll(mean, std, targets[n], mask)
+                per = gaussian_nll(mean, std, targets[n], mask, specs[n].loss_positions)
+                nll = nll + specs[n].loss_weight * per
             out[f"{cname}/nll"] = nll
         return out
 

@@ -19,6 +19,7 @@ from dmbn_jax.training import config_checks as checks
 from dmbn_jax.training.dmbn.evaluate import LOSS_KEY
 from dmbn_jax.training.dmbn.sampler import SamplerConfig
 from dmbn_jax.training.evaluate import validate_eval
+from dmbn_jax.training.train_state import LR_SCHEDULES, learning_rate_schedule
 
 SECTIONS = ("model", "data", "train", "eval")
 LOOP_KEYS = ("log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
@@ -28,20 +29,45 @@ LOOP_KEYS = ("log_every", "eval_every", "checkpoint_every", "keep_checkpoints")
 class StepConfig:
     """What the compiled train step depends on besides the model and the sampler (hashable).
 
-    learning_rate: Adam's; grad_clip_norm: global-norm clipping (0 = off); debug_nan_step >= 0:
-    NaN targets of ``debug_nan_modality`` at that step (tests the non-finite guard).
+    learning_rate: Adam's (the peak of the schedule); grad_clip_norm: global-norm clipping
+    (0 = off); debug_nan_step >= 0: NaN targets of ``debug_nan_modality`` at that step (tests
+    the non-finite guard). lr_schedule 'constant' (the paper) or 'cosine' (decay to
+    final_lr_fraction x lr at total_steps), after a linear warm-up of warmup_steps (0 = none);
+    total_steps matters only for 'cosine' (else 0, so runs of other lengths share programs).
     """
 
     learning_rate: float
     grad_clip_norm: float = 0.0
     debug_nan_step: int = -1
     debug_nan_modality: str = ""
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
+    final_lr_fraction: float = 0.0
+    total_steps: int = 0
 
     def __post_init__(self):
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be > 0: {self.learning_rate}")
         if self.grad_clip_norm < 0:
             raise ValueError(f"grad_clip_norm must be >= 0 (0 = off): {self.grad_clip_norm}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0: {self.warmup_steps}")
+        if not 0.0 <= self.final_lr_fraction <= 1.0:
+            raise ValueError(f"final_lr_fraction must be in [0, 1]: {self.final_lr_fraction}")
+
+    def schedule(self):
+        """The optax learning-rate schedule (a float when constant without warm-up)."""
+        if self.lr_schedule == "constant" and self.warmup_steps == 0:
+            return self.learning_rate
+        return learning_rate_schedule(
+            self.learning_rate,
+            self.lr_schedule,
+            self.warmup_steps,
+            self.total_steps,
+            self.final_lr_fraction,
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +94,7 @@ def sampler_config(train: ml_collections.ConfigDict, names: tuple[str, ...]) -> 
             availability=str(train.availability),
             drop_prob=float(train.drop_prob),
             dirichlet_alpha=float(train.dirichlet_alpha),
+            target_sampling=str(train.get("target_sampling", "all") or "all"),
         ),
         prefix="train.",
     )
@@ -82,12 +109,17 @@ def step_config(train: ml_collections.ConfigDict, names: tuple[str, ...]) -> Ste
             modality in names,
             f"train.debug_nan_modality {modality!r} is not a modality of {list(names)}",
         )
+    schedule = str(train.get("lr_schedule", "constant") or "constant")
     return checks.build(
         lambda: StepConfig(
             learning_rate=float(train.learning_rate),
             grad_clip_norm=float(train.get("grad_clip_norm", 0.0) or 0.0),
             debug_nan_step=nan_step,
             debug_nan_modality=modality,
+            lr_schedule=schedule,
+            warmup_steps=int(train.get("warmup_steps", 0) or 0),
+            final_lr_fraction=float(train.get("final_lr_fraction", 0.0) or 0.0),
+            total_steps=int(train.steps) if schedule == "cosine" else 0,
         ),
         prefix="train.",
     )
@@ -101,6 +133,10 @@ def validate_config(config: ml_collections.ConfigDict) -> Settings:
     checks.int_at_least(train, "steps", 0, "train")
     for key in LOOP_KEYS:
         checks.int_at_least(train, key, 1, "train")
+    collapse = float(train.get("collapse_grad_norm", 0.0) or 0.0)
+    checks.require(collapse >= 0.0, f"train.collapse_grad_norm must be >= 0: {collapse}")
+    limit = float(train.get("time_limit_s", 0.0) or 0.0)
+    checks.require(limit >= 0.0, f"train.time_limit_s must be >= 0 (0 = none): {limit}")
     settings = Settings(
         model=model,
         sampler=sampler_config(train, model.names),

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import pathlib
 from collections.abc import Iterator
 
@@ -154,26 +153,6 @@ def object_mask(images: np.ndarray, rgba) -> np.ndarray:
     chroma = x / np.maximum(total, 1.0)
     target = np.array([r, g, b]) / max(r + g + b, 1e-6)
     return (np.abs(chroma - target).max(-1) < 0.12) & (total[..., 0] > 150)
-
-
-def find_reference_data(src: str | pathlib.Path = "") -> pathlib.Path | None:
-    """The published data folder: `src` if given (FileNotFoundError if missing), else
-    $DMBN_REFERENCE_DATA, else ../shared/reference_data/data2020 beside the repository; None
-    when none of them exists."""
-    if src:
-        path = pathlib.Path(src).expanduser()
-        if not path.is_dir():
-            raise FileNotFoundError(f"{path}: published data folder does not exist")
-        return path
-    env = os.environ.get("DMBN_REFERENCE_DATA", "")
-    repo = pathlib.Path(__file__).resolve().parents[1]
-    for path in (
-        pathlib.Path(env) if env else None,
-        repo.parent / "shared" / "reference_data" / "data2020",
-    ):
-        if path is not None and path.is_dir():
-            return path
-    return None
 
 
 def mask_centroids(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -41,7 +41,7 @@ import ml_collections
 import numpy as np
 from tqdm import tqdm
 
-from dmbn_jax.data import DatasetWriter, Episode, load_dataset, make_splits
+from dmbn_jax.data import DatasetWriter, Episode, load_dataset, make_splits, reference_paths
 from envs import calibration
 from envs.actions import (
     ACTIONS,
@@ -439,7 +439,9 @@ def _contact_sheet(model, info, ds, settings, path: pathlib.Path, reference_src:
         f"{info.config.variant} scene"
     )
     parts = []
-    src = calibration.find_reference_data(reference_src)
+    src = None  # the comparison rows need the published data; skipped when it is not found
+    if reference_src or reference_paths.reference_found():
+        src = reference_paths.find_reference_src(reference_src, given_as="config.reference_src")
     if src is not None:
         firsts = [ds.actions.index(a) for a in dict.fromkeys(ds.actions)]
         ours = [

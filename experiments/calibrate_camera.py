@@ -27,6 +27,7 @@ import numpy as np
 import scipy.optimize
 from absl import app, flags
 
+from dmbn_jax.data import reference_paths
 from envs import calibration as cal
 from envs import robot
 from envs.scene import CALIBRATION_FILE, build_scene, lookat_xyaxes, scene_config
@@ -183,9 +184,9 @@ def main(argv: list[str]) -> None:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     out = pathlib.Path(_OUT.value)
     try:
-        src = cal.find_reference_data(_SRC.value)
-        if src is None:
-            raise FileNotFoundError("published data not found: pass --src=<data2020 dir>")
+        src = reference_paths.find_reference_src(
+            _SRC.value, given_as="--src", missing="no --src", hint=reference_paths.SRC_FLAG_HINT
+        )
         train, held = demo_range(_TRAIN.value), demo_range(_HELD_OUT.value)
         if out.exists() and not _OVERWRITE.value:
             print(f"calibrate_camera: {out} exists; printing only (--overwrite replaces it)")

@@ -7,11 +7,11 @@
   ``<workdir>/sim`` once (``config.data.simulate_episodes`` at ``simulate_image_size``);
 - 'auto': 'reference' when the published data is found, else 'simulate' (fresh machines).
 
-The published data's raw folder (`find_reference_src`) is ``config.data.reference_src``, else
-the environment variable ``DMBN_REFERENCE_DATA``, else ``../shared/reference_data/data2020``
-relative to the repository. In a multi-process run process 0 imports or simulates first and the
-others then load what it wrote. Training itself (dmbn_jax/training) only ever receives the
-resolved Dataset.
+The published data's raw folder (`dmbn_jax.data.reference_paths.find_reference_src`) is
+``config.data.reference_src``, else the environment variable ``DMBN_REFERENCE_DATA``, else
+``../shared/reference_data/data2020`` relative to the repository. In a multi-process run
+process 0 imports or simulates first and the others then load what it wrote. Training itself
+(dmbn_jax/training) only ever receives the resolved Dataset.
 """
 
 import os
@@ -22,43 +22,13 @@ import ml_collections
 
 from dmbn_jax.data import Dataset, load_dataset
 from dmbn_jax.data.reference_import import import_reference
+from dmbn_jax.data.reference_paths import find_reference_src, reference_found
 from dmbn_jax.training import sharding
 from experiments.configs import collect as collect_config
 
-REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
-REFERENCE_ENV = "DMBN_REFERENCE_DATA"
-DEFAULT_REFERENCE = REPO_ROOT.parent / "shared" / "reference_data" / "data2020"
 IMPORTED_DIR = "data"
 SIMULATED_DIR = "sim"
 SOURCES = ("auto", "reference", "simulate")
-
-
-def find_reference_src(src: str | os.PathLike = "") -> pathlib.Path:
-    """The published data folder: ``src`` if given, else $DMBN_REFERENCE_DATA, else
-    ``../shared/reference_data/data2020`` beside the repository. FileNotFoundError naming
-    what was tried."""
-    given = str(src) or os.environ.get(REFERENCE_ENV, "")
-    if given:
-        path = pathlib.Path(given).expanduser()
-        if not path.is_dir():
-            where = "config.data.reference_src" if src else f"${REFERENCE_ENV}"
-            raise FileNotFoundError(f"reference data folder {path} ({where}) does not exist")
-        return path
-    if DEFAULT_REFERENCE.is_dir():
-        return DEFAULT_REFERENCE
-    raise FileNotFoundError(
-        f"no dataset given and the published DMBN data was not found at {DEFAULT_REFERENCE}. "
-        "Pass --config.data.source=<dataset dir> or --config.data.reference_src=<data2020 dir> "
-        f"(or set ${REFERENCE_ENV})."
-    )
-
-
-def reference_found(src: str | os.PathLike = "") -> bool:
-    try:
-        find_reference_src(src)
-    except FileNotFoundError:
-        return False
-    return True
 
 
 def import_reference_once(src: str | os.PathLike, out: pathlib.Path) -> Dataset:

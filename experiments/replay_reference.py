@@ -22,6 +22,7 @@ import uuid
 import numpy as np
 from absl import app, flags
 
+from dmbn_jax.data import reference_paths
 from envs import calibration as cal
 from envs.contact_sheet import frame_indices, grid, save_png
 from envs.render import RenderSettings, StateRenderer
@@ -108,9 +109,9 @@ def main(argv: list[str]) -> None:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     workdir = pathlib.Path(_WORKDIR.value)
     try:
-        src = cal.find_reference_data(_SRC.value)
-        if src is None:
-            raise FileNotFoundError("published data not found: pass --src=<data2020 dir>")
+        src = reference_paths.find_reference_src(
+            _SRC.value, given_as="--src", missing="no --src", hint=reference_paths.SRC_FLAG_HINT
+        )
         if _EVERY.value < 1:
             raise ValueError(f"--every must be >= 1, got {_EVERY.value}")
         for name in ("replay.png", "replay.json"):

@@ -13,8 +13,7 @@ import pytest
 from PIL import Image
 
 from envs import collect  # isort: skip (picks the GL backend before mujoco is imported)
-from envs import calibration  # noqa: I001
-from dmbn_jax.data import IncompleteDatasetError, load_dataset  # noqa: I001
+from dmbn_jax.data import IncompleteDatasetError, load_dataset, reference_paths  # noqa: I001
 from experiments.configs.collect import get_config
 
 N = 4
@@ -149,7 +148,7 @@ def test_summary_table_and_contact_sheet(straight):
     table = collect.format_collection(summary)
     assert "push" in table and "grasp" in table and "train" in table and "hidden" in table
     # 2 episodes x 4 views, 6 frames each; with the published data also published vs ours
-    rows = 8 + 4 * (calibration.find_reference_data() is not None)
+    rows = 8 + 4 * (reference_paths.reference_found())
     with Image.open(workdir / "contact_sheet.png") as img:
         assert img.width > 6 * 128 and rows * 128 < img.height < (rows + 1) * 130
         assert np.asarray(img).std() > 10

@@ -7,6 +7,7 @@ import pathlib
 import ml_collections
 import pytest
 
+from dmbn_jax.data import reference_paths
 from experiments import datasets
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -27,8 +28,8 @@ def _data_config(source: str, reference_src: str = "") -> ml_collections.ConfigD
 @pytest.fixture
 def no_reference(tmp_path, monkeypatch):
     """No published data anywhere: no env var, the default location points nowhere."""
-    monkeypatch.delenv(datasets.REFERENCE_ENV, raising=False)
-    monkeypatch.setattr(datasets, "DEFAULT_REFERENCE", tmp_path / "nowhere")
+    monkeypatch.delenv(reference_paths.REFERENCE_ENV, raising=False)
+    monkeypatch.setattr(reference_paths, "DEFAULT_REFERENCE", tmp_path / "nowhere")
 
 
 def test_simulate_collects_once_and_reuses(tmp_path):
@@ -52,7 +53,8 @@ def test_missing_dataset_path_is_a_clear_error(tmp_path):
 
 
 def test_default_reference_is_relative_to_the_repository():
-    assert REPO.parent / "shared" / "reference_data" / "data2020" == datasets.DEFAULT_REFERENCE
+    expected = REPO.parent / "shared" / "reference_data" / "data2020"
+    assert expected == reference_paths.DEFAULT_REFERENCE
 
 
 def test_reference_lookup_order(tmp_path, monkeypatch, no_reference):
@@ -60,14 +62,14 @@ def test_reference_lookup_order(tmp_path, monkeypatch, no_reference):
     given.mkdir()
     env.mkdir()
     with pytest.raises(FileNotFoundError, match="published DMBN data was not found"):
-        datasets.find_reference_src("")
-    monkeypatch.setattr(datasets, "DEFAULT_REFERENCE", tmp_path)
-    assert datasets.find_reference_src("") == tmp_path
-    monkeypatch.setenv(datasets.REFERENCE_ENV, str(env))
-    assert datasets.find_reference_src("") == env
-    assert datasets.find_reference_src(str(given)) == given
-    monkeypatch.setenv(datasets.REFERENCE_ENV, str(tmp_path / "gone"))
+        reference_paths.find_reference_src("")
+    monkeypatch.setattr(reference_paths, "DEFAULT_REFERENCE", tmp_path)
+    assert reference_paths.find_reference_src("") == tmp_path
+    monkeypatch.setenv(reference_paths.REFERENCE_ENV, str(env))
+    assert reference_paths.find_reference_src("") == env
+    assert reference_paths.find_reference_src(str(given)) == given
+    monkeypatch.setenv(reference_paths.REFERENCE_ENV, str(tmp_path / "gone"))
     with pytest.raises(FileNotFoundError, match=r"gone \(\$DMBN_REFERENCE_DATA\) does not exist"):
-        datasets.find_reference_src("")
+        reference_paths.find_reference_src("")
     with pytest.raises(FileNotFoundError, match=r"nowhere \(config.data.reference_src\)"):
-        datasets.find_reference_src(str(tmp_path / "nowhere"))
+        reference_paths.find_reference_src(str(tmp_path / "nowhere"))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from learnable_data import write_learnable_dataset
 
-from dmbn_jax.data import load_dataset
+from dmbn_jax.data import load_dataset, reference_paths
 from dmbn_jax.model import vector_modality_config
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.dmbn.sampler import packed_size, sample_batch
@@ -205,8 +205,8 @@ def test_missing_reference_data_is_a_clear_error(dataset, tmp_path, monkeypatch)
     config.data.reference_src = str(tmp_path / "nowhere")
     with pytest.raises(FileNotFoundError, match="nowhere .* does not exist"):
         trainers.train(config, tmp_path / "a")
-    monkeypatch.delenv(datasets.REFERENCE_ENV, raising=False)
-    monkeypatch.setattr(datasets, "DEFAULT_REFERENCE", tmp_path / "none")
+    monkeypatch.delenv(reference_paths.REFERENCE_ENV, raising=False)
+    monkeypatch.setattr(reference_paths, "DEFAULT_REFERENCE", tmp_path / "none")
     config.data.reference_src = ""
     with pytest.raises(FileNotFoundError, match="published DMBN data was not found"):
         trainers.train(config, tmp_path / "b")

@@ -134,6 +134,10 @@ def validate_config(config: ml_collections.ConfigDict) -> None:
         if config[name] < -1:
             raise ValueError(f"config.{name} must be -1 (scene's value) or >= 0")
     make_splits(0, dict(config.splits), int(config.split_seed))  # checks the fractions
+    if config.get("joint_source", "measured") not in JOINT_SOURCES:
+        raise ValueError(
+            f"config.joint_source must be one of {JOINT_SOURCES}, got {config.joint_source!r}"
+        )
     if not config.success_tolerance > 0:
         raise ValueError(f"config.success_tolerance must be > 0, got {config.success_tolerance}")
 
@@ -223,6 +227,10 @@ def episode_plan(
     return EpisodePlan(names, np.array(thetas), np.array(xy).reshape(-1, 2), timings)
 
 
+# The 'joint' modality: the measured joint angles ('measured', as the published data), or the
+# servo references that produced them ('reference': what executing a trajectory needs; the
+# measured angles lag the references and a closed hand's stop at the object).
+JOINT_SOURCES = {"measured": "joint", "reference": "joint_ref"}
 MOVED = 0.003  # m: the object has moved (the published episodes' contact frame, same rule)
 
 
@@ -262,6 +270,7 @@ def _scene_record(config, physics: str, model, info, settings: RenderSettings) -
         "theta_rule": "sample_thetas(np.random.default_rng([seed, i]), 1, action)",
         "object_spread": float(config.object_spread),
         "vary_timing": bool(config.vary_timing),
+        "joint_source": str(config.get("joint_source", "measured")),
     }
 
 
@@ -306,11 +315,13 @@ def make_episode(
     index: int,
     agent: str,
     extra_info: Mapping[str, Any] | None = None,
+    joint_source: str = "measured",
 ) -> Episode:
     """Episode b of a rollout batch (its first length[b] frames) with its rendered frames
-    [T, H, W, 3]."""
+    [T, H, W, 3]; its 'joint' modality from JOINT_SOURCES[joint_source]."""
     t = int(traj["length"][b])
-    arrays = {"image": frames[:t], "joint": np.asarray(traj["joint"][b, :t], np.float32)}
+    joint = np.asarray(traj[JOINT_SOURCES[joint_source]][b, :t], np.float32)
+    arrays = {"image": frames[:t], "joint": joint}
     arrays.update({k: np.asarray(traj[k][b, :t]) for k in _EXTRAS if k in traj})
     info = {
         "index": index,
@@ -530,8 +541,9 @@ def collect_dataset(
                     if info.has_other:
                         extra["min_agent_distance"] = agent_clearance(model, info, q)
                     ep = make_episode(
-                        traj, i - b0, f, plan.actions[i], plan.thetas[i], i, config.agent, extra
-                    )
+                        traj, i - b0, f, plan.actions[i], plan.thetas[i], i, config.agent, extra,
+                        str(config.get("joint_source", "measured")),
+                    )  # fmt: skip
                     writer.add(ep)
                     if callback is not None:
                         callback(i, ep)

@@ -56,7 +56,7 @@ def test_mapping_follows_each_variants_geometry(variant, yaw, effect):
     travels along the effect-based angle in our frame and along theta in the actor's."""
     model, info = build_scene(mirror.scene_config(variant, IMAGE))
     actor, me = info.agents["other"], info.agents["self"]
-    assert actor.base_yaw == pytest.approx(yaw) and me.base_yaw == 0.0
+    assert mirror.angle_between(actor.base_yaw, yaw) < 1e-9 and me.base_yaw == 0.0
     for theta in (math.pi, math.pi + D(30)):
         exp = mirror.expected_responses("pull", theta, actor.base_yaw, me.base_yaw)
         assert exp["egocentric"] == Response("push", float(mirror.wrap(theta)))
@@ -89,7 +89,16 @@ def test_grasp_and_push_mappings():
 # ------------------------------------------------------------- recorded trajectories
 
 LIBRARY = [("push", a) for a in (0, 90, 180, 270)] + [("grasp", a) for a in (0, 90, 180, 270)]
-QUERIES = [("push", 100), ("grasp", 190), ("push", 345), ("grasp", 75), ("push", 200)]
+# Queries lie within 45 degrees of a library angle on the same side of 180 degrees: across it
+# the arm swings the other way round (envs/actions.py), so 170 and 190 look nothing alike.
+QUERIES = [("push", 100), ("grasp", 150), ("push", 345), ("grasp", 75), ("push", 240)]
+
+
+def _held(arrays, length: int | None = None) -> np.ndarray:
+    """Episodes of different lengths stacked [B, T, ...], each holding its last frame (as a
+    rollout does past an episode's end)."""
+    length = length or max(len(a) for a in arrays)
+    return np.stack([np.concatenate([a, np.repeat(a[-1:], length - len(a), 0)]) for a in arrays])
 
 
 def _simulate(items):
@@ -103,7 +112,7 @@ def recorded():
     at other angles."""
     lib_obs, queries = _simulate(LIBRARY), _simulate(QUERIES)
     lib = mirror.Library(
-        images=np.stack([o.images for o in lib_obs]),
+        images=_held([o.images for o in lib_obs]),
         lengths=np.array([len(o.images) for o in lib_obs]),
         actions=tuple(a for a, _ in LIBRARY),
         thetas=np.array([D(t) for _, t in LIBRARY]),
@@ -114,7 +123,8 @@ def recorded():
 
 def test_image_judge_classifies_recorded_trajectories(recorded):
     lib, queries = recorded
-    idx, dist = mirror.nearest(np.stack([q.images for q in queries]), lib)
+    lengths = [len(q.images) for q in queries]
+    idx, dist = mirror.nearest(_held([q.images for q in queries]), lib, lengths)
     for q, i in zip(queries, idx, strict=True):
         r = lib.response(int(i))
         assert r.action == q.scenario.action, (q.key, str(r))
@@ -128,7 +138,7 @@ def test_image_judge_classifies_recorded_trajectories(recorded):
 
 def test_joint_judge_executes_recorded_trajectories(recorded):
     _, queries = recorded
-    runs = mirror.Executor(IMAGE).run(np.stack([q.joint for q in queries]))
+    runs = mirror.Executor(IMAGE).run(_held([q.joint for q in queries]))
     for q, ex in zip(queries, runs, strict=True):
         assert ex.response is not None, q.key
         assert ex.response.action == q.scenario.action, (q.key, ex.effect)
@@ -139,7 +149,7 @@ def test_joint_judge_executes_recorded_trajectories(recorded):
 
 def test_disturbed_fires_on_noise_images(recorded):
     lib, queries = recorded
-    images = np.stack([q.images for q in queries])
+    images = _held([q.images for q in queries])
     _, clean = mirror.nearest(images, lib)
     threshold = mirror.disturbed_threshold(clean)
     noise = np.random.default_rng(0).uniform(size=images.shape).astype(np.float32)
@@ -150,14 +160,18 @@ def test_disturbed_fires_on_noise_images(recorded):
     assert np.sum(clean > threshold) <= 1  # the 99th percentile of 5
 
 
-def test_trajectory_distance_is_the_mean_per_frame_mse(recorded):
+def test_trajectory_distance_is_the_mean_per_frame_mse_in_normalised_time(recorded):
     lib, queries = recorded
-    pred = queries[0].images[None].astype(np.float32) / 255.0
-    d = mirror.trajectory_distances(pred, lib, chunk=3)
-    brute = np.mean(
-        np.square(pred[:, None] - lib.images[None].astype(np.float32) / 255.0), (2, 3, 4, 5)
-    )
-    np.testing.assert_allclose(d, brute, rtol=1e-4, atol=1e-7)
+    q = queries[0]
+    pred = _held([q.images], lib.images.shape[1] + 5).astype(np.float32) / 255.0
+    d = mirror.trajectory_distances(pred, lib, np.array([len(q.images)]), chunk=3)
+    phases = np.linspace(0, 1, mirror.PHASES)
+    at = lambda x, n: x[np.rint(phases * (n - 1)).astype(int)].astype(np.float32)
+    brute = [
+        np.mean(np.square(at(pred[0], len(q.images)) - at(img, n) / 255.0))
+        for img, n in zip(lib.images, lib.lengths, strict=True)
+    ]
+    np.testing.assert_allclose(d[0], brute, rtol=1e-4, atol=1e-7)
 
 
 def test_conditioning_step_is_just_before_the_actor_acts():
@@ -170,3 +184,18 @@ def test_conditioning_step_is_just_before_the_actor_acts():
     assert obs.cond == closing - 1
     assert np.allclose(obs.joint, obs.joint[0], atol=1e-3)  # the observer stays at home
     assert np.allclose(obs.object_pos[: obs.cond + 1], obs.object_pos[0], atol=1e-3)
+
+
+def test_a_scenario_is_preset_numbers_and_a_new_scene_is_a_config_value():
+    entries = {
+        "moved": {"variant": "other_left", "action": "pull", "theta_deg": 180,
+                  "scene": {"other_base": [0.1, 0.6, -1.4], "object_rgba": None}},
+    }  # fmt: skip
+    (s,) = mirror_scenarios.scenarios_from_config(entries)
+    config = s.scene_at(IMAGE)
+    assert config.other_base == (0.1, 0.6, -1.4) and config.other_kind == "arm"
+    assert config.object_rgba == mirror.scene_config("other_left", IMAGE).object_rgba
+    with pytest.raises(ValueError, match="unknown scene fields"):
+        mirror_scenarios.Scenario("bad", "default", "self", "push", 0.0, scene=(("size", 2),))
+    with pytest.raises(ValueError, match="no other agent"):
+        mirror_scenarios.Scenario("alone", "blue_object", "other", "push", 0.0)

@@ -45,10 +45,10 @@ DEFAULT = "default (test split)"
 def generalization_scenarios(variants: Sequence[str], episodes: int, seed: int) -> list[Scenario]:
     """Our robot's pushes and grasps in each variant, angles drawn as envs.collect draws a
     collection's (seed, i)."""
-    actions, thetas = episode_plan(seed, episodes, ("push", "grasp"))
+    plan = episode_plan(seed, episodes, ("push", "grasp"))
     out = []
     for variant in variants:
-        for i, (a, t) in enumerate(zip(actions, thetas, strict=True)):
+        for i, (a, t) in enumerate(zip(plan.actions, plan.thetas, strict=True)):
             out.append(
                 Scenario(
                     name=f"{variant}_{i}_{a}",

@@ -6,10 +6,12 @@ The paper judged by eye; here every imagined trajectory is judged by stated crit
 - From the joints (image + joint model): the predicted joint trajectory is EXECUTED on our robot
   in the default scene (position references, contact physics; envs/execute.py). The object
   rose more than LIFT_THRESHOLD: a grasp, its angle the direction in which the hand approached
-  the object; otherwise it travelled more than MOVE_THRESHOLD on the table: a push, its angle
-  the direction of travel; otherwise no action.
+  the object (where it first came down past the object's top + APPROACH_ABOVE_TOP); otherwise
+  it travelled more than MOVE_THRESHOLD on the table: a push, its angle the direction of
+  travel; otherwise no action.
 - From the images (both models): the training trajectory nearest to the predicted frames
-  (mean squared pixel difference over all frames) gives the action and the angle.
+  (mean squared pixel difference at PHASES common normalised times: the model imagines in
+  normalised time, and episodes differ in length) gives the action and the angle.
 - Disturbed: that nearest distance exceeds the DISTURBED_PERCENTILE-th percentile of the same
   distance over the model's own predictions of test episodes: "Fail", as in Table 1.
 - Verdict (`verdict`): 'egocentric' if the response is the observed action at the observed
@@ -28,17 +30,20 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from envs.execute import execute, object_effect
-from envs.scene import SceneConfig, SceneInfo, build_scene
+from envs.scene import SceneConfig, SceneInfo, build_scene, config_from_mapping
 
 LIFT_THRESHOLD = 0.15  # m: the executed object's final rise above which the action is a grasp
 MOVE_THRESHOLD = 0.10  # m: else its horizontal travel above which it is a push
-APPROACH_HEIGHT = 0.05  # m: a grasp's angle is read where the hand first comes this low
+APPROACH_ABOVE_TOP = 0.02  # m: a grasp's angle is read where the TCP first comes this close
+# above the object's top (on the way down behind it)
+PHASES = 32  # normalised times (0..1) at which the image judge compares trajectories
 ANGLE_TOLERANCE = math.radians(45)  # a response matches an expected angle within this
 DISTURBED_PERCENTILE = 99.0  # of the nearest-trajectory distance over the model's test predictions
 IMITATION_MIN_EFFECT = 0.20  # m: executed imitation moves or lifts the object at least this
@@ -50,7 +55,8 @@ EXPECTED = ("egocentric", "effect-based")
 THRESHOLDS = {
     "lift_threshold_m": LIFT_THRESHOLD,
     "move_threshold_m": MOVE_THRESHOLD,
-    "approach_height_m": APPROACH_HEIGHT,
+    "approach_above_object_top_m": APPROACH_ABOVE_TOP,
+    "image_judge_phases": PHASES,
     "angle_tolerance_deg": math.degrees(ANGLE_TOLERANCE),
     "disturbed_percentile": DISTURBED_PERCENTILE,
     "imitation_min_effect_m": IMITATION_MIN_EFFECT,
@@ -58,10 +64,14 @@ THRESHOLDS = {
 }
 
 
-def scene_config(variant: str, image_size: int) -> SceneConfig:
-    """The scene of a named variant: the ONE place the mirror experiments build scenes from
-    (scenario variants, the default scene imagined actions are executed in)."""
-    return SceneConfig(variant=variant, image_size=int(image_size))
+def scene_config(
+    variant: str, image_size: int, overrides: Mapping[str, Any] | None = None
+) -> SceneConfig:
+    """The scene of preset `variant` (envs.scene.PRESETS) with `overrides` (SceneConfig field
+    numbers; None values keep the preset's): the ONE place the mirror experiments make scenes
+    (scenario scenes, the default scene imagined actions are executed in). ValueError for an
+    unknown variant or field, or a bad value."""
+    return config_from_mapping(variant, overrides or {}, image_size=int(image_size))
 
 
 def wrap(angle):
@@ -170,39 +180,56 @@ def _frame_distances(pred: jax.Array, lib: jax.Array) -> jax.Array:
     return jnp.maximum(sq - 2.0 * cross, 0.0)
 
 
-def trajectory_distances(pred_images: np.ndarray, library: Library, chunk: int = 16) -> np.ndarray:
-    """Per-frame distance [Q, N] of predicted trajectories to every library trajectory: the mean
-    over their common steps of the mean squared pixel difference ([0, 1] units).
+def phase_frames(x: np.ndarray, lengths: np.ndarray, phases: int = PHASES) -> np.ndarray:
+    """x [B, T, ...] at `phases` normalised times linspace(0, 1) of each episode's own length
+    (lengths [B]; the nearest recorded frame) -> [B, phases, ...]."""
+    lengths = np.clip(np.asarray(lengths, np.int64), 1, x.shape[1])
+    idx = np.rint(np.linspace(0.0, 1.0, phases)[None] * (lengths[:, None] - 1)).astype(np.int64)
+    return np.take_along_axis(x, idx.reshape(*idx.shape, *([1] * (x.ndim - 2))), axis=1)
 
-    pred_images: float [Q, T, H, W, 3] in [0, 1] (or uint8); steps past a library trajectory's
-    length (or past T) are not compared. The library goes through in chunks of `chunk`
-    trajectories (bounded memory; the last chunk is padded so one program serves all).
+
+def trajectory_distances(
+    pred_images: np.ndarray,
+    library: Library,
+    lengths: np.ndarray | None = None,
+    chunk: int = 16,
+) -> np.ndarray:
+    """Per-frame distance [Q, N] of predicted trajectories to every library trajectory: the mean
+    over PHASES normalised times (each trajectory at its own length) of the mean squared pixel
+    difference ([0, 1] units).
+
+    pred_images: float [Q, T, H, W, 3] in [0, 1] (or uint8); lengths [Q]: their valid steps
+    (default T). The library goes through in chunks of `chunk` trajectories (bounded memory;
+    the last chunk is padded so one program serves all).
     """
     pred = np.asarray(pred_images)
+    if pred.shape[2:] != library.images.shape[2:]:
+        raise ValueError(
+            f"predicted frames {pred.shape[2:]} != training frames {library.images.shape[2:]}"
+        )
+    q, n = pred.shape[0], library.images.shape[0]
+    lengths = np.full(q, pred.shape[1]) if lengths is None else np.asarray(lengths)
+    pred = phase_frames(pred, lengths)
     pred = pred.astype(np.float32) / 255.0 if pred.dtype == np.uint8 else pred.astype(np.float32)
-    lib = library.images
-    if pred.shape[2:] != lib.shape[2:]:
-        raise ValueError(f"predicted frames {pred.shape[2:]} != training frames {lib.shape[2:]}")
-    q, n = pred.shape[0], lib.shape[0]
-    steps = min(pred.shape[1], lib.shape[1])
+    lib = phase_frames(library.images, library.lengths)
     frame = int(np.prod(lib.shape[2:]))
-    pred_flat = jnp.asarray(pred[:, :steps].reshape(q, steps, frame))
+    pred_flat = jnp.asarray(pred.reshape(q, PHASES, frame))
     size = min(chunk, n)
     parts = []
     for start in range(0, n, size):
         idx = np.minimum(np.arange(start, start + size), n - 1)
-        block = lib[idx, :steps].reshape(size, steps, frame)
+        block = lib[idx].reshape(size, PHASES, frame)
         parts.append(np.asarray(_frame_distances(pred_flat, block))[:, : min(size, n - start)])
-    per_step = np.concatenate(parts, axis=1).astype(np.float64) / frame  # [Q, N, steps]
-    common = np.minimum(np.asarray(library.lengths), steps)  # [N]
-    mask = np.arange(steps)[None, :] < common[:, None]
-    return np.sum(per_step * mask[None], axis=2) / common[None, :]
+    per_step = np.concatenate(parts, axis=1).astype(np.float64) / frame  # [Q, N, PHASES]
+    return per_step.mean(axis=2)
 
 
-def nearest(pred_images: np.ndarray, library: Library) -> tuple[np.ndarray, np.ndarray]:
+def nearest(
+    pred_images: np.ndarray, library: Library, lengths: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(position in the library int [Q], distance [Q]) of each prediction's nearest training
-    trajectory (see `trajectory_distances`)."""
-    d = trajectory_distances(pred_images, library)
+    trajectory (see `trajectory_distances`; lengths [Q]: the predictions' valid steps)."""
+    d = trajectory_distances(pred_images, library, lengths)
     idx = np.argmin(d, axis=1)
     return idx, d[np.arange(d.shape[0]), idx]
 
@@ -235,17 +262,23 @@ class Executed:
     object_pos: np.ndarray
 
 
-def approach_angle(tcp: np.ndarray, object_start: np.ndarray, table_z: float, yaw: float) -> float:
+def approach_angle(tcp: np.ndarray, object_start: np.ndarray, top_z: float, yaw: float) -> float:
     """Angle (rad, in the frame of an agent of base yaw `yaw`) in which the hand approached the
-    object: from the hand where it first came within APPROACH_HEIGHT of the table towards the
-    object's start. tcp [T, 3]; nan if it never came that low or came down on the object."""
-    low = np.flatnonzero(np.asarray(tcp)[:, 2] - table_z < APPROACH_HEIGHT)
+    object: from the TCP where it first came below top_z + APPROACH_ABOVE_TOP (top_z: the
+    object's top, world m) towards the object's start. tcp [T, 3]; nan if it never came that
+    low or came down on the object."""
+    low = np.flatnonzero(np.asarray(tcp)[:, 2] < top_z + APPROACH_ABOVE_TOP)
     if low.size == 0:
         return math.nan
     d = np.asarray(object_start[:2], np.float64) - np.asarray(tcp[low[0], :2], np.float64)
     if np.linalg.norm(d) < 1e-3:
         return math.nan
     return float(wrap(math.atan2(d[1], d[0]) - yaw))
+
+
+def object_top(info: SceneInfo) -> float:
+    """World height (m) of the resting object's top."""
+    return float(info.object_start[2] + info.object_half_height)
 
 
 def classify_effect(effect: Mapping[str, float], approach: float) -> Response | None:
@@ -282,7 +315,7 @@ class Executor:
             obj = np.asarray(out["object_pos"][b], np.float64)
             effect = dict(object_effect(obj, me.base_yaw))
             approach = approach_angle(
-                out["ee_pose"][b][:, :3], obj[0], self.info.table_z, me.base_yaw
+                out["ee_pose"][b][:, :3], obj[0], object_top(self.info), me.base_yaw
             )
             results.append(
                 Executed(

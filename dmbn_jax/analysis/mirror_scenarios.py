@@ -1,10 +1,11 @@
 """Scenarios of the mirror experiments as data, and their simulated observations.
 
-A scenario is (scene variant, acting agent, action, angle in the actor's frame) plus jittered
-angles; `simulate` plans the actor's action (envs/actions.py), runs it with contact physics
-(C MuJoCo), renders what our camera sees and finds the conditioning step: just before the ACTING
-agent interacts with the object (its touch, its hand starting to close, or the object starting
-to move; the observer's static hand plays no part).
+A scenario is (scene: a preset of envs.scene.PRESETS plus any of its numbers overridden, acting
+agent, action, angle in the actor's frame) plus jittered angles; `simulate` plans the actor's
+action (envs/actions.py), runs it with contact physics (C MuJoCo), renders what our camera sees
+and finds the conditioning step: just before the ACTING agent interacts with the object (its
+touch, its hand starting to close, or the object starting to move). The observer waits in its
+idle pose, clear of the object (envs/scene.py), so its hand plays no part.
 """
 
 from __future__ import annotations
@@ -12,27 +13,37 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from dmbn_jax.analysis.mirror import Response, approach_angle, expected_responses, scene_config
+from dmbn_jax.analysis.mirror import (
+    Response,
+    approach_angle,
+    expected_responses,
+    object_top,
+    scene_config,
+)
 from dmbn_jax.training.evaluate import conditioning_step
 from envs.actions import ACTIONS, validate_action
 from envs.execute import object_effect
 from envs.render import RenderSettings, StateRenderer
 from envs.rollout import plan_episodes, rollout_c
-from envs.scene import VARIANTS, build_scene, other_agent_layout
+from envs.scene import SceneConfig, build_scene
 
+_PER_FRAME = ("qpos", "joint", "joint_ref", "object_pos", "ee_pose", "other_joint", "other_ee_pose")
 MOTION_THRESHOLD = 0.005  # m: the object has started to move (as the training evaluation's rule)
 HAND_THRESHOLD = 0.005  # the actor's hand opening has started to change (ditto)
 
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
-    """One observation case. theta: the paper's angle (rad, actor's frame); jitter: offsets
-    (rad) of the extra angles; figure / row: the paper's figure label and row ('' / 0: none);
-    case: Table 1 case ('' none); paper: the paper's outcome ('egocentric', 'effect-based' or
-    '' when the paper shows none, e.g. our robot acting)."""
+    """One observation case. variant: the scene preset; scene: (field, value) pairs of
+    SceneConfig numbers overriding the preset's (e.g. (("other_base", (0.3, 0.4, -2.2)),));
+    theta: the paper's angle (rad, actor's frame); jitter: offsets (rad) of the extra angles;
+    figure / row: the paper's figure label and row ('' / 0: none); case: Table 1 case ('' none);
+    paper: the paper's outcome ('egocentric', 'effect-based' or '' when the paper shows none,
+    e.g. our robot acting)."""
 
     name: str
     variant: str
@@ -44,16 +55,28 @@ class Scenario:
     row: int = 0
     case: str = ""
     paper: str = ""
+    scene: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self):
-        if self.variant not in VARIANTS:
-            raise ValueError(f"scenario {self.name!r}: unknown variant {self.variant!r}")
+        try:
+            config = self.scene_at(64)
+        except ValueError as err:
+            raise ValueError(f"scenario {self.name!r}: {err}") from None
         if self.action not in ACTIONS:
             raise ValueError(f"scenario {self.name!r}: unknown action {self.action!r}")
-        if self.agent == "other" and other_agent_layout(scene_config(self.variant, 64)) is None:
-            raise ValueError(f"scenario {self.name!r}: variant {self.variant!r} has no other agent")
         if self.agent not in ("self", "other"):
             raise ValueError(f"scenario {self.name!r}: agent must be 'self' or 'other'")
+        if self.agent == "other" and not config.has_other:
+            raise ValueError(f"scenario {self.name!r}: its scene has no other agent")
+
+    def scene_at(self, image_size: int) -> SceneConfig:
+        """Its SceneConfig rendered at image_size."""
+        return scene_config(self.variant, image_size, dict(self.scene))
+
+    @property
+    def scene_key(self) -> tuple:
+        """Scenarios with equal keys share one built scene."""
+        return (self.variant, self.scene)
 
     @property
     def thetas(self) -> tuple[float, ...]:
@@ -61,9 +84,18 @@ class Scenario:
         return (self.theta, *(self.theta + j for j in self.jitter))
 
 
+def _overrides(scene: Mapping | None) -> tuple[tuple[str, Any], ...]:
+    """Sorted (field, value) pairs of the non-None entries (lists as tuples)."""
+    items = dict(scene or {}).items()
+    return tuple(
+        sorted((str(k), tuple(v) if isinstance(v, list) else v) for k, v in items if v is not None)
+    )
+
+
 def scenarios_from_config(entries: Mapping) -> list[Scenario]:
-    """Scenarios from a config section name -> {variant, agent, action, theta_deg, jitter_deg,
-    figure, row, case, paper} (angles in degrees there)."""
+    """Scenarios from a config section name -> {variant, scene (SceneConfig overrides, None
+    keeps the preset's), agent, action, theta_deg, jitter_deg, figure, row, case, paper}
+    (angles in degrees there)."""
     out = []
     for name, e in entries.items():
         out.append(
@@ -78,6 +110,7 @@ def scenarios_from_config(entries: Mapping) -> list[Scenario]:
                 row=int(e.get("row", 0)),
                 case=str(e.get("case", "")),
                 paper=str(e.get("paper", "")),
+                scene=_overrides(e.get("scene")),
             )
         )
     if not out:
@@ -89,10 +122,11 @@ def scenarios_from_config(entries: Mapping) -> list[Scenario]:
 class Observation:
     """One simulated episode of a scenario at one angle, as our camera saw it.
 
-    images uint8 [T, H, W, 3]; joint float32 [T, 7] (OUR robot's joints: the truth when we
-    act); object_pos [T, 3]; qpos [T, nq]; cond: the conditioning step; expected: the
-    egocentric and effect-based responses; observed: the actor's measured outcome in its frame
-    (object_effect keys + 'approach'); actor_yaw, observer_yaw: base yaws (rad, world).
+    images uint8 [T, H, W, 3]; joint float32 [T, 7] (OUR robot's joint references, the mirror
+    data's joint modality: the truth when we act); object_pos [T, 3]; qpos [T, nq]; cond: the
+    conditioning step; expected: the egocentric and effect-based responses; observed: the
+    actor's measured outcome in its frame (object_effect keys + 'approach'); actor_yaw,
+    observer_yaw: base yaws (rad, world).
     """
 
     scenario: Scenario
@@ -137,17 +171,17 @@ def simulate(scenarios: Sequence[Scenario], image_size: int) -> list[Observation
     """Every scenario at each of its angles: plan, contact physics (C MuJoCo), render at
     image_size x image_size; one scene per variant. Raises ValueError for an unreachable or
     invalid action before anything runs."""
-    by_variant: dict[str, list[Scenario]] = {}
+    by_scene: dict[tuple, list[Scenario]] = {}
     for s in scenarios:
-        by_variant.setdefault(s.variant, []).append(s)
-    built = {v: build_scene(scene_config(v, image_size)) for v in by_variant}
-    for v, items in by_variant.items():  # every check before any physics
+        by_scene.setdefault(s.scene_key, []).append(s)
+    built = {k: build_scene(items[0].scene_at(image_size)) for k, items in by_scene.items()}
+    for k, items in by_scene.items():  # every check before any physics
         for s in items:
             for theta in s.thetas:
-                validate_action(s.action, theta, s.agent, built[v][1])
+                validate_action(s.action, theta, s.agent, built[k][1])
     out = []
-    for v, items in by_variant.items():
-        model, info = built[v]
+    for k, items in by_scene.items():
+        model, info = built[k]
         with StateRenderer(model, info.camera, RenderSettings(image_size, image_size)) as r:
             for s in items:
                 thetas = np.array(s.thetas)
@@ -161,22 +195,23 @@ def simulate(scenarios: Sequence[Scenario], image_size: int) -> list[Observation
 def _observation(s: Scenario, theta: float, paper: bool, traj, b: int, info, renderer):
     actor = info.agents[s.agent]
     observer = info.agents["self"]
-    if s.agent == "self":
-        hand, tcp = traj["joint"][b][:, -1], traj["ee_pose"][b][:, :3]
-    else:
-        hand, tcp = traj["other_joint"][b][:, -1], traj["other_ee_pose"][b][:, :3]
-    obj = np.asarray(traj["object_pos"][b], np.float64)
+    n = int(traj["length"][b])  # the batch is padded to its longest episode
+    touch = int(traj["touch_step"][b])
+    traj = {k: v[b, :n] for k, v in traj.items() if k in _PER_FRAME}
+    prefix = "" if s.agent == "self" else "other_"
+    hand, tcp = traj[prefix + "joint"][:, -1], traj[prefix + "ee_pose"][:, :3]
+    obj = np.asarray(traj["object_pos"], np.float64)
     observed = dict(object_effect(obj, actor.base_yaw))
-    observed["approach"] = approach_angle(tcp, obj[0], info.table_z, actor.base_yaw)
+    observed["approach"] = approach_angle(tcp, obj[0], object_top(info), actor.base_yaw)
     return Observation(
         scenario=s,
         theta=theta,
         paper_angle=paper,
-        images=renderer.render(traj["qpos"][b]),
-        joint=np.asarray(traj["joint"][b], np.float32),
+        images=renderer.render(traj["qpos"]),
+        joint=np.asarray(traj["joint_ref"], np.float32),
         object_pos=obj.astype(np.float32),
-        qpos=np.asarray(traj["qpos"][b]),
-        cond=actor_conditioning_step(obj, hand, int(traj["touch_step"][b])),
+        qpos=np.asarray(traj["qpos"]),
+        cond=actor_conditioning_step(obj, hand, touch),
         expected=expected_responses(s.action, theta, actor.base_yaw, observer.base_yaw),
         observed=observed,
         actor_yaw=float(actor.base_yaw),

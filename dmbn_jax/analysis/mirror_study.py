@@ -132,11 +132,19 @@ def observation_data(observations: Sequence[Observation], image_size: int) -> Tr
     return TrajectoryData(arrays={"image": images, "joint": joint}, t=t, lengths=lengths)
 
 
+def hold_last(x: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """x [N, T, ...] with every step at or past lengths[n] replaced by step lengths[n] - 1 (as a
+    rollout holds its last state), so padded steps neither show nor execute anything."""
+    steps = np.minimum(np.arange(x.shape[1])[None], np.asarray(lengths)[:, None] - 1)
+    return np.take_along_axis(x, steps.reshape(*steps.shape, *([1] * (x.ndim - 2))), axis=1)
+
+
 def predict(
     model: Model, data: TrajectoryData, cond: np.ndarray, chunk: int
 ) -> dict[str, np.ndarray]:
     """Whole trajectories imagined from the image at step cond [N] alone (w_joint = 0), in
-    chunks of `chunk` episodes (the last padded)."""
+    chunks of `chunk` episodes (the last padded); steps past an episode's length hold its last
+    predicted step (`hold_last`)."""
     n = len(cond)
     size = min(chunk, n)
     parts: dict[str, list] = {}
@@ -150,7 +158,8 @@ def predict(
         out = predict_trajectories(model, part, np.asarray(cond)[idx], IMAGE_ONLY)
         for k, v in out.items():
             parts.setdefault(k, []).append(v[: min(size, n - start)])
-    return {k: np.concatenate(v) for k, v in parts.items()}
+    lengths = np.asarray(data.lengths)
+    return {k: hold_last(np.concatenate(v), lengths) for k, v in parts.items()}
 
 
 def calibration_set(dataset: Dataset, model: Model, split: str = "test") -> EvalSet:
@@ -180,7 +189,7 @@ def calibrate(model: Model, calib: EvalSet, lib: Library, chunk: int) -> Calibra
     for back in range(CALIBRATION_STEPS):
         cond = np.maximum(calib.cond - back, 0)
         images = predict(model, calib.data, cond, chunk)["image"]
-        near, dist = mirror.nearest(images, lib)
+        near, dist = mirror.nearest(images, lib, calib.data.lengths)
         first = near if first is None else first
         out.append(dist)
     return Calibration(np.concatenate(out), first)
@@ -236,7 +245,8 @@ def judge_predictions(
 ) -> list[Judged]:
     """Judge predictions: pred 'image' [N, T, H, W, 3] in [0, 1] and, when there, 'joint'
     [N, T, 7] (executed), one per observation."""
-    near, dist = mirror.nearest(pred["image"], lib)
+    lengths = np.array([len(o.images) for o in observations])
+    near, dist = mirror.nearest(pred["image"], lib, lengths)
     executed: list[Executed | None] = [None] * len(observations)
     if "joint" in pred:
         executed = executor.run(pred["joint"])
@@ -270,21 +280,26 @@ def judge_predictions(
     return out
 
 
-def mean_prediction(dataset: Dataset, specs, split: str, n: int, steps: int) -> dict:
+def mean_prediction(dataset: Dataset, specs, split: str, lengths: Sequence[int]) -> dict:
     """The baseline that ignores what it sees: the training trajectories' mean image and joint
-    values per step (over the trajectories that reach it), the same for all n observations."""
+    values at each normalised time (the model's clock), for observations of lengths [n]:
+    arrays [n, max(lengths), ...], each held past its length."""
     data, _ = load_trajectories(dataset, split, specs)
-    lengths = np.asarray(data.lengths)
-    valid = (np.arange(data.t.shape[1])[None, :] < lengths[:, None]).astype(np.float64)
+    train_lengths = np.asarray(data.lengths)
+    lengths = np.asarray(lengths, np.int64)
+    steps = int(lengths.max())
     out = {}
     for name in ("image", "joint"):
-        x = np.asarray(data.arrays[name], np.float64)
-        if name == "image":
-            x = x / 255.0
-        w = valid.reshape(*valid.shape, *([1] * (x.ndim - 2)))
-        mean = (x * w).sum(0) / np.maximum(w.sum(0), 1)
-        mean = np.concatenate([mean, np.repeat(mean[-1:], max(steps - len(mean), 0), 0)])
-        out[name] = np.broadcast_to(mean[:steps].astype(np.float32), (n, steps, *mean.shape[1:]))
+        x = np.asarray(data.arrays[name])
+        scale = 255.0 if name == "image" else 1.0
+        by_length = {
+            int(n): mirror.phase_frames(x, train_lengths, int(n)).mean(0, dtype=np.float32) / scale
+            for n in np.unique(lengths)
+        }
+        arr = np.zeros((len(lengths), steps, *x.shape[2:]), np.float32)
+        for i, n in enumerate(lengths):
+            arr[i, :n] = by_length[int(n)]
+        out[name] = hold_last(arr, lengths)
     return out
 
 
@@ -484,9 +499,8 @@ def run(
 def judge_baseline(dataset, model, observations, lib, executor) -> list[Judged]:
     """The training-mean baseline judged like a model. Its prediction is the same whatever it
     sees, so its test distances have no spread to calibrate with: it is never 'disturbed'."""
-    steps = int(np.max([len(o.images) for o in observations]))
-    split = model.config.data.train_split
-    pred = mean_prediction(dataset, model.specs, split, len(observations), steps)
+    lengths = [len(o.images) for o in observations]
+    pred = mean_prediction(dataset, model.specs, model.config.data.train_split, lengths)
     return judge_predictions("mean", 0, observations, pred, lib, math.inf, executor)
 
 
@@ -511,11 +525,10 @@ def calibration_row(
 def baseline_calibration(dataset, model, calib: EvalSet, lib: Library) -> dict:
     """The calibration row of the training-mean baseline: what the image judge makes of a
     prediction that ignores its input (the chance level of own_action_right)."""
-    steps = int(calib.data.t.shape[1])
-    pred = mean_prediction(dataset, model.specs, model.config.data.train_split, 1, steps)
-    near, dist = mirror.nearest(pred["image"], lib)
-    n = calib.num_episodes
-    cal = Calibration(np.repeat(dist, n), np.repeat(near, n))
+    lengths = np.asarray(calib.data.lengths)
+    pred = mean_prediction(dataset, model.specs, model.config.data.train_split, lengths)
+    near, dist = mirror.nearest(pred["image"], lib, lengths)
+    cal = Calibration(dist, near)
     return calibration_row(LABELS["mean"], "-", cal, calib, dataset, lib, threshold=math.inf)
 
 

@@ -31,6 +31,8 @@ def get_config() -> ml_collections.ConfigDict:
     # The object's start spot: uniform in a disc of this radius (m) about the table spot. The
     # published episodes all start at the same spot (spread < 1e-6 m), hence 0.
     c.object_spread = 0.0
+    # The 'joint' modality: 'measured' joint angles (as published) or the servo 'reference's.
+    c.joint_source = "measured"
     c.vary_timing = True  # per-episode speeds (envs.actions.sample_timing), as published
     # Physics: 'mjx' (batched, for accelerators), 'c' (C MuJoCo, one episode at a time; much
     # faster on a CPU), 'auto' = mjx when JAX has a GPU/TPU, else c. The engine used is recorded.

@@ -12,28 +12,39 @@ Training data: our robot's own pushes and grasps at all angles in the default sc
 ``models.image_only`` (configs/dmbn_image_only.py), each trained for every seed of ``seeds``
 at once (the vmapped seed study).
 
-Scenarios are data: ``scenarios.<name>`` = the scene variant, the acting agent ('other', or
-'self' for our robot), its action (push | grasp | pull), the paper's angle ``theta_deg`` in the
-actor's frame (0 = straight ahead, away from its base; 180 = towards it), extra
-``jitter_deg`` offsets, the paper's ``figure`` label and ``row``, its Table 1 ``case`` and the
-``paper`` outcome. A new case is a new entry, e.g.
-``--config.scenarios.case1_pull_across.theta_deg=160``.
+Scenarios are data: ``scenarios.<name>`` = the scene (the preset ``variant`` of
+envs.scene.PRESETS, with any of its numbers overridden in ``scene``; None keeps the preset's),
+the acting agent ('other', or 'self' for our robot), its action (push | grasp | pull), the
+paper's angle ``theta_deg`` in the actor's frame (0 = straight ahead, away from its base;
+180 = towards it), extra ``jitter_deg`` offsets, the paper's ``figure`` label and ``row``, its
+Table 1 ``case`` and the ``paper`` outcome. A new case is a new value, e.g.
+``--config.scenarios.case1_pull_across.theta_deg=160`` or
+``--config.scenarios.case2_pull_left.scene.other_base='(0.1, 0.7, -1.2)'``.
 """
 
 import ml_collections
 
 from dmbn_jax.model import image_modality_config, vector_modality_config
 from dmbn_jax.model.config import PAPER_JOINT_SCALE
+from envs.scene import override_types
 from experiments.configs import collect, dmbn, dmbn_image_only, quickstart
 
 SIZES = ("paper", "small", "tiny")
 JITTER_DEG = (-20.0, -10.0, 10.0, 20.0)
 
 
+def scene_overrides() -> ml_collections.ConfigDict:
+    """Every SceneConfig number a scenario may override, None (the preset's) by default."""
+    return ml_collections.ConfigDict(
+        {k: ml_collections.FieldReference(None, field_type=t) for k, t in override_types().items()}
+    )
+
+
 def _scenario(variant, action, theta_deg, figure="", row=0, case="", paper="", agent="other"):
     return ml_collections.ConfigDict(
         {
             "variant": variant,
+            "scene": scene_overrides(),
             "agent": agent,
             "action": action,
             "theta_deg": float(theta_deg),
@@ -138,6 +149,10 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
     c.seeds = "0,1,2,3,4,5,6,7,8,9"
     c.collect = collect.get_config()  # 100 episodes: 50 pushes + 50 grasps, all angles
     c.collect.contact_sheet = False
+    # The models imagine joint REFERENCES, which the judge executes: replayed as references, our
+    # measured angles neither track (servo lag up to 0.17 rad) nor grip (a closed hand's
+    # measured opening stops at the object): 0/8 recorded grasps lift, 8/8 from references.
+    c.collect.joint_source = "reference"
     c.collect.image_size = 128 if size == "paper" else 64
     # paper: 10k steps x 32 trajectories x 4 targets = 1.3M target samples (the paper: 1M steps
     # at batch 1); small: what 2 x 10 seeds of the small model take in ~1 h of 2 CPU cores.

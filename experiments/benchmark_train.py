@@ -7,7 +7,8 @@ Prints two tables:
   step time (``--steps`` steps back to back, as the training loop runs them; the median of 3
   such runs) and target samples/s (= batch x K / step time; the batch is the global one,
   split over the devices, the dataset replicated on each); GFLOP per target sample from XLA's
-  cost analysis of the lowered step (``lowered.cost_analysis()["flops"]``, per-device
+  cost analysis of the lowered step (``lowered.cost_analysis()["flops"]``; '-' on a GPU where
+  jax has no lowered figure, since the compiled one counts no cuDNN convolution; per-device
   program x devices / (B K)), the achieved TFLOP/s and, on a GPU in ``BF16_PEAK_TFLOPS``,
   the fraction of the cards' dense bf16 peak; the kernels the compiled step launches
   (``kernel_count``: HLO instructions that run, while bodies times their trip count); and
@@ -30,6 +31,7 @@ Device counts on CPU: XLA_FLAGS=--xla_force_host_platform_device_count=4 ... --d
 
 from __future__ import annotations
 
+import math
 import re
 import statistics
 
@@ -217,6 +219,18 @@ def median_seconds(fn, repeats: int) -> float:
     return statistics.median(time_calls(fn, repeats)[1])
 
 
+def step_flops(lowered, compiled) -> float:
+    """FLOPs of one step from XLA's cost analysis: of the lowered HLO where jax gives it (jax
+    0.10), else of the compiled program on a CPU; NaN on a GPU without the lowered figure,
+    whose compiled analysis counts every cuDNN convolution as 0 (take --flops_only on a CPU).
+    """
+    cost = lowered.cost_analysis()
+    if cost is None and compiled is not None and jax.devices()[0].platform == "cpu":
+        cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    return float(cost.get("flops", float("nan"))) if cost else float("nan")
+
+
 def flops_rows(config, settings, host_data: TrajectoryData) -> list[str]:
     """GFLOP per target sample of the lowered fused step (one device), packed vs every slot."""
     rows = []
@@ -230,9 +244,9 @@ def flops_rows(config, settings, host_data: TrajectoryData) -> list[str]:
         gflop = []
         for packed in (True, False):
             step = make_sample_and_step_fn(programs.model, programs.specs, sampler, packed=packed)
-            cost = jax.jit(step).lower(state, data).cost_analysis()
-            cost = cost[0] if isinstance(cost, list | tuple) else cost
-            gflop.append(float(cost["flops"]) / (b * nt) / 1e9)
+            lowered = jax.jit(step).lower(state, data)
+            flops = step_flops(lowered, None if lowered.cost_analysis() else lowered.compile())
+            gflop.append(flops / (b * nt) / 1e9)
         cut = 100 * (1 - gflop[0] / gflop[1])
         conv = f"{config.model.upsample_conv}/{config.model.encoder_stem}"
         rows.append(
@@ -262,8 +276,7 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
     compiled = lowered.compile()  # the one compile, timed below
     # FLOPs of the lowered (unoptimised) HLO: the same on every backend. The compiled program's
     # cost analysis misses the convolutions on a GPU (cuDNN custom calls count 0 FLOPs there).
-    cost = lowered.cost_analysis()
-    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    flops = step_flops(lowered, compiled)
     state, metrics = compiled(state, data)  # a warm-up step
 
     def steps():
@@ -282,7 +295,7 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
             jax.block_until_ready(metrics)
     return dict(
         seconds=seconds,
-        flops=float(cost.get("flops", float("nan"))) * devices,
+        flops=flops * devices,
         kernels=kernel_count(compiled.as_text()),
         low_precision=low_precision_ops(lowered),
     )
@@ -338,10 +351,12 @@ def train_row(k: int, dtype: str, conv: str, b: int, nt: int, r: dict, peak: flo
     """One Markdown row of the train table (``peak``: one card's bf16 TFLOP/s, or None)."""
     sps = b * nt / r["seconds"]
     tflops = r["flops"] / r["seconds"] / 1e12
-    share = f"{100 * tflops / (peak * k):.1f}" if peak else "-"
+    share = f"{100 * tflops / (peak * k):.1f}" if peak and math.isfinite(tflops) else "-"
+    gflop = f"{r['flops'] / (b * nt) / 1e9:.3f}" if math.isfinite(tflops) else "-"
+    tf = f"{tflops:.2f}" if math.isfinite(tflops) else "-"
     return (
         f"| {k} | {dtype} | {conv} | {b} | {nt} | {r['seconds'] * 1e3:.2f} | {sps:.0f} "
-        f"| {sps / k:.0f} | {r['flops'] / (b * nt) / 1e9:.3f} | {tflops:.2f} | {share} "
+        f"| {sps / k:.0f} | {gflop} | {tf} | {share} "
         f"| {r['kernels']} | {r['low_precision']} |"
     )
 

@@ -6,6 +6,12 @@ may be left out. Values are raw: images uint8 (or float in [0, 1]), vectors in d
 Outputs are raw too: images float in [0, 1] (mean and std; ``image_uint8=True`` gives uint8
 means), vectors in dataset units (the model's scale undone).
 
+Inputs are checked before anything is compiled, each error naming the argument (and, for
+`predict`, in its unbatched shapes): modality names, shapes, observed times and query times
+finite and in [0, 1], observed values finite, images uint8 or float in [0, 1] (a float image
+in 0-255 is an error, not a silent blow-up), at least one query time. Padded (masked-out)
+slots may hold anything: they are zeroed.
+
 All query times of a chunk of observation sets go through ONE jitted call (`predict_fn`,
 cached per ``DMBNConfig``); ``predict_batch`` splits many sets into chunks of at most
 ``max_frames`` query frames (sets x query times), padding the last chunk so every chunk reuses
@@ -100,6 +106,80 @@ def _obs_model_units(spec: ModalitySpec, values: np.ndarray) -> np.ndarray:
     return np.asarray(to_model_units(spec.name, spec, values))
 
 
+def _numeric(x, what: str) -> np.ndarray:
+    arr = np.asarray(x)
+    if arr.dtype == object or not (
+        np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
+    ):
+        raise ValueError(f"{what} must be numbers, got dtype {arr.dtype}")
+    return arr
+
+
+def _check_times(t: np.ndarray, what: str) -> None:
+    """Times (already selected where observed) must be finite and in [0, 1]."""
+    if t.size and not np.all(np.isfinite(t)):
+        raise ValueError(f"{what} contain NaN or inf")
+    if t.size and (t.min() < 0.0 or t.max() > 1.0):
+        raise ValueError(
+            f"{what} must be in [0, 1] (normalised time: step / (episode length - 1)), got "
+            f"{float(t.min()):.4g} .. {float(t.max()):.4g}"
+        )
+
+
+def _check_item(name: str, item, spec: ModalitySpec, batched: bool):
+    """(t float32 [S, N], values [S, N, *shape], mask bool [S, N]) of one modality's
+    observations, checked; padded slots zeroed. ``batched``: shapes as predict_batch takes
+    them ([S, N, ...]), else as predict does ([N, ...], S = 1 added here)."""
+    where = f"observations[{name!r}]"
+    lead = "S, N" if batched else "N"
+    if not isinstance(item, Sequence) or isinstance(item, str) or len(item) not in (2, 3):
+        raise ValueError(f"{where} must be (t, values) or (t, values, mask)")
+    t = _numeric(item[0], f"{where} times").astype(np.float32)
+    values = _numeric(item[1], f"{where} values")
+    mask = np.ones(t.shape, bool) if len(item) == 2 else np.asarray(item[2], bool)
+    want = t.ndim == (2 if batched else 1)
+    if not want or values.shape != (*t.shape, *spec.shape) or mask.shape != t.shape:
+        raise ValueError(
+            f"{where}: t [{lead}], values [{lead}, *{spec.shape}], mask [{lead}] expected, got "
+            f"{t.shape}, {values.shape}, {mask.shape}"
+        )
+    if not batched:
+        t, values, mask = t[None], values[None], mask[None]
+    _check_times(t[mask], f"{where} times")
+    seen = values[mask]
+    if spec.kind == "image" and values.dtype != np.uint8:
+        if not np.issubdtype(values.dtype, np.floating):
+            raise ValueError(
+                f"{where} images must be uint8 (0-255) or float in [0, 1], got {values.dtype}"
+            )
+        if seen.size and not np.all(np.isfinite(seen)):
+            raise ValueError(f"{where} images contain NaN or inf")
+        if seen.size and (seen.min() < 0.0 or seen.max() > 1.0):
+            raise ValueError(
+                f"{where} float images must be in [0, 1], got {float(seen.min()):.4g} .. "
+                f"{float(seen.max()):.4g} (0-255 images: pass them as uint8)"
+            )
+    elif seen.size and not np.all(np.isfinite(seen)):
+        raise ValueError(f"{where} values contain NaN or inf")
+    if not mask.all():  # padding may hold anything: it must not reach the model
+        t = np.where(mask, t, 0.0).astype(np.float32)
+        keep = mask.reshape(*mask.shape, *([1] * len(spec.shape)))
+        values = np.where(keep, values, np.zeros((), values.dtype))
+    return t, values, mask
+
+
+def check_query_times(query_times, batched: bool = True) -> np.ndarray:
+    """float32 query times ([Q] or, batched, [S, Q]): finite, in [0, 1], Q >= 1."""
+    q = _numeric(query_times, "query_times").astype(np.float32)
+    shape = "[Q] or [S, Q]" if batched else "[Q]"
+    if q.ndim not in ((1, 2) if batched else (1,)):
+        raise ValueError(f"query_times must be {shape}, got shape {q.shape}")
+    if q.shape[-1] == 0:
+        raise ValueError("query_times is empty: give at least one time in [0, 1] to predict at")
+    _check_times(q, "query_times")
+    return q
+
+
 def _availability(specs: Mapping[str, ModalitySpec], availability, batch: int) -> np.ndarray:
     """w [S, M] from an [M] / [S, M] array or a dict name -> weight (missing names: 0)."""
     names = list(specs)
@@ -120,6 +200,16 @@ def _availability(specs: Mapping[str, ModalitySpec], availability, batch: int) -
     return np.ascontiguousarray(w)
 
 
+def _blend(blend, s: int, m: int) -> np.ndarray:
+    """p [S, M] from an [M] / [S, M] blend: finite, >= 0."""
+    p = _numeric(blend, "blend").astype(np.float32)
+    if p.shape not in ((m,), (s, m)):
+        raise ValueError(f"blend must be [M] or [S, M] = [{s}, {m}], got {p.shape}")
+    if not np.all(np.isfinite(p)) or np.any(p < 0):
+        raise ValueError("blend must be finite and >= 0")
+    return np.ascontiguousarray(np.broadcast_to(p, (s, m)))
+
+
 def pack_observations(
     specs: Mapping[str, ModalitySpec], observations: Mapping[str, Sequence]
 ) -> tuple[dict, np.ndarray, dict]:
@@ -130,24 +220,28 @@ def pack_observations(
     modalities' masks are False there. Returns (obs name -> [S, N, *shape] model units,
     obs_t [S, N], obs_mask name -> [S, N] bool), N = sum_m N_m.
     """
+    return _pack(specs, _checked(specs, observations, batched=True))
+
+
+def _checked(specs, observations: Mapping[str, Sequence], batched: bool) -> list:
+    """[(name, t, values, mask)] of checked observations (see `_check_item`)."""
+    if not isinstance(observations, Mapping):
+        raise ValueError("observations must be a dict name -> (t, values[, mask])")
     unknown = sorted(set(observations) - set(specs))
     if unknown:
         raise ValueError(f"observations name unknown modalities {unknown}; model has {list(specs)}")
     if not observations:
         raise ValueError("no observations given")
-    parts = []
-    for name, item in observations.items():
-        if len(item) not in (2, 3):
-            raise ValueError(f"observations[{name!r}] must be (t, values) or (t, values, mask)")
-        t, values = np.asarray(item[0], np.float32), np.asarray(item[1])
-        mask = np.ones(t.shape, bool) if len(item) == 2 else np.asarray(item[2], bool)
-        spec = specs[name]
-        if t.ndim != 2 or values.shape != (*t.shape, *spec.shape) or mask.shape != t.shape:
-            raise ValueError(
-                f"observations[{name!r}]: t [S, N], values [S, N, *{spec.shape}], mask [S, N] "
-                f"expected, got {t.shape}, {values.shape}, {mask.shape}"
-            )
-        parts.append((name, t, _obs_model_units(spec, values), mask))
+    return [
+        (name, *_check_item(name, item, specs[name], batched))
+        for name, item in observations.items()
+    ]
+
+
+def _pack(specs, checked: list) -> tuple[dict, np.ndarray, dict]:
+    parts = [
+        (name, t, _obs_model_units(specs[name], values), mask) for name, t, values, mask in checked
+    ]
     s = parts[0][1].shape[0]
     if any(p[1].shape[0] != s for p in parts):
         raise ValueError("observation sets of different modalities differ in S")
@@ -197,11 +291,10 @@ def predict_batch(
     obs, obs_t, obs_mask = pack_observations(specs, observations)
     s, m = obs_t.shape[0], len(specs)
     w = _availability(specs, availability, s)
-    p = np.full((s, m), 1.0 / m, np.float32) if blend is None else np.asarray(blend, np.float32)
-    p = np.broadcast_to(p, (s, m))
-    q = np.asarray(query_times, np.float32)
+    p = np.full((s, m), 1.0 / m, np.float32) if blend is None else _blend(blend, s, m)
+    q = check_query_times(query_times)
     q = np.broadcast_to(q, (s, q.shape[-1])) if q.ndim == 1 else q
-    if q.shape[0] != s or q.ndim != 2:
+    if q.shape[0] != s:
         raise ValueError(f"query_times must be [Q] or [S, Q] with S = {s}, got {q.shape}")
     seen = np.stack([obs_mask[n].any(axis=1) for n in specs], axis=1)
     dead = ~np.any(w * p * seen > 0, axis=1)
@@ -249,9 +342,21 @@ def predict(
     availability: [M] or dict name -> w (model order = sorted names); query_times [Q] in [0, 1].
     Returns name -> (mean [Q, *shape], std [Q, *shape]) in raw units.
     """
-    batched = {n: tuple(np.asarray(a)[None] for a in item) for n, item in observations.items()}
-    w = availability if isinstance(availability, Mapping) else np.asarray(availability)[None]
-    p = None if blend is None else np.asarray(blend)[None]
-    q = np.asarray(query_times, np.float32)[None]
-    out = predict_batch(params, config, batched, w, q, blend=p, image_uint8=image_uint8)
+    specs = model_config_of(config).specs
+    checked = _checked(specs, observations, batched=False)  # errors in the shapes given here
+    batched = {name: (t, values, mask) for name, t, values, mask in checked}
+    q = check_query_times(query_times, batched=False)[None]
+    if not isinstance(availability, Mapping):
+        w = _numeric(availability, "availability")
+        if w.shape != (len(specs),):
+            raise ValueError(f"availability must be [M] = [{len(specs)}], got {w.shape}")
+        availability = w[None]
+    if blend is not None:
+        p = _numeric(blend, "blend")
+        if p.shape != (len(specs),):
+            raise ValueError(f"blend must be [M] = [{len(specs)}], got {p.shape}")
+        blend = p[None]
+    out = predict_batch(
+        params, config, batched, availability, q, blend=blend, image_uint8=image_uint8
+    )
     return {n: (mean[0], std[0]) for n, (mean, std) in out.items()}

@@ -40,7 +40,8 @@ import ml_collections
 import numpy as np
 from tqdm import tqdm
 
-from dmbn_jax.data import DatasetWriter, Episode, load_dataset, make_splits
+from dmbn_jax.data import DatasetWriter, Episode, load_dataset, locks, make_splits
+from dmbn_jax.data.atomic import clean_leftovers
 from envs.actions import ACTIONS, AGENTS, LIFT_HEIGHT, PUSH_DISTANCE, sample_thetas
 from envs.contact_sheet import episode_sheet, save_png, variant_sheet
 from envs.rollout import plan_episodes, rollout_c, rollout_mjx
@@ -336,10 +337,17 @@ def collect_dataset(
     resume: keep the episodes already on disk and continue (also extends a finished dataset to
     a larger num_episodes). overwrite: replace an existing workdir's dataset (the old one is
     removed only once the new one is complete). callback(i, episode) runs after each write.
-    Raises ValueError / FileExistsError for bad config or workdir before any work.
+    Raises ValueError / FileExistsError for bad config or workdir before any work. The workdir
+    is locked throughout (a second collection into it fails at once: WorkdirInUseError), and
+    what a killed collection left aside is tidied first (the dataset's staging: its writer).
     """
-
     validate_config(config)
+    with locks.locked(workdir, "workdir"):
+        clean_leftovers(pathlib.Path(workdir) / SUMMARY_FILE, "summary")
+        return _collect(config, workdir, resume, overwrite, progress, callback)
+
+
+def _collect(config, workdir, resume, overwrite, progress, callback) -> dict[str, Any]:
     workdir = check_workdir(workdir, resume, overwrite)
     t_start = time.perf_counter()
     physics = resolve_physics(config.physics)

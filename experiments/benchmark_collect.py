@@ -28,9 +28,11 @@ import time
 import numpy as np
 from absl import app, flags
 
+from dmbn_jax.data.atomic import write_json_atomic
 from envs.render import RenderPool, RenderSettings
 from envs.rollout import plan_episodes, rollout_c, rollout_mjx
 from envs.scene import SceneConfig, build_scene
+from experiments import entry
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -168,9 +170,8 @@ def main(argv: list[str]) -> None:
     print(f"cpu cores: {os.cpu_count()}, load average: {os.getloadavg()[0]:.1f}")
     print_table(rows)
     if _JSON.value:
-        with open(_JSON.value, "w") as f:
-            json.dump(rows, f, indent=1)
+        write_json_atomic(_JSON.value, rows)  # temp file + fsync + rename
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

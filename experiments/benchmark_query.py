@@ -10,7 +10,6 @@ Parameters are randomly initialised (speed does not depend on them). --out=<file
 writes the rows as CSV. See dmbn_jax/analysis/query_benchmark.py.
 """
 
-import os
 import pathlib
 
 import jax
@@ -18,6 +17,8 @@ from absl import app, flags
 
 from dmbn_jax.analysis import query_benchmark
 from dmbn_jax.analysis.results import csv_text, markdown_table
+from dmbn_jax.data.atomic import write_text_atomic
+from experiments import entry
 from experiments.configs import experiments as experiments_config
 
 _SIZE = flags.DEFINE_enum("size", "small", list(experiments_config.VARIANTS), "Model sizes.")
@@ -52,10 +53,8 @@ def main(argv: list[str]) -> None:
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), size={_SIZE.value}")
     print(markdown_table(rows, COLUMNS))
     if out is not None:
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(csv_text(rows))
-        os.replace(tmp, out)
+        write_text_atomic(out, csv_text(rows))
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
-from absl import app, flags
+from absl import flags
 
 from dmbn_jax import inference
 from dmbn_jax.analysis.query_benchmark import time_calls
@@ -38,6 +38,7 @@ from dmbn_jax.model import count_params, paper_model_config
 from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training.dmbn.train import build_programs, initial_state
 from dmbn_jax.training.types import TrajectoryData
+from experiments import entry
 from experiments.configs import dmbn, quickstart
 from experiments.configs.tiny import tiny_train_config
 
@@ -245,4 +246,4 @@ def main(argv) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

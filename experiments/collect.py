@@ -4,16 +4,10 @@ python -m experiments.collect --config=experiments/configs/collect.py --workdir=
     --config.num_episodes=100 --config.variant=default [--resume | --overwrite]
 """
 
-# isort: off
-from envs import collect  # first: it picks the GL backend before anything imports mujoco
-
-# isort: on
-import sys
-
 from absl import app, flags
 from ml_collections import config_flags
 
-from experiments import runtime_flags
+from experiments import entry, runtime_flags
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/collect.py")
 _WORKDIR = flags.DEFINE_string("workdir", None, "output directory", required=True)
@@ -26,11 +20,9 @@ _CACHE = runtime_flags.define_compilation_cache_flag()
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    try:  # bad input: one clear line, no traceback
-        collect.validate_config(_CONFIG.value)
-        collect.check_workdir(_WORKDIR.value, _RESUME.value, _OVERWRITE.value)
-    except (ValueError, FileExistsError) as err:
-        sys.exit(f"collect: {err}")
+    collect = entry.import_simulator()  # picks the GL backend; a bad MUJOCO_GL: one line
+    collect.validate_config(_CONFIG.value)  # bad input: an error before any work
+    collect.check_workdir(_WORKDIR.value, _RESUME.value, _OVERWRITE.value)
     _CACHE()  # MJX compiles for ~30 s on a GPU: a later run with the same shapes skips it
     summary = collect.collect_dataset(
         _CONFIG.value,
@@ -49,4 +41,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

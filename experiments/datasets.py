@@ -23,6 +23,7 @@ import ml_collections
 from dmbn_jax.data import Dataset, load_dataset
 from dmbn_jax.data.reference_import import import_reference
 from dmbn_jax.training import sharding
+from experiments import entry
 from experiments.configs import collect as collect_config
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -71,17 +72,15 @@ def import_reference_once(src: str | os.PathLike, out: pathlib.Path) -> Dataset:
 
 def simulate_once(data_config: ml_collections.ConfigDict, out: pathlib.Path) -> Dataset:
     """Collect a small simulated push/grasp dataset into ``out`` unless it is already there."""
-    # lazy: the simulator (mujoco, MJX, a GL backend) loads only when a dataset is simulated
-    from envs.collect import DATASET_DIR, collect_dataset
-
-    if (out / DATASET_DIR).exists():
-        return load_dataset(out / DATASET_DIR)
+    collect = entry.import_simulator()  # only when a dataset is simulated (mujoco, MJX, GL)
+    if (out / collect.DATASET_DIR).exists():
+        return load_dataset(out / collect.DATASET_DIR)
     config = collect_config.get_config()
     config.num_episodes = int(data_config.get("simulate_episodes", 40))
     config.image_size = int(data_config.get("simulate_image_size", 64))
     config.seed = int(data_config.get("simulate_seed", 0))
-    collect_dataset(config, out)
-    return load_dataset(out / DATASET_DIR)
+    collect.collect_dataset(config, out)
+    return load_dataset(out / collect.DATASET_DIR)
 
 
 def source_kind(data_config: ml_collections.ConfigDict) -> str:

@@ -12,7 +12,7 @@ prints the summary. Shared flags: experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import horizon
-from experiments import cli
+from experiments import cli, entry
 
 _CONDITION = flags.DEFINE_string(
     "condition", "all", "Observed at the conditioning step: 'all' or one modality (e.g. image)."
@@ -36,4 +36,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

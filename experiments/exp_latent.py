@@ -14,7 +14,7 @@ prints the table. Shared flags (--split defaults to train here): experiments/cli
 from absl import app, flags
 
 from dmbn_jax.analysis import latent
-from experiments import cli
+from experiments import cli, entry
 
 _STEPS = flags.DEFINE_list("snapshot_steps", [], "Training steps of the snapshots.")
 _MAX_STATES = flags.DEFINE_integer("max_states", 4000, "States used by the blending ratio.")
@@ -43,4 +43,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

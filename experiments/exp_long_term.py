@@ -11,7 +11,7 @@ table. Shared flags: experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import long_term
-from experiments import cli
+from experiments import cli, entry
 
 _NUM_FRAMES = flags.DEFINE_integer("num_frames", 8, "Frames shown per episode.")
 _EPISODES = flags.DEFINE_list(
@@ -36,4 +36,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

@@ -13,7 +13,7 @@ Shared flags: experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import missing_modality
-from experiments import cli
+from experiments import cli, entry
 
 _SIZES = flags.DEFINE_list("sizes", ["5", "10", "20", "40", "80"], "Training-set sizes.")
 _SEEDS = flags.DEFINE_list("seeds", ["0", "1", "2"], "Seeds (one run per size and seed).")
@@ -41,4 +41,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

@@ -12,7 +12,7 @@ here): experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import tsne_all
-from experiments import cli
+from experiments import cli, entry
 
 _NEIGHBOURS = flags.DEFINE_integer("neighbours", 5, "k of the nearest-neighbour agreement.")
 
@@ -30,4 +30,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

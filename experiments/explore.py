@@ -46,6 +46,7 @@ from dmbn_jax.analysis import metrics
 from dmbn_jax.analysis.evaluation import load_eval_set
 from dmbn_jax.analysis.figures import style, vector_labels
 from dmbn_jax.data import load_dataset
+from dmbn_jax.data.atomic import atomic_path
 from dmbn_jax.inference import pack_observations, predict_batch, restore
 from dmbn_jax.model import DMBN, DMBNConfig, from_model_units
 from experiments import datasets
@@ -166,7 +167,8 @@ with style():
         axes[i, 0].set_ylabel(f"{ev.actions[i]} {EPISODES[i]}")
     axes[0, 0].legend(frameon=False, fontsize=6)
     fig.tight_layout()
-fig.savefig(OUT / "joints.png", dpi=120)
+with atomic_path(OUT / "joints.png") as tmp:  # no half-written file if interrupted
+    fig.savefig(tmp, dpi=120)
 plt.show()
 
 # %% [markdown]
@@ -183,7 +185,8 @@ with style():
         for ax in axes[:, j]:
             ax.axis("off")
     fig.tight_layout()
-fig.savefig(OUT / "frames.png", dpi=120)
+with atomic_path(OUT / "frames.png") as tmp:  # no half-written file if interrupted
+    fig.savefig(tmp, dpi=120)
 plt.show()
 
 # %% [markdown]
@@ -203,5 +206,6 @@ frames = gif_frames(
     pred_image[0, : lengths[0]], np.asarray(ev.data.arrays["image"][0, : lengths[0]])
 )
 gif_path = OUT / "imagined_vs_true.gif"
-imageio.mimsave(gif_path, list(frames), duration=0.1, loop=0)
+with atomic_path(gif_path) as tmp:
+    imageio.mimsave(tmp, list(frames), duration=0.1, loop=0)
 print(f"wrote {gif_path} ({len(frames)} frames)")

@@ -12,6 +12,7 @@ from absl import app, flags
 from dmbn_jax.data import format_summary
 from dmbn_jax.data.reference_alignment import format_alignment, measure_alignment
 from dmbn_jax.data.reference_import import FRAME_OFFSET, frame_report, import_reference
+from experiments import entry
 
 _SRC = flags.DEFINE_string("src", None, "data2020 directory (<demo>/<grasp|move>/...).")
 _OUT = flags.DEFINE_string("out", None, "Output dataset directory (must not exist).")
@@ -47,4 +48,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

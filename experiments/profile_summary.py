@@ -12,7 +12,9 @@ import gzip
 import json
 import pathlib
 
-from absl import app, flags
+from absl import flags
+
+from experiments import entry
 
 _TRACE = flags.DEFINE_string("trace", None, "perfetto_trace.json.gz, or a folder holding one")
 PROCESS_NAMES: list[str] = []
@@ -60,4 +62,4 @@ def main(argv) -> None:
 
 if __name__ == "__main__":
     flags.mark_flag_as_required("trace")
-    app.run(main)
+    entry.run(main)

@@ -12,7 +12,7 @@ from absl import app, flags
 
 from dmbn_jax.analysis.quickstart_figure import write_quickstart_figure
 from dmbn_jax.inference import restore
-from experiments import datasets
+from experiments import datasets, entry
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Training workdir.", required=True)
 _OUT = flags.DEFINE_string("out", "", "Output PNG (default <workdir>/quickstart.png).")
@@ -39,4 +39,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

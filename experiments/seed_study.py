@@ -25,7 +25,7 @@ from dmbn_jax.training.dmbn.seed_study import (
     train_seeds,
 )
 from dmbn_jax.training.dmbn.settings import validate_config
-from experiments import datasets, runtime_flags
+from experiments import datasets, entry, runtime_flags
 
 _CONFIG = config_flags.DEFINE_config_file("config", None, "Config file (get_config()).")
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory holding one workdir per seed.")
@@ -58,4 +58,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

@@ -1,10 +1,11 @@
 """Trainers by ``config.model.name``, and one training run as the commands make it.
 
-`train(config, workdir)`: check the config and a resumed workdir's config (before any data
-work), resolve the dataset (experiments/datasets.py: a path, the published data, a simulated
-set), call the trainer's ``train_and_evaluate(config, workdir, dataset)``, then write the
-quickstart figure when ``config.figure.enabled``. The library's trainers know nothing of data
-sources, registries or figures.
+`train(config, workdir)`: check the config, lock the workdir (a second process on it fails at
+once), check a resumed workdir's config (before any data work), resolve the dataset
+(experiments/datasets.py: a path, the published data, a simulated set), call the trainer's
+``train_and_evaluate(config, workdir, dataset)``, then write the quickstart figure when
+``config.figure.enabled``. The library's trainers know nothing of data sources, registries or
+figures.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import ml_collections
 from absl import logging
 
 from dmbn_jax.analysis.quickstart_figure import write_quickstart_figure
-from dmbn_jax.data import Dataset
+from dmbn_jax.data import Dataset, locks
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import sharding
 from dmbn_jax.training.dmbn import settings as dmbn_settings
@@ -60,11 +61,12 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> Trai
     workdir = pathlib.Path(workdir)
     trainer = get_trainer(model_name(config))
     trainer.validate(config)
-    ckpt_lib.check_resume_config(workdir, config)
-    dataset = datasets.resolve_dataset(config.data, workdir)
-    result = trainer.train_and_evaluate(config, workdir, dataset)
-    if figure_enabled(config):
-        write_figure(config, workdir, result, dataset)
+    with locks.locked(workdir, "workdir", enabled=sharding.is_main_process()):
+        ckpt_lib.check_resume_config(workdir, config)
+        dataset = datasets.resolve_dataset(config.data, workdir)
+        result = trainer.train_and_evaluate(config, workdir, dataset)
+        if figure_enabled(config):
+            write_figure(config, workdir, result, dataset)
     return result
 
 

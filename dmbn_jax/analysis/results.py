@@ -3,7 +3,9 @@
 A results folder is built in a hidden sibling (``results/.<name>.tmp-<id>``) and moved into
 place by ``commit()``, so an interrupted run leaves the previous results untouched and never a
 half-written folder. An existing folder is replaced only with ``overwrite=True``; without it the
-check happens when the ResultsDir is created, i.e. before any work starts.
+check happens when the ResultsDir is created, i.e. before any work starts. The folder is locked
+from then until commit / abort (a second run of the same experiment fails at once), and what a
+killed run left beside it is tidied first (dmbn_jax.data.atomic.clean_leftovers).
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+
+from dmbn_jax.data import locks
+from dmbn_jax.data.atomic import clean_leftovers
 
 RESULTS = "results"
 
@@ -87,16 +92,22 @@ class ResultsDir:
         if not name or "/" in name or name.startswith("."):
             raise ValueError(f"bad results name {name!r}")
         self.final = pathlib.Path(workdir) / RESULTS / name
-        if self.final.exists() and not self.final.is_dir():
-            raise FileExistsError(f"{self.final} exists and is not a directory")
-        if self.final.is_dir() and any(self.final.iterdir()) and not overwrite:
-            raise FileExistsError(
-                f"{self.final} already holds results; pass --overwrite to replace them "
-                "or choose another --workdir"
-            )
-        self.final.parent.mkdir(parents=True, exist_ok=True)
-        self.staging = self.final.parent / f".{name}.tmp-{uuid.uuid4().hex[:8]}"
-        self.staging.mkdir()
+        self._lock = locks.acquire(self.final, "results folder")
+        try:
+            clean_leftovers(self.final, "results folder")
+            if self.final.exists() and not self.final.is_dir():
+                raise FileExistsError(f"{self.final} exists and is not a directory")
+            if self.final.is_dir() and any(self.final.iterdir()) and not overwrite:
+                raise FileExistsError(
+                    f"{self.final} already holds results; pass --overwrite to replace them "
+                    "or choose another --workdir"
+                )
+            self.final.parent.mkdir(parents=True, exist_ok=True)
+            self.staging = self.final.parent / f".{name}.tmp-{uuid.uuid4().hex[:8]}"
+            self.staging.mkdir()
+        except BaseException:
+            locks.release(self._lock)
+            raise
         self.files: list[str] = []
         self._done = False
 
@@ -148,23 +159,27 @@ class ResultsDir:
         if self._done:
             return self.final
         self._done = True
-        if self.final.exists():
-            old = self.final.parent / f".{self.final.name}.old-{uuid.uuid4().hex[:8]}"
-            os.rename(self.final, old)
-            try:
+        try:
+            if self.final.exists():
+                old = self.final.parent / f".{self.final.name}.old-{uuid.uuid4().hex[:8]}"
+                os.rename(self.final, old)
+                try:
+                    os.rename(self.staging, self.final)
+                except BaseException:
+                    os.rename(old, self.final)
+                    raise
+                shutil.rmtree(old)
+            else:
                 os.rename(self.staging, self.final)
-            except BaseException:
-                os.rename(old, self.final)
-                raise
-            shutil.rmtree(old)
-        else:
-            os.rename(self.staging, self.final)
+        finally:
+            locks.release(self._lock)
         return self.final
 
     def abort(self) -> None:
         if not self._done:
             self._done = True
             shutil.rmtree(self.staging, ignore_errors=True)
+            locks.release(self._lock)
 
     def __enter__(self) -> ResultsDir:
         return self

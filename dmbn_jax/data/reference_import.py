@@ -29,12 +29,26 @@ Episodes: 'image' uint8 [T, 128, 128, 3], 'joint' float32 [T, 7] (raw, no scalin
 float32 [T, 7] (endpoint file), 'object_pos' float32 [T, 3]; action 'push' for move, 'grasp' for
 grasp; theta unknown (None). Order: demo 0 grasp, demo 0 move, demo 1 grasp, ...
 Splits: the authors' (as inferred): train demos 0-39, val 40-44, test 45-49.
+
+Integrity: every frame is decoded in full and checked (`check_frame`), since a JPEG damaged in
+place (same size) often still decodes: Pillow's ``verify()`` and a full ``load()``, the JPEG
+marker structure (byte stuffing, restart order, EOI at the end), no frame mostly one flat value
+(published frames: at most 47.6 % of pixels share one value; threshold 90 %), and no 8x8 block
+edges far stronger than the image inside blocks (a desynchronised entropy decode; published
+frames: edge/inside ratio at most 1.44 over all 6962, threshold 2.0). Measured on 100 published
+frames damaged in place: 16 bytes inverted at a random spot in the middle are caught in 53 of
+100 cases, 64 random bytes in 64, a quarter of the file zeroed in 76; single flipped bits mostly
+pass (19 of 100), as they change a few coefficients. Each episode's info records the sha256 of
+the source files it was made from (``source_sha256``), so a re-import says what changed.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import hashlib
+import io
+import logging
 import os
 import pathlib
 import re
@@ -44,7 +58,10 @@ import numpy as np
 import tqdm
 from PIL import Image
 
-from dmbn_jax.data.reader import Dataset, load_dataset
+from dmbn_jax.data import locks
+from dmbn_jax.data.atomic import clean_leftovers
+from dmbn_jax.data.checksums import sha256_file
+from dmbn_jax.data.reader import Dataset, load_dataset, read_metadata
 from dmbn_jax.data.schema import Episode
 from dmbn_jax.data.writer import DatasetWriter
 
@@ -63,6 +80,9 @@ TABLES: dict[str, tuple[str, int]] = {
     "object_pos": ("object", 3),
 }
 _FRAME_RE = re.compile(r"^(\d+)\.jpeg$")
+FLAT_FRACTION = 0.9  # a frame with more pixels of one value is damaged (published: <= 0.476)
+BLOCK_EDGE_RATIO = 2.0  # 8x8 block edges vs inside; published frames <= 1.44
+_log = logging.getLogger(__name__)
 
 
 class ReferenceFormatError(ValueError):
@@ -73,7 +93,8 @@ class ReferenceFormatError(ValueError):
 class FolderPlan:
     """One <demo>/<action> folder, its tables parsed, before any image is decoded.
 
-    tables: modality name -> float32 [T, C]. frames: paths of the T frames used, in order.
+    tables: modality name -> float32 [T, C]; table_sha256: modality name -> sha256 of its
+    file. frames: paths of the T frames used, in order.
     """
 
     demo: int
@@ -83,6 +104,7 @@ class FolderPlan:
     frames: list[pathlib.Path]
     num_frames: int
     frame_offset: int
+    table_sha256: dict[str, str] = dataclasses.field(default_factory=dict)
 
     @property
     def length(self) -> int:
@@ -158,13 +180,22 @@ def plan_folder(demo: int, action: str, folder: pathlib.Path, frame_offset: int)
             f"needs at least {length + frame_offset}"
         )
     frames = [folder / f"{k}.jpeg" for k in range(frame_offset, frame_offset + length)]
-    return FolderPlan(demo, action, folder, tables, frames, num_frames, frame_offset)
+    shas = {name: sha256_file(folder / f"{stem}_{demo}.txt") for name, (stem, _) in TABLES.items()}
+    return FolderPlan(demo, action, folder, tables, frames, num_frames, frame_offset, shas)
 
 
 def decode_frame(path: pathlib.Path, size: tuple[int, int] = IMAGE_SIZE) -> np.ndarray:
-    """uint8 [H, W, 3] from a JPEG; errors name the file."""
+    """uint8 [H, W, 3] from a JPEG, checked (`check_frame`); errors name the file."""
+    return read_frame(path, size)[0]
+
+
+def read_frame(path: pathlib.Path, size: tuple[int, int] = IMAGE_SIZE) -> tuple[np.ndarray, str]:
+    """(uint8 [H, W, 3], sha256 of the file) of a JPEG, decoded in full and checked."""
     try:
-        with Image.open(path) as im:
+        data = path.read_bytes()
+        with Image.open(io.BytesIO(data)) as im:
+            im.verify()
+        with Image.open(io.BytesIO(data)) as im:
             im.load()
             if im.mode != "RGB":
                 raise ReferenceFormatError(f"{path}: image mode {im.mode}, expected RGB")
@@ -173,14 +204,97 @@ def decode_frame(path: pathlib.Path, size: tuple[int, int] = IMAGE_SIZE) -> np.n
                     f"{path}: image is {im.size[0]}x{im.size[1]} (WxH), expected "
                     f"{size[1]}x{size[0]}"
                 )
-            return np.asarray(im, dtype=np.uint8)
-    except (OSError, SyntaxError) as err:
+            frame = np.asarray(im, dtype=np.uint8)
+    except (OSError, SyntaxError, ValueError) as err:
+        if isinstance(err, ReferenceFormatError):
+            raise
         raise ReferenceFormatError(f"{path}: unreadable image ({err})") from err
+    problem = jpeg_structure_problem(data) or frame_problem(frame)
+    if problem:
+        raise ReferenceFormatError(f"{path}: damaged image ({problem})")
+    return frame, hashlib.sha256(data).hexdigest()
+
+
+def jpeg_structure_problem(data: bytes) -> str | None:
+    """What breaks the JPEG marker structure of ``data`` (None if it holds): SOI, header
+    segments, then entropy-coded data in which every 0xFF is stuffed (0xFF00) or a restart
+    marker in order, up to an EOI that ends the file."""
+    n = len(data)
+    if data[:2] != b"\xff\xd8":
+        return "no start-of-image marker"
+    i = 2
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return f"no marker at byte {i}"
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0xD9) or 0xD0 <= marker <= 0xD7:
+            return f"marker FF{marker:02X} before the scan at byte {i}"
+        end = i + 2 + int.from_bytes(data[i + 2 : i + 4], "big")
+        if marker == 0xDA:
+            return _scan_problem(data, end)
+        i = end
+    return "no scan"
+
+
+def _scan_problem(data: bytes, j: int) -> str | None:
+    n, restart = len(data), 0
+    while True:
+        k = data.find(b"\xff", j)
+        if k < 0 or k + 1 >= n:
+            return "no end-of-image marker"
+        marker = data[k + 1]
+        if marker == 0x00:
+            j = k + 2
+        elif 0xD0 <= marker <= 0xD7:
+            if marker != 0xD0 + restart % 8:
+                return f"restart marker out of order at byte {k}"
+            restart, j = restart + 1, k + 2
+        elif marker == 0xD9:
+            return None if k + 2 == n else f"{n - k - 2} bytes after the end-of-image marker"
+        elif marker in (0xC4, 0xDA, 0xDD) or 0xE0 <= marker <= 0xEF or marker == 0xFE:
+            return None  # another scan follows (progressive JPEG): not checked further
+        else:
+            return f"marker FF{marker:02X} inside the image data at byte {k}"
+
+
+def frame_problem(frame: np.ndarray) -> str | None:
+    """What makes a decoded uint8 [H, W, C] frame look damaged (None if nothing): mostly one
+    flat value, or 8x8 block edges much stronger than inside blocks."""
+    pixels = frame.reshape(-1, frame.shape[-1])
+    _, counts = np.unique(pixels, axis=0, return_counts=True)
+    flat = counts.max() / pixels.shape[0]
+    if flat > FLAT_FRACTION:
+        return f"{flat:.0%} of its pixels have one value"
+    ratio = block_edge_ratio(frame)
+    if ratio > BLOCK_EDGE_RATIO:
+        return (
+            f"8x8 block edges are {ratio:.2f}x as strong as the image inside blocks "
+            f"(> {BLOCK_EDGE_RATIO}), as when the JPEG data is desynchronised"
+        )
+    return None
+
+
+def block_edge_ratio(frame: np.ndarray, block: int = 8) -> float:
+    """Mean |step| across block edges over the mean |step| inside blocks (grey levels)."""
+    g = frame.astype(np.float32).mean(axis=-1)
+    dx, dy = np.abs(np.diff(g, axis=1)), np.abs(np.diff(g, axis=0))
+    edge = dx[:, block - 1 :: block].mean() + dy[block - 1 :: block].mean()
+    inside = (
+        np.delete(dx, np.s_[block - 1 :: block], axis=1).mean()
+        + np.delete(dy, np.s_[block - 1 :: block], axis=0).mean()
+    )
+    return float(edge / max(inside, 1e-6))
 
 
 def build_episode(plan: FolderPlan, pool: concurrent.futures.Executor) -> Episode:
     """Decode the plan's frames (in the pool) and assemble the Episode."""
-    images = np.stack(list(pool.map(decode_frame, plan.frames)))
+    decoded = list(pool.map(read_frame, plan.frames))
+    images = np.stack([frame for frame, _ in decoded])
+    sources = {f"{TABLES[n][0]}_{plan.demo}.txt": sha for n, sha in plan.table_sha256.items()}
+    sources.update({p.name: sha for p, (_, sha) in zip(plan.frames, decoded, strict=True)})
     dropped_after = plan.num_frames - plan.length - plan.frame_offset
     info = {
         "demo": plan.demo,
@@ -191,6 +305,7 @@ def build_episode(plan: FolderPlan, pool: concurrent.futures.Executor) -> Episod
         "frames_dropped": plan.num_frames - plan.length,
         "frames_dropped_before": plan.frame_offset,
         "frames_dropped_after": dropped_after,
+        "source_sha256": sources,
     }
     return Episode({"image": images, **plan.tables}, ACTIONS[plan.folder_action], None, info)
 
@@ -226,15 +341,31 @@ def import_reference(
 
     All tables are parsed and checked before any image is decoded. The dataset is built in a
     hidden sibling of `out` and moved there only when complete: on any error nothing is left at
-    `out` (an existing dataset there survives; it is replaced only with overwrite=True).
+    `out` (an existing dataset there survives; it is replaced only with overwrite=True). `out`
+    is locked for the whole import (a second import to it fails at once), and what a killed
+    import left beside it is tidied first. Replacing an earlier import logs which source files
+    changed (`source_changes`).
     """
     src, out = pathlib.Path(src), pathlib.Path(out)
     if frame_offset < 0:
         raise ValueError(f"frame_offset must be >= 0, got {frame_offset}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
-        raise FileExistsError(f"{out}: already exists; pass overwrite=True to replace it")
+    with locks.locked(out, "dataset"):
+        clean_leftovers(out, "dataset")
+        if out.exists() and not out.is_dir():
+            raise FileExistsError(f"{out}: is a file, not a dataset directory")
+        if out.exists() and not overwrite and any(out.iterdir()):
+            raise FileExistsError(f"{out}: already exists; pass overwrite=True to replace it")
+        previous = _previous_sources(out)
+        ds = _import(src, out, overwrite, frame_offset, workers, progress, split_demos)
+    if previous is not None:
+        report = source_changes(previous, _sources_of(ds.metadata))
+        _log.warning("re-import of %s: %s", out, report)
+    return ds
+
+
+def _import(src, out, overwrite, frame_offset, workers, progress, split_demos) -> Dataset:
     split_demos = {name: sorted(int(d) for d in ids) for name, ids in split_demos.items()}
     plans = [plan_folder(d, a, p, frame_offset) for d, a, p in discover(src)]
     splits = splits_by_demo([p.demo for p in plans], split_demos)
@@ -258,6 +389,42 @@ def import_reference(
             writer.add(build_episode(plan, pool))
         writer.set_splits(splits)
     return load_dataset(out)
+
+
+def _sources_of(meta: Mapping) -> dict[str, str]:
+    """'<demo>/<action>/<file>' -> sha256 of the source files recorded in a dataset's metadata."""
+    out = {}
+    for entry in meta.get("episodes", []):
+        info = entry.get("info", {})
+        folder = info.get("source_folder", "")
+        for name, sha in (info.get("source_sha256") or {}).items():
+            out[f"{folder}/{name}"] = sha
+    return out
+
+
+def _previous_sources(out: pathlib.Path) -> dict[str, str] | None:
+    """Source hashes of an earlier import at ``out`` (None: none there, or not recorded)."""
+    if not (out / "metadata.json").is_file():
+        return None
+    try:
+        sources = _sources_of(read_metadata(out))
+    except ValueError:  # not a complete dataset of ours: nothing to compare with
+        return None
+    return sources or None
+
+
+def source_changes(before: Mapping[str, str], after: Mapping[str, str], shown: int = 5) -> str:
+    """One line on which source files differ between two imports (names relative to src)."""
+    changed = sorted(k for k in before.keys() & after.keys() if before[k] != after[k])
+    added, removed = sorted(after.keys() - before.keys()), sorted(before.keys() - after.keys())
+    if not (changed or added or removed):
+        return f"the {len(after)} source files are unchanged since the previous import"
+    parts = []
+    for what, names in (("changed", changed), ("new", added), ("no longer used", removed)):
+        if names:
+            more = f", ... ({len(names) - shown} more)" if len(names) > shown else ""
+            parts.append(f"{len(names)} {what} ({', '.join(names[:shown])}{more})")
+    return "source files since the previous import: " + "; ".join(parts)
 
 
 def frame_report(ds: Dataset) -> str:

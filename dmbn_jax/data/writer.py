@@ -12,6 +12,10 @@ Guarantees:
 - Without atomic/overwrite the dataset is written in place so an interrupted collection (crash,
   kill, exception) keeps its finished episodes: reopen with resume=True to continue at
   `num_existing`. A fresh directory that got no episode is removed on exception.
+- A writer holds the lock of `path` (locks.py) from its creation to close()/abort(): a second
+  writer of the same path, in another process, fails at once (WorkdirInUseError). Under the
+  lock it first tidies what a killed writer left beside `path` (atomic.clean_leftovers: a
+  staging folder is removed, an old dataset of an interrupted swap put back).
 Episode files are not fsynced (a power cut may lose the last episodes, which resume detects by
 checksum); the metadata file is.
 """
@@ -31,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from dmbn_jax.data import locks
+from dmbn_jax.data.atomic import OLD_TAG, TMP_TAG, clean_leftovers, sibling, write_json_atomic
 from dmbn_jax.data.reader import check_entry, open_episode, read_metadata
 from dmbn_jax.data.schema import (
     EPISODE_RECORD_FILE,
@@ -51,34 +57,21 @@ _EPISODE_DIR_RE = re.compile(r"^\d{6}$")
 _TMP_PREFIX = ".tmp-"
 
 
-def write_json_atomic(path: pathlib.Path, obj: Any) -> None:
-    """Write strict JSON to a temp file beside `path`, fsync it, then os.replace."""
-    tmp = path.with_name(f".{path.name}{_TMP_PREFIX}{uuid.uuid4().hex[:8]}")
-    try:
-        with open(tmp, "w") as f:
-            f.write(json.dumps(obj, indent=1, allow_nan=False))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _npy_bytes(arr: np.ndarray) -> bytes:
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(arr), allow_pickle=False)
     return buf.getvalue()
 
 
-def _sibling(path: pathlib.Path, tag: str) -> pathlib.Path:
-    return path.parent / f".{path.name}.{tag}-{uuid.uuid4().hex[:8]}"
-
-
-def _move_into_place(staging: pathlib.Path, path: pathlib.Path) -> None:
-    """Rename staging -> path; an existing dataset at path is deleted only after the swap."""
+def _move_into_place(staging: pathlib.Path, path: pathlib.Path, replace: bool) -> None:
+    """Rename staging -> path; an existing dataset at path (only with ``replace``) is deleted
+    only after the swap."""
     if path.exists() and any(path.iterdir()):
-        old = _sibling(path, "old")
+        if not replace:
+            raise FileExistsError(
+                f"{path}: appeared while writing; the finished dataset is kept at {staging}"
+            )
+        old = sibling(path, OLD_TAG)
         os.rename(path, old)
         try:
             os.rename(staging, path)
@@ -140,6 +133,16 @@ class DatasetWriter:
         self._resumed = False
         self._dirty = False
         self._closed = False
+        self._replace = bool(overwrite)  # an existing dataset may be swapped out at close()
+        self._lock = locks.acquire(self.path, "dataset")
+        try:
+            self._open(overwrite, resume, atomic)
+        except BaseException:
+            locks.release(self._lock)
+            raise
+
+    def _open(self, overwrite: bool, resume: bool, atomic: bool) -> None:
+        clean_leftovers(self.path, "dataset")
         if self.path.exists() and not self.path.is_dir():
             raise FileExistsError(f"{self.path}: exists and is not a directory")
         non_empty = self.path.is_dir() and any(self.path.iterdir())
@@ -156,7 +159,7 @@ class DatasetWriter:
                     f"{self.path}: is not a dataset (no {METADATA_FILE}); refusing to overwrite it"
                 )
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._staging = _sibling(self.path, "tmp")
+            self._staging = sibling(self.path, TMP_TAG)
             self._init_dir(self._staging)
         else:
             self._created = not self.path.exists()
@@ -338,7 +341,7 @@ class DatasetWriter:
             self.abort()
             raise DatasetError(f"{self.path}: no episodes were added; nothing was written")
         if not self._dirty and self._split_request is None:
-            self._closed = True  # resumed a complete dataset and changed nothing
+            self._finish()  # resumed a complete dataset and changed nothing
             return
         try:
             splits, recipe = self._final_splits()
@@ -352,29 +355,35 @@ class DatasetWriter:
             )
             write_json_atomic(self.root / METADATA_FILE, meta)
             if self._staging is not None:
-                _move_into_place(self._staging, self.path)
+                _move_into_place(self._staging, self.path, self._replace)
         except FileExistsError:
-            self._closed = True  # the finished dataset stays in staging, named in the error
+            self._finish()  # the finished dataset stays in staging, named in the error
             raise
         except BaseException:
             self.abort()
             raise
+        self._finish()
+
+    def _finish(self) -> None:
         self._closed = True
+        locks.release(self._lock)
 
     def abort(self) -> None:
         """Stop without finishing: drop a staging dir (old data stay) or leave a resumable one."""
         if self._closed:
             return
-        self._closed = True
-        if self._staging is not None:
-            if self._staging.exists():
-                shutil.rmtree(self._staging, ignore_errors=True)
-        elif not self._records and not self._resumed:
-            # a fresh collection that produced nothing: remove what __init__ made
-            shutil.rmtree(self.path / EPISODES_DIR, ignore_errors=True)
-            (self.path / METADATA_FILE).unlink(missing_ok=True)
-            if self._created:
-                shutil.rmtree(self.path, ignore_errors=True)
+        try:
+            if self._staging is not None:
+                if self._staging.exists():
+                    shutil.rmtree(self._staging, ignore_errors=True)
+            elif not self._records and not self._resumed:
+                # a fresh collection that produced nothing: remove what __init__ made
+                shutil.rmtree(self.path / EPISODES_DIR, ignore_errors=True)
+                (self.path / METADATA_FILE).unlink(missing_ok=True)
+                if self._created:
+                    shutil.rmtree(self.path, ignore_errors=True)
+        finally:
+            self._finish()
 
     def __enter__(self) -> DatasetWriter:
         return self

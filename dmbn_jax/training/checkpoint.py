@@ -4,13 +4,23 @@ Layout under the workdir:
     checkpoints/<step>/{params, state}   last ``keep`` full states (state = step, rng, opt_state)
     best/<step>/{params}                 parameters with the lowest validation metric so far
     config.json                          the run's config (written once, compared on resume)
+    damaged_checkpoints/<step>-<id>/     steps that could not be read, set aside on resume
+
+Damage. Orbax does not notice bytes changed inside its files (it restores them silently), so
+every saved step also gets ``manifest.sha256.json`` (size and sha256 of each of its files).
+Restoring verifies the newest step against it and reads it; a step that fails either is
+skipped with a warning naming it, and the newest good one is used (`Checkpointer.restore`,
+`restore_params`; 'best' falls back to the latest). A step without a manifest (a run of an
+older version, or a crash between orbax's commit and the manifest) is only read.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import pathlib
+import uuid
 from typing import Any
 
 import jax
@@ -18,15 +28,21 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import orbax.checkpoint as ocp
+from absl import logging
+
+from dmbn_jax.data.atomic import write_json_atomic, write_text_atomic
 
 CHECKPOINT_DIR = "checkpoints"
 BEST_DIR = "best"
 CONFIG_NAME = "config.json"
+DAMAGED_DIR = "damaged_checkpoints"
+MANIFEST_NAME = "manifest.sha256.json"
 # Keys that may change between an interrupted run and its resumption (length, bookkeeping and
 # speed knobs; everything that changes what is learnt must match).
 RESUME_MUTABLE_KEYS = (
     "train.steps",
     "train.allow_config_change",
+    "train.allow_finished",
     "train.progress",
     "train.log_every",
     "train.eval_every",
@@ -37,6 +53,14 @@ RESUME_MUTABLE_KEYS = (
     "eval.chunk_episodes",
     "figure",
 )
+
+
+class CheckpointError(RuntimeError):
+    """No checkpoint of a workdir could be read (each step's problem is in the message)."""
+
+
+class ResumeError(ValueError):
+    """A workdir cannot be resumed as asked (e.g. it is past the requested train.steps)."""
 
 
 def _manager(directory: pathlib.Path, items: tuple[str, ...], **options) -> ocp.CheckpointManager:
@@ -51,6 +75,7 @@ class Checkpointer:
         if keep < 1:
             raise ValueError(f"keep must be >= 1, got {keep}")
         self.workdir = pathlib.Path(workdir)
+        self.damaged: list[tuple[ocp.CheckpointManager, int]] = []  # steps found unreadable
         self._last = _manager(self.workdir / CHECKPOINT_DIR, ("params", "state"), max_to_keep=keep)
         self._best = _manager(
             self.workdir / BEST_DIR,
@@ -82,6 +107,7 @@ class Checkpointer:
             ),
         )
         self._last.wait_until_finished()
+        _write_manifest(self._last, step)
 
     def save_best(self, step: int, params: Any, value: float) -> bool:
         """Keep ``params`` if ``value`` (lower is better) beats the best so far; True if kept."""
@@ -100,6 +126,7 @@ class Checkpointer:
             metrics={"value": float(value)},
         )
         self._best.wait_until_finished()
+        _write_manifest(self._best, int(step))
         return True
 
     def best_value(self) -> float | None:
@@ -113,17 +140,23 @@ class Checkpointer:
         return None if metrics is None else float(metrics["value"])
 
     def restore(self, template, step: int | None = None):
-        """Restore a full TrainState shaped like ``template`` (latest step by default)."""
-        step = self.latest_step() if step is None else step
-        if step is None:
+        """Restore a full TrainState shaped like ``template``: the newest readable step (each
+        damaged newer one is skipped with a warning and listed in ``self.damaged``), or exactly
+        ``step`` (CheckpointError if it cannot be read)."""
+        steps = sorted(self.all_steps(), reverse=True) if step is None else [step]
+        if not steps:
             raise FileNotFoundError(f"no checkpoint under {self.workdir / CHECKPOINT_DIR}")
-        restored = self._last.restore(
-            step,
-            args=ocp.args.Composite(
-                params=ocp.args.StandardRestore(_abstract(template.params)),
-                state=ocp.args.StandardRestore(_abstract(_state_tree(template))),
-            ),
-        )
+
+        def read(s):
+            return self._last.restore(
+                s,
+                args=ocp.args.Composite(
+                    params=ocp.args.StandardRestore(_abstract(template.params)),
+                    state=ocp.args.StandardRestore(_abstract(_state_tree(template))),
+                ),
+            )
+
+        _, restored = self._first_readable(self._last, steps, read, "checkpoint")
         tree = _like(_state_tree(template), restored["state"])
         return template.replace(
             params=_like(template.params, restored["params"]),
@@ -133,19 +166,72 @@ class Checkpointer:
         )
 
     def restore_params(self, template_params, which: str = "best"):
-        """(step, params): ``which`` = 'best' (falls back to latest if none) or 'latest'."""
+        """(step, params): ``which`` = 'best' (falls back to latest if there is none or it
+        cannot be read) or 'latest' (the newest readable step)."""
         if which not in ("best", "latest"):
             raise ValueError(f"which must be 'best' or 'latest', got {which!r}")
-        manager, step = self._last, self._last.latest_step()
-        if which == "best" and self._best.best_step() is not None:
-            manager, step = self._best, self._best.best_step()
-        if step is None:
+
+        def reader(manager):
+            def read(s):
+                params = ocp.args.StandardRestore(_abstract(template_params))
+                return manager.restore(s, args=ocp.args.Composite(params=params))["params"]
+
+            return read
+
+        best = self._best.best_step()
+        if which == "best" and best is not None:
+            try:
+                return self._first_readable(self._best, [best], reader(self._best), "best")
+            except CheckpointError as err:
+                logging.warning("%s; using the latest checkpoint instead", err)
+        steps = sorted(self.all_steps(), reverse=True)
+        if not steps:
             raise FileNotFoundError(f"no checkpoint under {self.workdir}")
-        restored = manager.restore(
-            step,
-            args=ocp.args.Composite(params=ocp.args.StandardRestore(_abstract(template_params))),
-        )
-        return step, restored["params"]
+        return self._first_readable(self._last, steps, reader(self._last), "checkpoint")
+
+    def _first_readable(self, manager, steps, read, what: str):
+        """(step, read(step)) of the first of ``steps`` that verifies and reads; warns about
+        each one skipped (kept in self.damaged); CheckpointError if none does."""
+        problems = []
+        for s in steps:
+            problem = verify_step(manager, s)
+            if problem is None:
+                try:
+                    return s, read(s)
+                except Exception as err:  # noqa: BLE001 (orbax/tensorstore raise many types)
+                    problem = _first_line(err)
+            problems.append(f"step {s}: {problem}")
+            self.damaged.append((manager, s))
+            if s != steps[-1]:
+                logging.warning(
+                    "%s step %d of %s cannot be read (%s); trying step %d",
+                    what,
+                    s,
+                    self.workdir,
+                    problem,
+                    steps[steps.index(s) + 1],
+                )
+        raise CheckpointError(f"no readable {what} in {self.workdir}: " + "; ".join(problems))
+
+    def set_aside_damaged(self) -> list[pathlib.Path]:
+        """Move the steps found damaged to <workdir>/damaged_checkpoints/ (kept, not deleted),
+        so that training can save those steps again. Returns where they went."""
+        moved = []
+        for manager, s in self.damaged:
+            src = pathlib.Path(manager.directory) / str(s)
+            if not src.is_dir():
+                continue
+            dest = self.workdir / DAMAGED_DIR / f"{pathlib.Path(manager.directory).name}-{s}-"
+            dest = dest.with_name(dest.name + uuid.uuid4().hex[:8])
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            os.rename(src, dest)
+            moved.append(dest)
+            logging.warning("moved the damaged step %d of %s to %s", s, self.workdir, dest)
+        self.damaged = []
+        if moved:
+            self._last.reload()
+            self._best.reload()
+        return moved
 
     def close(self) -> None:
         self._last.close()
@@ -177,6 +263,73 @@ def _abstract(tree):
     return jax.tree.map(target, tree)
 
 
+def _first_line(err: BaseException, limit: int = 300) -> str:
+    text = str(err).strip().splitlines()
+    line = text[0] if text else ""
+    return f"{type(err).__name__}: {line[:limit]}"
+
+
+def _step_files(step_dir: pathlib.Path) -> dict[str, pathlib.Path]:
+    return {
+        p.relative_to(step_dir).as_posix(): p
+        for p in sorted(step_dir.rglob("*"))
+        if p.is_file() and p.name != MANIFEST_NAME
+    }
+
+
+def _sha256(path: pathlib.Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _write_manifest(manager: ocp.CheckpointManager, step: int) -> None:
+    """Size and sha256 of every file of a saved step, beside them (process 0 writes it)."""
+    if jax.process_index() != 0:
+        return
+    step_dir = pathlib.Path(manager.directory) / str(step)
+    files = {
+        name: {"bytes": p.stat().st_size, "sha256": _sha256(p)}
+        for name, p in _step_files(step_dir).items()
+    }
+    write_json_atomic(step_dir / MANIFEST_NAME, {"step": int(step), "files": files})
+
+
+def verify_step(manager: ocp.CheckpointManager, step: int) -> str | None:
+    """What is wrong with a saved step's files per its manifest (None: all match, or no
+    manifest to check against)."""
+    step_dir = pathlib.Path(manager.directory) / str(step)
+    path = step_dir / MANIFEST_NAME
+    if not path.is_file():
+        return None
+    try:
+        files = json.loads(path.read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        return f"unreadable {MANIFEST_NAME} ({err})"
+    on_disk = _step_files(step_dir)
+    for name, want in files.items():
+        p = on_disk.get(name)
+        if p is None:
+            return f"{name} is missing"
+        if p.stat().st_size != want["bytes"]:
+            return f"{name} has {p.stat().st_size} bytes, {want['bytes']} were saved"
+        if _sha256(p) != want["sha256"]:
+            return f"{name} differs from what was saved (sha256)"
+    return None
+
+
+def saved_step(workdir: str | os.PathLike) -> int | None:
+    """The newest step saved under <workdir>/checkpoints (from the directory names; None if
+    none), without opening any checkpoint."""
+    path = pathlib.Path(workdir) / CHECKPOINT_DIR
+    if not path.is_dir():
+        return None
+    steps = [int(p.name) for p in path.iterdir() if p.is_dir() and p.name.isdigit()]
+    return max(steps) if steps else None
+
+
 def has_checkpoint(workdir: str | os.PathLike) -> bool:
     path = pathlib.Path(workdir) / CHECKPOINT_DIR
     return path.is_dir() and any(p.name.isdigit() for p in path.iterdir())
@@ -191,13 +344,26 @@ def config_to_dict(config: ml_collections.ConfigDict) -> dict:
 
 
 def save_config(workdir: str | os.PathLike, config: ml_collections.ConfigDict) -> pathlib.Path:
-    """Write ``<workdir>/config.json`` atomically."""
+    """Write ``<workdir>/config.json`` atomically (unique temp file, fsync, rename)."""
     path = pathlib.Path(workdir) / CONFIG_NAME
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(config_to_dict(config), indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(
+        path, json.dumps(config_to_dict(config), indent=2, sort_keys=True) + "\n"
+    )
+
+
+def _read_config_json(path: pathlib.Path) -> dict:
+    """A config.json's dict; ValueError naming the file if it is not a JSON object."""
+    try:
+        tree = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(
+            f"{path} is not valid JSON ({err}); it is the run's config: restore it from a copy, "
+            "or move it away to start this workdir afresh"
+        ) from None
+    if not isinstance(tree, dict):
+        raise ValueError(f"{path} does not hold a config (a JSON object)")
+    return tree
 
 
 def load_config(workdir: str | os.PathLike) -> ml_collections.ConfigDict:
@@ -205,7 +371,7 @@ def load_config(workdir: str | os.PathLike) -> ml_collections.ConfigDict:
     path = pathlib.Path(workdir) / CONFIG_NAME
     if not path.is_file():
         raise FileNotFoundError(f"no {CONFIG_NAME} in {workdir}: not a training workdir")
-    return config_from_json(path.read_text())
+    return ml_collections.ConfigDict(_tuplify(_read_config_json(path)))
 
 
 def config_from_json(text: str) -> ml_collections.ConfigDict:
@@ -239,13 +405,42 @@ def config_differences(
     return diffs
 
 
-def check_resume_config(workdir: str | os.PathLike, config: ml_collections.ConfigDict) -> bool:
-    """True if workdir holds a run to resume; ValueError if its config differs (unless
-    config.train.allow_config_change) in a key outside RESUME_MUTABLE_KEYS."""
+def has_saved_run(workdir: str | os.PathLike) -> bool:
+    """Whether a workdir holds anything a resume would continue (a checkpoint or best step)."""
+    workdir = pathlib.Path(workdir)
+    return any(
+        (workdir / d).is_dir() and any(p.name.isdigit() for p in (workdir / d).iterdir())
+        for d in (CHECKPOINT_DIR, BEST_DIR)
+    )
+
+
+def check_resume_config(
+    workdir: str | os.PathLike, config: ml_collections.ConfigDict, total_steps: int | None = None
+) -> bool:
+    """True if workdir holds a run to resume. ValueError if its config differs (unless
+    config.train.allow_config_change) in a key outside RESUME_MUTABLE_KEYS; ResumeError if it
+    was saved past ``total_steps`` (default config.train.steps when > 0) unless
+    config.train.allow_finished.
+
+    A config.json with no checkpoint beside it (a run that failed before its first save) binds
+    nothing: the run starts afresh with the new config (a warning says so)."""
     path = pathlib.Path(workdir) / CONFIG_NAME
     if not path.is_file():
+        if has_saved_run(workdir):
+            raise ResumeError(
+                f"workdir {workdir} holds checkpoints but no {CONFIG_NAME}, so it cannot be "
+                f"resumed: put its {CONFIG_NAME} back, or use another --workdir"
+            )
         return False
-    old = json.loads(path.read_text())
+    old = _read_config_json(path)
+    if not has_saved_run(workdir):
+        if config_differences(old, config_to_dict(config), ignore=RESUME_MUTABLE_KEYS):
+            logging.warning(
+                "%s holds no checkpoint: starting afresh with the new config (its %s is replaced)",
+                workdir,
+                CONFIG_NAME,
+            )
+        return False
     diffs = config_differences(old, config_to_dict(config), ignore=RESUME_MUTABLE_KEYS)
     if diffs and not config.train.get("allow_config_change", False):
         shown = "\n  ".join(diffs[:20])
@@ -254,4 +449,31 @@ def check_resume_config(workdir: str | os.PathLike, config: ml_collections.Confi
             "Use another --workdir, or set --config.train.allow_config_change=True to resume "
             "with the new config anyway."
         )
+    if total_steps is None and int(config.train.get("steps", 0) or 0) > 0:
+        total_steps = int(config.train.steps)
+    check_not_past(workdir, total_steps, config)
     return True
+
+
+def check_not_past(
+    workdir: str | os.PathLike, total_steps: int | None, config: ml_collections.ConfigDict
+) -> None:
+    """ResumeError if ``workdir`` was saved at a step past ``total_steps`` (None: no check),
+    unless config.train.allow_finished (then the saved model is used as it is)."""
+    saved = saved_step(workdir)
+    if total_steps is None or saved is None or saved <= total_steps:
+        return
+    if config.train.get("allow_finished", False):
+        logging.warning(
+            "%s was trained to step %d, past train.steps=%d: using it as it is",
+            workdir,
+            saved,
+            total_steps,
+        )
+        return
+    raise ResumeError(
+        f"workdir {workdir} holds a run trained to step {saved}, past the requested "
+        f"train.steps={total_steps}; it would return the step-{saved} model, not a "
+        f"{total_steps}-step one. Use another --workdir for a shorter run, or pass "
+        "--config.train.allow_finished=True to use the trained model as it is."
+    )

@@ -1,8 +1,9 @@
 """Metric logging: TensorBoard event files (tensorboardX) plus a JSONL log, one record a line.
 
-Each record is ``{"step": int, "split": str, "time": float, <name>: float, ...}``. On resume the
-JSONL file is appended to; records from steps after the resumed checkpoint (written by the
-interrupted run) are kept, so readers should take the last record per (split, step).
+Each record is ``{"step": int, "split": str, "time": float, <name>: float, ...}``, one a line.
+A run that starts at step s (``start_step``: 0, or the step of the checkpoint it resumes) first
+repairs the JSONL file (`repair_jsonl`): a partial last line (a crash mid-write) and the records
+the interrupted run wrote after step s are dropped, so that every step appears once.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ import time
 from collections.abc import Mapping
 
 import numpy as np
+from absl import logging
+
+from dmbn_jax.data.atomic import write_bytes_atomic
 
 JSONL_NAME = "metrics.jsonl"
 TENSORBOARD_DIR = "tensorboard"
@@ -28,14 +32,22 @@ class MetricLogger:
     """Writes scalars to ``<workdir>/tensorboard`` and ``<workdir>/metrics.jsonl``.
 
     enabled=False (processes other than 0 of a multi-process run) writes nothing.
+    start_step: the step the run starts at; the JSONL file is repaired up to it (`repair_jsonl`).
     """
 
-    def __init__(self, workdir: str | os.PathLike, tensorboard: bool = True, enabled: bool = True):
+    def __init__(
+        self,
+        workdir: str | os.PathLike,
+        tensorboard: bool = True,
+        enabled: bool = True,
+        start_step: int = 0,
+    ):
         self.workdir = pathlib.Path(workdir)
         self._jsonl = self._tb = None
         if not enabled:
             return
         self.workdir.mkdir(parents=True, exist_ok=True)
+        repair_jsonl(self.workdir / JSONL_NAME, start_step)
         self._jsonl = open(self.workdir / JSONL_NAME, "a", encoding="utf-8")  # noqa: SIM115
         if tensorboard:
             from tensorboardX import SummaryWriter
@@ -77,12 +89,64 @@ class MetricLogger:
         self.close()
 
 
+def _parse(line: bytes) -> dict | None:
+    try:
+        record = json.loads(line)
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return record if isinstance(record, dict) and isinstance(record.get("step"), int) else None
+
+
+def repair_jsonl(path: str | os.PathLike, start_step: int) -> int:
+    """Make a metrics.jsonl fit a run that starts at ``start_step``; returns the lines dropped.
+
+    Kept: complete, parseable records of steps before ``start_step``, and of ``start_step``
+    itself when it is > 0 (logged before that checkpoint was saved; a resumed run does not log
+    it again). Dropped: a partial last line, unparseable lines, and the later steps an
+    interrupted run wrote (a fresh start at 0 drops everything: step 0 is logged again). The
+    file is rewritten atomically, and only when something is dropped.
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        return 0
+    lines = path.read_bytes().split(b"\n")
+    partial = lines.pop()  # b"" when the file ends with a newline
+    kept, dropped, bad = [], int(bool(partial.strip())), 0
+    for line in lines:
+        if not line.strip():
+            continue
+        record = _parse(line)
+        if record is None:
+            bad += 1
+        elif record["step"] < start_step or (start_step > 0 and record["step"] == start_step):
+            kept.append(line)
+        else:
+            dropped += 1
+    if not (dropped or bad):
+        return 0
+    write_bytes_atomic(path, b"".join(k + b"\n" for k in kept))
+    logging.warning(
+        "%s: dropped %d records after step %d%s%s (the run restarts there)",
+        path,
+        dropped - bool(partial.strip()),
+        start_step,
+        ", a partial last line" if partial.strip() else "",
+        f", {bad} unreadable lines" if bad else "",
+    )
+    return dropped + bad
+
+
 def read_jsonl(path: str | os.PathLike) -> list[dict]:
-    """All records of a metrics.jsonl file (a workdir or the file itself)."""
+    """All records of a metrics.jsonl file (a workdir or the file itself); a partial last line
+    (a run killed mid-write, repaired when it resumes) is skipped."""
     path = pathlib.Path(path)
     if path.is_dir():
         path = path / JSONL_NAME
     if not path.is_file():
         raise FileNotFoundError(f"no metrics log at {path}")
-    with open(path, encoding="utf-8") as f:
-        return [json.loads(line) for line in f if line.strip()]
+    text = path.read_text(encoding="utf-8")
+    lines = text.split("\n")
+    last = lines.pop()  # "" when the file ends with a newline
+    if last.strip() and _parse(last.encode()) is not None:
+        lines.append(last)
+    return [json.loads(line) for line in lines if line.strip()]

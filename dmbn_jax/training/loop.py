@@ -3,14 +3,22 @@
 Each step's metrics are checked one step late, so the host never stalls the device; a log,
 evaluation or checkpoint boundary checks at once. A non-finite step raises NonFiniteLossError
 before anything is saved after it, so the last good checkpoint stays in place.
+
+SIGTERM (a preemption, a scheduler's stop) does not kill the loop: it finishes the step under
+way, checks it, saves a checkpoint of it and raises TrainingInterrupted, so the run resumes
+exactly there. Only in a single-process run (several processes would have to agree on the
+step), and only when the loop runs in the main thread (where Python delivers signals).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import signal
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import jax
 import ml_collections
@@ -19,6 +27,47 @@ import numpy as np
 
 class NonFiniteLossError(FloatingPointError):
     """Training hit a non-finite loss or gradient; the last good checkpoint is kept."""
+
+
+class TrainingInterrupted(Exception):
+    """A signal stopped training after a checkpoint of the last finished step was saved."""
+
+    def __init__(self, step: int, signum: int):
+        self.step, self.signum = step, signum
+        name = signal.Signals(signum).name
+        super().__init__(
+            f"training stopped by {name} after step {step}; a checkpoint of step {step} was "
+            "saved: run the same command again to resume"
+        )
+
+
+@dataclasses.dataclass
+class StopRequest:
+    """Set by a handled signal: the signal's number (None while none came)."""
+
+    signum: int | None = None
+
+
+@contextlib.contextmanager
+def stop_on_signal(signums: tuple[int, ...] = (signal.SIGTERM,)) -> Iterator[StopRequest]:
+    """``with stop_on_signal() as stop:`` the signals only set ``stop.signum`` while the block
+    runs; the previous handlers are put back after. A no-op outside the main thread and in a
+    multi-process run."""
+    request = StopRequest()
+    if threading.current_thread() is not threading.main_thread() or jax.process_count() > 1:
+        yield request
+        return
+
+    def handler(signum, frame):
+        del frame
+        request.signum = signum
+
+    previous = {s: signal.signal(s, handler) for s in signums}
+    try:
+        yield request
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def check_metrics(step: int, metrics: dict, ckpt, loss_prefix: str, what: str = "loss") -> dict:
@@ -95,30 +144,35 @@ def run_loop(config: ml_collections.ConfigDict, state, start: int, total: int, h
     progress = progress_bar(tc, start, total) if hooks.main else None
     pending, last_metrics = None, None  # pending: (step, device metrics) checked one step late
     window_start, window_steps = time.perf_counter(), 0
-    for step in range(start, total):
-        state, metrics = hooks.step(state, step)
-        if pending is not None:
-            last_metrics = hooks.check(*pending)
-        pending, done = (step, metrics), step + 1
-        window_steps += 1
-        log = done % tc.log_every == 0
-        do_eval = done % tc.eval_every == 0 or done == total
-        save = done % tc.checkpoint_every == 0 or done == total
-        if log or do_eval or save:
-            last_metrics, pending = hooks.check(*pending), None
-        if log:
-            rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
-            hooks.log(done, last_metrics, rate)
-            window_start, window_steps = time.perf_counter(), 0
-        if progress is not None:
-            progress.update(1)
-            loss = None if last_metrics is None else hooks.loss(last_metrics)
-            if loss is not None:
-                progress.set_postfix(loss=f"{loss:.4g}", refresh=False)
-        if do_eval:
-            eval_metrics = hooks.evaluate(state, done, True)
-        if save:
-            hooks.save(state)
+    with stop_on_signal() as stop:
+        for step in range(start, total):
+            state, metrics = hooks.step(state, step)
+            if pending is not None:
+                last_metrics = hooks.check(*pending)
+            pending, done = (step, metrics), step + 1
+            window_steps += 1
+            log = done % tc.log_every == 0
+            do_eval = done % tc.eval_every == 0 or done == total
+            save = done % tc.checkpoint_every == 0 or done == total
+            if log or do_eval or save or stop.signum is not None:
+                last_metrics, pending = hooks.check(*pending), None
+            if log:
+                rate = window_steps / max(time.perf_counter() - window_start, 1e-9)
+                hooks.log(done, last_metrics, rate)
+                window_start, window_steps = time.perf_counter(), 0
+            if progress is not None:
+                progress.update(1)
+                loss = None if last_metrics is None else hooks.loss(last_metrics)
+                if loss is not None:
+                    progress.set_postfix(loss=f"{loss:.4g}", refresh=False)
+            if do_eval:
+                eval_metrics = hooks.evaluate(state, done, True)
+            if save or stop.signum is not None:
+                hooks.save(state)
+            if stop.signum is not None:
+                if progress is not None:
+                    progress.close()
+                raise TrainingInterrupted(done, stop.signum)
     if pending is not None:
         hooks.check(*pending)
     if progress is not None:

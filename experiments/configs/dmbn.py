@@ -59,6 +59,7 @@ def get_config() -> ml_collections.ConfigDict:
     config.train.keep_checkpoints = 3
     config.train.progress = True
     config.train.allow_config_change = False
+    config.train.allow_finished = False  # True: a workdir past train.steps is used as it is
     config.train.debug_nan_step = -1  # >= 0: NaN targets at that step (tests the guard)
     config.train.debug_nan_modality = "joint"
 

@@ -82,6 +82,7 @@ def get_config(variant: str = "code") -> ml_collections.ConfigDict:
     config.train.keep_checkpoints = 3
     config.train.progress = True
     config.train.allow_config_change = False
+    config.train.allow_finished = False  # True: a workdir past train.steps is used as it is
 
     config.eval = default_eval_config(chunk_episodes=4)  # the DMBN rule and metrics
     return config

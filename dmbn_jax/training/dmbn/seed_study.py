@@ -12,11 +12,14 @@ Each seed s writes ``<workdir>/seed_<s>/`` laid out as a `train_and_evaluate` wo
 (config.json with train.seed = s, checkpoints/, best/, metrics.jsonl, tensorboard/), so
 ``dmbn_jax.inference.restore(<workdir>/seed_<s>)`` loads it and rerunning the study resumes it.
 ``<workdir>/seed_study.json`` holds the last validation metrics per seed and their mean / std.
+The study locks ``<workdir>`` and every seed's workdir (data/locks.py); a resume restores the
+newest step every seed can read (damaged ones are set aside) and repairs each metrics.jsonl.
 Not done here: the quickstart figure (config.figure), and host-resident datasets.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -31,11 +34,18 @@ import ml_collections
 import numpy as np
 from absl import logging
 
-from dmbn_jax.data import Dataset
+from dmbn_jax.data import Dataset, locks
+from dmbn_jax.data.atomic import write_text_atomic
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training.dmbn.settings import validate_config
-from dmbn_jax.training.dmbn.train import evaluate, initial_state, placement, programs
+from dmbn_jax.training.dmbn.train import (
+    check_fits,
+    evaluate,
+    initial_state,
+    placement,
+    programs,
+)
 from dmbn_jax.training.evaluate import load_eval_split
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, run_loop
@@ -130,11 +140,11 @@ def _check(step: int, metrics: dict, seeds: tuple[int, ...], names) -> list[dict
     return per_seed
 
 
-def _common_restore_step(ckpts: dict) -> int | None:
-    """Latest step every seed has a checkpoint of; None if no seed has any."""
+def _common_restore_steps(ckpts: dict) -> list[int]:
+    """Steps every seed has a checkpoint of, newest first; [] if no seed has any."""
     steps = {s: set(c.all_steps()) for s, c in ckpts.items()}
     if not any(steps.values()):
-        return None
+        return []
     common = set.intersection(*steps.values())
     if not common:
         have = {s: sorted(v) for s, v in steps.items()}
@@ -142,7 +152,26 @@ def _common_restore_step(ckpts: dict) -> int | None:
             f"cannot resume the seed study: its seeds have no checkpoint step in common {have}; "
             "use a new --workdir (or the same seeds as before)"
         )
-    return max(common)
+    return sorted(common, reverse=True)
+
+
+def _restore_common(ckpts: dict, states: list, seeds) -> tuple[list, int | None]:
+    """The states at the newest common step every seed can read (a step damaged in one seed
+    is skipped with a warning); (states, step), or (states unchanged, None) with no
+    checkpoint."""
+    steps = _common_restore_steps(ckpts)
+    problems = []
+    for step in steps:
+        try:
+            return [
+                ckpts[s].restore(st, step=step) for s, st in zip(seeds, states, strict=True)
+            ], step
+        except ckpt_lib.CheckpointError as err:
+            problems.append(str(err))
+            logging.warning("seed study: step %d cannot be read (%s)", step, err)
+    if steps:
+        raise ckpt_lib.CheckpointError("no step every seed can read: " + "; ".join(problems))
+    return states, None
 
 
 def _write_summary(workdir: pathlib.Path, metrics: dict[int, dict[str, float]]) -> None:
@@ -154,10 +183,8 @@ def _write_summary(workdir: pathlib.Path, metrics: dict[int, dict[str, float]]) 
         "mean": {k: float(v.mean()) for k, v in table.items()},
         "std": {k: float(v.std()) for k, v in table.items()},
     }
-    path = workdir / SUMMARY_NAME
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    text = json.dumps(summary, indent=2, sort_keys=True) + "\n"
+    write_text_atomic(workdir / SUMMARY_NAME, text)
 
 
 # --- the study ---------------------------------------------------------------------------------
@@ -178,6 +205,14 @@ def train_seeds(
     workdir = pathlib.Path(workdir)
     seeds = parse_seeds(seeds)
     settings = validate_config(config)
+    main = sharding.is_main_process()
+    with contextlib.ExitStack() as held:
+        for path in (workdir, *(seed_workdir(workdir, s) for s in seeds)):
+            held.enter_context(locks.locked(path, "workdir", enabled=main))
+        return _train_seeds(config, settings, workdir, dataset, seeds, seed_devices)
+
+
+def _train_seeds(config, settings, workdir, dataset, seeds, seed_devices) -> SeedStudyResult:
     specs = settings.model.specs
     n_dev = len(jax.devices())
     k = seed_devices or auto_seed_devices(len(seeds), n_dev)
@@ -192,6 +227,7 @@ def train_seeds(
     dataset = input_pipeline.open_dataset(dataset)
     input_pipeline.check_dataset(dataset, specs, (config.data.train_split, config.data.eval_split))
     split = config.data.train_split
+    check_fits(settings, dataset, split, mesh, seeds_per_device=len(seeds) // k)
     where = placement(config, dataset, specs, mesh)
     if where == "host":
         raise ValueError(
@@ -213,14 +249,16 @@ def train_seeds(
     try:
         take = make_take(mesh)
         states = [sharding.replicate(initial_state(configs[s], study), mesh) for s in seeds]
-        step0 = _common_restore_step(ckpts)
+        states, step0 = _restore_common(ckpts, states, seeds)
         if step0 is not None:
-            states = [ckpts[s].restore(st, step=step0) for s, st in zip(seeds, states, strict=True)]
+            if jax.process_count() == 1:
+                for c in ckpts.values():
+                    c.set_aside_damaged()
             logging.info("resumed seed study %s at step %d", workdir, step0)
         if sharding.is_main_process():
             for s in seeds:
                 ckpt_lib.save_config(seed_workdir(workdir, s), configs[s])
-                loggers[s] = MetricLogger(seed_workdir(workdir, s))
+                loggers[s] = MetricLogger(seed_workdir(workdir, s), start_step=step0 or 0)
         sharding.sync("seed_study_configs")
         stacked = stack_states(states, mesh)
         del states

@@ -11,6 +11,7 @@ cadence, the eval section, cross-field rules). A bad value is one ``ValueError('
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import ml_collections
 
@@ -38,8 +39,8 @@ class StepConfig:
     debug_nan_modality: str = ""
 
     def __post_init__(self):
-        if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate must be > 0: {self.learning_rate}")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"learning_rate must be finite and > 0: {self.learning_rate}")
         if self.grad_clip_norm < 0:
             raise ValueError(f"grad_clip_norm must be >= 0 (0 = off): {self.grad_clip_norm}")
 

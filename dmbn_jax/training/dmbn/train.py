@@ -1,7 +1,11 @@
 """`train_and_evaluate(config, workdir, dataset)`: the DMBN training loop.
 
-Order of work: build the typed settings (settings.py: every config check), check a resumed
-workdir's config, open and validate the dataset, then (only then) build and compile. The loop
+Order of work: lock the workdir (data/locks.py: a second process fails at once), build the
+typed settings (settings.py: every config check), check a resumed workdir's config and step,
+open and validate the dataset and what a step would need of it (`check_fits`: obs_max within
+the shortest episode, the step's memory estimate within one device), then (only then) build
+and compile. Resuming restores the newest readable checkpoint (damaged ones are set aside,
+checkpoint.py) and repairs metrics.jsonl up to its step (logging.py). The loop
 (training/loop.py) runs the fused sample+step function, checks each step's metrics one step
 late (so the host never stalls the device), logs, evaluates on the validation split,
 checkpoints (last N + best by val loss) and resumes automatically.
@@ -24,13 +28,15 @@ import pathlib
 from collections.abc import Callable
 
 import jax
+import numpy as np
 import optax
 from absl import logging
 
-from dmbn_jax.data import Dataset
+from dmbn_jax.data import Dataset, locks
 from dmbn_jax.model import DMBN, DMBNConfig, ModalitySpec, dummy_inputs
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import input_pipeline, sharding
+from dmbn_jax.training.dmbn import memory
 from dmbn_jax.training.dmbn.evaluate import LOSS_KEY, make_eval_chunk
 from dmbn_jax.training.dmbn.sampler import gather_batch, sample_indices_jit
 from dmbn_jax.training.dmbn.settings import Settings, validate_config
@@ -138,6 +144,23 @@ def placement(config, dataset: Dataset, specs, mesh) -> str:
     )
 
 
+def check_fits(settings: Settings, dataset: Dataset, split: str, mesh, seeds_per_device=1):
+    """ValueError('invalid config: ...') before anything is loaded or compiled if a train step
+    cannot be drawn from ``split`` (train.obs_max above its shortest episode) or cannot fit one
+    device (memory.py's estimate; ``seeds_per_device``: stacked seeds of a seed study)."""
+    lengths = np.asarray(dataset.lengths)[np.asarray(dataset.split_indices(split), np.int64)]
+    shortest = int(lengths.min()) if lengths.size else 0
+    if settings.sampler.obs_max > shortest:
+        raise ValueError(
+            f"invalid config: train.obs_max {settings.sampler.obs_max} is more than the shortest "
+            f"episode of split {split!r} ({shortest} steps); at most {shortest} observations "
+            "can be drawn from it"
+        )
+    limit = input_pipeline.device_bytes_limit(mesh)
+    limit = None if limit is None else limit // max(seeds_per_device, 1)
+    memory.check_step_memory(settings, limit, data_devices=sharding.data_devices(mesh))
+
+
 def train_and_evaluate(
     config,
     workdir: str | os.PathLike,
@@ -150,12 +173,18 @@ def train_and_evaluate(
     mesh: the devices to train on (default ``sharding.make_mesh()``: all of them)."""
     workdir = pathlib.Path(workdir)
     settings = validate_config(config)
+    with locks.locked(workdir, "workdir", enabled=sharding.is_main_process()):
+        return _train(config, settings, workdir, dataset, mesh)
+
+
+def _train(config, settings: Settings, workdir: pathlib.Path, dataset, mesh) -> TrainResult:
     specs = settings.model.specs
     mesh = sharding.make_mesh() if mesh is None else mesh
     sharding.check_batch_size(settings.sampler.batch_size, mesh)
     resuming = ckpt_lib.check_resume_config(workdir, config)
     dataset = input_pipeline.open_dataset(dataset)
     input_pipeline.check_dataset(dataset, specs, (config.data.train_split, config.data.eval_split))
+    check_fits(settings, dataset, config.data.train_split, mesh)
     where = placement(config, dataset, specs, mesh)
     train_data, lengths = input_pipeline.load_split(
         dataset, config.data.train_split, specs, mesh, where
@@ -170,6 +199,8 @@ def train_and_evaluate(
     state = sharding.replicate(initial_state(config, trainer), mesh)
     if resuming and ckpt.latest_step() is not None:
         state = sharding.replicate(ckpt.restore(state), mesh)
+        if jax.process_count() == 1:
+            ckpt.set_aside_damaged()
         logging.info("resumed %s at step %d", workdir, int(state.step))
     if sharding.is_main_process():
         ckpt_lib.save_config(workdir, config)
@@ -179,7 +210,9 @@ def train_and_evaluate(
         data = input_pipeline.place_dataset(train_data, lengths, mesh, where)
     else:
         data = train_data
-    logger = MetricLogger(workdir, enabled=sharding.is_main_process())
+    logger = MetricLogger(
+        workdir, enabled=sharding.is_main_process(), start_step=int(jax.device_get(state.step))
+    )
     try:
         state, final, initial = _loop(
             config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh

@@ -35,7 +35,7 @@ import optax
 from absl import logging
 
 from dmbn_jax.baselines import mvae
-from dmbn_jax.data import Dataset
+from dmbn_jax.data import Dataset, locks
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import config_checks as checks
 from dmbn_jax.training import input_pipeline
@@ -76,8 +76,9 @@ def validate_config(config: ml_collections.ConfigDict) -> tuple[mvae.ModalitySpe
     checks.require(t.steps > 0 or t.num_epochs > 0, "train.steps or train.num_epochs must be > 0")
     for key in ("batch_size", "log_every", "eval_every", "checkpoint_every", "keep_checkpoints"):
         checks.int_at_least(t, key, 1, "train")
+    lr = float(t.learning_rate)
     checks.require(
-        float(t.learning_rate) > 0, f"train.learning_rate must be > 0: {t.learning_rate}"
+        math.isfinite(lr) and lr > 0, f"train.learning_rate must be finite and > 0: {lr}"
     )
     probs = np.asarray(t.half_mask_probs, np.float64)
     checks.require(
@@ -313,6 +314,11 @@ def train_and_evaluate(
     directory or a loaded Dataset). See module doc."""
     workdir = pathlib.Path(workdir)
     specs = validate_config(config)
+    with locks.locked(workdir, "workdir"):
+        return _train(config, specs, workdir, dataset)
+
+
+def _train(config, specs, workdir: pathlib.Path, dataset) -> TrainResult:
     spec_map = {s.name: s for s in specs}
     resuming = ckpt_lib.check_resume_config(workdir, config)
     dataset = input_pipeline.open_dataset(dataset)
@@ -323,6 +329,8 @@ def train_and_evaluate(
         dataset, config.data.eval_split, spec_map, config.eval, int(config.eval.max_episodes)
     )
     pair_ep, pair_t = pair_index(train_data.lengths)
+    if resuming:  # train.steps = 0: the length follows the data (epochs)
+        ckpt_lib.check_not_past(workdir, total_steps(config.train, pair_ep.size), config)
     mask = np.arange(train_data.t.shape[1])[None, :] < np.asarray(train_data.lengths)[:, None]
     stats = mvae.compute_stats(specs, train_data.arrays, mask)
 
@@ -331,11 +339,12 @@ def train_and_evaluate(
     state = initial_state(model, config, stats)
     if resuming and ckpt.latest_step() is not None:
         state = ckpt.restore(state)
+        ckpt.set_aside_damaged()
         logging.info("resumed %s at step %d", workdir, int(state.step))
     ckpt_lib.save_config(workdir, config)
 
     run = _Run(config, model, ckpt, pair_ep, pair_t, train_data, eval_data, cond)
-    logger = MetricLogger(workdir)
+    logger = MetricLogger(workdir, start_step=int(state.step))
     try:
         return run.loop(state, logger, workdir)
     finally:

@@ -137,7 +137,11 @@ class DatasetWriter:
         self._lock = locks.acquire(self.path, "dataset")
         try:
             self._open(overwrite, resume, atomic)
-        except BaseException:
+        except BaseException:  # e.g. a full disk: leave nothing half-made behind
+            if self._staging is not None:
+                shutil.rmtree(self._staging, ignore_errors=True)
+            elif self._created:
+                shutil.rmtree(self.path, ignore_errors=True)
             locks.release(self._lock)
             raise
 

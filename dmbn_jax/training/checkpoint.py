@@ -214,8 +214,15 @@ class Checkpointer:
         raise CheckpointError(f"no readable {what} in {self.workdir}: " + "; ".join(problems))
 
     def set_aside_damaged(self) -> list[pathlib.Path]:
-        """Move the steps found damaged to <workdir>/damaged_checkpoints/ (kept, not deleted),
-        so that training can save those steps again. Returns where they went."""
+        """Move the steps found damaged, and a best step that fails its manifest, to
+        <workdir>/damaged_checkpoints/ (kept, not deleted), so that training can save those
+        steps again. Returns where they went."""
+        best = self._best.best_step()
+        if best is not None and (self._best, best) not in self.damaged:
+            problem = verify_step(self._best, best)
+            if problem is not None:
+                logging.warning("best step %d of %s is damaged (%s)", best, self.workdir, problem)
+                self.damaged.append((self._best, best))
         moved = []
         for manager, s in self.damaged:
             src = pathlib.Path(manager.directory) / str(s)

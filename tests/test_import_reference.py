@@ -9,6 +9,7 @@ import pytest
 from PIL import Image
 
 from dmbn_jax.data import load_dataset
+from dmbn_jax.data.checksums import sha256_file
 from dmbn_jax.data.reference_import import (
     ReferenceFormatError,
     decode_frame,
@@ -110,6 +111,37 @@ def _rewrite(path, fn):
     path.write_text(fn(path.read_text()))
 
 
+def scene_frame(seed=0) -> np.ndarray:
+    """A frame like the published ones: dark background, grey table, yellow object, an arm."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:128, 0:128]
+    img = np.zeros((128, 128, 3), np.uint8)
+    img[(y > 30) & (np.abs(x - 64) < 20 + 0.4 * (y - 30))] = 45
+    cy, cx = rng.integers(40, 90, 2)
+    img[(y - cy) ** 2 + (x - cx) ** 2 < 80] = (230, 210, 30)
+    img[(np.abs(x - 70 - 0.3 * (y - 100)) < 6) & (y > 90)] = (150, 150, 160)
+    return np.clip(img.astype(int) + rng.integers(-3, 4, img.shape), 0, 255).astype(np.uint8)
+
+
+def _flip_middle(path, count=16):
+    """Invert ``count`` bytes in the middle of a file (same size: it still looks like a JPEG)."""
+    data = bytearray(path.read_bytes())
+    for i in range(len(data) // 2, len(data) // 2 + count):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def _damaged_scene(path):
+    Image.fromarray(scene_frame()).save(path, quality=90)
+    _flip_middle(path)
+
+
+def _flat_frame(path):
+    img = np.full((128, 128, 3), 45, np.uint8)
+    img[:8] = np.random.default_rng(0).integers(0, 256, (8, 128, 3))  # 94% one value
+    Image.fromarray(img).save(path, quality=100)
+
+
 MALFORMED = {
     "missing joint file": (
         lambda s: (s / "1/move/joint_1.txt").unlink(),
@@ -152,6 +184,24 @@ MALFORMED = {
         ReferenceFormatError,
         "2/move/1.jpeg",
         "unreadable image",
+    ),
+    "flipped bytes, same size": (
+        lambda s: _damaged_scene(s / "2/move/2.jpeg"),
+        ReferenceFormatError,
+        "2/move/2.jpeg",
+        "damaged image (8x8 block edges are",
+    ),
+    "mostly one flat value": (
+        lambda s: _flat_frame(s / "1/grasp/2.jpeg"),
+        ReferenceFormatError,
+        "1/grasp/2.jpeg",
+        "of its pixels have one value",
+    ),
+    "bytes after the end marker": (
+        lambda s: (s / "0/grasp/1.jpeg").write_bytes((s / "0/grasp/1.jpeg").read_bytes() + b"xx"),
+        ReferenceFormatError,
+        "0/grasp/1.jpeg",
+        "2 bytes after the end-of-image marker",
     ),
     "wrong image size": (
         lambda s: _save_jpeg(s / "2/grasp/3.jpeg", np.random.default_rng(0), size=(64, 64)),
@@ -227,6 +277,41 @@ def test_existing_output(tree, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["data2020", "out"]
     with pytest.raises(FileNotFoundError, match="does not exist"):
         import_reference(tmp_path / "nope", tmp_path / "out3", progress=False)
+
+
+def test_frames_like_the_published_ones_pass_the_checks(tmp_path):
+    for seed in range(5):
+        Image.fromarray(scene_frame(seed)).save(tmp_path / "f.jpeg", quality=90)
+        assert decode_frame(tmp_path / "f.jpeg").shape == (128, 128, 3)
+
+
+def test_source_hashes_recorded_and_a_reimport_says_what_changed(tree, tmp_path, caplog):
+    src, _ = tree
+    out = tmp_path / "out"
+    ds = import_reference(src, out, progress=False, split_demos=SPLITS)
+    info = ds.episode(3).info  # demo 1, move
+    assert info["source_sha256"]["joint_1.txt"] == sha256_file(src / "1/move/joint_1.txt")
+    assert info["source_sha256"]["1.jpeg"] == sha256_file(src / "1/move/1.jpeg")
+    with caplog.at_level("WARNING"):
+        import_reference(src, out, overwrite=True, progress=False, split_demos=SPLITS)
+    assert "source files are unchanged since the previous import" in caplog.text
+    caplog.clear()
+    _rewrite(src / "2/move/object_2.txt", lambda t: t.replace("\n", " \n", 1))  # same numbers
+    _save_jpeg(src / "0/grasp/2.jpeg", np.random.default_rng(9))
+    with caplog.at_level("WARNING"):
+        import_reference(src, out, overwrite=True, progress=False, split_demos=SPLITS)
+    assert "2 changed (0/grasp/2.jpeg, 2/move/object_2.txt)" in caplog.text
+
+
+def test_damaged_published_frame_is_refused(reference_data_dir, tmp_path):
+    """A published frame with 16 bytes inverted in the middle (caught: see the rates in
+    reference_import.py; not every damage is)."""
+    frame = tmp_path / "1.jpeg"
+    frame.write_bytes((reference_data_dir / "0" / "grasp" / "1.jpeg").read_bytes())
+    decode_frame(frame)
+    _flip_middle(frame)
+    with pytest.raises(ReferenceFormatError, match="damaged image"):
+        decode_frame(frame)
 
 
 def test_command_line(tmp_path):

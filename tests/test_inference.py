@@ -158,3 +158,68 @@ def test_predict_errors_and_cache(setup):
     inference.predict(state.params, config, obs, [1.0, 1.0], t)
     after = inference.predict_fn.cache_info()
     assert after.hits == before.hits + 1 and after.misses == before.misses
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (
+            lambda o, t: ({**o, "joint": (o["joint"][0] + 2.0, o["joint"][1])}, t),
+            r"times must be in \[0, 1\]",
+        ),
+        (lambda o, t: (o, t * 2.0), r"query_times must be in \[0, 1\]"),
+        (lambda o, t: (o, np.array([np.nan, 0.5])), "query_times contain NaN"),
+        (lambda o, t: (o, np.zeros(0, np.float32)), "query_times is empty"),
+        (lambda o, t: (o, t[None]), r"query_times must be \[Q\], got shape \(1, 12\)"),
+        (
+            lambda o, t: ({**o, "joint": (o["joint"][0], np.full_like(o["joint"][1], np.nan))}, t),
+            r"observations\['joint'\] values contain NaN",
+        ),
+        (
+            lambda o, t: ({**o, "image": (o["image"][0], o["image"][1].astype(np.float32))}, t),
+            r"float images must be in \[0, 1\], got .* \(0-255 images: pass them as uint8\)",
+        ),
+        (
+            lambda o, t: ({**o, "image": (o["image"][0], o["image"][1].astype(np.int16))}, t),
+            r"images must be uint8 \(0-255\) or float in \[0, 1\], got int16",
+        ),
+        (
+            lambda o, t: ({**o, "joint": tuple(a[None] for a in o["joint"])}, t),
+            r"observations\['joint'\]: t \[N\], values \[N, \*\(7,\)\], mask \[N\] expected, "
+            r"got \(1, 1\)",
+        ),
+        (lambda o, t: ({**o, "joint": ("a", o["joint"][1])}, t), "times must be numbers"),
+    ],
+)
+def test_predict_checks_its_inputs_before_compiling(setup, change, match, monkeypatch):
+    config, state, arrays = setup
+    obs, t = change(*_obs(arrays))
+    monkeypatch.setattr(inference, "predict_fn", None)  # nothing may reach the model
+    with pytest.raises(ValueError, match=match):
+        inference.predict(state.params, config, obs, [1.0, 1.0], t)
+
+
+def test_predict_batch_checks_in_batched_shapes_and_ignores_padding(setup, monkeypatch):
+    config, state, arrays = setup
+    obs, t = _obs(arrays)
+    batched = {n: tuple(np.asarray(a)[None] for a in item) for n, item in obs.items()}
+    with pytest.raises(ValueError, match=r"t \[S, N\], values \[S, N, \*\(7,\)\]"):
+        inference.predict_batch(state.params, config, {"joint": obs["joint"]}, [1.0, 1.0], t)
+    with pytest.raises(ValueError, match=r"query_times must be \[Q\] or \[S, Q\]"):
+        inference.predict_batch(state.params, config, batched, [1.0, 1.0], t[None, None])
+    with pytest.raises(ValueError, match="blend must be finite"):
+        inference.predict_batch(state.params, config, batched, [1.0, 1.0], t, blend=[np.nan, 1])
+    # NaN and out-of-range times in masked-out slots are padding: zeroed, never seen.
+    t_j, v_j = obs["joint"]
+    padded = {
+        **batched,
+        "joint": (
+            np.array([[t_j[0], np.nan]], np.float32),
+            np.stack([np.concatenate([v_j, np.full_like(v_j, np.nan)])]),
+            np.array([[True, False]]),
+        ),
+    }
+    out = inference.predict_batch(state.params, config, padded, [1.0, 1.0], t)
+    ref = inference.predict(state.params, config, obs, [1.0, 1.0], t)
+    for name in ref:
+        np.testing.assert_allclose(out[name][0][0], ref[name][0], atol=1e-5)

@@ -263,9 +263,12 @@ def _scan_problem(data: bytes, j: int) -> str | None:
 def frame_problem(frame: np.ndarray) -> str | None:
     """What makes a decoded uint8 [H, W, C] frame look damaged (None if nothing): mostly one
     flat value, or 8x8 block edges much stronger than inside blocks."""
-    pixels = frame.reshape(-1, frame.shape[-1])
-    _, counts = np.unique(pixels, axis=0, return_counts=True)
-    flat = counts.max() / pixels.shape[0]
+    pixels = frame.reshape(-1, frame.shape[-1]).astype(np.uint32)
+    packed = pixels[:, 0]
+    for c in range(1, pixels.shape[1]):  # one integer per pixel value (1D unique: fast)
+        packed = (packed << 8) | pixels[:, c]
+    _, counts = np.unique(packed, return_counts=True)
+    flat = counts.max() / packed.size
     if flat > FLAT_FRACTION:
         return f"{flat:.0%} of its pixels have one value"
     ratio = block_edge_ratio(frame)
@@ -280,12 +283,11 @@ def frame_problem(frame: np.ndarray) -> str | None:
 def block_edge_ratio(frame: np.ndarray, block: int = 8) -> float:
     """Mean |step| across block edges over the mean |step| inside blocks (grey levels)."""
     g = frame.astype(np.float32).mean(axis=-1)
-    dx, dy = np.abs(np.diff(g, axis=1)), np.abs(np.diff(g, axis=0))
-    edge = dx[:, block - 1 :: block].mean() + dy[block - 1 :: block].mean()
-    inside = (
-        np.delete(dx, np.s_[block - 1 :: block], axis=1).mean()
-        + np.delete(dy, np.s_[block - 1 :: block], axis=0).mean()
-    )
+    edge = inside = 0.0
+    for d in (np.abs(np.diff(g, axis=1)), np.abs(np.diff(g, axis=0)).T):
+        at_edge = d[:, block - 1 :: block]
+        edge += at_edge.mean()
+        inside += (d.sum() - at_edge.sum()) / (d.size - at_edge.size)
     return float(edge / max(inside, 1e-6))
 
 

@@ -179,31 +179,13 @@ def test_bounds_checked_before_compiling_leave_no_config(dataset, tmp_path, monk
 
 def test_memory_estimate_is_near_xlas(dataset):
     """The estimate against XLA's own figure for one step (the calibration memory.py states)."""
-    from dmbn_jax.training.dmbn.sampler import Batch
     from dmbn_jax.training.dmbn.train import build_programs, initial_state
 
     config = _config(dataset, batch_size=8, obs_max=10, num_targets=8)
     settings = validate_config(config)
     programs = build_programs(config)
     state = jax.eval_shape(lambda: initial_state(config, programs))
-    specs, (b, n, k) = settings.model.specs, (8, 10, 8)
-
-    def arr(lead, spec):
-        dtype = np.uint8 if spec.kind == "image" else np.float32
-        return jax.ShapeDtypeStruct((*lead, *spec.shape), dtype)
-
-    bool_, f32 = np.bool_, np.float32
-    batch = Batch(
-        obs={m: arr((b, n), s) for m, s in specs.items()},
-        obs_t=jax.ShapeDtypeStruct((b, n), f32),
-        obs_mask={m: jax.ShapeDtypeStruct((b, n), bool_) for m in specs},
-        w=jax.ShapeDtypeStruct((b, 2), f32),
-        p=jax.ShapeDtypeStruct((b, 2), f32),
-        targets={m: arr((b, k), s) for m, s in specs.items()},
-        target_t=jax.ShapeDtypeStruct((b, k), f32),
-    )
-    stats = programs.batch_step.lower(state, batch).compile().memory_analysis()
-    xla = stats.temp_size_in_bytes + stats.argument_size_in_bytes + stats.output_size_in_bytes
+    xla = memory.xla_step_bytes(programs.batch_step, state, settings)
     params = sum(x.size for x in jax.tree.leaves(state.params))
     estimate = memory.step_bytes(settings, num_params=params)
     assert 0.75 < estimate / xla < 1.33, (estimate, xla)

@@ -18,7 +18,11 @@ from __future__ import annotations
 import math
 import os
 
+import jax
+import numpy as np
+
 from dmbn_jax.model import ModalitySpec
+from dmbn_jax.training.dmbn.sampler import Batch
 from dmbn_jax.training.dmbn.settings import Settings
 
 # Fitted bytes per element: encoder maps (conv out, ReLU, pool, their gradients), decoder maps,
@@ -89,3 +93,34 @@ def check_step_memory(
             "train.batch_size, train.obs_max or train.num_targets, or use more devices"
         )
     return need
+
+
+def abstract_batch(settings: Settings) -> Batch:
+    """ShapeDtypeStructs of one global training batch in stored units (for lowering a step)."""
+    s, specs = settings.sampler, settings.model.specs
+    b, n, k, m = s.batch_size, s.obs_max, s.num_targets, len(specs)
+
+    def shaped(shape, dtype):
+        return jax.ShapeDtypeStruct(shape, dtype)
+
+    def values(lead, spec):
+        return shaped((*lead, *spec.shape), np.uint8 if spec.kind == "image" else np.float32)
+
+    return Batch(
+        obs={name: values((b, n), spec) for name, spec in specs.items()},
+        obs_t=shaped((b, n), np.float32),
+        obs_mask={name: shaped((b, n), np.bool_) for name in specs},
+        w=shaped((b, m), np.float32),
+        p=shaped((b, m), np.float32),
+        targets={name: values((b, k), spec) for name, spec in specs.items()},
+        target_t=shaped((b, k), np.float32),
+    )
+
+
+def xla_step_bytes(batch_step, state, settings: Settings) -> int:
+    """XLA's own figure for one compiled train step (temp + arguments + outputs): what the
+    estimate is calibrated against. batch_step: the jitted (state, batch) step; state: a
+    TrainState or its shapes. Compiles the step (seconds to minutes)."""
+    compiled = batch_step.lower(state, abstract_batch(settings)).compile()
+    stats = compiled.memory_analysis()
+    return int(stats.temp_size_in_bytes + stats.argument_size_in_bytes + stats.output_size_in_bytes)

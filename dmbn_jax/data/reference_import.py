@@ -265,10 +265,9 @@ def frame_problem(frame: np.ndarray) -> str | None:
     flat value, or 8x8 block edges much stronger than inside blocks."""
     pixels = frame.reshape(-1, frame.shape[-1]).astype(np.uint32)
     packed = pixels[:, 0]
-    for c in range(1, pixels.shape[1]):  # one integer per pixel value (1D unique: fast)
+    for c in range(1, pixels.shape[1]):  # one integer per pixel value: a 1D unique (fast)
         packed = (packed << 8) | pixels[:, c]
-    _, counts = np.unique(packed, return_counts=True)
-    flat = counts.max() / packed.size
+    flat = np.unique(packed, return_counts=True)[1].max() / packed.size
     if flat > FLAT_FRACTION:
         return f"{flat:.0%} of its pixels have one value"
     ratio = block_edge_ratio(frame)
@@ -281,13 +280,16 @@ def frame_problem(frame: np.ndarray) -> str | None:
 
 
 def block_edge_ratio(frame: np.ndarray, block: int = 8) -> float:
-    """Mean |step| across block edges over the mean |step| inside blocks (grey levels)."""
-    g = frame.astype(np.float32).mean(axis=-1)
+    """Mean |step| across block edges over the mean |step| inside blocks (of the grey image)."""
+    g = frame[..., 0].astype(np.int32)  # grey x channels (the scale cancels in the ratio);
+    for c in range(1, frame.shape[-1]):  # channel by channel: numpy is slow over a 3-long axis
+        g = g + frame[..., c]
     edge = inside = 0.0
     for d in (np.abs(np.diff(g, axis=1)), np.abs(np.diff(g, axis=0)).T):
-        at_edge = d[:, block - 1 :: block]
-        edge += at_edge.mean()
-        inside += (d.sum() - at_edge.sum()) / (d.size - at_edge.size)
+        at_edge = d[:, block - 1 :: block].sum()
+        n_edge = d.shape[0] * len(range(block - 1, d.shape[1], block))
+        edge += at_edge / n_edge
+        inside += (d.sum() - at_edge) / (d.size - n_edge)
     return float(edge / max(inside, 1e-6))
 
 

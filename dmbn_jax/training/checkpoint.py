@@ -211,7 +211,11 @@ class Checkpointer:
                     problem,
                     steps[steps.index(s) + 1],
                 )
-        raise CheckpointError(f"no readable {what} in {self.workdir}: " + "; ".join(problems))
+        raise CheckpointError(
+            f"no readable {what} in {self.workdir}: "
+            + "; ".join(problems)
+            + f" (to train afresh, move {pathlib.Path(manager.directory)} away)"
+        )
 
     def set_aside_damaged(self) -> list[pathlib.Path]:
         """Move the steps found damaged, and a best step that fails its manifest, to

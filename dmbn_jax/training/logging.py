@@ -126,10 +126,10 @@ def repair_jsonl(path: str | os.PathLike, start_step: int) -> int:
         return 0
     write_bytes_atomic(path, b"".join(k + b"\n" for k in kept))
     logging.warning(
-        "%s: dropped %d records after step %d%s%s (the run restarts there)",
+        "%s: dropped %d records %s%s%s",
         path,
         dropped - bool(partial.strip()),
-        start_step,
+        f"past step {start_step}, where the run resumes" if start_step else "of an earlier start",
         ", a partial last line" if partial.strip() else "",
         f", {bad} unreadable lines" if bad else "",
     )

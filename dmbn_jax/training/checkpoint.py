@@ -211,11 +211,8 @@ class Checkpointer:
                     problem,
                     steps[steps.index(s) + 1],
                 )
-        raise CheckpointError(
-            f"no readable {what} in {self.workdir}: "
-            + "; ".join(problems)
-            + f" (to train afresh, move {pathlib.Path(manager.directory)} away)"
-        )
+        hint = " (to train afresh, use another --workdir)" if manager is self._last else ""
+        raise CheckpointError(f"no readable {what} in {self.workdir}: {'; '.join(problems)}{hint}")
 
     def set_aside_damaged(self) -> list[pathlib.Path]:
         """Move the steps found damaged, and a best step that fails its manifest, to
@@ -370,7 +367,7 @@ def _read_config_json(path: pathlib.Path) -> dict:
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ValueError(
             f"{path} is not valid JSON ({err}); it is the run's config: restore it from a copy, "
-            "or move it away to start this workdir afresh"
+            "or use another --workdir"
         ) from None
     if not isinstance(tree, dict):
         raise ValueError(f"{path} does not hold a config (a JSON object)")
@@ -418,10 +415,9 @@ def config_differences(
 
 def has_saved_run(workdir: str | os.PathLike) -> bool:
     """Whether a workdir holds anything a resume would continue (a checkpoint or best step)."""
-    workdir = pathlib.Path(workdir)
-    return any(
-        (workdir / d).is_dir() and any(p.name.isdigit() for p in (workdir / d).iterdir())
-        for d in (CHECKPOINT_DIR, BEST_DIR)
+    best = pathlib.Path(workdir) / BEST_DIR
+    return has_checkpoint(workdir) or (
+        best.is_dir() and any(p.name.isdigit() for p in best.iterdir())
     )
 
 

@@ -5,16 +5,26 @@ python -m experiments.collect --config=experiments/configs/collect.py --workdir=
 """
 
 from absl import app, flags
-from ml_collections import config_flags
 
-from experiments import entry, runtime_flags
+from experiments import console, entry, runtime_flags
 
-_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/collect.py")
-_WORKDIR = flags.DEFINE_string("workdir", None, "output directory", required=True)
+_CONFIG = runtime_flags.define_config_flag(
+    "config",
+    str(runtime_flags.CONFIGS / "collect.py"),
+    "Collection config (default experiments/configs/collect.py); override fields with "
+    "--config.<field>=..., e.g. --config.num_episodes=40.",
+)
+_WORKDIR = flags.DEFINE_string(
+    "workdir", None, "Output directory: <workdir>/dataset, summary.json (required).", required=True
+)
 _RESUME = flags.DEFINE_bool("resume", False, "keep the episodes on disk and continue")
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace an existing dataset in workdir")
 _PROGRESS = flags.DEFINE_bool("progress", True, "show a progress bar")
+_ALLOW_EMPTY = flags.DEFINE_bool(
+    "allow_empty_splits", False, "collect even if a split with a positive fraction gets no episode"
+)
 _CACHE = runtime_flags.define_compilation_cache_flag()
+app.call_after_init(console.setup)  # plain log lines; other libraries' INFO hidden
 
 
 def main(argv: list[str]) -> None:
@@ -23,6 +33,9 @@ def main(argv: list[str]) -> None:
     collect = entry.import_simulator()  # picks the GL backend; a bad MUJOCO_GL: one line
     collect.validate_config(_CONFIG.value)  # bad input: an error before any work
     collect.check_workdir(_WORKDIR.value, _RESUME.value, _OVERWRITE.value)
+    problem = collect.empty_split_message(_CONFIG.value)
+    if problem and not _ALLOW_EMPTY.value:
+        raise ValueError(f"{problem} (--allow_empty_splits collects anyway)")
     _CACHE()  # MJX compiles for ~30 s on a GPU: a later run with the same shapes skips it
     summary = collect.collect_dataset(
         _CONFIG.value,

@@ -49,6 +49,7 @@ from dmbn_jax.training.dmbn.train import (
 from dmbn_jax.training.evaluate import load_eval_split
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, run_loop
+from dmbn_jax.training.progress import log_start
 from dmbn_jax.training.train_state import TrainState
 
 SUMMARY_NAME = "seed_study.json"
@@ -250,11 +251,10 @@ def _train_seeds(config, settings, workdir, dataset, seeds, seed_devices) -> See
         take = make_take(mesh)
         states = [sharding.replicate(initial_state(configs[s], study), mesh) for s in seeds]
         states, step0 = _restore_common(ckpts, states, seeds)
-        if step0 is not None:
-            if jax.process_count() == 1:
-                for c in ckpts.values():
-                    c.set_aside_damaged()
-            logging.info("resumed seed study %s at step %d", workdir, step0)
+        if step0 is not None and jax.process_count() == 1:
+            for c in ckpts.values():
+                c.set_aside_damaged()
+        log_start(workdir, step0)
         if sharding.is_main_process():
             for s in seeds:
                 ckpt_lib.save_config(seed_workdir(workdir, s), configs[s])

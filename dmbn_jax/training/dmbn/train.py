@@ -48,6 +48,7 @@ from dmbn_jax.training.dmbn.train_step import (
 from dmbn_jax.training.evaluate import evaluate_trajectories, load_eval_split
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
+from dmbn_jax.training.progress import log_start
 from dmbn_jax.training.train_state import (
     TrainResult,
     TrainState,
@@ -119,7 +120,7 @@ def programs(settings: Settings, mesh: jax.sharding.Mesh | None) -> Programs:
         settings=settings,
         tx=make_optimizer(step.learning_rate, step.grad_clip_norm),
         fused_step=make_sample_and_step(model, specs, sampler, *nan, mesh),
-        batch_step=make_batch_step(model, specs, *nan, mesh),
+        batch_step=make_batch_step(model, specs, sampler, *nan, mesh),
         fused_step_fn=make_sample_and_step_fn(model, specs, sampler, *nan, mesh),
     )
 
@@ -130,6 +131,9 @@ def initial_state(config, programs: Programs) -> TrainState:
     params = programs.init(seed)["params"]
     run_key = jax.random.PRNGKey(seed + 1)
     return create_train_state(params, programs.model.apply, programs.tx, run_key)
+
+
+PLACED = {"replicated": "on every device", "episode": "sharded by episode", "host": "on the host"}
 
 
 def placement(config, dataset: Dataset, specs, mesh) -> str:
@@ -166,18 +170,23 @@ def train_and_evaluate(
     workdir: str | os.PathLike,
     dataset: Dataset | str | os.PathLike,
     mesh: jax.sharding.Mesh | None = None,
+    eval_images: Callable | None = None,
 ) -> TrainResult:
     """Train DMBN per ``config`` in ``workdir`` (resuming if it holds a run) on ``dataset``
     (a directory or a loaded Dataset). See module doc.
 
-    mesh: the devices to train on (default ``sharding.make_mesh()``: all of them)."""
+    mesh: the devices to train on (default ``sharding.make_mesh()``: all of them);
+    eval_images: (step, params) -> name -> uint8 [H, W, 3] images for TensorBoard at each
+    evaluation (process 0; params are a single-device copy)."""
     workdir = pathlib.Path(workdir)
     settings = validate_config(config)
     with locks.locked(workdir, "workdir", enabled=sharding.is_main_process()):
-        return _train(config, settings, workdir, dataset, mesh)
+        return _train(config, settings, workdir, dataset, mesh, eval_images)
 
 
-def _train(config, settings: Settings, workdir: pathlib.Path, dataset, mesh) -> TrainResult:
+def _train(
+    config, settings: Settings, workdir: pathlib.Path, dataset, mesh, eval_images
+) -> TrainResult:
     specs = settings.model.specs
     mesh = sharding.make_mesh() if mesh is None else mesh
     sharding.check_batch_size(settings.sampler.batch_size, mesh)
@@ -193,15 +202,17 @@ def _train(config, settings: Settings, workdir: pathlib.Path, dataset, mesh) -> 
         dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
     )
 
-    logging.info("training on %s, dataset %s", sharding.describe(mesh), where)
+    logging.info("training on %s; training split %s", sharding.describe(mesh), PLACED[where])
     trainer = programs(settings, mesh)
     ckpt = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
     state = sharding.replicate(initial_state(config, trainer), mesh)
+    resumed = None
     if resuming and ckpt.latest_step() is not None:
         state = sharding.replicate(ckpt.restore(state), mesh)
+        resumed = int(state.step)
         if jax.process_count() == 1:
             ckpt.set_aside_damaged()
-        logging.info("resumed %s at step %d", workdir, int(state.step))
+    log_start(workdir, resumed)
     if sharding.is_main_process():
         ckpt_lib.save_config(workdir, config)
 
@@ -213,9 +224,13 @@ def _train(config, settings: Settings, workdir: pathlib.Path, dataset, mesh) -> 
     logger = MetricLogger(
         workdir, enabled=sharding.is_main_process(), start_step=int(jax.device_get(state.step))
     )
+    logger.write_hparams(config, metrics=hparam_metrics(config))
+    images = None
+    if eval_images is not None:
+        images = lambda step, params: eval_images(step, sharding.local_copy(params))  # noqa: E731
     try:
         state, final, initial = _loop(
-            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh
+            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, images
         )
         return TrainResult(state, final, initial, workdir)
     finally:
@@ -236,7 +251,12 @@ def evaluate(programs: ModelPrograms, params, eval_data, cond, config) -> dict[s
     )
 
 
-def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh):
+def hparam_metrics(config) -> list[str]:
+    """The scalars TensorBoard's HParams dashboard shows beside the config."""
+    return sorted({"val/loss", f"val/{config.eval.best_metric}"})
+
+
+def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, images):
     """The training loop (loop.run_loop); returns (state, last val metrics, step-0 or None)."""
     names = trainer.names
     batch_size = trainer.settings.sampler.batch_size
@@ -261,5 +281,6 @@ def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond
         ckpt=ckpt,
         logger=logger,
         main=sharding.is_main_process(),
+        images=images,
     )
     return run_loop(config, state, int(state.step), int(config.train.steps), hooks)

@@ -35,7 +35,7 @@ from dmbn_jax.model.config import PAPER_JOINT_SCALE
 from dmbn_jax.training.dmbn.seed_study import SUMMARY_NAME, parse_seeds, train_seeds
 from dmbn_jax.training.dmbn.settings import validate_config
 from dmbn_jax.training.loop import NonFiniteLossError
-from experiments import datasets
+from experiments import datasets, entry
 from experiments.configs import dmbn
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory of the study's runs.")
@@ -212,4 +212,4 @@ def main(argv) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

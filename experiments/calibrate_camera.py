@@ -30,6 +30,7 @@ from absl import app, flags
 from envs import calibration as cal
 from envs import robot
 from envs.scene import CALIBRATION_FILE, build_scene, lookat_xyaxes, scene_config
+from experiments import entry
 
 _SRC = flags.DEFINE_string("src", "", "published data (data2020); '' = the default locations")
 _OUT = flags.DEFINE_string("out", str(CALIBRATION_FILE), "calibration file to write")
@@ -323,4 +324,4 @@ def format_record(record: dict, seconds: float) -> str:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

@@ -8,6 +8,9 @@ from absl import app, flags
 
 from experiments import console, entry, runtime_flags
 
+# First, before the config flag loads configs/collect.py (which imports the simulator): picks
+# MuJoCo's GL backend; a bad MUJOCO_GL is one line.
+collect = entry.simulator_or_exit()
 _CONFIG = runtime_flags.define_config_flag(
     "config",
     str(runtime_flags.CONFIGS / "collect.py"),
@@ -30,7 +33,6 @@ app.call_after_init(console.setup)  # plain log lines; other libraries' INFO hid
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    collect = entry.import_simulator()  # picks the GL backend; a bad MUJOCO_GL: one line
     collect.validate_config(_CONFIG.value)  # bad input: an error before any work
     collect.check_workdir(_WORKDIR.value, _RESUME.value, _OVERWRITE.value)
     problem = collect.empty_split_message(_CONFIG.value)

@@ -130,3 +130,16 @@ def import_simulator():
             "rendering)"
         ) from err
     return collect
+
+
+def simulator_or_exit():
+    """`import_simulator` for a command's import time (the collector's config file imports the
+    simulator while its flags are defined, before ``main`` runs): a SimulatorError prints its
+    one line and exits 2 there (``--traceback`` / $DMBN_DEBUG: the trace)."""
+    try:
+        return import_simulator()
+    except SimulatorError as err:
+        if "--traceback" in sys.argv[1:] or os.environ.get(ENV_DEBUG, "") not in ("", "0"):
+            raise
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(EXIT_ERROR)

@@ -14,7 +14,7 @@ import sys
 from absl import app
 
 from dmbn_jax.analysis import template_matching
-from experiments import mirror_setup
+from experiments import entry, mirror_setup
 
 
 def main(argv: list[str]) -> None:
@@ -37,4 +37,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

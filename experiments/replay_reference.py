@@ -26,6 +26,7 @@ from envs import calibration as cal
 from envs.contact_sheet import frame_indices, grid, save_png
 from envs.render import RenderSettings, StateRenderer
 from envs.scene import build_scene, load_calibration, scene_config
+from experiments import entry
 
 _SRC = flags.DEFINE_string("src", "", "published data (data2020); '' = the default locations")
 _WORKDIR = flags.DEFINE_string("workdir", "runs/replay", "where replay.png / replay.json go")
@@ -149,4 +150,4 @@ def dataclass_dict(c: replay.FrameComparison) -> dict[str, np.ndarray]:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

@@ -20,6 +20,7 @@ from dmbn_jax.training.loop import NonFiniteLossError, TrainingInterrupted
 from experiments import entry
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
+STDLIB_ONLY = {"gpu_report.py"}  # runs before anything is installed: no absl, no entry.py
 ENV = {**os.environ, "PYTHONPATH": str(REPO), "JAX_PLATFORMS": "cpu", "MUJOCO_GL": "egl"}
 
 
@@ -30,7 +31,7 @@ def test_every_command_ends_through_the_wrapper():
         guards = [
             n for n in tree.body if isinstance(n, ast.If) and "__main__" in ast.unparse(n.test)
         ]
-        if not guards:
+        if not guards or path.name in STDLIB_ONLY:
             continue
         commands.append(path.name)
         calls = {ast.unparse(n) for n in ast.walk(guards[0]) if isinstance(n, ast.Call)}
@@ -124,6 +125,7 @@ def test_a_training_command_error_is_one_line(tmp_path):
 
 def test_collector_errors_are_one_line(tmp_path):
     cmd = ["-m", "experiments.collect", "--config.num_episodes=2", "--config.image_size=64"]
+    cmd.append("--allow_empty_splits")  # 2 episodes leave val/test empty: meant here
     bogus = _run([*cmd, f"--workdir={tmp_path / 'a'}"], env={**ENV, "MUJOCO_GL": "bogus"})
     assert bogus.returncode == 2 and "Traceback" not in bogus.stderr, bogus.stderr
     assert (
@@ -161,7 +163,8 @@ entry.run(collect.main)
 def test_collector_on_a_full_disk_is_one_line_and_writes_nothing(tmp_path):
     work = tmp_path / "col"
     cmd = ["-c", FULL_DISK, "--config=experiments/configs/collect.py", f"--workdir={work}"]
-    run = _run([*cmd, "--config.num_episodes=2", "--config.image_size=64", "--config.physics=c"])
+    sizes = ["--config.num_episodes=2", "--config.image_size=64", "--allow_empty_splits"]
+    run = _run([*cmd, *sizes, "--config.physics=c"])
     assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
     assert run.stderr.strip().splitlines()[-1] == "error: [Errno 28] No space left on device"
     assert not (work / "dataset").exists()

@@ -492,7 +492,7 @@ def _collect(config, workdir, resume, overwrite, progress, callback) -> dict[str
     workdir = check_workdir(workdir, resume, overwrite)
     problem = empty_split_message(config)
     if problem:
-        warnings.warn(problem, stacklevel=2)
+        warnings.warn(problem, stacklevel=3)  # the caller of collect_dataset
     t_start = time.perf_counter()
     physics = resolve_physics(config.physics)
     settings = render_settings(config)

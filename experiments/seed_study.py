@@ -4,6 +4,7 @@
 
 python -m experiments.seed_study --config=experiments/configs/quickstart.py \
     --workdir=runs/seeds --seeds=0,1,2 [--seed_devices=0] [--config.train.steps=...]
+    [--sequential]   # one seed after another: much faster on a CPU
 
 Writes <workdir>/seed_<s>/ per seed (a train_and_evaluate workdir: checkpoints, metrics) and
 <workdir>/seed_study.json (last validation metrics per seed, mean and std). Rerunning resumes.
@@ -13,6 +14,7 @@ Multi-host: the same flags as experiments/train.py (--coordinator_address, --num
 
 import time
 
+import numpy as np
 from absl import app, flags
 
 from dmbn_jax.training import checkpoint as ckpt_lib
@@ -23,6 +25,7 @@ from dmbn_jax.training.dmbn.seed_study import (
     seed_config,
     seed_workdir,
     train_seeds,
+    train_seeds_sequential,
 )
 from dmbn_jax.training.dmbn.settings import validate_config
 from experiments import console, datasets, entry, runtime_flags
@@ -36,6 +39,9 @@ _WORKDIR = flags.DEFINE_string(
 _SEEDS = flags.DEFINE_string("seeds", "0,1,2", "Comma-separated seeds.")
 _SEED_DEVICES = flags.DEFINE_integer(
     "seed_devices", 0, "Devices on the mesh's 'seed' axis (0: gcd(#seeds, #devices))."
+)
+_SEQUENTIAL = flags.DEFINE_bool(
+    "sequential", False, "Train the seeds one after another (faster on a CPU), not vmapped."
 )
 _JOIN = runtime_flags.define_distributed_flags()
 flags.mark_flags_as_required(["config", "workdir"])
@@ -53,10 +59,26 @@ def main(argv: list[str]) -> None:
     for seed in seeds:
         ckpt_lib.check_resume_config(seed_workdir(workdir, seed), seed_config(config, seed))
     dataset = datasets.resolve_dataset(config.data, workdir)
-    result = train_seeds(config, workdir, dataset, seeds, _SEED_DEVICES.value)
+    if _SEQUENTIAL.value:
+        result = train_seeds_sequential(config, workdir, dataset, seeds)
+    else:
+        result = train_seeds(config, workdir, dataset, seeds, _SEED_DEVICES.value)
     if sharding.is_main_process():
+        first = next(iter(result.eval_metrics.values()))
+        keys = [k for k in ("image/image_mse", "image/joint_mse") if k in first]
         for seed, metrics in result.eval_metrics.items():
-            print(f"seed {seed}: validation loss {metrics['loss']:.6g}")
+            errors = " ".join(f"{k} {metrics[k]:.4g}" for k in keys)
+            collapsed = len(result.collapse_warnings.get(seed, []))
+            print(
+                f"seed {seed}: validation loss {metrics['loss']:.6g} {errors} "
+                f"collapse warnings {collapsed}"
+            )
+        for k in keys:
+            values = np.array([m[k] for m in result.eval_metrics.values()])
+            print(
+                f"{k}: mean {values.mean():.4g} std {values.std():.4g} "
+                f"min {values.min():.4g} max {values.max():.4g}"
+            )
         print(f"wall time: {time.perf_counter() - start:.1f} s")
         print(f"outputs in {workdir}: {SUMMARY_NAME} (metrics per seed, mean, std), seed_<s>/")
         print(f"view with: tensorboard --logdir {workdir}  (pip install -e '.[viz]')")

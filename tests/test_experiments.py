@@ -28,6 +28,7 @@ from experiments import cli, datasets
 from experiments.configs import experiments as experiments_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
+LABELS = ("DMBN", "pixel-NN", "latent-NN")  # a DMBN table's rows: the model, then retrieval
 
 IMAGE = 32
 SPLITS = {"train": [0, 1, 2, 3, 4, 5], "val": [6, 7], "test": [8, 9]}
@@ -99,9 +100,15 @@ def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs,
     kwargs = dict(workdir=str(tmp_path), dmbn_workdir=str(runs["dmbn"]), data=dataset_dir)
     run_command(exp_long_term, num_frames=4, **kwargs)
     out = results(tmp_path, "long_term")
-    rows = read_csv(out / "errors.csv")
+    all_rows = read_csv(out / "errors.csv")
+    # DMBN, then the retrieval baselines over the run's training split, per action group
+    assert [r["model"] for r in all_rows] == [m for m in LABELS for _ in range(3)]
+    rows = [r for r in all_rows if r["model"] == "DMBN"]
     assert [r["action"] for r in rows] == ["all", "grasp", "push"]
     assert [int(r["episodes"]) for r in rows] == [2, 1, 1]
+    assert {int(r["image_mse_wins"]) for r in all_rows if r["model"] == "DMBN"} <= {0, 1, 2}
+    assert all(r["image_mse_wins"] == "" for r in all_rows if r["model"] == "pixel-NN")
+    assert "pixel-NN" in (out / "errors.md").read_text()
     assert sorted(p.name for p in out.glob("*.png")) == [
         "episode_0008_push.png",
         "episode_0009_grasp.png",
@@ -128,6 +135,22 @@ def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs,
         run_command(exp_long_term, **kwargs)
     run_command(exp_long_term, overwrite=True, episodes=["1"], **kwargs)
     assert [p.name for p in out.glob("*.png")] == ["episode_0009_grasp.png"]
+
+
+def test_train_summary_has_the_retrieval_rows(runs):
+    from dmbn_jax.analysis.baselines import validation_summary
+    from dmbn_jax.analysis.models import load_model
+
+    config = load_model(runs["dmbn"]).config
+    dataset = datasets.resolve_dataset(config.data, runs["dmbn"])
+    md = validation_summary(runs["dmbn"], dataset)  # what experiments.train prints after DMBN
+    rows = [
+        line
+        for line in md.splitlines()
+        if line.startswith("| image only") or line.startswith("| all")
+    ]
+    assert [r.split("|")[2].strip() for r in rows] == [*LABELS, *LABELS]
+    assert "image_mse < pixel-NN" in md.splitlines()[0]
 
 
 def test_horizon_trains_and_compares(tmp_path, dataset_dir, runs):
@@ -172,7 +195,7 @@ def test_horizon_trains_and_compares(tmp_path, dataset_dir, runs):
     overall = read_csv(out / "overall.csv")
     assert {(r["model"], r["modality"], r["metric"]) for r in overall} == {
         (m, n, k)
-        for m in ("DMBN", "MVAE")
+        for m in ("DMBN", "MVAE", "pixel-NN", "latent-NN")
         for n, k in (("image", "mse"), ("image", "mae_255"), ("joint", "mse"), ("joint", "mae"))
     }
 
@@ -197,12 +220,15 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
     out = results(tmp_path, "missing_modality")
     assert (out / "missing_modality.png").is_file()
     runs_rows = read_csv(out / "runs.csv")
-    # 2 models x 2 sizes x 2 seeds x 2 conditions x 4 (modality, metric) pairs
-    assert len(runs_rows) == 64
+    # 4 models (DMBN, MVAE, pixel-NN, latent-NN) x 2 sizes x 2 seeds x 2 conditions x 4
+    # (modality, metric) pairs
+    assert len(runs_rows) == 128
+    assert {r["model"] for r in runs_rows} == {"DMBN", "MVAE", "pixel-NN", "latent-NN"}
     assert all(np.isfinite(float(r["value"])) for r in runs_rows)
     summary = read_csv(out / "summary.csv")
     mse = [r for r in summary if r["metric"] == "mse"]
-    assert len(mse) == 4 * 2 * 2  # panels x models x sizes
+    assert len(mse) == 4 * 4 * 2  # panels x models x sizes
+    assert "pixel-NN" in (out / "summary.md").read_text()
     assert {int(r["seeds"]) for r in summary} == {2}
     row = next(
         r
@@ -228,6 +254,29 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
     assert small.split_indices("train").tolist() == [0, 1]
     assert sorted({small.actions[0], small.actions[1]}) == ["grasp", "push"]
     assert (tmp_path / "missing_modality" / "mvae" / "n3_s1" / "config.json").is_file()
+
+
+def test_ablation_table(tmp_path, dataset_dir, capsys):
+    from experiments import exp_ablation
+
+    kwargs = dict(workdir=str(tmp_path), data=dataset_dir)
+    # targets_all is the recipe's own setting: left out (no run, no row)
+    run_command(exp_ablation, variants=["std_authors", "targets_all", "loss_sum"], **kwargs)
+    out = results(tmp_path, "ablation")
+    rows = read_csv(out / "ablation.csv")
+    names = [r["variant"] for r in rows]
+    assert names == ["recipe", "std_authors", "pixel-NN", "latent-NN", "training mean"]
+    assert sorted(p.name for p in (tmp_path / "ablation").iterdir()) == ["recipe", "std_authors"]
+    for r in rows:
+        for col in ("val image", "val joint", "test image", "test joint"):
+            assert np.isfinite(float(r[col])), (r["variant"], col)
+    assert rows[0]["test image < pixel-NN"] in {"0", "1", "2"}
+    printed = capsys.readouterr().out
+    assert "pixel-NN" in printed and "latent-NN" in printed and "training mean" in printed
+    info = json.loads((out / "info.json").read_text())
+    assert info["variants"]["std_authors"] == ['model.std_param="authors"']
+    with pytest.raises(ValueError, match="unknown variants"):
+        run_command(exp_ablation, variants=["nope"], overwrite=True, **kwargs)
 
 
 def test_latent_snapshots(tmp_path, dataset_dir):
@@ -364,3 +413,25 @@ def test_bad_inputs_fail_before_work(tmp_path, dataset_dir):
     with pytest.raises(FileNotFoundError, match="dmbn_workdir"):
         run_command(exp_tsne_all, workdir=str(tmp_path), dmbn_workdir=str(tmp_path / "none"))
     assert not (tmp_path / "dmbn").exists() and not (tmp_path / "results").exists()
+
+
+def test_benchmark_train_flops_only():
+    # Lowering only: the packed encoder's FLOP cut at K=1 (B=10, obs_max 5: 30 of 50 slots).
+    cmd = [sys.executable, "-m", "experiments.benchmark_train", "--flops_only", "--model=tiny"]
+    cmd += ["--image_size=32", "--settings=10x1,1x1", "--dtypes=float32", "--num_sets="]
+    cmd += ["--upsample_convs=s2d", "--encoder_stems=s2d", "--episodes=2", "--tmax=6"]
+    out = subprocess.run(
+        cmd, capture_output=True, text=True, check=True, cwd=REPO, timeout=300
+    ).stdout
+    cells = [
+        [c.strip() for c in line.strip("|").split("|")]
+        for line in out.splitlines()
+        if line.startswith("| float32")
+    ]
+    assert [(c[2], c[3], c[4], c[5]) for c in cells] == [
+        ("10", "1", "30", "50"),
+        ("1", "1", "5", "5"),
+    ]
+    packed, every = float(cells[0][6]), float(cells[0][7])
+    assert 0 < packed < every  # fewer encoder FLOPs per target, same decoder
+    assert float(cells[1][6]) == float(cells[1][7])  # B=1 can hold obs_max: nothing to cut

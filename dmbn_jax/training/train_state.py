@@ -25,19 +25,50 @@ class TrainState(train_state.TrainState):
 
 @dataclasses.dataclass
 class TrainResult:
-    """What a run returns: final state, the last and the initial validation metrics."""
+    """What a run returns: final state, the last and the initial validation metrics, and the
+    collapse detector's warnings [(step, metric, message)]."""
 
     state: TrainState
     eval_metrics: dict[str, float]
     initial_eval_metrics: dict[str, float] | None
     workdir: pathlib.Path
+    collapse_warnings: list = dataclasses.field(default_factory=list)
+
+
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def learning_rate_schedule(
+    learning_rate: float,
+    kind: str = "constant",
+    warmup_steps: int = 0,
+    total_steps: int = 1,
+    final_lr_fraction: float = 0.0,
+) -> optax.Schedule:
+    """lr per step: linear warm-up from 0 over ``warmup_steps`` (0 = none), then constant
+    ('constant', the paper) or a cosine decay to ``final_lr_fraction`` x lr at ``total_steps``
+    ('cosine')."""
+    lr = float(learning_rate)
+    if kind not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {kind!r}")
+    if kind == "constant":
+        after = optax.constant_schedule(lr)
+    else:
+        decay = max(int(total_steps) - int(warmup_steps), 1)
+        after = optax.cosine_decay_schedule(lr, decay, alpha=float(final_lr_fraction))
+    if warmup_steps <= 0:
+        return after
+    ramp = optax.linear_schedule(0.0, lr, int(warmup_steps))
+    return optax.join_schedules([ramp, after], [int(warmup_steps)])
 
 
 def make_optimizer(
-    learning_rate: float, grad_clip_norm: float = 0.0
+    learning_rate: float | optax.Schedule, grad_clip_norm: float = 0.0
 ) -> optax.GradientTransformation:
-    """Adam (the DMBN paper: lr 1e-4), with optional global-norm clipping (0 = off)."""
-    tx = optax.adam(float(learning_rate))
+    """Adam (the DMBN paper: lr 1e-4, constant; a schedule: learning_rate_schedule), with
+    optional global-norm clipping (0 = off)."""
+    lr = learning_rate if callable(learning_rate) else float(learning_rate)
+    tx = optax.adam(lr)
     if grad_clip_norm > 0:
         tx = optax.chain(optax.clip_by_global_norm(float(grad_clip_norm)), tx)
     return tx

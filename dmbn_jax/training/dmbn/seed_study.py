@@ -15,6 +15,12 @@ Each seed s writes ``<workdir>/seed_<s>/`` laid out as a `train_and_evaluate` wo
 The study locks ``<workdir>`` and every seed's workdir (data/locks.py); a resume restores the
 newest step every seed can read (damaged ones are set aside) and repairs each metrics.jsonl.
 Not done here: the quickstart figure (config.figure), and host-resident datasets.
+
+``train_seeds_sequential`` runs the same study one seed after another (``train_and_evaluate``
+per seed, one compile for all of them), with the same workdirs and summary. It is the one to use
+on a CPU: there, vmapping the convolutions over seeds turns them into grouped convolutions,
+which XLA:CPU runs several times slower per seed (measured on the 2-core CPU, quickstart config,
+10 seeds: 0.29 seed-steps/s vmapped against ~1.5 steps/s for one seed alone at the same load).
 """
 
 from __future__ import annotations
@@ -45,10 +51,11 @@ from dmbn_jax.training.dmbn.train import (
     initial_state,
     placement,
     programs,
+    train_and_evaluate,
 )
-from dmbn_jax.training.evaluate import load_eval_split
+from dmbn_jax.training.evaluate import constant_prediction_errors, load_eval_split
 from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, run_loop
+from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, collapse_detector, run_loop
 from dmbn_jax.training.progress import log_start
 from dmbn_jax.training.train_state import TrainState
 
@@ -57,12 +64,14 @@ SUMMARY_NAME = "seed_study.json"
 
 @dataclasses.dataclass
 class SeedStudyResult:
-    """seeds; states: the stacked TrainState [S, ...]; eval_metrics: seed -> last val metrics."""
+    """seeds; states: the stacked TrainState [S, ...]; eval_metrics: seed -> last val metrics;
+    collapse_warnings: seed -> the collapse detector's [(step, metric, message)]."""
 
     seeds: tuple[int, ...]
     states: TrainState
     eval_metrics: dict[int, dict[str, float]]
     workdir: pathlib.Path
+    collapse_warnings: dict[int, list] = dataclasses.field(default_factory=dict)
 
 
 def parse_seeds(text: str | Sequence[int]) -> tuple[int, ...]:
@@ -175,7 +184,9 @@ def _restore_common(ckpts: dict, states: list, seeds) -> tuple[list, int | None]
     return states, None
 
 
-def _write_summary(workdir: pathlib.Path, metrics: dict[int, dict[str, float]]) -> None:
+def _write_summary(
+    workdir: pathlib.Path, metrics: dict[int, dict[str, float]], warnings: dict | None = None
+) -> None:
     keys = sorted(set.intersection(*(set(m) for m in metrics.values()))) if metrics else []
     table = {k: np.array([metrics[s][k] for s in metrics], np.float64) for k in keys}
     summary = {
@@ -183,6 +194,10 @@ def _write_summary(workdir: pathlib.Path, metrics: dict[int, dict[str, float]]) 
         "final": {str(s): m for s, m in metrics.items()},
         "mean": {k: float(v.mean()) for k, v in table.items()},
         "std": {k: float(v.std()) for k, v in table.items()},
+        "collapse_warnings": {
+            str(s): [{"step": st, "metric": k, "message": m} for st, k, m in w]
+            for s, w in (warnings or {}).items()
+        },
     }
     text = json.dumps(summary, indent=2, sort_keys=True) + "\n"
     write_text_atomic(workdir / SUMMARY_NAME, text)
@@ -241,6 +256,9 @@ def _train_seeds(config, settings, workdir, dataset, seeds, seed_devices) -> See
     eval_data, cond = load_eval_split(
         dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
     )
+    constant = constant_prediction_errors(local, eval_data, specs)
+    del local
+    detectors = {s: collapse_detector(config.train, constant, f"seed {s}: ") for s in seeds}
     logging.info("seed study %s on %s (%s data)", seeds, sharding.describe(mesh), where)
 
     study = programs(settings, mesh)
@@ -263,16 +281,42 @@ def _train_seeds(config, settings, workdir, dataset, seeds, seed_devices) -> See
         stacked = stack_states(states, mesh)
         del states
         step_fn = make_seed_step(study.fused_step_fn, mesh)
-        context = _Context(config, study, ckpts, loggers, take, eval_data, cond, seeds)
+        context = _Context(config, study, ckpts, loggers, take, eval_data, cond, seeds, detectors)
         stacked, final = _loop(context, stacked, data, step_fn)
+        warnings = {s: [] if d is None else list(d.warnings) for s, d in detectors.items()}
         if sharding.is_main_process():
-            _write_summary(workdir, final)
-        return SeedStudyResult(seeds, stacked, final, workdir)
+            _write_summary(workdir, final, warnings)
+        return SeedStudyResult(seeds, stacked, final, workdir, warnings)
     finally:
         for logger in loggers.values():
             logger.close()
         for c in ckpts.values():
             c.close()
+
+
+def train_seeds_sequential(
+    config: ml_collections.ConfigDict,
+    workdir: str | os.PathLike,
+    dataset: Dataset | str | os.PathLike,
+    seeds: str | Sequence[int],
+) -> SeedStudyResult:
+    """``train_seeds`` one seed at a time (see the module doc); ``states`` is then a tuple of
+    the seeds' final states."""
+    workdir = pathlib.Path(workdir)
+    seeds = parse_seeds(seeds)
+    validate_config(config)
+    dataset = input_pipeline.open_dataset(dataset)
+    with locks.locked(workdir, "workdir", enabled=sharding.is_main_process()):  # the summary's
+        results = {
+            s: train_and_evaluate(seed_config(config, s), seed_workdir(workdir, s), dataset)
+            for s in seeds
+        }
+        final = {s: r.eval_metrics for s, r in results.items()}
+        warnings = {s: list(r.collapse_warnings) for s, r in results.items()}
+        if sharding.is_main_process():
+            _write_summary(workdir, final, warnings)
+    states = tuple(r.state for r in results.values())
+    return SeedStudyResult(seeds, states, final, workdir, warnings)
 
 
 @dataclasses.dataclass
@@ -285,6 +329,14 @@ class _Context:
     eval_data: object
     cond: np.ndarray
     seeds: tuple[int, ...]
+    detectors: dict = dataclasses.field(default_factory=dict)
+
+    def watch(self, split: str, step: int, metrics) -> None:
+        """Each seed's collapse detector: train metrics come as a list, val as seed -> dict."""
+        per_seed = dict(zip(self.seeds, metrics, strict=True)) if split == "train" else metrics
+        for s, m in (per_seed or {}).items():
+            if self.detectors.get(s) is not None:
+                self.detectors[s](split, step, m)
 
     def evaluate(self, stacked: TrainState, step: int, record: bool) -> dict[int, dict]:
         """Validation metrics per seed; when ``record``: logged, and the best parameters kept
@@ -323,6 +375,7 @@ def _loop(ctx: _Context, stacked: TrainState, data, step_fn):
         save=ctx.save,
         loss=lambda per_seed: None,
         main=sharding.is_main_process(),
+        watch=ctx.watch,
     )
     start = int(jax.device_get(stacked.step)[0])
     stacked, final, _ = run_loop(ctx.config, stacked, start, int(ctx.config.train.steps), hooks)

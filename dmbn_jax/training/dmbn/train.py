@@ -45,9 +45,13 @@ from dmbn_jax.training.dmbn.train_step import (
     make_sample_and_step,
     make_sample_and_step_fn,
 )
-from dmbn_jax.training.evaluate import evaluate_trajectories, load_eval_split
+from dmbn_jax.training.evaluate import (
+    constant_prediction_errors,
+    evaluate_trajectories,
+    load_eval_split,
+)
 from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
+from dmbn_jax.training.loop import check_metrics, collapse_detector, run_hooks, run_loop
 from dmbn_jax.training.progress import log_start
 from dmbn_jax.training.train_state import (
     TrainResult,
@@ -118,7 +122,7 @@ def programs(settings: Settings, mesh: jax.sharding.Mesh | None) -> Programs:
     return Programs(
         **{f.name: getattr(base, f.name) for f in dataclasses.fields(ModelPrograms)},
         settings=settings,
-        tx=make_optimizer(step.learning_rate, step.grad_clip_norm),
+        tx=make_optimizer(step.schedule(), step.grad_clip_norm),
         fused_step=make_sample_and_step(model, specs, sampler, *nan, mesh),
         batch_step=make_batch_step(model, specs, sampler, *nan, mesh),
         fused_step_fn=make_sample_and_step_fn(model, specs, sampler, *nan, mesh),
@@ -201,6 +205,10 @@ def _train(
     eval_data, cond = load_eval_split(
         dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
     )
+    # This process's training episodes: the constant-prediction level of the collapse check.
+    watch = collapse_detector(
+        config.train, constant_prediction_errors(train_data, eval_data, specs)
+    )
 
     logging.info("training on %s; training split %s", sharding.describe(mesh), PLACED[where])
     trainer = programs(settings, mesh)
@@ -230,9 +238,21 @@ def _train(
         images = lambda step, params: eval_images(step, sharding.local_copy(params))  # noqa: E731
     try:
         state, final, initial = _loop(
-            config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, images
+            config,
+            trainer,
+            ckpt,
+            logger,
+            state,
+            data,
+            on_device,
+            eval_data,
+            cond,
+            mesh,
+            images,
+            watch,
         )
-        return TrainResult(state, final, initial, workdir)
+        warnings = [] if watch is None else list(watch.warnings)
+        return TrainResult(state, final, initial, workdir, warnings)
     finally:
         logger.close()
         ckpt.close()
@@ -256,7 +276,9 @@ def hparam_metrics(config) -> list[str]:
     return sorted({"val/loss", f"val/{config.eval.best_metric}"})
 
 
-def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, images):
+def _loop(
+    config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, images, watch
+):
     """The training loop (loop.run_loop); returns (state, last val metrics, step-0 or None)."""
     names = trainer.names
     batch_size = trainer.settings.sampler.batch_size
@@ -282,5 +304,6 @@ def _loop(config, trainer, ckpt, logger, state, data, on_device, eval_data, cond
         logger=logger,
         main=sharding.is_main_process(),
         images=images,
+        watch=watch,
     )
     return run_loop(config, state, int(state.step), int(config.train.steps), hooks)

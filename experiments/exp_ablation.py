@@ -23,7 +23,7 @@ Shared flags: experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import ablation
-from experiments import cli, console
+from experiments import cli, console, entry
 
 _VARIANTS = flags.DEFINE_list("variants", [], "Variants to train (default: the config's).")
 
@@ -51,4 +51,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

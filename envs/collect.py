@@ -41,7 +41,15 @@ import ml_collections
 import numpy as np
 from tqdm import tqdm
 
-from dmbn_jax.data import DatasetWriter, Episode, load_dataset, make_splits, reference_paths
+from dmbn_jax.data import (
+    DatasetWriter,
+    Episode,
+    load_dataset,
+    locks,
+    make_splits,
+    reference_paths,
+)
+from dmbn_jax.data.atomic import clean_leftovers
 from envs import calibration
 from envs.actions import (
     ACTIONS,
@@ -490,14 +498,21 @@ def collect_dataset(
     resume: keep the episodes already on disk and continue (also extends a finished dataset to
     a larger num_episodes). overwrite: replace an existing workdir's dataset (the old one is
     removed only once the new one is complete). callback(i, episode) runs after each write.
-    Raises ValueError / FileExistsError for bad config or workdir before any work.
+    Raises ValueError / FileExistsError for bad config or workdir before any work. The workdir
+    is locked throughout (a second collection into it fails at once: WorkdirInUseError), and
+    what a killed collection left aside is tidied first (the dataset's staging: its writer).
     """
-
     validate_config(config)
+    with locks.locked(workdir, "workdir"):
+        clean_leftovers(pathlib.Path(workdir) / SUMMARY_FILE, "summary")
+        return _collect(config, workdir, resume, overwrite, progress, callback)
+
+
+def _collect(config, workdir, resume, overwrite, progress, callback) -> dict[str, Any]:
     workdir = check_workdir(workdir, resume, overwrite)
     problem = empty_split_message(config)
     if problem:
-        warnings.warn(problem, stacklevel=2)
+        warnings.warn(problem, stacklevel=3)  # the caller of collect_dataset
     t_start = time.perf_counter()
     physics = resolve_physics(config.physics)
     settings = render_settings(config)

@@ -4,16 +4,13 @@ python -m experiments.collect --config=experiments/configs/collect.py --workdir=
     --config.num_episodes=100 --config.variant=default [--resume | --overwrite]
 """
 
-# isort: off
-from envs import collect  # first: it picks the GL backend before anything imports mujoco
-
-# isort: on
-import sys
-
 from absl import app, flags
 
-from experiments import console, runtime_flags
+from experiments import console, entry, runtime_flags
 
+# First, before the config flag loads configs/collect.py (which imports the simulator): picks
+# MuJoCo's GL backend; a bad MUJOCO_GL is one line.
+collect = entry.simulator_or_exit()
 _CONFIG = runtime_flags.define_config_flag(
     "config",
     str(runtime_flags.CONFIGS / "collect.py"),
@@ -36,14 +33,11 @@ app.call_after_init(console.setup)  # plain log lines; other libraries' INFO hid
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    try:  # bad input: one clear line, no traceback
-        collect.validate_config(_CONFIG.value)
-        collect.check_workdir(_WORKDIR.value, _RESUME.value, _OVERWRITE.value)
-        problem = collect.empty_split_message(_CONFIG.value)
-        if problem and not _ALLOW_EMPTY.value:
-            raise ValueError(f"{problem} (--allow_empty_splits collects anyway)")
-    except (ValueError, FileExistsError) as err:
-        sys.exit(f"collect: {err}")
+    collect.validate_config(_CONFIG.value)  # bad input: an error before any work
+    collect.check_workdir(_WORKDIR.value, _RESUME.value, _OVERWRITE.value)
+    problem = collect.empty_split_message(_CONFIG.value)
+    if problem and not _ALLOW_EMPTY.value:
+        raise ValueError(f"{problem} (--allow_empty_splits collects anyway)")
     _CACHE()  # MJX compiles for ~30 s on a GPU: a later run with the same shapes skips it
     summary = collect.collect_dataset(
         _CONFIG.value,
@@ -62,4 +56,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

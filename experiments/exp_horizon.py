@@ -12,7 +12,7 @@ prints the summary. Shared flags: experiments/cli.py.
 from absl import app, flags
 
 from dmbn_jax.analysis import horizon
-from experiments import cli, console
+from experiments import cli, console, entry
 
 _CONDITION = flags.DEFINE_string(
     "condition", "all", "Observed at the conditioning step: 'all' or one modality (e.g. image)."
@@ -40,4 +40,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

@@ -117,6 +117,7 @@ from dmbn_jax.analysis.figures import (  # noqa: E402
     vector_labels,
 )
 from dmbn_jax.data import load_dataset  # noqa: E402
+from dmbn_jax.data.atomic import atomic_path  # noqa: E402
 from dmbn_jax.inference import pack_observations, predict_batch, restore  # noqa: E402
 from dmbn_jax.model import DMBN, DMBNConfig, from_model_units  # noqa: E402
 from experiments import datasets  # noqa: E402
@@ -235,7 +236,8 @@ with style():
         axes[i, 0].set_ylabel(f"{ev.actions[i]} {EPISODES[i]}")
     axes[0, 0].legend(frameon=False, fontsize=6)
     fig.tight_layout()
-fig.savefig(OUT / "joints.png", dpi=120)
+with atomic_path(OUT / "joints.png") as tmp:  # no half-written file if interrupted
+    fig.savefig(tmp, dpi=120)
 plt.show()
 
 # %% [markdown]
@@ -252,7 +254,8 @@ with style():
         for ax in axes[:, j]:
             ax.axis("off")
     fig.tight_layout()
-fig.savefig(OUT / "frames.png", dpi=120)
+with atomic_path(OUT / "frames.png") as tmp:  # no half-written file if interrupted
+    fig.savefig(tmp, dpi=120)
 plt.show()
 
 # %% [markdown]
@@ -275,7 +278,8 @@ gif_path = OUT / "imagined_vs_true.gif"
 # Pillow's GIF `duration` is milliseconds per frame (GIFs store hundredths of a second);
 # identical consecutive frames are merged into one with their durations added.
 first, *rest = (Image.fromarray(f) for f in frames)
-first.save(gif_path, save_all=True, append_images=rest, duration=round(1000 / ARGS.fps), loop=0)
+with atomic_path(gif_path) as tmp:  # no half-written file if interrupted
+    first.save(tmp, save_all=True, append_images=rest, duration=round(1000 / ARGS.fps), loop=0)
 print(f"wrote {gif_path} ({len(frames)} frames at {ARGS.fps:g} fps)")
 if IN_NOTEBOOK:
     from IPython.display import Image as ShowImage

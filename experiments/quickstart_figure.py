@@ -12,7 +12,7 @@ from absl import app, flags
 
 from dmbn_jax.analysis.quickstart_figure import write_quickstart_figure
 from dmbn_jax.inference import restore
-from experiments import console, datasets
+from experiments import console, datasets, entry
 
 _WORKDIR = flags.DEFINE_string(
     "workdir", None, "A DMBN training workdir (required).", required=True
@@ -42,4 +42,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

@@ -28,7 +28,7 @@ from dmbn_jax.training.dmbn.seed_study import (
     train_seeds_sequential,
 )
 from dmbn_jax.training.dmbn.settings import validate_config
-from experiments import console, datasets, runtime_flags
+from experiments import console, datasets, entry, runtime_flags
 
 _CONFIG = runtime_flags.define_config_flag(
     "config", None, "Config file (get_config()), e.g. experiments/configs/quickstart.py (required)."
@@ -85,4 +85,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

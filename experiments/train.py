@@ -23,7 +23,7 @@ from absl import app, flags
 from dmbn_jax.analysis.baselines import validation_summary
 from dmbn_jax.analysis.quickstart_figure import FIGURE_NAME
 from dmbn_jax.training import sharding
-from experiments import console, datasets, runtime_flags, trainers
+from experiments import console, datasets, entry, runtime_flags, trainers
 
 _CONFIG = runtime_flags.define_config_flag(
     "config", None, "Config file (get_config()), e.g. experiments/configs/quickstart.py (required)."
@@ -65,4 +65,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    entry.run(main)

@@ -160,9 +160,9 @@ def test_collect_refuses_empty_splits_before_any_work_from_another_directory(tmp
         text=True,
         timeout=300,
     )
-    assert run.returncode == 1
+    assert run.returncode == 2  # experiments/entry.py: a user error
     last = run.stderr.strip().splitlines()[-1]
-    assert last.startswith("collect: config.splits") and "['test', 'val'] empty" in last
+    assert last.startswith("error: config.splits") and "['test', 'val'] empty" in last
     assert "13 episodes would fill every split" in last and "--allow_empty_splits" in last
     assert "Traceback" not in run.stderr
     assert not workdir.exists()

@@ -104,13 +104,20 @@ class CartesianPlan:
 
 
 def validate_action(action: str, theta: float, agent: str, info: SceneInfo) -> None:
-    """Raises ValueError for an unknown action/agent, a missing agent or a bad pull angle."""
+    """Raises ValueError for an unknown action/agent, a missing agent, our robot asked to act
+    beside another agent (it waits in its idle pose there: plans start from the start pose) or
+    a bad pull angle."""
     if action not in ACTIONS:
         raise ValueError(f"unknown action {action!r}; expected one of {ACTIONS}")
     if agent not in AGENTS:
         raise ValueError(f"unknown agent {agent!r}; expected one of {AGENTS}")
     if agent not in info.agents:
         raise ValueError(f"scene variant {info.config.variant!r} has no {agent!r} agent")
+    if agent == "self" and info.config.has_other:
+        raise ValueError(
+            f"scene variant {info.config.variant!r} has another agent: there our robot waits in "
+            "its idle pose and only agent 'other' acts"
+        )
     if not np.isfinite(theta):
         raise ValueError(f"theta must be finite, got {theta}")
     if action == "pull" and abs(wrap_angle(theta - math.pi)) > PULL_MAX_ANGLE + 1e-9:

@@ -126,6 +126,11 @@ def validate_config(config: ml_collections.ConfigDict) -> None:
         raise ValueError(f"unknown agent {config.agent!r}; expected one of {AGENTS}")
     if config.agent == "other" and not scene.has_other:
         raise ValueError(f"variant {config.variant!r} has no other agent to act")
+    if config.agent == "self" and scene.has_other:
+        raise ValueError(
+            f"variant {config.variant!r} has another agent: our robot waits there, "
+            "set config.agent='other'"
+        )
     if not 0 <= config.object_spread <= 0.1:
         raise ValueError(f"config.object_spread must be in [0, 0.1] m, got {config.object_spread}")
     if config.physics not in PHYSICS:

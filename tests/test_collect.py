@@ -73,6 +73,7 @@ def test_image_size_rule_rejects_others(size):
         ({"num_episodes": -3}, "num_episodes must be an integer >= 1"),
         ({"image_size": 100}, "not a positive multiple of 64"),
         ({"agent": "other"}, "has no other agent"),
+        ({"variant": "other_across"}, "our robot waits there"),
         ({"agent": "robot"}, "unknown agent"),
         ({"physics": "bullet"}, "unknown physics"),
         ({"batch_size": 0}, "batch_size"),

@@ -223,3 +223,6 @@ def test_bad_requests_raise_value_error(scene, batches):
         rollout_mjx(model, info, batches["push"][1][:2], chunk=5)
     with pytest.raises(ValueError, match="no other agent"):
         agent_clearance(model, info, info.qpos0[None])
+    two_model, two_info = build_scene(scene_config("other_across", image_size=32))
+    with pytest.raises(ValueError, match="only agent 'other' acts"):
+        plan_episodes(two_model, two_info, ["push"], [0.0], agent="self")

@@ -270,7 +270,12 @@ def _scene_record(config, physics: str, model, info, settings: RenderSettings) -
         "theta_rule": "sample_thetas(np.random.default_rng([seed, i]), 1, action)",
         "object_spread": float(config.object_spread),
         "vary_timing": bool(config.vary_timing),
-        "joint_source": str(config.get("joint_source", "measured")),
+        # only when not the default, so collections made before the option still resume
+        **(
+            {"joint_source": source}
+            if (source := config.get("joint_source", "measured")) != "measured"
+            else {}
+        ),
     }
 
 

@@ -267,3 +267,16 @@ def test_other_agent_collection_records_its_joints(tmp_path):
     assert np.ptp(ep.arrays["other_joint"][:, :6], axis=0).max() > 0.1  # the other arm moves
     assert np.ptp(ep.arrays["joint"][:, :6], axis=0).max() < 0.05  # ours holds its pose
     assert ep.info["min_agent_distance"] > 0  # the two robots never touch
+
+
+def test_joint_source_reference_stores_the_servo_references(tmp_path, straight):
+    """joint_source='reference': the 'joint' modality is the references (the mirror models
+    imagine what they execute); the default stays the measured angles."""
+    config = tiny_config(num_episodes=1, joint_source="reference")
+    collect.collect_dataset(config, tmp_path / "run", progress=False)
+    ep = load_dataset(tmp_path / "run" / "dataset").episode(0)
+    np.testing.assert_array_equal(ep.arrays["joint"], ep.arrays["joint_ref"])
+    measured = load_dataset(straight[0] / "dataset").episode(0)
+    assert np.abs(measured.arrays["joint"] - measured.arrays["joint_ref"]).max() > 1e-3
+    with pytest.raises(ValueError, match="joint_source"):
+        collect.validate_config(tiny_config(joint_source="commanded"))

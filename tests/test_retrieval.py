@@ -91,3 +91,20 @@ def test_nearest_is_the_closest_at_the_same_time_and_is_resampled():
 def test_bad_mode():
     with pytest.raises(ValueError, match="resample mode"):
         retrieval.resample(jnp.zeros((3, 2)), jnp.int32(3), 3, jnp.int32(3), "cubic")
+
+
+def test_nearest_frame_searches_every_valid_step_and_never_padding():
+    rng = np.random.default_rng(3)
+    features = rng.integers(0, 255, (4, 7, 5, 5, 3)).astype(np.uint8)
+    lengths = np.array([7, 3, 5, 6], np.int32)
+    e, s, d = retrieval.nearest_frame(features[2, 4], features, lengths)
+    assert (int(e), int(s), float(d)) == (2, 4, 0.0)  # a training frame finds itself, any time
+    features[1, 5] = 0  # padding of episode 1 (length 3), identical to the query
+    e, s, d = retrieval.nearest_frame(np.zeros((5, 5, 3), np.uint8), features, lengths)
+    assert (int(e), int(s)) != (1, 5) and int(s) < lengths[int(e)]
+    brute = [
+        (float(np.sum(np.square(features[i, t].astype(np.float32)))), i, t)
+        for i in range(4)
+        for t in range(lengths[i])
+    ]
+    assert (int(e), int(s)) == min(brute)[1:] and float(d) == pytest.approx(min(brute)[0])

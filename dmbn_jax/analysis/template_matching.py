@@ -29,6 +29,7 @@ from dmbn_jax.analysis.mirror_scenarios import Observation
 from dmbn_jax.analysis.mirror_study import LABELS, observation_data
 from dmbn_jax.analysis.models import Model, encode_states
 from dmbn_jax.analysis.results import ResultsDir
+from dmbn_jax.baselines import retrieval
 from dmbn_jax.data import Dataset
 from dmbn_jax.training.input_pipeline import load_trajectories
 from dmbn_jax.training.types import TrajectoryData
@@ -46,12 +47,6 @@ class MatchingSet:
     actions: tuple[str, ...]
     thetas: np.ndarray
     indices: np.ndarray
-
-    @property
-    def valid(self) -> np.ndarray:
-        """bool [N, Tmax]: valid steps."""
-        lengths = np.asarray(self.data.lengths)
-        return np.arange(self.data.t.shape[1])[None, :] < lengths[:, None]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,20 +69,17 @@ def matching_set(dataset: Dataset, specs, split: str = "train") -> MatchingSet:
     )
 
 
-def _argmin(distances: np.ndarray, valid: np.ndarray) -> Match:
-    d = np.where(valid, distances, np.inf)
-    e, s = np.unravel_index(int(np.argmin(d)), d.shape)
-    return Match(int(e), int(s), float(d[e, s]))
+def _match(query: np.ndarray, features: np.ndarray, ms: MatchingSet, scale: float = 1.0) -> Match:
+    """Nearest valid training state (``retrieval.nearest_frame``); distance x scale."""
+    e, s, d = retrieval.nearest_frame(query, features, np.asarray(ms.data.lengths))
+    return Match(int(e), int(s), float(d) * scale)
 
 
 def pixel_match(image: np.ndarray, ms: MatchingSet) -> Match:
-    """The training frame with the least mean squared pixel difference to image uint8 [H, W, 3]."""
-    query = np.asarray(image, np.float32) / 255.0
-    frames = np.asarray(ms.data.arrays["image"])  # [N, T, H, W, 3] uint8
-    d = np.stack(  # one trajectory at a time: bounded float32 temporaries
-        [np.mean(np.square(f.astype(np.float32) / 255.0 - query), axis=(1, 2, 3)) for f in frames]
-    )
-    return _argmin(d, ms.valid)
+    """The training frame with the least mean squared pixel difference ([0, 1] units) to image
+    uint8 [H, W, 3]."""
+    frames = np.asarray(ms.data.arrays["image"])  # [N, T, H, W, 3] uint8, compared as stored
+    return _match(np.asarray(image), frames, ms, 1.0 / (255.0**2 * np.asarray(image).size))
 
 
 def encodings(model: Model, ms: MatchingSet) -> np.ndarray:
@@ -100,13 +92,12 @@ def encodings(model: Model, ms: MatchingSet) -> np.ndarray:
 
 
 def latent_match(model: Model, obs: TrajectoryData, cond: int, library: np.ndarray, ms) -> Match:
-    """The training frame whose R^image is nearest to that of the observation's frame `cond`
-    (obs: one episode)."""
+    """The training frame whose R^image is nearest (squared Euclidean) to that of the
+    observation's frame `cond` (obs: one episode)."""
     steps = np.zeros(obs.t.shape, bool)
     steps[0, cond] = True
     z = encode_states(model, obs, steps).per_modality["image"][0]
-    d = np.sum(np.square(library - z[None, None]), axis=-1)
-    return _argmin(np.nan_to_num(d, nan=np.inf), ms.valid)
+    return _match(z, library, ms)
 
 
 def match_row(case_obs: Observation, method: str, model_label: str, seed, m: Match, ms) -> dict:

@@ -84,6 +84,23 @@ def nearest_trajectory(
     return best, d[best]
 
 
+@jax.jit
+def nearest_frame(query: Array, features: Array, lengths: Array) -> tuple[Array, Array, Array]:
+    """(episode int32, step int32, squared distance) of the training state closest to the query
+    over EVERY valid step of every trajectory: the paper's 5.6 search (template matching),
+    which ignores time.
+
+    query: [*F]; features: [N, Tmax, *F] (any dtype, compared as float32; padding steps are
+    never chosen, whatever they hold); lengths: int [N].
+    """
+    n, tmax = features.shape[:2]
+    diff = features.astype(jnp.float32) - query.astype(jnp.float32)
+    d = jnp.sum(jnp.square(diff.reshape(n, tmax, -1)), axis=-1)
+    d = jnp.where(jnp.arange(tmax)[None, :] < lengths[:, None], d, jnp.inf)
+    episode, step = jnp.divmod(jnp.argmin(d).astype(jnp.int32), tmax)
+    return episode, step, d[episode, step]
+
+
 @functools.partial(jax.jit, static_argnames=("out_steps", "modes"))
 def retrieve(
     queries: Array,

@@ -39,7 +39,6 @@ from envs.render import RenderPool, RenderSettings  # first: it picks the GL bac
 import jax
 import ml_collections
 import numpy as np
-from tqdm import tqdm
 
 from dmbn_jax.data import (
     DatasetWriter,
@@ -50,6 +49,7 @@ from dmbn_jax.data import (
     reference_paths,
 )
 from dmbn_jax.data.atomic import clean_leftovers
+from dmbn_jax.data.progress import bar as progress_bar
 from envs import calibration
 from envs.actions import (
     ACTIONS,
@@ -552,7 +552,7 @@ def _collect(config, workdir, resume, overwrite, progress, callback) -> dict[str
                 f"config.num_episodes={n}"
             )
         writer.set_splits(seed=int(config.split_seed), fractions=dict(config.splits))
-        bar = tqdm(total=n, initial=start, desc="collect", unit="ep", disable=not progress)
+        shown = progress_bar(n, start, desc="collect", unit="episode", disable=not progress)
         with RenderPool(model, info.camera, settings, int(config.render_workers)) as pool:
             for b0 in range((start // batch) * batch, n, batch):
                 ids = list(range(b0, min(b0 + batch, n)))
@@ -574,11 +574,13 @@ def _collect(config, workdir, resume, overwrite, progress, callback) -> dict[str
                     writer.add(ep)
                     if callback is not None:
                         callback(i, ep)
-                    bar.update(1)
+                    if shown is not None:
+                        shown.update(1)
                 timings["physics_s"] += t1 - t0
                 timings["render_s"] += t2 - t1
                 timings["write_s"] += time.perf_counter() - t2
-        bar.close()
+        if shown is not None:
+            shown.close()
     ds = load_dataset(workdir / DATASET_DIR)
     summary = summarize_collection(ds, config)
     summary.update(physics=physics, new_episodes=n - start, timings=timings)

@@ -202,6 +202,22 @@ def test_line_progress_writes_separate_lines_every_interval():
     assert len(lines) == 3 and lines[-1].startswith("step 40/100 (40.0%)")
 
 
+def test_importer_and_collector_progress_is_plain_lines_in_a_log_file(monkeypatch):
+    # The importer and the collector use the same display as training (data/progress.bar).
+    from dmbn_jax.data import progress
+
+    out = io.StringIO()  # not a terminal
+    monkeypatch.setattr(sys, "stderr", out)
+    shown = progress.bar(4, desc="import", unit="episode")
+    assert isinstance(shown, progress.LineProgress)
+    for _ in range(4):
+        shown.update(1)
+    shown.close()
+    assert "\r" not in out.getvalue()
+    assert out.getvalue().splitlines()[-1].startswith("import: episode 4/4 (100.0%)")
+    assert progress.bar(4, disable=True) is None
+
+
 def test_train_summary_names_every_output(tmp_path):
     for d in ("checkpoints/10", "checkpoints/20", "best/20", "tensorboard"):
         (tmp_path / d).mkdir(parents=True)

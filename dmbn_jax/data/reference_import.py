@@ -55,12 +55,12 @@ import re
 from collections.abc import Iterable, Mapping
 
 import numpy as np
-import tqdm
 from PIL import Image
 
 from dmbn_jax.data import locks
 from dmbn_jax.data.atomic import clean_leftovers
 from dmbn_jax.data.checksums import sha256_file
+from dmbn_jax.data.progress import bar
 from dmbn_jax.data.reader import Dataset, load_dataset, read_metadata
 from dmbn_jax.data.schema import Episode
 from dmbn_jax.data.writer import DatasetWriter
@@ -389,8 +389,13 @@ def _import(src, out, overwrite, frame_offset, workers, progress, split_demos) -
         DatasetWriter(out, source=source, scene=scene, overwrite=overwrite, atomic=True) as writer,
         concurrent.futures.ThreadPoolExecutor(workers) as pool,
     ):
-        for plan in tqdm.tqdm(plans, desc="import", unit="episode", disable=not progress):
+        shown = bar(len(plans), desc="import", unit="episode", disable=not progress)
+        for plan in plans:
             writer.add(build_episode(plan, pool))
+            if shown is not None:
+                shown.update(1)
+        if shown is not None:
+            shown.close()
         writer.set_splits(splits)
     return load_dataset(out)
 

@@ -112,7 +112,7 @@ def test_study_resumes_like_separate_runs(dataset, study, separate):
 
 
 def test_sequential_study_is_the_separate_runs(dataset, separate, tmp_path):
-    seq = train_seeds_sequential(_config(dataset), tmp_path, SEEDS)
+    seq = train_seeds_sequential(_config(dataset), tmp_path, dataset, SEEDS)
     summary = json.loads((tmp_path / SUMMARY_NAME).read_text())
     assert summary["seeds"] == list(SEEDS) and set(summary["collapse_warnings"]) == {"0", "3"}
     for s, state in zip(SEEDS, seq.states, strict=True):

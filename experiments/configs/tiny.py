@@ -41,6 +41,8 @@ def tiny_train_config(
     config.train.batch_size = 4
     config.train.num_targets = 2
     config.train.learning_rate = 3e-3
+    # constant lr: the recipe's 1,000-step warm-up would leave a 20-step run at lr ~ 0
+    config.train.update(lr_schedule="constant", warmup_steps=0)
     config.train.log_every = 5
     config.train.eval_every = 10
     config.train.checkpoint_every = 10

@@ -5,7 +5,9 @@ image 1 / joint 0.01, hand-opening column x10.
 Differences from the paper, on purpose:
 - batch_size 32 trajectories x num_targets 4 target times per step instead of 1 x 1: the
   same estimator of the same loss, with less gradient noise and far better accelerator use.
-  200k steps see 25.6M target samples (the paper's 1M steps at batch 1 saw 1M).
+  50k steps see 6.4M target samples (the paper's 1M steps at batch 1 saw 1M); chosen on the
+  validation split over 20k (experiments/issue14_notes.md: on one H200, bf16, about 200 s of
+  training, it beats pixel-NN retrieval on the test split, images and joints).
   ``--config.train.batch_size=1 --config.train.num_targets=1 --config.train.steps=1000000``
   reproduces the paper's schedule exactly.
 - The published notebook trains on pushes only (a bug); here both actions are used.
@@ -64,7 +66,7 @@ def get_config(variant: str = "") -> ml_collections.ConfigDict:
 
     config.train = ml_collections.ConfigDict()
     config.train.seed = 0
-    config.train.steps = 200_000
+    config.train.steps = 50_000
     config.train.batch_size = 32  # global batch: trajectories per step (paper: 1)
     config.train.num_targets = 4  # target times per trajectory (paper: 1)
     config.train.obs_max = 5

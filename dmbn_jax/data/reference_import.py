@@ -34,12 +34,16 @@ Integrity: every frame is decoded in full and checked (`check_frame`), since a J
 place (same size) often still decodes: Pillow's ``verify()`` and a full ``load()``, the JPEG
 marker structure (byte stuffing, restart order, EOI at the end), no frame mostly one flat value
 (published frames: at most 47.6 % of pixels share one value; threshold 90 %), and no 8x8 block
-edges far stronger than the image inside blocks (a desynchronised entropy decode; published
-frames: edge/inside ratio at most 1.44 over all 6962, threshold 2.0). Measured on 100 published
-frames damaged in place: 16 bytes inverted at a random spot in the middle are caught in 53 of
-100 cases, 64 random bytes in 64, a quarter of the file zeroed in 76; single flipped bits mostly
-pass (19 of 100), as they change a few coefficients. Each episode's info records the sha256 of
-the source files it was made from (``source_sha256``), so a re-import says what changed.
+edges far stronger than any other column/row phase (a desynchronised entropy decode; published
+frames: ratio at most 1.25 over all 6962, threshold 1.5; ``block_edge_ratio``). Measured with
+the first version of that check (edges vs inside blocks, threshold 2.0) on 100 published
+frames damaged in place: 16 bytes inverted at a random spot in the middle caught in 53 of 100
+cases, 64 random bytes in 64, a quarter of the file zeroed in 76; single flipped bits mostly
+pass (19 of 100), as they change a few coefficients. The phase-relative version catches more
+(16 inverted bytes at the exact middle: 60 of 87 decodable frames against 53) and no longer
+flags a clean frame whose sharp edges fall on block boundaries. Each episode's info records
+the sha256 of the source files it was made from (``source_sha256``), so a re-import says what
+changed.
 """
 
 from __future__ import annotations
@@ -81,7 +85,11 @@ TABLES: dict[str, tuple[str, int]] = {
 }
 _FRAME_RE = re.compile(r"^(\d+)\.jpeg$")
 FLAT_FRACTION = 0.9  # a frame with more pixels of one value is damaged (published: <= 0.476)
-BLOCK_EDGE_RATIO = 2.0  # 8x8 block edges vs inside; published frames <= 1.44
+# Steps across 8x8 block edges vs the strongest other column/row phase: published frames
+# <= 1.25 (all 6962), a clean block-aligned synthetic square 1.10; 16 inverted bytes
+# mid-file: 60 of 87 decodable damaged published frames above 1.5 (the old edges-vs-inside ratio
+# at 2.0 caught 53, and flagged that clean square at 3.31).
+BLOCK_EDGE_RATIO = 1.5
 _log = logging.getLogger(__name__)
 
 
@@ -280,17 +288,18 @@ def frame_problem(frame: np.ndarray) -> str | None:
 
 
 def block_edge_ratio(frame: np.ndarray, block: int = 8) -> float:
-    """Mean |step| across block edges over the mean |step| inside blocks (of the grey image)."""
+    """Mean |step| across 8x8 block edges over the largest mean |step| at any other of the 8
+    column/row phases (of the grey image). A desynchronised JPEG has steps at every block
+    edge; a sharp edge in the picture that happens to fall on a block boundary has its other
+    side at another phase, so a clean frame stays near 1."""
     g = frame[..., 0].astype(np.int32)  # grey x channels (the scale cancels in the ratio);
     for c in range(1, frame.shape[-1]):  # channel by channel: numpy is slow over a 3-long axis
         g = g + frame[..., c]
-    edge = inside = 0.0
+    phases = np.zeros(block)
     for d in (np.abs(np.diff(g, axis=1)), np.abs(np.diff(g, axis=0)).T):
-        at_edge = d[:, block - 1 :: block].sum()
-        n_edge = d.shape[0] * len(range(block - 1, d.shape[1], block))
-        edge += at_edge / n_edge
-        inside += (d.sum() - at_edge) / (d.size - n_edge)
-    return float(edge / max(inside, 1e-6))
+        for p in range(block):
+            phases[p] += d[:, p::block].mean()
+    return float(phases[block - 1] / max(np.delete(phases, block - 1).max(), 1e-6))
 
 
 def build_episode(plan: FolderPlan, pool: concurrent.futures.Executor) -> Episode:

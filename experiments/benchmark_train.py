@@ -34,6 +34,8 @@ from __future__ import annotations
 import math
 import re
 import statistics
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -220,14 +222,14 @@ def median_seconds(fn, repeats: int) -> float:
     return statistics.median(time_calls(fn, repeats)[1])
 
 
-def step_flops(lowered, compiled) -> float:
+def step_flops(lowered, compiled: Callable[[], Any]) -> float:
     """FLOPs of one step from XLA's cost analysis: of the lowered HLO where jax gives it (jax
     0.10), else of the compiled program on a CPU; NaN on a GPU without the lowered figure,
     whose compiled analysis counts every cuDNN convolution as 0 (take --flops_only on a CPU).
     """
     cost = lowered.cost_analysis()
-    if cost is None and compiled is not None and jax.devices()[0].platform == "cpu":
-        cost = compiled.cost_analysis()
+    if cost is None and jax.devices()[0].platform == "cpu":
+        cost = compiled().cost_analysis()
     cost = cost[0] if isinstance(cost, list | tuple) else cost
     return float(cost.get("flops", float("nan"))) if cost else float("nan")
 
@@ -246,7 +248,7 @@ def flops_rows(config, settings, host_data: TrajectoryData) -> list[str]:
         for packed in (True, False):
             step = make_sample_and_step_fn(programs.model, programs.specs, sampler, packed=packed)
             lowered = jax.jit(step).lower(state, data)
-            flops = step_flops(lowered, None if lowered.cost_analysis() else lowered.compile())
+            flops = step_flops(lowered, lowered.compile)  # compiled only if needed
             gflop.append(flops / (b * nt) / 1e9)
         cut = 100 * (1 - gflop[0] / gflop[1])
         conv = f"{config.model.upsample_conv}/{config.model.encoder_stem}"
@@ -277,7 +279,7 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
     compiled = lowered.compile()  # the one compile, timed below
     # FLOPs of the lowered (unoptimised) HLO: the same on every backend. The compiled program's
     # cost analysis misses the convolutions on a GPU (cuDNN custom calls count 0 FLOPs there).
-    flops = step_flops(lowered, compiled)
+    flops = step_flops(lowered, lambda: compiled)
     state, metrics = compiled(state, data)  # a warm-up step
 
     def steps():

@@ -17,7 +17,12 @@ from dmbn_jax.analysis import mirror_scenarios, mirror_study
 from dmbn_jax.analysis.models import Model, load_model
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, load_dataset
-from dmbn_jax.training.dmbn.seed_study import parse_seeds, seed_workdir, train_seeds
+from dmbn_jax.training.dmbn.seed_study import (
+    STUDY_MODES,
+    parse_seeds,
+    run_seed_study,
+    seed_workdir,
+)
 from dmbn_jax.training.dmbn.settings import validate_config
 from envs import collect
 from experiments import cli
@@ -37,6 +42,10 @@ def check_config(config: ml_collections.ConfigDict, command: str) -> None:
             f"(the given config lacks {missing})"
         )
     parse_seeds(config.seeds)
+    if config.get("seed_study", "auto") not in STUDY_MODES:
+        raise ValueError(
+            f"config.seed_study must be one of {STUDY_MODES}, got {config.seed_study!r}"
+        )
     collect.validate_config(config.collect)
     if config.collect.variant != "default" or config.collect.agent != "self":
         raise ValueError("the training data must be our robot's own actions in the default scene")
@@ -70,15 +79,16 @@ def train_models(
     kinds: tuple[str, ...] = KINDS,
     which: str = "best",
 ) -> dict[str, dict[int, Model]]:
-    """kind -> seed -> Model: every seed of config.seeds trained at once per kind into
-    <workdir>/<kind> (a finished study is only restored)."""
+    """kind -> seed -> Model: every seed of config.seeds trained per kind into <workdir>/<kind>
+    (config.seed_study: 'auto' = vmapped on an accelerator, one after another on a CPU; a
+    finished study is only restored)."""
     seeds = parse_seeds(config.seeds)
     out = {}
     for kind in kinds:
         run = config.models[kind].copy_and_resolve_references()
         run.data.source = str(dataset.path)
         root = workdir / kind
-        train_seeds(run, root, dataset, seeds)
+        run_seed_study(run, root, dataset, seeds, str(config.get("seed_study", "auto")))
         out[kind] = {s: load_model(seed_workdir(root, s), which=which) for s in seeds}
     return out
 

@@ -319,6 +319,29 @@ def train_seeds_sequential(
     return SeedStudyResult(seeds, states, final, workdir, warnings)
 
 
+STUDY_MODES = ("auto", "vmap", "sequential")
+
+
+def run_seed_study(
+    config: ml_collections.ConfigDict,
+    workdir: str | os.PathLike,
+    dataset: Dataset | str | os.PathLike,
+    seeds: str | Sequence[int],
+    mode: str = "auto",
+    seed_devices: int = 0,
+) -> SeedStudyResult:
+    """``train_seeds`` ('vmap') or ``train_seeds_sequential`` ('sequential'); 'auto' takes the
+    sequential study on a CPU-only host (vmapped convolutions run ~5x slower per seed there, see
+    the module doc) and the vmapped one on accelerators."""
+    if mode not in STUDY_MODES:
+        raise ValueError(f"seed study mode must be one of {STUDY_MODES}, got {mode!r}")
+    if mode == "auto":
+        mode = "sequential" if jax.default_backend() == "cpu" else "vmap"
+    if mode == "sequential":
+        return train_seeds_sequential(config, workdir, dataset, seeds)
+    return train_seeds(config, workdir, dataset, seeds, seed_devices)
+
+
 @dataclasses.dataclass
 class _Context:
     config: ml_collections.ConfigDict

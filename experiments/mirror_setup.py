@@ -80,8 +80,7 @@ def train_models(
     which: str = "best",
 ) -> dict[str, dict[int, Model]]:
     """kind -> seed -> Model: every seed of config.seeds trained per kind into <workdir>/<kind>
-    (config.seed_study: 'auto' = vmapped on an accelerator, one after another on a CPU; a
-    finished study is only restored)."""
+    (config.seed_study, see seed_study.run_seed_study; a finished study is only restored)."""
     seeds = parse_seeds(config.seeds)
     out = {}
     for kind in kinds:

@@ -1,10 +1,12 @@
-"""Train several seeds of one config at once, vmapped over seeds
-(dmbn_jax/training/dmbn/seed_study.py), on the dataset config.data.source names
-(experiments/datasets.py).
+"""Train several seeds of one config (dmbn_jax/training/dmbn/seed_study.py), on the dataset
+config.data.source names (experiments/datasets.py).
 
 python -m experiments.seed_study --config=experiments/configs/quickstart.py \
-    --workdir=runs/seeds --seeds=0,1,2 [--seed_devices=0] [--config.train.steps=...]
-    [--sequential]   # one seed after another: much faster on a CPU
+    --workdir=runs/seeds --seeds=0,1,2 [--mode=auto|vmap|sequential] [--seed_devices=0]
+    [--config.train.steps=...]
+
+--mode=auto: one seed after another, unless there is one device per seed (then vmapped over
+the devices); a vmapped seed runs ~10x slower per seed on one GPU, ~5x on a CPU.
 
 Writes <workdir>/seed_<s>/ per seed (a train_and_evaluate workdir: checkpoints, metrics) and
 <workdir>/seed_study.json (last validation metrics per seed, mean and std). Rerunning resumes.
@@ -20,12 +22,12 @@ from absl import app, flags
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import sharding
 from dmbn_jax.training.dmbn.seed_study import (
+    STUDY_MODES,
     SUMMARY_NAME,
     parse_seeds,
+    run_seed_study,
     seed_config,
     seed_workdir,
-    train_seeds,
-    train_seeds_sequential,
 )
 from dmbn_jax.training.dmbn.settings import validate_config
 from experiments import console, datasets, entry, runtime_flags
@@ -40,9 +42,10 @@ _SEEDS = flags.DEFINE_string("seeds", "0,1,2", "Comma-separated seeds.")
 _SEED_DEVICES = flags.DEFINE_integer(
     "seed_devices", 0, "Devices on the mesh's 'seed' axis (0: gcd(#seeds, #devices))."
 )
-_SEQUENTIAL = flags.DEFINE_bool(
-    "sequential", False, "Train the seeds one after another (faster on a CPU), not vmapped."
+_MODE = flags.DEFINE_enum(
+    "mode", "auto", list(STUDY_MODES), "auto: sequential unless one device per seed (vmapped)."
 )
+_SEQUENTIAL = flags.DEFINE_bool("sequential", False, "Same as --mode=sequential.")
 _JOIN = runtime_flags.define_distributed_flags()
 flags.mark_flags_as_required(["config", "workdir"])
 app.call_after_init(console.setup)  # plain progress lines; orbax's INFO hidden
@@ -59,10 +62,8 @@ def main(argv: list[str]) -> None:
     for seed in seeds:
         ckpt_lib.check_resume_config(seed_workdir(workdir, seed), seed_config(config, seed))
     dataset = datasets.resolve_dataset(config.data, workdir)
-    if _SEQUENTIAL.value:
-        result = train_seeds_sequential(config, workdir, dataset, seeds)
-    else:
-        result = train_seeds(config, workdir, dataset, seeds, _SEED_DEVICES.value)
+    mode = "sequential" if _SEQUENTIAL.value else _MODE.value
+    result = run_seed_study(config, workdir, dataset, seeds, mode, _SEED_DEVICES.value)
     if sharding.is_main_process():
         first = next(iter(result.eval_metrics.values()))
         keys = [k for k in ("image/image_mse", "image/joint_mse") if k in first]

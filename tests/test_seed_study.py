@@ -139,3 +139,21 @@ def test_bad_input_is_refused_before_any_work(dataset, tmp_path):
     with pytest.raises(ValueError, match="needs the training split on the devices"):
         train_seeds(config, tmp_path, dataset, "0,1")
     assert not list(tmp_path.iterdir())
+
+
+def test_run_seed_study_dispatch(monkeypatch):
+    """'auto' vmaps only with one device per seed; bad modes are refused before any work."""
+    from dmbn_jax.training.dmbn import seed_study
+
+    calls = []
+    monkeypatch.setattr(seed_study, "train_seeds", lambda *a, **k: calls.append("vmap"))
+    monkeypatch.setattr(
+        seed_study, "train_seeds_sequential", lambda *a, **k: calls.append("sequential")
+    )
+    n = len(jax.devices())
+    for mode, seeds in [("auto", "0,1"), ("auto", "0"), ("vmap", "0,1"), ("sequential", "0")]:
+        seed_study.run_seed_study(None, "w", "d", seeds, mode)
+    auto_two = "vmap" if n == 2 else "sequential"
+    assert calls == [auto_two, "sequential", "vmap", "sequential"]
+    with pytest.raises(ValueError, match="seed study mode"):
+        seed_study.run_seed_study(None, "w", "d", "0", "grouped")

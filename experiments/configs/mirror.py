@@ -147,8 +147,9 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.size = size
     c.seeds = "0,1,2,3,4,5,6,7,8,9"
-    # 'auto': the seeds vmapped on a GPU, one after another on a CPU (~5x faster there);
-    # or 'vmap' | 'sequential' (dmbn_jax/training/dmbn/seed_study.py)
+    # 'auto': one seed after another, unless there is one device per seed (then vmapped over
+    # the devices); 'vmap' | 'sequential' force it (dmbn_jax/training/dmbn/seed_study.py: a
+    # vmapped seed runs ~10x slower on an H200, ~5x on a CPU)
     c.seed_study = "auto"
     c.collect = collect.get_config()  # 100 episodes: 50 pushes + 50 grasps, all angles
     c.collect.contact_sheet = False

@@ -330,13 +330,16 @@ def run_seed_study(
     mode: str = "auto",
     seed_devices: int = 0,
 ) -> SeedStudyResult:
-    """``train_seeds`` ('vmap') or ``train_seeds_sequential`` ('sequential'); 'auto' takes the
-    sequential study on a CPU-only host (vmapped convolutions run ~5x slower per seed there, see
-    the module doc) and the vmapped one on accelerators."""
+    """``train_seeds`` ('vmap') or ``train_seeds_sequential`` ('sequential'). 'auto' vmaps
+    only where every device holds one seed (as many devices as seeds, more than one):
+    vmapping seeds turns the convolutions into grouped ones, which run far slower per seed
+    (paper model, 3 seeds on one H200: 8.8 vmapped steps/s = 26 seed-steps/s against ~255
+    steps/s for one seed alone; the quickstart on the 2-core CPU: 0.29 against ~1.5)."""
     if mode not in STUDY_MODES:
         raise ValueError(f"seed study mode must be one of {STUDY_MODES}, got {mode!r}")
     if mode == "auto":
-        mode = "sequential" if jax.default_backend() == "cpu" else "vmap"
+        n_dev, n_seeds = len(jax.devices()), len(parse_seeds(seeds))
+        mode = "vmap" if 1 < n_dev == n_seeds else "sequential"
     if mode == "sequential":
         return train_seeds_sequential(config, workdir, dataset, seeds)
     return train_seeds(config, workdir, dataset, seeds, seed_devices)

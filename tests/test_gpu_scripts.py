@@ -1,0 +1,37 @@
+"""The one-call GPU scripts refuse bad input before any work (their full runs are the lead's GPU
+calls; the commands they chain are tested in test_mirror_commands.py / test_experiments.py)."""
+
+import pathlib
+import subprocess
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _run(script: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", str(ROOT / "experiments" / script), *args],
+        cwd=ROOT, capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "script, args, message",
+    [
+        ("gpu_mirror.sh", (), "usage"),
+        ("gpu_quality.sh", ("only-one",), "usage"),
+        ("gpu_quality.sh", ("/nonexistent/data2020", "out"), "does not exist"),
+    ],
+)
+def test_refuses_bad_arguments(script, args, message):
+    result = _run(script, *args)
+    assert result.returncode == 2
+    assert message in result.stderr
+
+
+def test_mirror_script_refuses_an_existing_report(tmp_path):
+    (tmp_path / "gpu_mirror.md").write_text("an earlier report\n")
+    result = _run("gpu_mirror.sh", str(tmp_path), "tiny")
+    assert result.returncode == 2 and "exists" in result.stderr
+    assert (tmp_path / "gpu_mirror.md").read_text() == "an earlier report\n"

@@ -142,8 +142,29 @@ def refuse_given_runs(common: Common, command: str, kinds: tuple[str, ...], why:
         )
 
 
-def resolve_dataset(common: Common, kinds: tuple[str, ...] = ("dmbn",)) -> Dataset:
-    """The experiment's dataset: --data, else the first given run's data, else the config's."""
+def resolve_dataset(
+    common: Common, kinds: tuple[str, ...] = ("dmbn",), splits: tuple[str, ...] = ()
+) -> Dataset:
+    """The experiment's dataset: --data, else the first given run's data, else the config's.
+    ValueError, before any training, if it lacks one of ``splits`` (what the experiment
+    evaluates) or a split the runs of ``kinds`` it will train need (data.train_split and
+    data.eval_split)."""
+    dataset = _dataset(common, kinds)
+    needed = list(splits)
+    for kind in kinds:
+        if given_workdir(common, kind) is None:
+            data = run_config(common, kind).data
+            needed += [data.train_split, data.eval_split]
+    missing = sorted({s for s in needed if s not in dataset.splits})
+    if missing:
+        raise ValueError(
+            f"{dataset.path} has no split {', '.join(map(repr, missing))}; "
+            f"splits: {sorted(dataset.splits)}"
+        )
+    return dataset
+
+
+def _dataset(common: Common, kinds: tuple[str, ...]) -> Dataset:
     if common.data is not None:
         return load_dataset(common.data)
     for kind in kinds:

@@ -32,7 +32,7 @@ def main(argv: list[str]) -> None:
     common = cli.common_from_flags()
     with cli.results_dir(common, horizon.NAME) as out:
         kinds = ("dmbn", "mvae")
-        dataset = cli.resolve_dataset(common, kinds)
+        dataset = cli.resolve_dataset(common, kinds, (options.split_or(horizon.SPLIT),))
         models = [cli.get_model(common, k, dataset) for k in kinds]
         table = horizon.run(models, dataset, options, out)
     print(table)

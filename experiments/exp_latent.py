@@ -39,7 +39,7 @@ def main(argv: list[str]) -> None:
         "trains its own run in stages (it needs the parameters at several steps)",
     )
     with cli.results_dir(common, latent.NAME) as out:
-        dataset = cli.resolve_dataset(common)
+        dataset = cli.resolve_dataset(common, splits=(options.split_or(latent.SPLIT),))
         trainable = cli.trainable(common, ("dmbn",), dataset, latent.RUNS, final=True)
         table = latent.run(trainable, dataset, options, out)
     print(table)

@@ -32,7 +32,7 @@ def main(argv: list[str]) -> None:
     )
     common = cli.common_from_flags()
     with cli.results_dir(common, long_term.NAME) as out:
-        dataset = cli.resolve_dataset(common, ("dmbn",))
+        dataset = cli.resolve_dataset(common, ("dmbn",), (options.split_or(long_term.SPLIT),))
         model = cli.get_model(common, "dmbn", dataset)
         table = long_term.run(model, dataset, options, out)
     print(table)

@@ -26,7 +26,7 @@ def main(argv: list[str]) -> None:
     options = tsne_all.Options(**cli.eval_options(), neighbours=_NEIGHBOURS.value)
     common = cli.common_from_flags()
     with cli.results_dir(common, tsne_all.NAME) as out:
-        dataset = cli.resolve_dataset(common, ("dmbn",))
+        dataset = cli.resolve_dataset(common, ("dmbn",), (options.split_or(tsne_all.SPLIT),))
         model = cli.get_model(common, "dmbn", dataset)
         table = tsne_all.run(model, dataset, options, out)
     print(table)

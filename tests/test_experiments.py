@@ -435,3 +435,16 @@ def test_benchmark_train_flops_only():
     packed, every = float(cells[0][6]), float(cells[0][7])
     assert 0 < packed < every  # fewer encoder FLOPs per target, same decoder
     assert float(cells[1][6]) == float(cells[1][7])  # B=1 can hold obs_max: nothing to cut
+
+
+@pytest.mark.parametrize("command", ["exp_horizon", "exp_long_term", "exp_tsne_all"])
+def test_missing_split_is_refused_before_training(tmp_path, command):
+    """A dataset without the split an experiment evaluates (or its runs train on) stops the
+    command with one line naming it, before anything is trained."""
+    import importlib
+
+    data = write_learnable_dataset(tmp_path / "data", num_episodes=4, lengths=(8, 10))
+    module = importlib.import_module(f"experiments.{command}")
+    with pytest.raises(ValueError, match="has no split 'test'; splits: \\['train', 'val'\\]"):
+        run_command(module, workdir=str(tmp_path / "w"), data=data, split="test")
+    assert not (tmp_path / "w" / "dmbn").exists()

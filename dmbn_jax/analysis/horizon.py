@@ -31,6 +31,7 @@ from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset
 
 NAME = "horizon"
+SPLIT = "test"  # evaluated unless --split says otherwise
 DIRECTIONS = ("both", "forward", "backward")
 
 
@@ -62,7 +63,7 @@ def summary_steps(max_offset: int) -> list[int]:
 def run(models: Sequence[Model], dataset: Dataset, options: Options, out: ResultsDir) -> str:
     """The experiment on ``models`` (DMBN first: its conditioning rule is used for all) and
     ``dataset``, written to ``out``; returns the summary Markdown."""
-    split = options.split_or("test")
+    split = options.split_or(SPLIT)
     check_same_shapes(models)
     # Retrieval over DMBN's training split: the baseline rows (pixel-NN, latent-NN).
     models = [*models, *retrieval_models(dataset, models[0].config.data.train_split, models[0])]

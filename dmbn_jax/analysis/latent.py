@@ -35,6 +35,7 @@ from dmbn_jax.data import Dataset
 from dmbn_jax.training import checkpoint as ckpt_lib
 
 NAME = "latent"
+SPLIT = "train"  # evaluated unless --split says otherwise
 RUNS = "latent"
 PAPER_STEPS = (0, 7_000, 25_000, 75_000, 150_000)
 PAPER_LENGTH = 150_000
@@ -143,7 +144,7 @@ def train_snapshots(trainable: Trainable, options: Options, dataset: Dataset, ev
 def run(trainable: Trainable, dataset: Dataset, options: Options, out: ResultsDir) -> str:
     """Train ``trainable.configs['dmbn']`` on ``dataset`` in stages, map its encodings, write
     to ``out``; returns the Markdown table."""
-    split = options.split_or("train")
+    split = options.split_or(SPLIT)
     snapshots, config, ev = train_snapshots(trainable, options, dataset, split)
     for name in PAIR:
         if name not in next(iter(snapshots.values())).per_modality:

@@ -29,6 +29,7 @@ from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset
 
 NAME = "long_term"
+SPLIT = "test"  # evaluated unless --split says otherwise
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +52,7 @@ class Options(EvalOptions):
 def run(model: Model, dataset: Dataset, options: Options, out: ResultsDir) -> str:
     """The experiment on ``model`` (a DMBN) and ``dataset``, written to ``out``; returns the
     Markdown table (also errors.md)."""
-    split = options.split_or("test")
+    split = options.split_or(SPLIT)
     for needed in ("image", "joint"):
         if needed not in model.specs:
             raise ValueError(f"the model has no '{needed}' modality: {list(model.specs)}")

@@ -24,6 +24,7 @@ from dmbn_jax.analysis.tsne import tsne_2d
 from dmbn_jax.data import Dataset
 
 NAME = "tsne_all"
+SPLIT = "train"  # evaluated unless --split says otherwise
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +44,7 @@ class Options(EvalOptions):
 def run(model: Model, dataset: Dataset, options: Options, out: ResultsDir) -> str:
     """The map of a DMBN ``model``'s encodings of ``dataset``, written to ``out``; returns the
     Markdown table."""
-    split = options.split_or("train")
+    split = options.split_or(SPLIT)
     ev = load_eval_set(dataset, split, model.specs, model.config.eval, options.max_episodes)
     if ev.num_episodes < 2:
         raise ValueError(f"split {split!r} needs at least 2 trajectories for the map")

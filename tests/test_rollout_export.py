@@ -33,28 +33,39 @@ print("failed" if rollout._EXPORT_FAILED else "ok")
 """
 
 
-def _run(tmp_path, cache: str, name: str, mode: str = "") -> np.ndarray:
-    out = tmp_path / f"{name}.npy"
+def _start(tmp_path, cache: str, name: str, mode: str = "") -> subprocess.Popen:
+    """Starts the script; its output goes to files (a full pipe would block it while another
+    run is waited for)."""
     env = {**os.environ, "PYTHONPATH": REPO}
-    run = subprocess.run(
-        [sys.executable, "-c", SCRIPT, cache, str(out), mode],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert run.returncode == 0, run.stderr[-3000:]
-    assert run.stdout.split()[-1] == "ok", run.stderr[-3000:]
-    return np.load(out)
+    args = [sys.executable, "-c", SCRIPT, cache, str(tmp_path / f"{name}.npy"), mode]
+    with open(tmp_path / f"{name}.out", "w") as out, open(tmp_path / f"{name}.err", "w") as err:
+        return subprocess.Popen(args, env=env, stdout=out, stderr=err, text=True)
+
+
+def _finish(tmp_path, proc: subprocess.Popen, name: str) -> np.ndarray:
+    try:
+        proc.wait(timeout=600)
+    finally:
+        proc.kill()  # a no-op unless it timed out
+    stderr = (tmp_path / f"{name}.err").read_text()[-3000:]
+    assert proc.returncode == 0, stderr
+    assert (tmp_path / f"{name}.out").read_text().split()[-1] == "ok", stderr
+    return np.load(tmp_path / f"{name}.npy")
 
 
 def test_exported_rollout_is_written_reused_and_exact(tmp_path):
     cache = str(tmp_path / "cache")
-    cold = _run(tmp_path, cache, "cold")
-    files = os.listdir(os.path.join(cache, "dmbn_jax_mjx_rollout"))
-    assert len(files) == 1 and files[0].endswith(".jax_exported")
-    warm = _run(tmp_path, cache, "warm", "forbid")
-    plain = _run(tmp_path, "", "plain")  # cache off: the jitted function, traced as usual
+    # The plain run (cache off: the jitted function, traced as usual) shares nothing with the
+    # cold one (trace, export, compile): on two cores they compile at the same time.
+    plain_run = _start(tmp_path, "", "plain")
+    try:
+        cold = _finish(tmp_path, _start(tmp_path, cache, "cold"), "cold")
+        files = os.listdir(os.path.join(cache, "dmbn_jax_mjx_rollout"))
+        assert len(files) == 1 and files[0].endswith(".jax_exported")
+        warm = _finish(tmp_path, _start(tmp_path, cache, "warm", "forbid"), "warm")
+        plain = _finish(tmp_path, plain_run, "plain")
+    finally:
+        plain_run.kill()  # a failed cold or warm run leaves no process behind
     assert cold.shape == (2, 3, plain.shape[-1])
     assert np.all(np.isfinite(plain)) and np.abs(plain[:, -1] - plain[:, 0]).max() > 0
     np.testing.assert_array_equal(warm, cold)

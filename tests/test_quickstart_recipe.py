@@ -13,6 +13,8 @@ from experiments.configs import dmbn, quickstart
 
 # Validation image MSE of a black frame on simulated data is ~0.07: the collapsed quickstart.
 BLACK_FRAME_LEVEL = 0.05
+# Past the collapse (within ~50 steps with the authors' std) and past the recipe's warm-up (100).
+STEPS = 150
 
 
 def _records(workdir, split):
@@ -24,7 +26,7 @@ def test_quickstart_learns_on_simulated_data(tmp_path):
     config = quickstart.get_config()
     config.data.source = "simulate"
     config.data.simulate_episodes = 20  # splits 16 / 2 / 2 (per action 8 / 1 / 1)
-    config.train.update(steps=300, log_every=25, eval_every=300, checkpoint_every=300)
+    config.train.update(steps=STEPS, log_every=25, eval_every=STEPS, checkpoint_every=STEPS)
     config.train.progress = False
     config.figure.enabled = False
     result = trainers.train(config, tmp_path)
@@ -34,7 +36,7 @@ def test_quickstart_learns_on_simulated_data(tmp_path):
     assert losses[-4:].mean() < losses[:2].mean()  # the loss falls
     val = _records(tmp_path, "val")
     first, last = val[0], val[-1]
-    assert (first["step"], last["step"]) == (0, 300)
+    assert (first["step"], last["step"]) == (0, STEPS)
     # Not the black-frame collapse: the image error fell well below it, and so did the joints'.
     assert last["image/image_mse"] < BLACK_FRAME_LEVEL < first["image/image_mse"]
     assert last["image/joint_mse"] < 0.5 * first["image/joint_mse"]

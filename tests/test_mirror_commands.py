@@ -94,3 +94,17 @@ def test_a_config_that_is_not_a_mirror_config_is_refused(tmp_path):
     ):
         exp_mirror.main(["prog"])
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [("seed_study", "grouped", "seed_study"), ("physics", "warp", "physics")],
+)
+def test_a_bad_mirror_setting_is_refused_before_work(tmp_path, field, value, match):
+    from experiments import mirror_setup
+
+    config = mirror_config.get_config("tiny")
+    config[field] = value
+    with pytest.raises(ValueError, match=match):
+        mirror_setup.check_config(config, "exp_mirror")
+    assert not any(tmp_path.iterdir())

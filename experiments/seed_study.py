@@ -45,7 +45,6 @@ _SEED_DEVICES = flags.DEFINE_integer(
 _MODE = flags.DEFINE_enum(
     "mode", "auto", list(STUDY_MODES), "auto: sequential unless one device per seed (vmapped)."
 )
-_SEQUENTIAL = flags.DEFINE_bool("sequential", False, "Same as --mode=sequential.")
 _JOIN = runtime_flags.define_distributed_flags()
 flags.mark_flags_as_required(["config", "workdir"])
 app.call_after_init(console.setup)  # plain progress lines; orbax's INFO hidden
@@ -62,8 +61,7 @@ def main(argv: list[str]) -> None:
     for seed in seeds:
         ckpt_lib.check_resume_config(seed_workdir(workdir, seed), seed_config(config, seed))
     dataset = datasets.resolve_dataset(config.data, workdir)
-    mode = "sequential" if _SEQUENTIAL.value else _MODE.value
-    result = run_seed_study(config, workdir, dataset, seeds, mode, _SEED_DEVICES.value)
+    result = run_seed_study(config, workdir, dataset, seeds, _MODE.value, _SEED_DEVICES.value)
     if sharding.is_main_process():
         first = next(iter(result.eval_metrics.values()))
         keys = [k for k in ("image/image_mse", "image/joint_mse") if k in first]

@@ -1,13 +1,14 @@
 """What the mirror commands (exp_mirror, exp_template_matching, exp_generalization) share: the
 config check, the training data (collected once into ``<workdir>/data``, or ``--data``), the two
-models trained for every seed with the vmapped seed study (``<workdir>/<kind>/seed_<s>``,
-resumed or reused when a command runs again with the same --workdir), and the simulated
-scenario observations.
-"""
+models trained for every seed by the seed study (``<workdir>/<kind>/seed_<s>``, resumed or
+reused when a command runs again with the same --workdir; a finished study is only read, so the
+commands may run at once), and the simulated scenario observations. ``share`` deals the study's
+runs to processes that train at once (experiments/mirror_train.py)."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import pathlib
 
 import ml_collections
@@ -17,10 +18,13 @@ from dmbn_jax.analysis import mirror_scenarios, mirror_study
 from dmbn_jax.analysis.models import Model, load_model
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, load_dataset
+from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.dmbn.seed_study import (
     STUDY_MODES,
+    SUMMARY_NAME,
     parse_seeds,
     run_seed_study,
+    seed_config,
     seed_workdir,
 )
 from dmbn_jax.training.dmbn.settings import validate_config
@@ -72,6 +76,45 @@ def training_dataset(
     return load_dataset(path)
 
 
+def finished(run: ml_collections.ConfigDict, root: pathlib.Path, seeds: tuple[int, ...]) -> bool:
+    """True if every seed's workdir under ``root`` holds this config's run at its last step and
+    the study's summary lists exactly these seeds: then the study is only read (no lock), so
+    several commands may use one trained study at once. ValueError if a seed's saved config
+    differs (as training would raise)."""
+    summary = root / SUMMARY_NAME
+    if not summary.is_file() or json.loads(summary.read_text()).get("seeds") != list(seeds):
+        return False
+    steps = int(run.train.steps)
+    for s in seeds:
+        workdir = seed_workdir(root, s)
+        if ckpt_lib.saved_step(workdir) != steps:
+            return False
+        if not ckpt_lib.check_resume_config(workdir, seed_config(run, s)):
+            return False
+    return True
+
+
+def kind_config(config: ml_collections.ConfigDict, kind: str, dataset: Dataset):
+    run = config.models[kind].copy_and_resolve_references()
+    run.data.source = str(dataset.path)
+    return run
+
+
+def train_kind(
+    config: ml_collections.ConfigDict,
+    workdir: pathlib.Path,
+    dataset: Dataset,
+    kind: str,
+    seeds: tuple[int, ...],
+) -> pathlib.Path:
+    """Train (or resume) ``seeds`` of model ``kind`` into <workdir>/<kind> (config.seed_study,
+    see seed_study.run_seed_study); a finished study is only read. Returns <workdir>/<kind>."""
+    run, root = kind_config(config, kind, dataset), workdir / kind
+    if not finished(run, root, seeds):
+        run_seed_study(run, root, dataset, seeds, str(config.get("seed_study", "auto")))
+    return root
+
+
 def train_models(
     config: ml_collections.ConfigDict,
     workdir: pathlib.Path,
@@ -80,15 +123,24 @@ def train_models(
     which: str = "best",
 ) -> dict[str, dict[int, Model]]:
     """kind -> seed -> Model: every seed of config.seeds trained per kind into <workdir>/<kind>
-    (config.seed_study, see seed_study.run_seed_study; a finished study is only restored)."""
+    (`train_kind`)."""
     seeds = parse_seeds(config.seeds)
     out = {}
     for kind in kinds:
-        run = config.models[kind].copy_and_resolve_references()
-        run.data.source = str(dataset.path)
-        root = workdir / kind
-        run_seed_study(run, root, dataset, seeds, str(config.get("seed_study", "auto")))
+        root = train_kind(config, workdir, dataset, kind, seeds)
         out[kind] = {s: load_model(seed_workdir(root, s), which=which) for s in seeds}
+    return out
+
+
+def share(config: ml_collections.ConfigDict, index: int, count: int) -> dict[str, tuple[int, ...]]:
+    """Share ``index`` of ``count`` of the study's (kind, seed) runs, dealt round-robin over
+    kinds x config.seeds: kind -> its seeds in this share (kinds without any left out)."""
+    if count < 1 or not 0 <= index < count:
+        raise ValueError(f"a share must be i/n with 0 <= i < n, got {index}/{count}")
+    runs = [(k, s) for k in KINDS for s in parse_seeds(config.seeds)][index::count]
+    out: dict[str, tuple[int, ...]] = {}
+    for kind, seed in runs:
+        out[kind] = (*out.get(kind, ()), seed)
     return out
 
 

@@ -17,10 +17,13 @@ newest step every seed can read (damaged ones are set aside) and repairs each me
 Not done here: the quickstart figure (config.figure), and host-resident datasets.
 
 ``train_seeds_sequential`` runs the same study one seed after another (``train_and_evaluate``
-per seed, one compile for all of them), with the same workdirs and summary. It is the one to use
-on a CPU: there, vmapping the convolutions over seeds turns them into grouped convolutions,
-which XLA:CPU runs several times slower per seed (measured on the 2-core CPU, quickstart config,
-10 seeds: 0.29 seed-steps/s vmapped against ~1.5 steps/s for one seed alone at the same load).
+per seed, one compile for all of them), with the same workdirs and summary; it locks each seed's
+workdir while that seed trains and the study's only while writing the summary, so processes may
+train disjoint seeds of one study at once (the last to finish writes its seeds' summary). It is
+the one to use
+on one device: there, vmapping the convolutions over seeds turns them into grouped convolutions,
+which run several times slower per seed (the 2-core CPU, quickstart config, 10 seeds: 0.29
+seed-steps/s vmapped against ~1.5 steps/s for one seed alone; see `run_seed_study` for a GPU).
 """
 
 from __future__ import annotations
@@ -306,14 +309,16 @@ def train_seeds_sequential(
     seeds = parse_seeds(seeds)
     validate_config(config)
     dataset = input_pipeline.open_dataset(dataset)
-    with locks.locked(workdir, "workdir", enabled=sharding.is_main_process()):  # the summary's
-        results = {
-            s: train_and_evaluate(seed_config(config, s), seed_workdir(workdir, s), dataset)
-            for s in seeds
-        }
-        final = {s: r.eval_metrics for s, r in results.items()}
-        warnings = {s: list(r.collapse_warnings) for s, r in results.items()}
-        if sharding.is_main_process():
+    # Each seed's run locks its own workdir; the study's is locked only for its summary, so
+    # processes may train disjoint seeds of one study at once (e.g. sharing one GPU).
+    results = {
+        s: train_and_evaluate(seed_config(config, s), seed_workdir(workdir, s), dataset)
+        for s in seeds
+    }
+    final = {s: r.eval_metrics for s, r in results.items()}
+    warnings = {s: list(r.collapse_warnings) for s, r in results.items()}
+    if sharding.is_main_process():
+        with locks.locked(workdir, "workdir"):
             _write_summary(workdir, final, warnings)
     states = tuple(r.state for r in results.values())
     return SeedStudyResult(seeds, states, final, workdir, warnings)

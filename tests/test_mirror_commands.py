@@ -108,3 +108,60 @@ def test_a_bad_mirror_setting_is_refused_before_work(tmp_path, field, value, mat
     with pytest.raises(ValueError, match=match):
         mirror_setup.check_config(config, "exp_mirror")
     assert not any(tmp_path.iterdir())
+
+
+def test_share_deals_the_runs_round_robin():
+    from experiments import mirror_setup, mirror_train
+
+    config = mirror_config.get_config("tiny")  # seeds 0, 1
+    assert mirror_setup.share(config, 0, 1) == {"image_joint": (0, 1), "image_only": (0, 1)}
+    assert mirror_setup.share(config, 1, 2) == {"image_joint": (1,), "image_only": (1,)}
+    dealt = [
+        (k, s)
+        for i in range(3)
+        for k, seeds in mirror_setup.share(config, i, 3).items()
+        for s in seeds
+    ]
+    assert sorted(dealt) == sorted((k, s) for k in mirror_setup.KINDS for s in (0, 1))
+    for index, count in ((2, 2), (0, 0), (-1, 2)):
+        with pytest.raises(ValueError, match="i/n"):
+            mirror_setup.share(config, index, count)
+    assert mirror_train.parse_share("3/4") == (3, 4)
+    with pytest.raises(ValueError, match="--share"):
+        mirror_train.parse_share("3")
+
+
+def test_a_finished_study_is_only_read(workdir, monkeypatch):
+    """The three commands may run at once on one trained study: a finished one is not entered
+    by the seed study (no lock, no restore), only its models are loaded."""
+    from dmbn_jax.data import load_dataset
+    from experiments import mirror_setup
+
+    config = mirror_config.get_config("tiny")
+    dataset = load_dataset(workdir / "data" / "dataset")
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a finished study was trained again")
+
+    monkeypatch.setattr(mirror_setup, "run_seed_study", refuse)
+    models = mirror_setup.train_models(config, workdir, dataset)
+    assert {k: sorted(v) for k, v in models.items()} == {k: [0, 1] for k in mirror_setup.KINDS}
+    run = mirror_setup.kind_config(config, "image_joint", dataset)
+    assert not mirror_setup.finished(run, workdir / "image_joint", (0, 1, 2))  # seed 2 missing
+    run.train.steps += 1
+    assert not mirror_setup.finished(run, workdir / "image_joint", (0, 1))  # not at its end
+
+
+def test_mirror_train_shares_then_writes_the_whole_summary(workdir):
+    """A share trains (here: restores) its seeds and writes their summary; a run of all shares
+    after it writes the whole study's summary."""
+    from experiments import mirror_train
+
+    summary = workdir / "image_joint" / "seed_study.json"
+    with flagsaver.flagsaver(share="1/2", kinds=["image_joint"]):
+        run(mirror_train, workdir)
+    assert json.loads(summary.read_text())["seeds"] == [1]
+    run(mirror_train, workdir)
+    assert json.loads(summary.read_text())["seeds"] == [0, 1]
+    with flagsaver.flagsaver(kinds=["video"]), pytest.raises(SystemExit, match="--kinds"):
+        run(mirror_train, workdir)

@@ -121,6 +121,24 @@ def test_sequential_study_is_the_separate_runs(dataset, separate, tmp_path):
         assert ckpt_lib.load_config(seed_workdir(tmp_path, s)).train.seed == s
 
 
+def test_sequential_study_locks_its_dir_only_for_the_summary(dataset, tmp_path, monkeypatch):
+    """Each seed's run locks its own workdir, the study's dir only while the summary is written:
+    so processes may train disjoint seeds of one study at once (experiments/mirror_train.py)."""
+    from dmbn_jax.data import locks
+    from dmbn_jax.training.dmbn import seed_study
+
+    held = []
+
+    def run(config, workdir, data):
+        held.append((locks.is_locked_here(tmp_path), locks.is_locked_here(workdir)))
+        return train_and_evaluate(config, workdir, data)
+
+    monkeypatch.setattr(seed_study, "train_and_evaluate", run)
+    train_seeds_sequential(_config(dataset, steps=2), tmp_path, dataset, SEEDS)
+    assert held == [(False, False), (False, False)]  # the run itself takes its seed's lock
+    assert json.loads((tmp_path / SUMMARY_NAME).read_text())["seeds"] == list(SEEDS)
+
+
 def test_parse_seeds():
     assert parse_seeds("0, 1,2") == (0, 1, 2)
     assert parse_seeds([4, 2]) == (4, 2)

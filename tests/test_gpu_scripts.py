@@ -1,6 +1,7 @@
 """The one-call GPU scripts refuse bad input before any work (their full runs are the lead's GPU
 calls; the commands they chain are tested in test_mirror_commands.py / test_experiments.py)."""
 
+import os
 import pathlib
 import subprocess
 
@@ -9,10 +10,11 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def _run(script: str, *args: str) -> subprocess.CompletedProcess:
+def _run(script: str, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
         ["bash", str(ROOT / "experiments" / script), *args],
         cwd=ROOT, capture_output=True, text=True, timeout=60, check=False,
+        env=None if env is None else {**os.environ, **env},
     )  # fmt: skip
 
 
@@ -35,3 +37,10 @@ def test_mirror_script_refuses_an_existing_report(tmp_path):
     result = _run("gpu_mirror.sh", str(tmp_path), "tiny")
     assert result.returncode == 2 and "exists" in result.stderr
     assert (tmp_path / "gpu_mirror.md").read_text() == "an earlier report\n"
+
+
+@pytest.mark.parametrize("procs", ["0", "two", "-1"])
+def test_mirror_script_refuses_a_bad_process_count(tmp_path, procs):
+    result = _run("gpu_mirror.sh", str(tmp_path / "r"), "tiny", env={"DMBN_MIRROR_PROCS": procs})
+    assert result.returncode == 2 and "DMBN_MIRROR_PROCS" in result.stderr
+    assert not (tmp_path / "r").exists()

@@ -41,7 +41,7 @@ from dmbn_jax.model import (
 )
 from dmbn_jax.training import checkpoint as ckpt_lib
 
-Prediction = dict[str, tuple[np.ndarray, np.ndarray]]
+Prediction = dict[str, tuple[np.ndarray, np.ndarray | None]]  # std None with stds=False
 # Query frames (sets x times) per jitted call: 256 sets x 100 steps at 128x128 exhausted an 80 GB
 # H100 in one call; 4096 frames need a few GB.
 MAX_FRAMES_PER_CALL = 4096
@@ -72,11 +72,12 @@ def model_config_of(config) -> DMBNConfig:
 
 
 @functools.lru_cache(maxsize=16)
-def predict_fn(model_config: DMBNConfig, image_uint8: bool = False):
+def predict_fn(model_config: DMBNConfig, image_uint8: bool = False, stds: bool = True):
     """The jitted model call of one model config: (params, obs, obs_t, obs_mask, w, p, t_query)
     in model units -> name -> (mean, std) in raw units (images: float in [0, 1], or uint8
-    means with ``image_uint8``). Units are converted on the device (uint8 image means cut the
-    transfer to the host 4x)."""
+    means with ``image_uint8``; std None for every modality without ``stds``). Units are
+    converted on the device (uint8 image means cut the transfer to the host 4x, leaving the
+    stds out another 2x)."""
     model = DMBN(model_config)
     specs = model_config.specs
 
@@ -92,6 +93,7 @@ def predict_fn(model_config: DMBNConfig, image_uint8: bool = False):
                     from_model_units(name, specs, mean),
                     std_from_model_units(name, specs, std),
                 )
+            raw[name] = raw[name] if stds else (raw[name][0], None)
         return raw
 
     return jax.jit(fn)
@@ -273,6 +275,7 @@ def predict_batch(
     *,
     blend=None,
     image_uint8: bool = False,
+    stds: bool = True,
     max_frames: int = MAX_FRAMES_PER_CALL,
     to_host: bool = True,
 ) -> Prediction:
@@ -284,7 +287,9 @@ def predict_batch(
     Returns name -> (mean [S, Q, *shape], std [S, Q, *shape]) in raw units: numpy arrays, or
     with ``to_host=False`` device arrays (returned as soon as they are dispatched; 100 frames of
     128x128 float32 means and stds are 39 MB, whose copy to the host takes longer than the
-    prediction on a GPU).
+    prediction on a GPU). What a caller that only shows images needs is less:
+    ``image_uint8=True`` (uint8 image means, 4.9 MB) and ``stds=False`` (std None for every
+    modality, not computed or copied), together 8x fewer bytes.
     """
     model_config = model_config_of(config)
     specs = model_config.specs
@@ -305,7 +310,7 @@ def predict_batch(
         )
     if max_frames < 1:
         raise ValueError(f"max_frames must be >= 1, got {max_frames}")
-    fn = predict_fn(model_config, bool(image_uint8))
+    fn = predict_fn(model_config, bool(image_uint8), bool(stds))
     args = (obs, obs_t, obs_mask, w, p, q)
     chunk = min(s, max(1, max_frames // q.shape[1]))
     parts, pending = [], None

@@ -5,7 +5,9 @@ python -m experiments.benchmark_query --size=paper --horizon=100 --batch_sizes=1
 python -m experiments.benchmark_query --size=tiny --horizon=20 --batch_sizes=1,4 --repeats=2
 
 Prints a Markdown table: latency per call (median of --repeats after one compile call) and
-trajectories per second; 'vs_dmbn_query' is each row's latency over DMBN's query at that batch.
+trajectories per second; 'vs_dmbn_query' is each row's latency over DMBN's query at that batch;
+'host_mb' the MB a predict_batch row brings to the host (float32 means + stds, or uint8 image
+means without stds).
 Parameters are randomly initialised (speed does not depend on them). --out=<file.csv> also
 writes the rows as CSV. See dmbn_jax/analysis/query_benchmark.py.
 """
@@ -37,6 +39,7 @@ COLUMNS = (
     "latency_ms",
     "trajectories_per_s",
     "vs_dmbn_query",
+    "host_mb",
 )
 
 
@@ -53,7 +56,7 @@ def main(argv: list[str]) -> None:
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), size={_SIZE.value}")
     print(markdown_table(rows, COLUMNS))
     if out is not None:
-        write_text_atomic(out, csv_text(rows))
+        write_text_atomic(out, csv_text(rows, COLUMNS))
 
 
 if __name__ == "__main__":

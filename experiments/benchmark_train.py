@@ -10,13 +10,17 @@ Prints two tables:
   cost analysis of the lowered step (``lowered.cost_analysis()["flops"]``; '-' on a GPU where
   jax has no lowered figure, since the compiled one counts no cuDNN convolution; per-device
   program x devices / (B K)), the achieved TFLOP/s and, on a GPU in ``BF16_PEAK_TFLOPS``,
-  the fraction of the cards' dense bf16 peak; the kernels the compiled step launches
+  the fraction of the cards' dense bf16 peak; MB read and written per target sample
+  (``step_bytes``: 'bytes accessed' of the compiled step's cost analysis, per-device program
+  x devices / (B K)); the kernels the compiled step launches
   (``kernel_count``: HLO instructions that run, while bodies times their trip count); and
   how many of the step's convolutions/dots run in 16 bits (0 means the model ignores
   config.model.dtype);
 - query: whole-trajectory prediction (``--query_steps`` times, both modalities, one observation
   each) through ``inference.predict_batch``: latency for one conditioning set and throughput for
-  many sets, with host packing and the transfer of float32 means and stds back to the host;
+  many sets, with host packing and the transfer of float32 means and stds back to the host
+  (and the MB moved); "uint8 image means only" the same call with ``image_uint8=True,
+  stds=False`` (what a caller that shows the predicted frames needs: 8x fewer bytes);
   "results left on device" is the same call with ``to_host=False`` (host packing, no copy
   back), "compute only" the jitted call on device-resident inputs alone.
 
@@ -234,6 +238,16 @@ def step_flops(lowered, compiled: Callable[[], Any]) -> float:
     return float(cost.get("flops", float("nan"))) if cost else float("nan")
 
 
+def step_bytes(compiled) -> float:
+    """Bytes the compiled step reads and writes, from XLA's cost analysis of the optimized
+    program ('bytes accessed': every kernel's operands and results, so it falls when fewer
+    or narrower intermediates are materialised); NaN where the backend gives none. On a GPU
+    a cuDNN convolution counts its operands and result like any kernel."""
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    return float(cost.get("bytes accessed", float("nan"))) if cost else float("nan")
+
+
 def flops_rows(config, settings, host_data: TrajectoryData) -> list[str]:
     """GFLOP per target sample of the lowered fused step (one device), packed vs every slot."""
     rows = []
@@ -268,7 +282,7 @@ FLOPS_HEADER = (
 
 def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devices: int):
     """Train-step numbers on the first ``devices`` devices, K = k: dict with step seconds,
-    flops (whole step, all devices), kernels and the 16-bit op count."""
+    flops and bytes (whole step, all devices), kernels and the 16-bit op count."""
     config.train.batch_size = batch_size
     config.train.num_targets = k
     mesh = sharding.make_mesh(devices=jax.devices()[:devices])
@@ -299,14 +313,22 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
     return dict(
         seconds=seconds,
         flops=flops * devices,
+        bytes=step_bytes(compiled) * devices,
         kernels=kernel_count(compiled.as_text()),
         low_precision=low_precision_ops(lowered),
     )
 
 
-def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
-    """Median seconds of predict_batch incl. host transfers, of predict_batch(to_host=False)
-    (results left on the device), and of the jitted call alone."""
+def host_bytes(prediction) -> int:
+    """Bytes of the arrays a prediction brought to the host."""
+    return sum(x.nbytes for x in jax.tree.leaves(prediction))
+
+
+def time_query(config, params, num_sets: int) -> dict:
+    """Median seconds of predict_batch incl. host transfers (float32 means and stds:
+    'host'), of the same with uint8 image means and no stds ('means'), of
+    predict_batch(to_host=False) (results left on the device) and of the jitted call alone;
+    with the bytes each host variant moved ('host_mb', 'means_mb')."""
     rng = np.random.default_rng(1)
     h, w, c = config.model.modalities.image.shape
     obs = {
@@ -320,9 +342,14 @@ def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
         ),
     }
     q = np.linspace(0, 1, _QUERY_STEPS.value, dtype=np.float32)
-    host = median_seconds(
-        lambda: inference.predict_batch(params, config, obs, [1.0, 1.0], q), _REPEATS.value
-    )
+
+    def call(**kwargs):
+        return inference.predict_batch(params, config, obs, [1.0, 1.0], q, **kwargs)
+
+    host = median_seconds(call, _REPEATS.value)
+    means = median_seconds(lambda: call(image_uint8=True, stds=False), _REPEATS.value)
+    host_mb = host_bytes(call()) / 1e6
+    means_mb = host_bytes(call(image_uint8=True, stds=False)) / 1e6
     on_device = median_seconds(
         lambda: inference.predict_batch(params, config, obs, [1.0, 1.0], q, to_host=False),
         _REPEATS.value,
@@ -340,13 +367,20 @@ def time_query(config, params, num_sets: int) -> tuple[float, float, float]:
     )
     fn = inference.predict_fn(model_config)
     compute = median_seconds(lambda: fn(*args), _REPEATS.value)
-    return host, on_device, compute
+    return dict(
+        host=host,
+        means=means,
+        on_device=on_device,
+        compute=compute,
+        host_mb=host_mb,
+        means_mb=means_mb,
+    )
 
 
 TRAIN_HEADER = (
     "| devices | dtype | upsample conv / encoder stem | batch | K | step (ms) | target samples/s "
-    "| per device | GFLOP/target | TFLOP/s | % bf16 peak | kernels | 16-bit conv+dot ops |\n"
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    "| per device | GFLOP/target | MB accessed/target | TFLOP/s | % bf16 peak | kernels "
+    "| 16-bit conv+dot ops |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 )
 
 
@@ -357,9 +391,10 @@ def train_row(k: int, dtype: str, conv: str, b: int, nt: int, r: dict, peak: flo
     share = f"{100 * tflops / (peak * k):.1f}" if peak and math.isfinite(tflops) else "-"
     gflop = f"{r['flops'] / (b * nt) / 1e9:.3f}" if math.isfinite(tflops) else "-"
     tf = f"{tflops:.2f}" if math.isfinite(tflops) else "-"
+    mb = f"{r['bytes'] / (b * nt) / 1e6:.2f}" if math.isfinite(r["bytes"]) else "-"
     return (
         f"| {k} | {dtype} | {conv} | {b} | {nt} | {r['seconds'] * 1e3:.2f} | {sps:.0f} "
-        f"| {sps / k:.0f} | {gflop} | {tf} | {share} "
+        f"| {sps / k:.0f} | {gflop} | {mb} | {tf} | {share} "
         f"| {r['kernels']} | {r['low_precision']} |"
     )
 
@@ -398,12 +433,14 @@ def main(argv) -> None:
                 continue
             params = initial_state(config, build_programs(config)).params
             for s in (int(x) for x in _NUM_SETS.value):
-                latency, on_device, compute = time_query(config, params, s)
+                r = time_query(config, params, s)
+                latency = r["host"]
                 frames = s * _QUERY_STEPS.value / latency
-                ms = (latency * 1e3, on_device * 1e3, compute * 1e3)
+                ms = {x: f"{r[x] * 1e3:.2f}" for x in ("host", "means", "on_device", "compute")}
                 row = (
-                    f"| {dtype} | {conv} | {s} | {ms[0]:.2f} | {ms[1]:.2f} | {ms[2]:.2f} "
-                    f"| {s / latency:.2f} | {frames:.0f} |"
+                    f"| {dtype} | {conv} | {s} | {ms['host']} | {r['host_mb']:.3f} "
+                    f"| {ms['means']} | {r['means_mb']:.3f} | {ms['on_device']} "
+                    f"| {ms['compute']} | {s / latency:.2f} | {frames:.0f} |"
                 )
                 query_rows.append(row)
                 print(f"  query {row}", flush=True)
@@ -417,9 +454,10 @@ def main(argv) -> None:
         q = _QUERY_STEPS.value
         print(
             f"\n| dtype | upsample conv / encoder stem | sets | {q}-step query (ms) "
+            "| MB to host | uint8 image means only (ms) | MB to host "
             "| results left on device (ms) | compute only (ms) | sets/s | frames/s |"
         )
-        print("|---|---|---|---|---|---|---|---|\n" + "\n".join(query_rows))
+        print("|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(query_rows))
 
 
 if __name__ == "__main__":

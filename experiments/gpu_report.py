@@ -11,9 +11,10 @@ writes OUT/gpu_report.md (refused if it exists, unless --overwrite) with, in thi
    (s2d decoder tail and encoder stem): bf16 at B=128 K=32 (throughput), B=128 K=1 (the
    packed encoder's setting), B=1 K=1 (the authors'); f32 at B=128 K=32 (--bf16_settings,
    --f32_settings)
-   (experiments/benchmark_train.py: step ms, target samples/s, GFLOP/target, TFLOP/s,
-   % of bf16 peak, kernels, 16-bit ops);
-3. the query table (100 steps, 1 and 16 conditioning sets, bf16 and f32);
+   (experiments/benchmark_train.py: step ms, target samples/s, GFLOP/target, MB accessed
+   per target, TFLOP/s, % of bf16 peak, kernels, 16-bit ops);
+3. the query table (100 steps, 1 and 16 conditioning sets, bf16 and f32; float32 means and
+   stds to the host beside uint8 image means only, with the MB each moves);
 4. a profile of the first bf16 setting's step: device time by kernel, each kernel with the
    HLO instruction of its name (shape and source op, from an XLA dump of part 2);
 5. the 100-episode collection, cold and warm (experiments/benchmark_collect.py), if MuJoCo

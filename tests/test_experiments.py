@@ -347,16 +347,22 @@ def test_benchmark_query(capsys):
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
     assert [(c[0], c[2]) for c in cells] == [
-        ("DMBN", "1"),
-        ("DMBN", "1"),
-        ("DMBN", "2"),
-        ("DMBN", "2"),
+        *(3 * [("DMBN", "1")]),
+        *(3 * [("DMBN", "2")]),
         ("MVAE", "1"),
         ("MVAE", "2"),
     ]
     assert cells[-1][1] == "rollout (3 sequential steps)"
     assert all(float(c[5]) > 0 and float(c[6]) > 0 for c in cells)  # latency, trajectories/s
     assert [c[7] for c in cells if c[1].startswith("query")] == ["1", "1"]
+    # MB to the host: float32 means + stds vs uint8 image means alone (8x fewer image bytes)
+    full, means = (
+        [float(c[8]) for c in cells if c[1] == f"predict_batch ({m})"]
+        for m in ("host in/out", "uint8 image means only")
+    )
+    assert len(full) == len(means) == 2 and all(
+        0 < m < f / 6 for f, m in zip(full, means, strict=True)
+    )
     with pytest.raises(ValueError, match="horizon"):
         query_benchmark.benchmark(tiny_config(), horizon=1, batches=[1])
 
@@ -387,15 +393,21 @@ def test_benchmark_train_tables(tmp_path):
     ).stdout
     lines = [line for line in out.splitlines() if line.startswith("| ")]
     cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
-    train = [c for c in cells if len(c) == 13 and c[0] == "1"]
-    query = [c for c in cells if len(c) == 8 and c[0] == "float32"]
+    train = [c for c in cells if len(c) == 14 and c[0] == "1"]
+    query = [c for c in cells if len(c) == 11 and c[0] == "float32"]
     assert [(c[2], c[3], c[4]) for c in train] == [("fused/s2d", "2", "2"), ("s2d/s2d", "2", "2")]
-    assert all(float(c[6]) > 0 and c[12].startswith("0/") for c in train)  # float32: no 16-bit
-    # XLA's FLOP count, the achieved rate (no peak for a CPU), the kernels of the step
-    assert all(float(c[8]) > 0 and float(c[9]) >= 0 and c[10] == "-" for c in train)
-    assert all(int(c[11]) > 10 for c in train)
+    assert all(float(c[6]) > 0 and c[13].startswith("0/") for c in train)  # float32: no 16-bit
+    # XLA's FLOP and byte counts, the achieved rate (no peak for a CPU), the step's kernels
+    assert all(float(c[8]) > 0 and float(c[9]) > 0 for c in train)
+    assert all(float(c[10]) >= 0 and c[11] == "-" for c in train)
+    assert all(int(c[12]) > 10 for c in train)
     assert [(c[1], c[2]) for c in query] == [("fused/s2d", "2"), ("s2d/s2d", "2")]
     assert all(float(x) > 0 for c in query for x in c[3:])
+    # 2 sets x 3 steps of 32x32x3: float32 means + stds vs uint8 means (+ the joints' means)
+    frames = 2 * 3 * 32 * 32 * 3
+    assert [(float(c[4]), float(c[6])) for c in query] == 2 * [
+        (round((8 * frames + 2 * 2 * 3 * 7 * 4) / 1e6, 3), round((frames + 2 * 3 * 7 * 4) / 1e6, 3))
+    ]
     prof = tmp_path / "prof"
     traces = sorted(p.relative_to(prof).parts[0] for p in prof.glob("**/perfetto_trace.json.gz"))
     assert traces == ["float32_fused_s2d_B2_K2_dev1", "float32_s2d_s2d_B2_K2_dev1"]

@@ -131,6 +131,13 @@ def test_predict_batch_masks_and_units(setup):
             np.testing.assert_array_equal(np.asarray(d), b)
     with pytest.raises(ValueError, match="max_frames"):
         inference.predict_batch(state.params, config, three, w, t, max_frames=0)
+    # Means only (stds=False), chunked too: the same means, no stds computed or copied.
+    means = inference.predict_batch(
+        state.params, config, three, w, t, stds=False, max_frames=2 * len(t)
+    )
+    for name in ("image", "joint"):
+        assert means[name][1] is None
+        np.testing.assert_array_equal(means[name][0], chunked[name][0])
     np.testing.assert_array_equal(
         inference.predict(state.params, config, obs_a, {"image": 1.0}, t)["joint"][0],
         single[0]["joint"][0],

@@ -7,12 +7,15 @@ previous step's output). Both are timed as jitted functions on random parameters
 ``block_until_ready``:
 - 'dmbn query': ``DMBN.apply`` on one observation per trajectory and T target times;
 - 'dmbn predict_batch': ``dmbn_jax.inference.predict_batch`` end to end (host inputs and
-  outputs included), the call the experiments use;
+  outputs included), the call the experiments use: float32 means and stds, and uint8 image
+  means without stds (``image_uint8=True, stds=False``), each with the MB brought to the host
+  (``host_mb``);
 - 'mvae rollout': ``jit(vmap(mvae.rollout_normalized))`` from the middle step, forward and back.
 """
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -103,10 +106,13 @@ def dmbn_rows(config: ml_collections.ConfigDict, batches, horizon, repeats, seed
             )
             for n, s in specs.items()
         }
-        call = lambda raw=raw: predict_batch(params, config, raw, ones, queries)  # noqa: E731
-        rows.append(
-            _row("DMBN", "predict_batch (host in/out)", b, horizon, *time_calls(call, repeats))
-        )
+        for method, kwargs in (
+            ("predict_batch (host in/out)", {}),
+            ("predict_batch (uint8 image means only)", dict(image_uint8=True, stds=False)),
+        ):
+            call = functools.partial(predict_batch, params, config, raw, ones, queries, **kwargs)
+            rows.append(_row("DMBN", method, b, horizon, *time_calls(call, repeats)))
+            rows[-1]["host_mb"] = sum(x.nbytes for x in jax.tree.leaves(call())) / 1e6
     return rows
 
 

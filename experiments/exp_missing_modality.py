@@ -1,22 +1,33 @@
 """Paper 5.2: missing-modality prediction vs training-set size, DMBN vs MVAE vs retrieval.
 
-python -m experiments.exp_missing_modality --workdir=runs/exp --sizes=5,10,20,40,80 --seeds=0,1,2
+python -m experiments.exp_missing_modality --workdir=runs/exp
+python -m experiments.exp_missing_modality --workdir=runs/exp_small \
+    --config=experiments/configs/experiments.py:small
 python -m experiments.exp_missing_modality --workdir=runs/exp_tiny \
     --config=experiments/configs/experiments.py:tiny --sizes=2,4 --seeds=0,1 --data=<dataset dir>
 
-Trains DMBN and MVAE on each size and seed (runs under <workdir>/missing_modality/, reused when
-re-run), evaluates on the test split, writes <workdir>/results/missing_modality/
-{runs,summary}.{csv,md}, missing_modality.png, info.json and prints the summary.
-Shared flags: experiments/cli.py.
+The sweep is the config's ``missing_modality.sizes`` / ``.seeds`` unless --sizes / --seeds are
+given: the paper's 5,10,20,40,80 x seeds 0,1,2 in ``paper``; 10,20,80 x seed 0 in ``small``
+(sized for an hour on 2 CPU cores). Trains DMBN and MVAE on each size and seed (runs under
+<workdir>/missing_modality/, reused when re-run), evaluates on the test split, writes
+<workdir>/results/missing_modality/{runs,summary}.{csv,md}, missing_modality.png, info.json and
+prints the summary. Shared flags: experiments/cli.py.
 """
 
+import ml_collections
 from absl import app, flags
 
 from dmbn_jax.analysis import missing_modality
 from experiments import cli, console, entry
 
-_SIZES = flags.DEFINE_list("sizes", ["5", "10", "20", "40", "80"], "Training-set sizes.")
-_SEEDS = flags.DEFINE_list("seeds", ["0", "1", "2"], "Seeds (one run per size and seed).")
+_SIZES = flags.DEFINE_list(
+    "sizes", None, "Training-set sizes (default: the config's missing_modality.sizes)."
+)
+_SEEDS = flags.DEFINE_list(
+    "seeds",
+    None,
+    "Seeds, one run per size and seed (default: the config's missing_modality.seeds).",
+)
 _MODELS = flags.DEFINE_list(
     "models",
     ["dmbn", "mvae", "pixel_nn", "latent_nn"],
@@ -27,16 +38,27 @@ flags.adopt_module_key_flags(cli)  # --help lists the shared flags (--workdir, -
 app.call_after_init(console.setup)  # plain log lines; orbax's INFO hidden
 
 
+def sweep(config: ml_collections.ConfigDict) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(sizes, seeds): --sizes / --seeds where given, else the config's missing_modality."""
+    given = {"sizes": _SIZES.value, "seeds": _SEEDS.value}
+    section = config.get("missing_modality")
+    if section is None and None in given.values():
+        raise ValueError(
+            "--config has no 'missing_modality' section (sizes, seeds); give --sizes and "
+            "--seeds or use configs/experiments.py"
+        )
+    values = {k: v if v is not None else section[k] for k, v in given.items()}
+    return tuple(tuple(int(x) for x in values[k]) for k in ("sizes", "seeds"))
+
+
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    options = missing_modality.Options(
-        **cli.eval_options(),
-        sizes=tuple(int(s) for s in _SIZES.value),
-        seeds=tuple(int(s) for s in _SEEDS.value),
-        models=tuple(_MODELS.value),
-    )
     common = cli.common_from_flags()
+    sizes, seeds = sweep(common.config)
+    options = missing_modality.Options(
+        **cli.eval_options(), sizes=sizes, seeds=seeds, models=tuple(_MODELS.value)
+    )
     cli.refuse_given_runs(
         common, "exp_missing_modality", ("dmbn", "mvae"), "trains one run per size and seed"
     )

@@ -210,13 +210,8 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
         run_command(exp_missing_modality, workdir=str(tmp_path), data=dataset_dir, sizes=["7"])
     assert not (tmp_path / "missing_modality" / "dmbn").exists()
 
-    run_command(
-        exp_missing_modality,
-        workdir=str(tmp_path),
-        data=dataset_dir,
-        sizes=["2", "3"],
-        seeds=["0", "1"],
-    )
+    # No --sizes / --seeds: the tiny config's sweep, sizes 2, 3 x seeds 0, 1.
+    run_command(exp_missing_modality, workdir=str(tmp_path), data=dataset_dir)
     out = results(tmp_path, "missing_modality")
     assert (out / "missing_modality.png").is_file()
     runs_rows = read_csv(out / "runs.csv")
@@ -254,6 +249,30 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
     assert small.split_indices("train").tolist() == [0, 1]
     assert sorted({small.actions[0], small.actions[1]}) == ["grasp", "push"]
     assert (tmp_path / "missing_modality" / "mvae" / "n3_s1" / "config.json").is_file()
+
+
+def test_missing_modality_sweep_from_config_or_flags():
+    from experiments import exp_missing_modality
+
+    config = tiny_config()
+    assert (config.missing_modality.sizes, config.missing_modality.seeds) == ((2, 3), (0, 1))
+    with flagsaver.flagsaver(sizes=None, seeds=None):
+        assert exp_missing_modality.sweep(config) == ((2, 3), (0, 1))
+        config.missing_modality.sizes = (4,)  # the config's values, not a copy made at import
+        assert exp_missing_modality.sweep(config) == ((4,), (0, 1))
+    with flagsaver.flagsaver(sizes=["5", "7"]):
+        assert exp_missing_modality.sweep(config) == ((5, 7), (0, 1))
+    with flagsaver.flagsaver(sizes=["5"], seeds=["3"]):
+        assert exp_missing_modality.sweep(config) == ((5,), (3,))
+        del config.missing_modality
+        assert exp_missing_modality.sweep(config) == ((5,), (3,))  # flags need no section
+    no_section = pytest.raises(ValueError, match="no 'missing_modality' section")
+    with flagsaver.flagsaver(sizes=["5"], seeds=None), no_section:
+        exp_missing_modality.sweep(config)
+    paper = experiments_config.get_config("paper").missing_modality
+    assert (paper.sizes, paper.seeds) == ((5, 10, 20, 40, 80), (0, 1, 2))
+    small = experiments_config.get_config("small").missing_modality
+    assert (min(small.sizes), max(small.sizes)) == (10, 80)  # the paper's range, kept
 
 
 def test_ablation_table(tmp_path, dataset_dir, capsys):

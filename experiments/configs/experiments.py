@@ -31,6 +31,11 @@ def _small(config: ml_collections.ConfigDict) -> None:
         d.train[key] = q[key]
     d.train.update(warmup_steps=q.warmup_steps, eval_every=1_250, checkpoint_every=1_250)
     config.ablation.train_steps = 1_500  # its 9 variants in about an hour on 2 CPU cores
+    # 5.2 on 2 CPU cores within an hour: 10, 20 and all 80 training trajectories, one seed.
+    # Each size trains a DMBN (2,500 steps, ~5 min) and an MVAE for its full 50 epochs, whose
+    # steps grow with the size (n=80: 2,100 steps at 1-2 steps/s, the sweep's largest part).
+    config.missing_modality.sizes = (10, 20, 80)
+    config.missing_modality.seeds = (0,)
     m = config.mvae
     m.model.feature_dim = 64
     m.model.latent_dim = 64
@@ -49,6 +54,8 @@ def _small(config: ml_collections.ConfigDict) -> None:
 
 def _tiny(config: ml_collections.ConfigDict) -> None:
     config.ablation.train_steps = 0
+    config.missing_modality.sizes = (2, 3)
+    config.missing_modality.seeds = (0, 1)
     d = config.dmbn
     d.model.latent_dim = 8
     d.model.decoder_dense = 32
@@ -92,6 +99,11 @@ def get_config(variant: str = "paper") -> ml_collections.ConfigDict:
     config.ablation = ablation.variants_config()  # what experiments.exp_ablation trains
     # Steps of every ablation variant (0: config.dmbn.train.steps); --train_steps overrides.
     config.ablation.train_steps = 20_000  # paper: minutes per variant on one H100 (bf16)
+    # The sweep of experiments.exp_missing_modality (paper 5.2): one DMBN and one MVAE per
+    # training-set size and seed; --sizes / --seeds override.
+    config.missing_modality = ml_collections.ConfigDict()
+    config.missing_modality.sizes = (5, 10, 20, 40, 80)  # the paper's
+    config.missing_modality.seeds = (0, 1, 2)
     if variant == "small":
         _small(config)
     elif variant == "tiny":

@@ -5,8 +5,10 @@ trained workdir is given: ``config.dmbn`` and ``config.mvae`` are complete train
 --config=experiments/configs/experiments.py:paper   the paper's models (configs/dmbn.py,
                                                     configs/mvae.py): 128x128 images
 --config=experiments/configs/experiments.py:small   64x64 images, narrow layers (the quickstart
-                                                    DMBN and a matching MVAE); CPU scale: about
-                                                    10 minutes per model on 2 CPU cores
+                                                    DMBN and a matching MVAE); CPU scale, on 2
+                                                    shared CPU cores (load 2-5): the DMBN ~5.5
+                                                    min, the MVAE on 80 trajectories ~26 min;
+                                                    exp_horizon 33 min in all
 --config=experiments/configs/experiments.py:tiny    32x32 images, a few channels, 3 steps; for
                                                     tests and smoke runs on a CPU
 

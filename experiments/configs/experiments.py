@@ -33,9 +33,9 @@ def _small(config: ml_collections.ConfigDict) -> None:
         d.train[key] = q[key]
     d.train.update(warmup_steps=q.warmup_steps, eval_every=1_250, checkpoint_every=1_250)
     config.ablation.train_steps = 1_500  # its 9 variants in about an hour on 2 CPU cores
-    # 5.2 on 2 CPU cores within an hour: 10, 20 and all 80 training trajectories, one seed.
-    # Each size trains a DMBN (2,500 steps, ~5 min) and an MVAE for its full 50 epochs, whose
-    # steps grow with the size (n=80: 2,100 steps at 1-2 steps/s, the sweep's largest part).
+    # 5.2 on 2 CPU cores within an hour (measured: 41 min at load ~2): 10, 20 and all 80
+    # training trajectories, one seed. Each size trains a DMBN (2,500 steps, ~5 min) and an
+    # MVAE for its full 50 epochs, whose steps grow with the size (n=80: 2,100 steps, ~20 min).
     config.missing_modality.sizes = (10, 20, 80)
     config.missing_modality.seeds = (0,)
     m = config.mvae

@@ -5,8 +5,10 @@ trained workdir is given: ``config.dmbn`` and ``config.mvae`` are complete train
 --config=experiments/configs/experiments.py:paper   the paper's models (configs/dmbn.py,
                                                     configs/mvae.py): 128x128 images
 --config=experiments/configs/experiments.py:small   64x64 images, narrow layers (the quickstart
-                                                    DMBN and a matching MVAE); CPU scale: about
-                                                    10 minutes per model on 2 CPU cores
+                                                    DMBN and a matching MVAE); CPU scale, on 2
+                                                    shared CPU cores (load 2-5): the DMBN ~5.5
+                                                    min, the MVAE on 80 trajectories ~26 min;
+                                                    exp_horizon 33 min in all
 --config=experiments/configs/experiments.py:tiny    32x32 images, a few channels, 3 steps; for
                                                     tests and smoke runs on a CPU
 
@@ -31,6 +33,11 @@ def _small(config: ml_collections.ConfigDict) -> None:
         d.train[key] = q[key]
     d.train.update(warmup_steps=q.warmup_steps, eval_every=1_250, checkpoint_every=1_250)
     config.ablation.train_steps = 1_500  # its 9 variants in about an hour on 2 CPU cores
+    # 5.2 on 2 CPU cores within an hour (measured: 41 min at load ~2): 10, 20 and all 80
+    # training trajectories, one seed. Each size trains a DMBN (2,500 steps, ~5 min) and an
+    # MVAE for its full 50 epochs, whose steps grow with the size (n=80: 2,100 steps, ~20 min).
+    config.missing_modality.sizes = (10, 20, 80)
+    config.missing_modality.seeds = (0,)
     m = config.mvae
     m.model.feature_dim = 64
     m.model.latent_dim = 64
@@ -49,6 +56,8 @@ def _small(config: ml_collections.ConfigDict) -> None:
 
 def _tiny(config: ml_collections.ConfigDict) -> None:
     config.ablation.train_steps = 0
+    config.missing_modality.sizes = (2, 3)
+    config.missing_modality.seeds = (0, 1)
     d = config.dmbn
     d.model.latent_dim = 8
     d.model.decoder_dense = 32
@@ -92,6 +101,11 @@ def get_config(variant: str = "paper") -> ml_collections.ConfigDict:
     config.ablation = ablation.variants_config()  # what experiments.exp_ablation trains
     # Steps of every ablation variant (0: config.dmbn.train.steps); --train_steps overrides.
     config.ablation.train_steps = 20_000  # paper: minutes per variant on one H100 (bf16)
+    # The sweep of experiments.exp_missing_modality (paper 5.2): one DMBN and one MVAE per
+    # training-set size and seed; --sizes / --seeds override.
+    config.missing_modality = ml_collections.ConfigDict()
+    config.missing_modality.sizes = (5, 10, 20, 40, 80)  # the paper's
+    config.missing_modality.seeds = (0, 1, 2)
     if variant == "small":
         _small(config)
     elif variant == "tiny":

@@ -94,7 +94,10 @@ def finished(run: ml_collections.ConfigDict, root: pathlib.Path, seeds: tuple[in
     return True
 
 
-def kind_config(config: ml_collections.ConfigDict, kind: str, dataset: Dataset):
+def kind_config(
+    config: ml_collections.ConfigDict, kind: str, dataset: Dataset
+) -> ml_collections.ConfigDict:
+    """The training config of model ``kind`` on ``dataset`` (what its seeds' runs record)."""
     run = config.models[kind].copy_and_resolve_references()
     run.data.source = str(dataset.path)
     return run

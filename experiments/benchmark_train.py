@@ -48,7 +48,7 @@ import numpy as np
 from absl import flags
 
 from dmbn_jax import inference
-from dmbn_jax.analysis.query_benchmark import time_calls
+from dmbn_jax.analysis.query_benchmark import host_bytes, time_calls
 from dmbn_jax.model import count_params, paper_model_config
 from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training.dmbn.sampler import packed_size
@@ -234,8 +234,13 @@ def step_flops(lowered, compiled: Callable[[], Any]) -> float:
     cost = lowered.cost_analysis()
     if cost is None and jax.devices()[0].platform == "cpu":
         cost = compiled().cost_analysis()
+    return cost_value(cost, "flops")
+
+
+def cost_value(cost, key: str) -> float:
+    """One figure of an XLA cost analysis (a dict, or a list of one per program); NaN if absent."""
     cost = cost[0] if isinstance(cost, list | tuple) else cost
-    return float(cost.get("flops", float("nan"))) if cost else float("nan")
+    return float(cost.get(key, float("nan"))) if cost else float("nan")
 
 
 def step_bytes(compiled) -> float:
@@ -243,9 +248,7 @@ def step_bytes(compiled) -> float:
     program ('bytes accessed': every kernel's operands and results, so it falls when fewer
     or narrower intermediates are materialised); NaN where the backend gives none. On a GPU
     a cuDNN convolution counts its operands and result like any kernel."""
-    cost = compiled.cost_analysis()
-    cost = cost[0] if isinstance(cost, list | tuple) else cost
-    return float(cost.get("bytes accessed", float("nan"))) if cost else float("nan")
+    return cost_value(compiled.cost_analysis(), "bytes accessed")
 
 
 def flops_rows(config, settings, host_data: TrajectoryData) -> list[str]:
@@ -317,11 +320,6 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
         kernels=kernel_count(compiled.as_text()),
         low_precision=low_precision_ops(lowered),
     )
-
-
-def host_bytes(prediction) -> int:
-    """Bytes of the arrays a prediction brought to the host."""
-    return sum(x.nbytes for x in jax.tree.leaves(prediction))
 
 
 def time_query(config, params, num_sets: int) -> dict:

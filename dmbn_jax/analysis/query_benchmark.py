@@ -74,6 +74,11 @@ def _dmbn_inputs(model_config: DMBNConfig, batch: int, horizon: int, rng: np.ran
     return obs, obs_t, mask, w, p, t
 
 
+def host_bytes(prediction) -> int:
+    """Bytes of the arrays a prediction brought to the host (stds left out count 0)."""
+    return sum(x.nbytes for x in jax.tree.leaves(prediction))
+
+
 def dmbn_rows(config: ml_collections.ConfigDict, batches, horizon, repeats, seed) -> list[dict]:
     model_config = DMBNConfig.from_config(config.model)
     model = DMBN(model_config)
@@ -112,7 +117,7 @@ def dmbn_rows(config: ml_collections.ConfigDict, batches, horizon, repeats, seed
         ):
             call = functools.partial(predict_batch, params, config, raw, ones, queries, **kwargs)
             rows.append(_row("DMBN", method, b, horizon, *time_calls(call, repeats)))
-            rows[-1]["host_mb"] = sum(x.nbytes for x in jax.tree.leaves(call())) / 1e6
+            rows[-1]["host_mb"] = host_bytes(call()) / 1e6
     return rows
 
 

@@ -20,10 +20,10 @@ Not done here: the quickstart figure (config.figure), and host-resident datasets
 per seed, one compile for all of them), with the same workdirs and summary; it locks each seed's
 workdir while that seed trains and the study's only while writing the summary, so processes may
 train disjoint seeds of one study at once (the last to finish writes its seeds' summary). It is
-the one to use
-on one device: there, vmapping the convolutions over seeds turns them into grouped convolutions,
-which run several times slower per seed (the 2-core CPU, quickstart config, 10 seeds: 0.29
-seed-steps/s vmapped against ~1.5 steps/s for one seed alone; see `run_seed_study` for a GPU).
+the one to use on one device: there, vmapping the convolutions over seeds turns them into
+grouped convolutions, which run several times slower per seed (the 2-core CPU, quickstart
+config, 10 seeds: 0.29 seed-steps/s vmapped against ~1.5 steps/s for one seed alone; see
+`run_seed_study` for a GPU).
 """
 
 from __future__ import annotations

@@ -44,12 +44,12 @@ from dmbn_jax.data import (
     DatasetWriter,
     Episode,
     load_dataset,
-    locks,
     make_splits,
     reference_paths,
 )
-from dmbn_jax.data.atomic import clean_leftovers
-from dmbn_jax.data.progress import bar as progress_bar
+from dmbn_jax.io import locks
+from dmbn_jax.io.atomic import clean_leftovers
+from dmbn_jax.io.progress import bar as progress_bar
 from envs import calibration
 from envs.actions import (
     ACTIONS,

@@ -35,7 +35,7 @@ the model (None keeps the model's own); tessellation is the scene's (<visual> is
 
 Parallelism: `RenderPool` runs worker processes each with its own GL context. llvmpipe
 rasterises on several threads but transforms vertices on one, so on 2 cores two workers
-rendered 1.3-3.4x the frames/s of one process here (see experiments/benchmark_collect.py).
+rendered 1.3-3.4x the frames/s of one process here (see benchmarks/collect_speed.py).
 """
 
 from __future__ import annotations

@@ -81,7 +81,7 @@ class Common:
 
 
 def eval_options() -> dict:
-    """The analyses' shared options (analysis.evaluation.EvalOptions fields) from the flags."""
+    """The analyses' shared options (analysis.eval_sets.EvalOptions fields) from the flags."""
     return dict(
         split=SPLIT.value,
         max_episodes=MAX_EPISODES.value,

@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 from absl import app, flags
 
-from dmbn_jax.data.locks import WorkdirInUseError
+from dmbn_jax.io.locks import WorkdirInUseError
 
 EXIT_ERROR = 2
 ENV_DEBUG = "DMBN_DEBUG"

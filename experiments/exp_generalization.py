@@ -13,7 +13,8 @@ import sys
 
 from absl import app
 
-from dmbn_jax.analysis import generalization, mirror_scenarios
+from dmbn_jax.mirror import generalization
+from dmbn_jax.mirror import scenarios as mirror_scenarios
 from experiments import entry, mirror_setup
 
 

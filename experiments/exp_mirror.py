@@ -15,7 +15,7 @@ import sys
 
 from absl import app
 
-from dmbn_jax.analysis import mirror_study
+from dmbn_jax.mirror import study as mirror_study
 from experiments import entry, mirror_setup
 
 

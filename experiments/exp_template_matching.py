@@ -13,7 +13,7 @@ import sys
 
 from absl import app
 
-from dmbn_jax.analysis import template_matching
+from dmbn_jax.mirror import template_matching
 from experiments import entry, mirror_setup
 
 

@@ -108,17 +108,17 @@ if not IN_NOTEBOOK:
 import matplotlib.pyplot as plt  # noqa: E402
 
 from dmbn_jax.analysis import metrics  # noqa: E402
-from dmbn_jax.analysis.evaluation import load_eval_set  # noqa: E402
-from dmbn_jax.analysis.figures import (  # noqa: E402
+from dmbn_jax.analysis.eval_sets import load_eval_set  # noqa: E402
+from dmbn_jax.data import load_dataset  # noqa: E402
+from dmbn_jax.figures.plots import (  # noqa: E402
     OBSERVED_COLOR,
     PRED_COLOR,
     TRUE_COLOR,
     style,
     vector_labels,
 )
-from dmbn_jax.data import load_dataset  # noqa: E402
-from dmbn_jax.data.atomic import atomic_path  # noqa: E402
 from dmbn_jax.inference import pack_observations, predict_batch, restore  # noqa: E402
+from dmbn_jax.io.atomic import atomic_path  # noqa: E402
 from dmbn_jax.model import DMBN, DMBNConfig, from_model_units  # noqa: E402
 from experiments import datasets  # noqa: E402
 

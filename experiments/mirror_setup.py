@@ -14,12 +14,13 @@ import pathlib
 import ml_collections
 from absl import flags, logging
 
-from dmbn_jax.analysis import mirror_scenarios, mirror_study
 from dmbn_jax.analysis.models import Model, load_model
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, load_dataset
+from dmbn_jax.mirror import scenarios as mirror_scenarios
+from dmbn_jax.mirror import study as mirror_study
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training.dmbn.seed_study import (
+from dmbn_jax.training.dmbn.multi_seed import (
     STUDY_MODES,
     SUMMARY_NAME,
     parse_seeds,

@@ -1,5 +1,5 @@
 """Collect the mirror study's data and train its models, without judging them: so that several
-processes can train one study at once (one GPU shared, experiments/gpu_mirror.sh), after which
+processes can train one study at once (one GPU shared, benchmarks/gpu_mirror.sh), after which
 the three mirror commands only read the trained study.
 
 python -m experiments.mirror_train --config=experiments/configs/mirror.py:paper --workdir=runs/mp

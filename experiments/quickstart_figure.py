@@ -1,4 +1,4 @@
-"""The quickstart figure of a DMBN training workdir (dmbn_jax/analysis/quickstart_figure.py):
+"""The quickstart figure of a DMBN training workdir (dmbn_jax/figures/quickstart.py):
 a held-out episode conditioned on one image before contact, predicted vs true.
 
 python -m experiments.quickstart_figure --workdir=runs/quickstart [--out=...] [--split=val] \
@@ -10,7 +10,7 @@ from the best checkpoint, on the run's dataset (experiments/datasets.py).
 
 from absl import app, flags
 
-from dmbn_jax.analysis.quickstart_figure import write_quickstart_figure
+from dmbn_jax.figures.quickstart import write_quickstart_figure
 from dmbn_jax.inference import restore
 from experiments import console, datasets, entry
 

@@ -1,4 +1,4 @@
-"""Train several seeds of one config (dmbn_jax/training/dmbn/seed_study.py), on the dataset
+"""Train several seeds of one config (dmbn_jax/training/dmbn/multi_seed.py), on the dataset
 config.data.source names (experiments/datasets.py).
 
 python -m experiments.seed_study --config=experiments/configs/quickstart.py \
@@ -21,7 +21,7 @@ from absl import app, flags
 
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import sharding
-from dmbn_jax.training.dmbn.seed_study import (
+from dmbn_jax.training.dmbn.multi_seed import (
     STUDY_MODES,
     SUMMARY_NAME,
     parse_seeds,

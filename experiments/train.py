@@ -20,8 +20,8 @@ import time
 
 from absl import app, flags
 
-from dmbn_jax.analysis.baselines import validation_summary
-from dmbn_jax.analysis.quickstart_figure import FIGURE_NAME
+from dmbn_jax.analysis.comparison import validation_summary
+from dmbn_jax.figures.quickstart import FIGURE_NAME
 from dmbn_jax.training import sharding
 from experiments import console, datasets, entry, runtime_flags, trainers
 

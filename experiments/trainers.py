@@ -20,13 +20,14 @@ from typing import Any
 import ml_collections
 from absl import logging
 
-from dmbn_jax.analysis.quickstart_figure import quickstart_images, write_quickstart_figure
-from dmbn_jax.data import Dataset, locks
+from dmbn_jax.data import Dataset
+from dmbn_jax.figures.quickstart import quickstart_images, write_quickstart_figure
+from dmbn_jax.io import locks
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import sharding
 from dmbn_jax.training.dmbn import settings as dmbn_settings
-from dmbn_jax.training.dmbn import train as dmbn_train
-from dmbn_jax.training.mvae import train as mvae_train
+from dmbn_jax.training.dmbn import trainer as dmbn_train
+from dmbn_jax.training.mvae import trainer as mvae_train
 from dmbn_jax.training.train_state import TrainResult
 from experiments import datasets
 

@@ -15,7 +15,7 @@ import sys
 
 import pytest
 
-from dmbn_jax.training.progress import LineProgress
+from dmbn_jax.training.reporting import LineProgress
 from experiments import console, runtime_flags
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -204,7 +204,7 @@ def test_line_progress_writes_separate_lines_every_interval():
 
 def test_importer_and_collector_progress_is_plain_lines_in_a_log_file(monkeypatch):
     # The importer and the collector use the same display as training (data/progress.bar).
-    from dmbn_jax.data import progress
+    from dmbn_jax.io import progress
 
     out = io.StringIO()  # not a terminal
     monkeypatch.setattr(sys, "stderr", out)

@@ -14,7 +14,7 @@ import sys
 import pytest
 from absl import app
 
-from dmbn_jax.data.locks import WorkdirInUseError
+from dmbn_jax.io.locks import WorkdirInUseError
 from dmbn_jax.training.checkpoint import CheckpointError
 from dmbn_jax.training.loop import NonFiniteLossError, TrainingInterrupted
 from experiments import entry

@@ -92,7 +92,7 @@ def results(workdir: pathlib.Path, name: str) -> pathlib.Path:
 
 def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs, capsys):
     from dmbn_jax.model import DMBN, DMBNConfig
-    from dmbn_jax.training.dmbn.evaluate import make_eval_chunk
+    from dmbn_jax.training.dmbn.eval_program import make_eval_chunk
     from dmbn_jax.training.evaluate import eval_conditioning_steps, evaluate_trajectories
     from dmbn_jax.training.input_pipeline import load_trajectories
     from experiments import exp_long_term
@@ -138,7 +138,7 @@ def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs,
 
 
 def test_train_summary_has_the_retrieval_rows(runs):
-    from dmbn_jax.analysis.baselines import validation_summary
+    from dmbn_jax.analysis.comparison import validation_summary
     from dmbn_jax.analysis.models import load_model
 
     config = load_model(runs["dmbn"]).config
@@ -358,7 +358,7 @@ def test_tsne_all(tmp_path, runs):
 
 
 def test_benchmark_query(capsys):
-    from dmbn_jax.analysis import query_benchmark
+    from benchmarks import query_timing as query_benchmark
     from experiments import benchmark_query
 
     with flagsaver.flagsaver(size="tiny", horizon=4, batch_sizes=["1", "2"], repeats=1):
@@ -405,7 +405,7 @@ def test_benchmark_train_tables(tmp_path):
         repeats=1,
         profile_dir=tmp_path / "prof",
     )
-    cmd = [sys.executable, "-m", "experiments.benchmark_train"]
+    cmd = [sys.executable, "-m", "benchmarks.train_speed"]
     cmd += [f"--{k}={v}" for k, v in args.items()]
     out = subprocess.run(
         cmd, capture_output=True, text=True, check=True, cwd=REPO, timeout=300
@@ -448,7 +448,7 @@ def test_bad_inputs_fail_before_work(tmp_path, dataset_dir):
 
 def test_benchmark_train_flops_only():
     # Lowering only: the packed encoder's FLOP cut at K=1 (B=10, obs_max 5: 30 of 50 slots).
-    cmd = [sys.executable, "-m", "experiments.benchmark_train", "--flops_only", "--model=tiny"]
+    cmd = [sys.executable, "-m", "benchmarks.train_speed", "--flops_only", "--model=tiny"]
     cmd += ["--image_size=32", "--settings=10x1,1x1", "--dtypes=float32", "--num_sets="]
     cmd += ["--upsample_convs=s2d", "--encoder_stems=s2d", "--episodes=2", "--tmax=6"]
     out = subprocess.run(

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from dmbn_jax.analysis import figures
-from dmbn_jax.analysis import quickstart_figure as qf
+from dmbn_jax.figures import plots as figures
+from dmbn_jax.figures import quickstart as qf
 
 
 def _line_colors(fig: Figure) -> set[str]:
@@ -65,7 +65,7 @@ def tiny_model(tmp_path_factory):
 
     from dmbn_jax.data import load_dataset
     from dmbn_jax.model import DMBNConfig
-    from dmbn_jax.training.dmbn.train import model_programs
+    from dmbn_jax.training.dmbn.trainer import model_programs
     from experiments.configs.tiny import tiny_train_config
 
     path = write_learnable_dataset(

@@ -1,4 +1,4 @@
-"""experiments/gpu_report.py without a GPU: parts under limits, partial output, the kernel/HLO
+"""benchmarks/gpu_report.py without a GPU: parts under limits, partial output, the kernel/HLO
 join, the training run's table, refusing to overwrite."""
 
 import json

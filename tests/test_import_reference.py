@@ -9,13 +9,13 @@ import pytest
 from PIL import Image
 
 from dmbn_jax.data import load_dataset
-from dmbn_jax.data.checksums import sha256_file
 from dmbn_jax.data.reference_import import (
     ReferenceFormatError,
     decode_frame,
     frame_report,
     import_reference,
 )
+from dmbn_jax.io.checksums import sha256_file
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SPLITS = {"train": [0, 1], "test": [2]}

@@ -9,7 +9,7 @@ from learnable_data import learnable_episode
 from dmbn_jax import inference
 from dmbn_jax.model import DMBN, DMBNConfig, from_model_units, std_from_model_units
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training.dmbn.train import build_programs, initial_state
+from dmbn_jax.training.dmbn.trainer import build_programs, initial_state
 from experiments.configs.tiny import tiny_train_config
 
 S = 16

@@ -14,16 +14,17 @@ import pytest
 from test_import_reference import SPLITS, make_tree
 
 from dmbn_jax.analysis.results import ResultsDir
-from dmbn_jax.data import DatasetWriter, load_dataset, locks, synthetic_episode
-from dmbn_jax.data.atomic import clean_leftovers, sibling
+from dmbn_jax.data import DatasetWriter, load_dataset, synthetic_episode
 from dmbn_jax.data.reference_import import import_reference
+from dmbn_jax.io import locks
+from dmbn_jax.io.atomic import clean_leftovers, sibling
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 
 HOLDER = """
 import sys
-from dmbn_jax.data import locks
+from dmbn_jax.io import locks
 with locks.locked(sys.argv[1], sys.argv[2]):
     print("held", flush=True)
     sys.stdin.read()  # until the test closes our stdin

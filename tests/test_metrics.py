@@ -170,9 +170,9 @@ def test_tables_and_results_dir(tmp_path):
 
 
 def test_frame_and_snapshot_steps():
-    from dmbn_jax.analysis.figures import frame_steps
     from dmbn_jax.analysis.horizon import summary_steps
     from dmbn_jax.analysis.latent import PAPER_STEPS, snapshot_steps
+    from dmbn_jax.figures.plots import frame_steps
 
     assert frame_steps(10, 4) == [0, 3, 6, 9]
     assert frame_steps(3, 8) == [0, 1, 2]

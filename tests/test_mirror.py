@@ -1,4 +1,4 @@
-"""The mirror judge (dmbn_jax/analysis/mirror.py) on recorded trajectories of known action and
+"""The mirror judge (dmbn_jax/mirror/execution.py) on recorded trajectories of known action and
 angle, the egocentric / effect-based mapping against each variant's simulated geometry, the
 disturbed check on noise images, and the scenario conditioning step."""
 
@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from dmbn_jax.analysis import mirror  # isort: skip (envs.render picks the GL backend first)
-from dmbn_jax.analysis import mirror_scenarios
-from dmbn_jax.analysis.mirror import Response
+from dmbn_jax.mirror import execution as mirror  # isort: skip (envs.render picks the GL backend first)
+from dmbn_jax.mirror import scenarios as mirror_scenarios
+from dmbn_jax.mirror.execution import Response
 from envs.rollout import plan_episodes, rollout_c
 from envs.scene import build_scene
 

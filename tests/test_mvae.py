@@ -300,7 +300,7 @@ def tiny_run_config(source: str) -> ml_collections.ConfigDict:
 
 
 def test_pair_index_and_epoch_batches():
-    from dmbn_jax.training.mvae import train as mvae_train
+    from dmbn_jax.training.mvae import trainer as mvae_train
 
     episode, t = mvae_train.pair_index(np.array([3, 1, 4]))
     np.testing.assert_array_equal(episode, [0, 0, 2, 2, 2])
@@ -314,7 +314,7 @@ def test_pair_index_and_epoch_batches():
 
 
 def test_one_training_step_lowers_the_loss():
-    from dmbn_jax.training.mvae import train as mvae_train
+    from dmbn_jax.training.mvae import trainer as mvae_train
 
     config = tiny_run_config("unused")
     config.train.half_mask_probs = (1.0, 0.0, 0.0)  # no corruption: a fixed objective
@@ -347,7 +347,7 @@ def test_train_evaluate_checkpoint_and_resume(tmp_path):
 
     from dmbn_jax.training import checkpoint as ckpt_lib
     from dmbn_jax.training.logging import read_jsonl
-    from dmbn_jax.training.mvae import train as mvae_train
+    from dmbn_jax.training.mvae import trainer as mvae_train
     from experiments.trainers import get_trainer
 
     data = write_learnable_dataset(
@@ -391,7 +391,7 @@ def test_train_evaluate_checkpoint_and_resume(tmp_path):
 
 
 def test_config_errors_before_work(tmp_path):
-    from dmbn_jax.training.mvae import train as mvae_train
+    from dmbn_jax.training.mvae import trainer as mvae_train
     from experiments.configs import mvae as mvae_config
 
     config = tiny_run_config(str(tmp_path / "missing"))

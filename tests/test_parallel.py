@@ -60,8 +60,8 @@ def _dump(path: pathlib.Path, tree) -> None:
 def _worker_devices4(out: pathlib.Path) -> None:
     import jax
 
-    from dmbn_jax.training.dmbn.seed_study import seed_config, train_seeds
-    from dmbn_jax.training.dmbn.train import train_and_evaluate
+    from dmbn_jax.training.dmbn.multi_seed import seed_config, train_seeds
+    from dmbn_jax.training.dmbn.trainer import train_and_evaluate
 
     dataset = str(out / "data")
     mesh4 = sharding.make_mesh()
@@ -103,7 +103,7 @@ def _worker_process(out: pathlib.Path) -> None:
     assert distributed.initialize_distributed()  # from the JAX_* env vars set by the test
     import jax
 
-    from dmbn_jax.training.dmbn.train import train_and_evaluate
+    from dmbn_jax.training.dmbn.trainer import train_and_evaluate
 
     pid = jax.process_index()
     mesh = sharding.make_mesh()

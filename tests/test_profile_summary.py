@@ -1,6 +1,6 @@
-"""experiments.profile_summary: device kernel times summed by name from a perfetto trace."""
+"""benchmarks.profile_summary: device kernel times summed by name from a perfetto trace."""
 
-from experiments.profile_summary import device_op_times
+from benchmarks.profile_summary import device_op_times
 
 
 def test_device_ops_summed_by_name_host_events_ignored():

@@ -21,11 +21,11 @@ import pytest
 from learnable_data import write_learnable_dataset
 
 from dmbn_jax import inference
-from dmbn_jax.data import locks
+from dmbn_jax.io import locks
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.dmbn import memory
 from dmbn_jax.training.dmbn.settings import validate_config
-from dmbn_jax.training.dmbn.train import train_and_evaluate
+from dmbn_jax.training.dmbn.trainer import train_and_evaluate
 from dmbn_jax.training.logging import read_jsonl, repair_jsonl
 from experiments import trainers
 from experiments.configs.tiny import tiny_train_config
@@ -179,7 +179,7 @@ def test_bounds_checked_before_compiling_leave_no_config(dataset, tmp_path, monk
 
 def test_memory_estimate_is_near_xlas(dataset):
     """The estimate against XLA's own figure for one step (the calibration memory.py states)."""
-    from dmbn_jax.training.dmbn.train import build_programs, initial_state
+    from dmbn_jax.training.dmbn.trainer import build_programs, initial_state
 
     config = _config(dataset, batch_size=8, obs_max=10, num_targets=8)
     settings = validate_config(config)

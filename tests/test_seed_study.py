@@ -14,7 +14,7 @@ from learnable_data import write_learnable_dataset
 
 from dmbn_jax import inference
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training.dmbn.seed_study import (
+from dmbn_jax.training.dmbn.multi_seed import (
     SUMMARY_NAME,
     parse_seeds,
     seed_config,
@@ -22,7 +22,7 @@ from dmbn_jax.training.dmbn.seed_study import (
     train_seeds,
     train_seeds_sequential,
 )
-from dmbn_jax.training.dmbn.train import train_and_evaluate
+from dmbn_jax.training.dmbn.trainer import train_and_evaluate
 from dmbn_jax.training.logging import read_jsonl
 from experiments.configs.tiny import tiny_train_config
 
@@ -124,8 +124,8 @@ def test_sequential_study_is_the_separate_runs(dataset, separate, tmp_path):
 def test_sequential_study_locks_its_dir_only_for_the_summary(dataset, tmp_path, monkeypatch):
     """Each seed's run locks its own workdir, the study's dir only while the summary is written:
     so processes may train disjoint seeds of one study at once (experiments/mirror_train.py)."""
-    from dmbn_jax.data import locks
-    from dmbn_jax.training.dmbn import seed_study
+    from dmbn_jax.io import locks
+    from dmbn_jax.training.dmbn import multi_seed as seed_study
 
     held = []
 
@@ -161,7 +161,7 @@ def test_bad_input_is_refused_before_any_work(dataset, tmp_path):
 
 def test_run_seed_study_dispatch(monkeypatch):
     """'auto' vmaps only with one device per seed; bad modes are refused before any work."""
-    from dmbn_jax.training.dmbn import seed_study
+    from dmbn_jax.training.dmbn import multi_seed as seed_study
 
     calls = []
     monkeypatch.setattr(seed_study, "train_seeds", lambda *a, **k: calls.append("vmap"))

@@ -15,9 +15,9 @@ from dmbn_jax.data import load_dataset, reference_paths
 from dmbn_jax.model import vector_modality_config
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.dmbn.sampler import packed_size, sample_batch
-from dmbn_jax.training.dmbn.train import build_programs, initial_state
-from dmbn_jax.training.dmbn.train import train_and_evaluate as library_train
 from dmbn_jax.training.dmbn.train_step import batch_to_model_units, make_loss_fn
+from dmbn_jax.training.dmbn.trainer import build_programs, initial_state
+from dmbn_jax.training.dmbn.trainer import train_and_evaluate as library_train
 from dmbn_jax.training.input_pipeline import load_trajectories
 from dmbn_jax.training.logging import read_jsonl
 from dmbn_jax.training.loop import NonFiniteLossError

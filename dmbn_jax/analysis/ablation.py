@@ -25,8 +25,8 @@ import ml_collections
 import numpy as np
 
 from dmbn_jax.analysis import metrics
-from dmbn_jax.analysis.baselines import retrieval_models
-from dmbn_jax.analysis.evaluation import (
+from dmbn_jax.analysis.comparison import retrieval_models
+from dmbn_jax.analysis.eval_sets import (
     IMAGE_ONLY,
     EvalOptions,
     EvalSet,

@@ -18,17 +18,17 @@ from collections.abc import Sequence
 import numpy as np
 
 from dmbn_jax.analysis import metrics
-from dmbn_jax.analysis.baselines import retrieval_models
-from dmbn_jax.analysis.evaluation import (
+from dmbn_jax.analysis.comparison import retrieval_models
+from dmbn_jax.analysis.eval_sets import (
     EvalOptions,
     check_same_shapes,
     load_eval_set,
     trajectory_errors,
 )
-from dmbn_jax.analysis.figures import horizon_figure
 from dmbn_jax.analysis.models import Model
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset
+from dmbn_jax.figures.plots import horizon_figure
 
 NAME = "horizon"
 SPLIT = "test"  # evaluated unless --split says otherwise

@@ -26,12 +26,12 @@ import pathlib
 import numpy as np
 
 from dmbn_jax.analysis import metrics
-from dmbn_jax.analysis.evaluation import EvalOptions, EvalSet, load_eval_set
-from dmbn_jax.analysis.figures import latent_snapshots_figure, ratio_figure
+from dmbn_jax.analysis.eval_sets import EvalOptions, EvalSet, load_eval_set
 from dmbn_jax.analysis.models import Encodings, Model, Trainable, encode_states
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.analysis.tsne import tsne_groups
 from dmbn_jax.data import Dataset
+from dmbn_jax.figures.plots import latent_snapshots_figure, ratio_figure
 from dmbn_jax.training import checkpoint as ckpt_lib
 
 NAME = "latent"

@@ -14,8 +14,8 @@ import dataclasses
 
 import numpy as np
 
-from dmbn_jax.analysis.baselines import retrieval_models
-from dmbn_jax.analysis.evaluation import (
+from dmbn_jax.analysis.comparison import retrieval_models
+from dmbn_jax.analysis.eval_sets import (
     IMAGE_ONLY,
     EvalOptions,
     first_of_each_action,
@@ -23,10 +23,10 @@ from dmbn_jax.analysis.evaluation import (
     summary_rows,
     trajectory_errors,
 )
-from dmbn_jax.analysis.figures import frame_steps, trajectory_figure
 from dmbn_jax.analysis.models import Model
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset
+from dmbn_jax.figures.plots import frame_steps, trajectory_figure
 
 NAME = "long_term"
 SPLIT = "test"  # evaluated unless --split says otherwise

@@ -21,8 +21,8 @@ import pathlib
 import numpy as np
 
 from dmbn_jax.analysis import metrics
-from dmbn_jax.analysis.baselines import RETRIEVAL_KINDS, retrieval_models
-from dmbn_jax.analysis.evaluation import (
+from dmbn_jax.analysis.comparison import RETRIEVAL_KINDS, retrieval_models
+from dmbn_jax.analysis.eval_sets import (
     IMAGE_ONLY,
     JOINT_ONLY,
     EvalOptions,
@@ -31,10 +31,10 @@ from dmbn_jax.analysis.evaluation import (
     plus_minus,
     trajectory_errors,
 )
-from dmbn_jax.analysis.figures import missing_modality_figure
 from dmbn_jax.analysis.models import LABELS, Trainable
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, DatasetWriter, Episode, load_dataset
+from dmbn_jax.figures.plots import missing_modality_figure
 
 NAME = "missing_modality"
 RUNS = "missing_modality"

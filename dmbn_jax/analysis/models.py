@@ -31,11 +31,11 @@ from dmbn_jax.model.modalities import (
     to_model_units,
 )
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training.mvae import train as mvae_train
+from dmbn_jax.training.mvae import trainer as mvae_train
 from dmbn_jax.training.types import TrajectoryData
 
 KINDS = ("dmbn", "mvae")
-# Trained models, then the retrieval baselines (dmbn_jax.analysis.baselines), which answer the
+# Trained models, then the retrieval baselines (dmbn_jax.analysis.comparison), which answer the
 # same queries from the training trajectories.
 LABELS = {"dmbn": "DMBN", "mvae": "MVAE", "pixel_nn": "pixel-NN", "latent_nn": "latent-NN"}
 
@@ -118,7 +118,7 @@ def predict_trajectories(
     int [E] conditioning steps; availability: name -> w (missing names 0). DMBN observes the
     modalities with w > 0 at their step and decodes every step of data.t in one call (p = 1/M);
     the MVAE rolls out forward and backward from that step, modalities with w = 0 missing; a
-    retrieval baseline returns its nearest training trajectory (dmbn_jax.analysis.baselines).
+    retrieval baseline returns its nearest training trajectory (dmbn_jax.analysis.comparison).
     Returns name -> mean [E, Tmax, *shape] in raw units (images float in [0, 1]).
     """
     w = _available(model.specs, availability)
@@ -130,7 +130,7 @@ def predict_trajectories(
     if model.kind == "mvae":
         return _mvae_predict(model, data, cond, w)
     # lazy: baselines imports this module (its retrieval models are Models)
-    from dmbn_jax.analysis.baselines import retrieval_predict
+    from dmbn_jax.analysis.comparison import retrieval_predict
 
     return retrieval_predict(model, data, cond, w)
 

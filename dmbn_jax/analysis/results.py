@@ -5,7 +5,7 @@ place by ``commit()``, so an interrupted run leaves the previous results untouch
 half-written folder. An existing folder is replaced only with ``overwrite=True``; without it the
 check happens when the ResultsDir is created, i.e. before any work starts. The folder is locked
 from then until commit / abort (a second run of the same experiment fails at once), and what a
-killed run left beside it is tidied first (dmbn_jax.data.atomic.clean_leftovers).
+killed run left beside it is tidied first (dmbn_jax.io.atomic.clean_leftovers).
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from dmbn_jax.data import locks
-from dmbn_jax.data.atomic import clean_leftovers
+from dmbn_jax.io import locks
+from dmbn_jax.io.atomic import clean_leftovers
 
 RESULTS = "results"
 

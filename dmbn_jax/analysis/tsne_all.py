@@ -16,12 +16,12 @@ import dataclasses
 import numpy as np
 
 from dmbn_jax.analysis import metrics
-from dmbn_jax.analysis.evaluation import EvalOptions, load_eval_set
-from dmbn_jax.analysis.figures import trajectory_tsne_figure
+from dmbn_jax.analysis.eval_sets import EvalOptions, load_eval_set
 from dmbn_jax.analysis.models import Model, encode_states
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.analysis.tsne import tsne_2d
 from dmbn_jax.data import Dataset
+from dmbn_jax.figures.plots import trajectory_tsne_figure
 
 NAME = "tsne_all"
 SPLIT = "train"  # evaluated unless --split says otherwise

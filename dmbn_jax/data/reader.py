@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 
-from dmbn_jax.data.checksums import sha256_file
 from dmbn_jax.data.padding import PaddedData, pad_episodes
 from dmbn_jax.data.schema import (
     FORMAT_NAME,
@@ -26,6 +25,7 @@ from dmbn_jax.data.schema import (
     validate_modalities,
 )
 from dmbn_jax.data.splits import validate_splits
+from dmbn_jax.io.checksums import sha256_file
 
 _SHA_RE = re.compile(r"^[0-9a-f]{64}$")
 _FILE_RE = re.compile(r"^[A-Za-z0-9_.-]+\.npy$")

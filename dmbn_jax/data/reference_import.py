@@ -61,13 +61,13 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 from PIL import Image
 
-from dmbn_jax.data import locks
-from dmbn_jax.data.atomic import clean_leftovers
-from dmbn_jax.data.checksums import sha256_file
-from dmbn_jax.data.progress import bar
 from dmbn_jax.data.reader import Dataset, load_dataset, read_metadata
 from dmbn_jax.data.schema import Episode
 from dmbn_jax.data.writer import DatasetWriter
+from dmbn_jax.io import locks
+from dmbn_jax.io.atomic import clean_leftovers
+from dmbn_jax.io.checksums import sha256_file
+from dmbn_jax.io.progress import bar
 
 ACTIONS: dict[str, str] = {"grasp": "grasp", "move": "push"}  # source folder -> our label
 REFERENCE_SPLITS: dict[str, range] = {

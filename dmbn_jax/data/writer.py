@@ -35,8 +35,6 @@ from typing import Any
 
 import numpy as np
 
-from dmbn_jax.data import locks
-from dmbn_jax.data.atomic import OLD_TAG, TMP_TAG, clean_leftovers, sibling, write_json_atomic
 from dmbn_jax.data.reader import check_entry, open_episode, read_metadata
 from dmbn_jax.data.schema import (
     EPISODE_RECORD_FILE,
@@ -52,6 +50,8 @@ from dmbn_jax.data.schema import (
     validate_episode,
 )
 from dmbn_jax.data.splits import DEFAULT_FRACTIONS, make_splits, validate_splits
+from dmbn_jax.io import locks
+from dmbn_jax.io.atomic import OLD_TAG, TMP_TAG, clean_leftovers, sibling, write_json_atomic
 
 _EPISODE_DIR_RE = re.compile(r"^\d{6}$")
 _TMP_PREFIX = ".tmp-"

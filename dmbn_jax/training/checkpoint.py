@@ -30,7 +30,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
 
-from dmbn_jax.data.atomic import write_json_atomic, write_text_atomic
+from dmbn_jax.io.atomic import write_json_atomic, write_text_atomic
 
 CHECKPOINT_DIR = "checkpoints"
 BEST_DIR = "best"

@@ -12,7 +12,7 @@ loss-weighted whole-trajectory NLL (model units), the metric used to keep the be
 loads a split with its conditioning steps).
 
 Shared by the trainers: each brings its jitted ``eval_chunk`` (params, episodes, cond) ->
-per-episode metrics (DMBN: training/dmbn/evaluate.py; the MVAE: training/mvae/train.py) and
+per-episode metrics (DMBN: training/dmbn/eval_program.py; the MVAE: training/mvae/trainer.py) and
 `evaluate_trajectories` averages them; 'loss' is the mean of the '<cond>/<loss_key>' metrics.
 """
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from absl import logging
 
-from dmbn_jax.data.atomic import write_bytes_atomic
+from dmbn_jax.io.atomic import write_bytes_atomic
 
 JSONL_NAME = "metrics.jsonl"
 TENSORBOARD_DIR = "tensorboard"

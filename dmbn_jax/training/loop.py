@@ -1,4 +1,4 @@
-"""The training loop shared by DMBN (training/dmbn/train.py) and the MVAE (training/mvae/train.py).
+"""The training loop shared by DMBN (training/dmbn/trainer.py) and the MVAE (training/mvae/trainer.py).
 
 Each step's metrics are checked one step late, so the host never stalls the device; a log,
 evaluation or checkpoint boundary checks at once. A non-finite step raises NonFiniteLossError
@@ -29,7 +29,7 @@ import numpy as np
 from absl import logging
 
 from dmbn_jax.training import sharding
-from dmbn_jax.training.progress import announce_first_call, progress_bar
+from dmbn_jax.training.reporting import announce_first_call, progress_bar
 
 
 class NonFiniteLossError(FloatingPointError):

@@ -85,7 +85,7 @@ def get_config(variant: str = "") -> ml_collections.ConfigDict:
     config.train.collapse_tolerance = 1.0
     config.train.collapse_grad_norm = 0.0
     # Wall budget in seconds from the start of the loop, compiles included (0 = none): the run
-    # evaluates, saves and stops at the first log boundary past it (experiments/gpu_quality.sh).
+    # evaluates, saves and stops at the first log boundary past it (benchmarks/gpu_quality.sh).
     config.train.time_limit_s = 0.0
     config.train.availability = "ones"  # 'ones' (paper) | 'drop'
     config.train.drop_prob = 0.5  # per-modality drop probability for 'drop'

@@ -148,7 +148,7 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
     c.size = size
     c.seeds = "0,1,2,3,4,5,6,7,8,9"
     # 'auto': one seed after another, unless there is one device per seed (then vmapped over
-    # the devices); 'vmap' | 'sequential' force it (dmbn_jax/training/dmbn/seed_study.py: a
+    # the devices); 'vmap' | 'sequential' force it (dmbn_jax/training/dmbn/multi_seed.py: a
     # vmapped seed runs ~10x slower on an H200, ~5x on a CPU)
     c.seed_study = "auto"
     c.collect = collect.get_config()  # 100 episodes: 50 pushes + 50 grasps, all angles

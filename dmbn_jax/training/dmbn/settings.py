@@ -17,7 +17,7 @@ import ml_collections
 
 from dmbn_jax.model import DMBNConfig
 from dmbn_jax.training import config_checks as checks
-from dmbn_jax.training.dmbn.evaluate import LOSS_KEY
+from dmbn_jax.training.dmbn.eval_program import LOSS_KEY
 from dmbn_jax.training.dmbn.sampler import SamplerConfig
 from dmbn_jax.training.evaluate import validate_eval
 from dmbn_jax.training.train_state import LR_SCHEDULES, learning_rate_schedule

@@ -1,6 +1,6 @@
 """Device time by op name from a jax.profiler perfetto trace (``perfetto_trace.json.gz``).
 
-python -m experiments.profile_summary --trace=DIR_OR_FILE [--top=25]
+python -m benchmarks.profile_summary --trace=DIR_OR_FILE [--top=25]
 Prints the device's kernels (events of processes whose name mentions a GPU/TPU device), summed
 by name, as a Markdown table: total ms, share of device time, calls.
 """

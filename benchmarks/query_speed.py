@@ -1,15 +1,15 @@
 """Benchmark: DMBN's one-shot whole-trajectory query vs the MVAE's rollout of the same horizon.
 
-python -m experiments.benchmark_query                                   # small models, CPU-friendly
-python -m experiments.benchmark_query --size=paper --horizon=100 --batch_sizes=1,16,64   # GPU
-python -m experiments.benchmark_query --size=tiny --horizon=20 --batch_sizes=1,4 --repeats=2
+python -m benchmarks.query_speed                                   # small models, CPU-friendly
+python -m benchmarks.query_speed --size=paper --horizon=100 --batch_sizes=1,16,64   # GPU
+python -m benchmarks.query_speed --size=tiny --horizon=20 --batch_sizes=1,4 --repeats=2
 
 Prints a Markdown table: latency per call (median of --repeats after one compile call) and
 trajectories per second; 'vs_dmbn_query' is each row's latency over DMBN's query at that batch;
 'host_mb' the MB a predict_batch row brings to the host (float32 means + stds, or uint8 image
 means without stds).
 Parameters are randomly initialised (speed does not depend on them). --out=<file.csv> also
-writes the rows as CSV. See dmbn_jax/analysis/query_benchmark.py.
+writes the rows as CSV. See benchmarks/query_timing.py.
 """
 
 import pathlib
@@ -17,9 +17,9 @@ import pathlib
 import jax
 from absl import app, flags
 
-from dmbn_jax.analysis import query_benchmark
+from benchmarks import query_timing as query_benchmark
 from dmbn_jax.analysis.results import csv_text, markdown_table
-from dmbn_jax.data.atomic import write_text_atomic
+from dmbn_jax.io.atomic import write_text_atomic
 from experiments import entry
 from experiments.configs import experiments as experiments_config
 

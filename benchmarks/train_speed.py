@@ -26,7 +26,7 @@ Prints two tables:
 
 Data are random (uint8 images, float joints) of the model's shapes; speed does not depend on
 content. Brief CPU run:
-python -m experiments.benchmark_train --image_size=64 --batch_sizes=1,8 --steps=5 --num_sets=1,8
+python -m benchmarks.train_speed --image_size=64 --batch_sizes=1,8 --steps=5 --num_sets=1,8
 Where the step's time goes: add --profile_dir=DIR and open DIR/<setting> in TensorBoard's
 profile plugin or its perfetto_trace.json.gz in ui.perfetto.dev.
 Device counts on CPU: XLA_FLAGS=--xla_force_host_platform_device_count=4 ... --devices=1,2,4
@@ -47,13 +47,13 @@ import ml_collections
 import numpy as np
 from absl import flags
 
+from benchmarks.query_timing import host_bytes, time_calls
 from dmbn_jax import inference
-from dmbn_jax.analysis.query_benchmark import host_bytes, time_calls
 from dmbn_jax.model import count_params, paper_model_config
 from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training.dmbn.sampler import packed_size
-from dmbn_jax.training.dmbn.train import build_programs, initial_state
 from dmbn_jax.training.dmbn.train_step import make_sample_and_step_fn
+from dmbn_jax.training.dmbn.trainer import build_programs, initial_state
 from dmbn_jax.training.types import TrajectoryData
 from experiments import entry
 from experiments.configs import dmbn, quickstart

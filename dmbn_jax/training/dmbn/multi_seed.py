@@ -43,12 +43,13 @@ import ml_collections
 import numpy as np
 from absl import logging
 
-from dmbn_jax.data import Dataset, locks
-from dmbn_jax.data.atomic import write_text_atomic
+from dmbn_jax.data import Dataset
+from dmbn_jax.io import locks
+from dmbn_jax.io.atomic import write_text_atomic
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training.dmbn.settings import validate_config
-from dmbn_jax.training.dmbn.train import (
+from dmbn_jax.training.dmbn.trainer import (
     check_fits,
     evaluate,
     initial_state,
@@ -59,7 +60,7 @@ from dmbn_jax.training.dmbn.train import (
 from dmbn_jax.training.evaluate import constant_prediction_errors, load_eval_split
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, collapse_detector, run_loop
-from dmbn_jax.training.progress import log_start
+from dmbn_jax.training.reporting import log_start
 from dmbn_jax.training.train_state import TrainState
 
 SUMMARY_NAME = "seed_study.json"

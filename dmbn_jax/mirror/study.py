@@ -2,7 +2,7 @@
 
 For each model (image + joint, image only) and seed, the model observes ONE image of the other
 agent, just before it interacts with the object (w_image = 1, w_joint = 0), and imagines the
-whole trajectory for itself. The judge (dmbn_jax/analysis/mirror.py) reads the imagined action
+whole trajectory for itself. The judge (dmbn_jax/mirror/execution.py) reads the imagined action
 from the images (nearest training trajectory; disturbed above the model's own test-prediction
 percentile) and, for the image + joint model, by executing the imagined joints on our robot.
 Every egocentric response is then checked as an imitation: does executing it do to the object
@@ -25,14 +25,14 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from dmbn_jax.analysis import mirror
-from dmbn_jax.analysis.evaluation import IMAGE_ONLY, EvalSet, load_eval_set
-from dmbn_jax.analysis.mirror import Executed, Executor, Library, Response
-from dmbn_jax.analysis.mirror_figures import scenario_figure
-from dmbn_jax.analysis.mirror_scenarios import Observation
+from dmbn_jax.analysis.eval_sets import IMAGE_ONLY, EvalSet, load_eval_set
 from dmbn_jax.analysis.models import Model, predict_trajectories
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, normalised_time
+from dmbn_jax.mirror import execution as mirror
+from dmbn_jax.mirror.execution import Executed, Executor, Library, Response
+from dmbn_jax.mirror.figures import scenario_figure
+from dmbn_jax.mirror.scenarios import Observation
 from dmbn_jax.training.input_pipeline import downsample_images, load_trajectories
 from dmbn_jax.training.types import TrajectoryData
 

@@ -1,7 +1,7 @@
 """`train_and_evaluate(config, workdir, dataset)` for the MVAE baseline (config.model.name =
 'mvae'); the network is dmbn_jax/baselines/mvae.py.
 
-Same conventions as DMBN training (dmbn_jax/training/dmbn/train.py), on the shared training
+Same conventions as DMBN training (dmbn_jax/training/dmbn/trainer.py), on the shared training
 infrastructure: config checks, then the workdir's config (resume), then the (already resolved)
 dataset, and only then compile; TensorBoard + JSONL metrics, the last N
 checkpoints plus the best by validation loss, automatic resume, a non-finite step stops the run
@@ -35,7 +35,8 @@ import optax
 from absl import logging
 
 from dmbn_jax.baselines import mvae
-from dmbn_jax.data import Dataset, locks
+from dmbn_jax.data import Dataset
+from dmbn_jax.io import locks
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import config_checks as checks
 from dmbn_jax.training import input_pipeline
@@ -48,7 +49,7 @@ from dmbn_jax.training.evaluate import (
 )
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
-from dmbn_jax.training.progress import log_start
+from dmbn_jax.training.reporting import log_start
 from dmbn_jax.training.train_state import TrainResult, TrainState, create_train_state
 from dmbn_jax.training.types import TrajectoryData
 

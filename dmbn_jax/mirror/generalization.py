@@ -19,12 +19,15 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from dmbn_jax.analysis import mirror
-from dmbn_jax.analysis.evaluation import IMAGE_ONLY, EvalSet, plus_minus, trajectory_errors
+from dmbn_jax.analysis.eval_sets import IMAGE_ONLY, EvalSet, plus_minus, trajectory_errors
 from dmbn_jax.analysis.metrics import mean_and_spread
-from dmbn_jax.analysis.mirror_figures import scenario_figure
-from dmbn_jax.analysis.mirror_scenarios import Observation, Scenario
-from dmbn_jax.analysis.mirror_study import (
+from dmbn_jax.analysis.models import Model
+from dmbn_jax.analysis.results import ResultsDir
+from dmbn_jax.data import Dataset
+from dmbn_jax.mirror import execution as mirror
+from dmbn_jax.mirror.figures import scenario_figure
+from dmbn_jax.mirror.scenarios import Observation, Scenario
+from dmbn_jax.mirror.study import (
     LABELS,
     Options,
     calibrate,
@@ -33,9 +36,6 @@ from dmbn_jax.analysis.mirror_study import (
     library,
     observation_data,
 )
-from dmbn_jax.analysis.models import Model
-from dmbn_jax.analysis.results import ResultsDir
-from dmbn_jax.data import Dataset
 from envs.collect import episode_plan
 
 NAME = "generalization"

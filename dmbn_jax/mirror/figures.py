@@ -1,6 +1,6 @@
 """Figures of the mirror experiments, like the paper's fig:effectimagine / fig:mirrorimagine
 (observation, imagined frames and joints, executed result), fig:temp_matching and
-fig:expgeneral. Made without pyplot (analysis/figures.py's style); the caller saves them.
+fig:expgeneral. Made without pyplot (figures/plots.py's style); the caller saves them.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from dmbn_jax.analysis.figures import _image_axis, frame_steps, style
+from dmbn_jax.figures.plots import _image_axis, frame_steps, style
 from dmbn_jax.training.input_pipeline import downsample_images
 from envs.render import RenderSettings, StateRenderer
 

@@ -3,7 +3,7 @@ samples, per batch size B and targets per trajectory K, against the paper's B = 
 
 Every setting sees the same number of target samples (``--target_samples`` = steps x B x K),
 each with every learning rate of ``--learning_rates`` and every seed of ``--seeds`` (the seeds
-at once: dmbn_jax/training/dmbn/seed_study.py); per setting the learning rate with the lowest
+at once: dmbn_jax/training/dmbn/multi_seed.py); per setting the learning rate with the lowest
 mean validation loss is chosen (validation split only; test is never looked at). Prints two
 Markdown tables: every run (mean +- std over seeds of the validation loss and the
 whole-trajectory MSEs conditioned on both modalities), and the chosen rows with their
@@ -12,7 +12,7 @@ setting is not worse by more than 2 standard errors on any of the three).
 
 CPU scale (the default: a small model at 32x32, 65,536 target samples, 3 seeds; about 30 min
 on 2 cores, most of it the 65,536 steps of B = 1):
-python -m experiments.benchmark_batch_quality --workdir=runs/batch_quality
+python -m benchmarks.batch_quality --workdir=runs/batch_quality
 Paper model (a GPU): --model=paper --image_size=128 --target_samples=... --settings=...
 Runs go to <workdir>/B<b>_K<k>_lr<lr>/ (seed-study workdirs); a finished one is read back,
 not retrained, so an interrupted study resumes; a run whose loss became non-finite is
@@ -32,7 +32,7 @@ from absl import app, flags, logging
 
 from dmbn_jax.model import image_modality_config, paper_model_config, vector_modality_config
 from dmbn_jax.model.config import PAPER_JOINT_SCALE
-from dmbn_jax.training.dmbn.seed_study import SUMMARY_NAME, parse_seeds, train_seeds
+from dmbn_jax.training.dmbn.multi_seed import SUMMARY_NAME, parse_seeds, train_seeds
 from dmbn_jax.training.dmbn.settings import validate_config
 from dmbn_jax.training.loop import NonFiniteLossError
 from experiments import datasets, entry

@@ -3,7 +3,7 @@ the first call of a compiled program with its time, and the step progress.
 
 Start-up and timing lines are absl INFO records: the entry points show the project's INFO lines
 as plain text and hide other libraries' (experiments/console.py). The step progress is
-``dmbn_jax.data.progress`` (a tqdm bar on a terminal, plain lines in a log file).
+``dmbn_jax.io.progress`` (a tqdm bar on a terminal, plain lines in a log file).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import jax
 import ml_collections
 from absl import logging
 
-from dmbn_jax.data.progress import LineProgress, bar
+from dmbn_jax.io.progress import LineProgress, bar
 
 __all__ = ["LineProgress", "announce_first_call", "log_start", "progress_bar"]
 
@@ -52,7 +52,7 @@ def announce_first_call(fn: Callable, what: str) -> Callable:
 
 def progress_bar(tc: ml_collections.ConfigDict, start: int, total: int):
     """The step progress over the steps left (None when config.train.progress is off or none
-    are left): ``dmbn_jax.data.progress.bar``."""
+    are left): ``dmbn_jax.io.progress.bar``."""
     if not tc.get("progress", True) or start >= total:
         return None
     return bar(total, start, unit="step")

@@ -2,7 +2,7 @@
 
 From the repository root of a source tree (nothing installed but jax for the GPU):
 
-    python3 experiments/gpu_report.py --out_dir=OUT [--wheels=.whl] [--budget_s=520]
+    python3 benchmarks/gpu_report.py --out_dir=OUT [--wheels=.whl] [--budget_s=520]
 
 writes OUT/gpu_report.md (refused if it exists, unless --overwrite) with, in this order:
 
@@ -11,18 +11,18 @@ writes OUT/gpu_report.md (refused if it exists, unless --overwrite) with, in thi
    (s2d decoder tail and encoder stem): bf16 at B=128 K=32 (throughput), B=128 K=1 (the
    packed encoder's setting), B=1 K=1 (the authors'); f32 at B=128 K=32 (--bf16_settings,
    --f32_settings)
-   (experiments/benchmark_train.py: step ms, target samples/s, GFLOP/target, MB accessed
+   (benchmarks/train_speed.py: step ms, target samples/s, GFLOP/target, MB accessed
    per target, TFLOP/s, % of bf16 peak, kernels, 16-bit ops);
 3. the query table (100 steps, 1 and 16 conditioning sets, bf16 and f32; float32 means and
    stds to the host beside uint8 image means only, with the MB each moves);
 4. a profile of the first bf16 setting's step: device time by kernel, each kernel with the
    HLO instruction of its name (shape and source op, from an XLA dump of part 2);
-5. the 100-episode collection, cold and warm (experiments/benchmark_collect.py), if MuJoCo
+5. the 100-episode collection, cold and warm (benchmarks/collect_speed.py), if MuJoCo
    imports;
 6. a short paper-config training run (experiments/configs/dmbn.py, fixed steps) with its
    validation errors;
 7. if time remains, the quality check of throughput settings on the small model
-   (experiments/benchmark_batch_quality.py, a short budget).
+   (benchmarks/batch_quality.py, a short budget).
 
 Every part is a fresh process under a time limit (XLA's convolution autotuning makes the
 first compile of the paper step take more than 60 s on a GPU); a part that runs out keeps
@@ -51,7 +51,7 @@ import time
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 REPORT = "gpu_report.md"
-BT = [sys.executable, "-m", "experiments.benchmark_train", "--devices=1"]
+BT = [sys.executable, "-m", "benchmarks.train_speed", "--devices=1"]
 S2D = ["--upsample_convs=s2d", "--encoder_stems=s2d"]
 PARTS = ("train", "query", "profile", "collect", "run", "quality")
 _ABSL_INFO = re.compile(r"^I\d{4} ")
@@ -338,7 +338,7 @@ def main(argv: list[str]) -> None:
         )
         report.part(
             "Device time by kernel (HLO: the instruction of that name in the dumped step)",
-            [sys.executable, "-m", "experiments.profile_summary", f"--trace={prof}", "--top=20"],
+            [sys.executable, "-m", "benchmarks.profile_summary", f"--trace={prof}", "--top=20"],
             30,
             env,
             lambda out: hlo_of_kernels(out, dump),
@@ -352,7 +352,7 @@ def main(argv: list[str]) -> None:
             [
                 sys.executable,
                 "-m",
-                "experiments.benchmark_batch_quality",
+                "benchmarks.batch_quality",
                 f"--workdir={scratch / 'quality'}",
                 "--target_samples=16384",
                 "--settings=1x1,32x4,128x32",

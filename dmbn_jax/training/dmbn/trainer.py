@@ -32,12 +32,13 @@ import numpy as np
 import optax
 from absl import logging
 
-from dmbn_jax.data import Dataset, locks
+from dmbn_jax.data import Dataset
+from dmbn_jax.io import locks
 from dmbn_jax.model import DMBN, DMBNConfig, ModalitySpec, dummy_inputs
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training.dmbn import memory
-from dmbn_jax.training.dmbn.evaluate import LOSS_KEY, make_eval_chunk
+from dmbn_jax.training.dmbn.eval_program import LOSS_KEY, make_eval_chunk
 from dmbn_jax.training.dmbn.sampler import gather_batch, sample_indices_jit
 from dmbn_jax.training.dmbn.settings import Settings, validate_config
 from dmbn_jax.training.dmbn.train_step import (
@@ -52,7 +53,7 @@ from dmbn_jax.training.evaluate import (
 )
 from dmbn_jax.training.logging import MetricLogger
 from dmbn_jax.training.loop import check_metrics, collapse_detector, run_hooks, run_loop
-from dmbn_jax.training.progress import log_start
+from dmbn_jax.training.reporting import log_start
 from dmbn_jax.training.train_state import (
     TrainResult,
     TrainState,

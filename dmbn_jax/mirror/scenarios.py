@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from dmbn_jax.analysis.mirror import (
+from dmbn_jax.mirror.execution import (
     Response,
     approach_angle,
     expected_responses,

@@ -19,7 +19,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from PIL import Image
 
-from dmbn_jax.analysis.figures import (
+from dmbn_jax.data import Dataset
+from dmbn_jax.figures.plots import (
     BAND_LABEL,
     OBSERVED_COLOR,
     PRED_COLOR,
@@ -28,7 +29,6 @@ from dmbn_jax.analysis.figures import (
     style,
     vector_labels,
 )
-from dmbn_jax.data import Dataset
 from dmbn_jax.inference import model_config_of, predict
 from dmbn_jax.training.evaluate import eval_conditioning_steps
 from dmbn_jax.training.input_pipeline import load_trajectories

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dmbn_jax.analysis import metrics
-from dmbn_jax.analysis.evaluation import IMAGE_ONLY, load_eval_set, plus_minus, trajectory_errors
+from dmbn_jax.analysis.eval_sets import IMAGE_ONLY, load_eval_set, plus_minus, trajectory_errors
 from dmbn_jax.analysis.models import LABELS, Model, encode_states, load_model
 from dmbn_jax.analysis.results import markdown_table
 from dmbn_jax.baselines import retrieval

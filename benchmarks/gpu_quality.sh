@@ -2,7 +2,7 @@
 # Issue 14's GPU check in one call: does the paper-size DMBN, trained with our recipe, beat
 # template matching (pixel-NN / latent-NN retrieval) on the published test split?
 #
-#   PYTHONPATH=$PWD bash experiments/gpu_quality.sh <data2020 dir> <report dir> \
+#   PYTHONPATH=$PWD bash benchmarks/gpu_quality.sh <data2020 dir> <report dir> \
 #       [train_seconds=330] [steps=20000] [extra --config.* flags ...]
 #
 # From a source tree's root: imports the published data (<data2020 dir>, the raw folder with
@@ -15,7 +15,7 @@
 # 'recipe'). Prints and writes <report dir>/gpu_quality.md: DMBN vs pixel-NN vs latent-NN vs the
 # training mean, image and joint MSE (mean ± sd over episodes) on val and test, and in how many
 # test episodes each beats pixel-NN. Refuses a report dir that already holds a report.
-# CPU smoke (tiny model, seconds): DMBN_QUALITY_CONFIG=tiny bash experiments/gpu_quality.sh ...
+# CPU smoke (tiny model, seconds): DMBN_QUALITY_CONFIG=tiny bash benchmarks/gpu_quality.sh ...
 set -euo pipefail
 
 if [[ $# -lt 2 ]]; then
@@ -77,7 +77,7 @@ table="$WORK/results/ablation/ablation.md"
 {
   echo "# Issue 14: paper-size DMBN vs retrieval on the published data"
   echo
-  echo "- command: \`bash experiments/gpu_quality.sh <data2020> <out> $SECONDS_BUDGET $STEPS $*\`"
+  echo "- command: \`bash benchmarks/gpu_quality.sh <data2020> <out> $SECONDS_BUDGET $STEPS $*\`"
   echo "- commit: $(git rev-parse --short HEAD 2>/dev/null || echo unknown); exit status $rc; wall ${wall} s"
   echo "- device: $("$PY" -c 'import jax; d = jax.devices()[0]; print(d.platform, d.device_kind)' 2>/dev/null || echo unknown)"
   echo "- trained: $(grep -o 'stopped at step [0-9]* of [0-9]*' "$LOG" | tail -1 || true)" \

@@ -1,6 +1,6 @@
 """Throughput of dataset collection: physics (MJX batches, C MuJoCo), rendering, a whole dataset.
 
-python -m experiments.benchmark_collect [--mjx_batch_sizes=1,8] [--render_workers=0,1,2]
+python -m benchmarks.collect_speed [--mjx_batch_sizes=1,8] [--render_workers=0,1,2]
     [--dataset_episodes=100] [--dataset_runs=cold,warm] [--json_out=results.json]
 
 Prints one table. Writes nothing unless --json_out is given (the dataset timing collects into
@@ -28,7 +28,7 @@ import time
 import numpy as np
 from absl import app, flags
 
-from dmbn_jax.data.atomic import write_json_atomic
+from dmbn_jax.io.atomic import write_json_atomic
 from envs.render import RenderPool, RenderSettings
 from envs.rollout import plan_episodes, rollout_c, rollout_mjx
 from envs.scene import SceneConfig, build_scene

@@ -23,14 +23,14 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from dmbn_jax.analysis import mirror
-from dmbn_jax.analysis.figures import _image_axis, frame_steps, style
-from dmbn_jax.analysis.mirror_scenarios import Observation
-from dmbn_jax.analysis.mirror_study import LABELS, observation_data
 from dmbn_jax.analysis.models import Model, encode_states
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.baselines import retrieval
 from dmbn_jax.data import Dataset
+from dmbn_jax.figures.plots import _image_axis, frame_steps, style
+from dmbn_jax.mirror import execution as mirror
+from dmbn_jax.mirror.scenarios import Observation
+from dmbn_jax.mirror.study import LABELS, observation_data
 from dmbn_jax.training.input_pipeline import load_trajectories
 from dmbn_jax.training.types import TrajectoryData
 

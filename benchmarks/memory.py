@@ -1,8 +1,8 @@
 """Benchmark: the train step's memory estimate (dmbn_jax/training/dmbn/memory.py, checked before
 compiling) against XLA's own figure for the compiled step, on this machine's first device.
 
-python -m experiments.benchmark_memory                                   # paper model, CPU-sized
-python -m experiments.benchmark_memory --batch_sizes=32,128 --obs_max=5,20 --num_targets=4,16 \
+python -m benchmarks.memory                                   # paper model, CPU-sized
+python -m benchmarks.memory --batch_sizes=32,128 --obs_max=5,20 --num_targets=4,16 \
     --dtypes=float32,bfloat16                                            # on a GPU
 
 Prints a Markdown table: estimate and XLA (temp + arguments + outputs of the float32 or bfloat16
@@ -20,7 +20,7 @@ from dmbn_jax.model import paper_model_config
 from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training.dmbn import memory
 from dmbn_jax.training.dmbn.settings import validate_config
-from dmbn_jax.training.dmbn.train import build_programs, initial_state
+from dmbn_jax.training.dmbn.trainer import build_programs, initial_state
 from experiments import entry
 from experiments.configs import dmbn
 

@@ -13,10 +13,9 @@ the conditioning step -> the whole trajectory, through ``predict_trajectories``:
 
 from __future__ import annotations
 
-import dataclasses
+import functools
 from collections.abc import Mapping
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -31,35 +30,6 @@ from dmbn_jax.training.types import TrajectoryData
 RETRIEVAL_KINDS = ("pixel_nn", "latent_nn")
 
 
-@dataclasses.dataclass(frozen=True)
-class RetrievalIndex:
-    """What a retrieval baseline searches, on the device (put there once, not per query).
-
-    arrays: name -> [N, Tmax, *shape] training trajectories (stored units, model image size);
-    lengths: int32 [N]; dmbn: the DMBN model whose encodings latent-NN uses (None for pixel-NN);
-    latents: condition key -> [N, Tmax, L] encodings of every training state.
-    """
-
-    arrays: Mapping[str, jax.Array]
-    lengths: jax.Array
-    dmbn: Model | None = None
-    latents: Mapping[str, jax.Array] = dataclasses.field(default_factory=dict)
-
-    @classmethod
-    def build(cls, train: TrajectoryData, dmbn: Model | None = None) -> RetrievalIndex:
-        latents = {} if dmbn is None else _latent_tables(dmbn, train)
-        return cls(
-            arrays={n: jnp.asarray(x) for n, x in train.arrays.items()},
-            lengths=jnp.asarray(train.lengths, jnp.int32),
-            dmbn=dmbn,
-            latents={k: jnp.asarray(v) for k, v in latents.items()},
-        )
-
-
-def _condition_key(w: Mapping[str, float]) -> str:
-    return "+".join(sorted(n for n, v in w.items() if v > 0))
-
-
 def _scatter(values: np.ndarray, episode: np.ndarray, step: np.ndarray, shape) -> np.ndarray:
     out = np.zeros((*shape, values.shape[-1]), np.float32)
     out[episode, step] = values
@@ -71,10 +41,25 @@ def _latent_tables(dmbn: Model, data: TrajectoryData) -> dict[str, np.ndarray]:
     enc = encode_states(dmbn, data)
     shape = np.asarray(data.t).shape
     tables = {n: _scatter(z, enc.episode, enc.step, shape) for n, z in enc.per_modality.items()}
-    tables[_condition_key({n: 1.0 for n in enc.per_modality})] = _scatter(
+    tables[retrieval.condition_key({n: 1.0 for n in enc.per_modality})] = _scatter(
         enc.blended, enc.episode, enc.step, shape
     )
     return tables
+
+
+def retrieval_index(
+    kind: str, train: TrajectoryData, dmbn: Model | None = None
+) -> retrieval.RetrievalIndex:
+    """The device-side index of a ``kind`` baseline over ``train``; latent-NN encodes with
+    ``dmbn``."""
+    latents = {} if dmbn is None else _latent_tables(dmbn, train)
+    return retrieval.RetrievalIndex(
+        kind=kind,
+        arrays={n: jnp.asarray(x) for n, x in train.arrays.items()},
+        lengths=jnp.asarray(train.lengths, jnp.int32),
+        latents={k: jnp.asarray(v) for k, v in latents.items()},
+        encode=None if dmbn is None else functools.partial(encode_states, dmbn),
+    )
 
 
 def retrieval_models(
@@ -95,57 +80,10 @@ def retrieval_models(
     out = []
     for kind in kinds:
         if kind == "pixel_nn":
-            out.append(Model(kind, like.config, RetrievalIndex.build(train)))
+            out.append(Model(kind, like.config, retrieval_index(kind, train)))
         elif dmbn is not None:
-            out.append(Model(kind, dmbn.config, RetrievalIndex.build(train, dmbn)))
+            out.append(Model(kind, dmbn.config, retrieval_index(kind, train, dmbn)))
     return out
-
-
-def _query_features(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict):
-    """(queries [E, *F], training features [N, Tmax, *F]) for the observed modalities.
-
-    pixel-NN compares stored values (uint8 images: the same order of distances as in [0, 1]
-    units, a constant factor apart)."""
-    index: RetrievalIndex = model.params
-    seen = [n for n in model.specs if w.get(n, 0.0) > 0]
-    rows = np.arange(cond.shape[0])
-    if model.kind == "pixel_nn":
-        name = "image" if "image" in seen else seen[0]
-        return np.asarray(data.arrays[name])[rows, cond], index.arrays[name]
-    key = _condition_key(w)
-    steps = np.zeros(np.asarray(data.t).shape, bool)
-    steps[rows, cond] = True
-    enc = encode_states(index.dmbn, data, steps)
-    order = np.argsort(enc.episode)  # one state per episode, in episode order
-    query = enc.per_modality[seen[0]] if len(seen) == 1 else enc.blended
-    return query[order], index.latents[key]
-
-
-def retrieval_predict(
-    model: Model, data: TrajectoryData, cond: np.ndarray, w: Mapping[str, float]
-) -> dict[str, np.ndarray]:
-    """name -> [E, Tmax, *shape] retrieved trajectories in raw units (images float [0, 1])."""
-    index: RetrievalIndex = model.params
-    specs = model.specs
-    queries, features = _query_features(model, data, np.asarray(cond), dict(w))
-    modes = tuple(
-        (n, "nearest" if s.kind == "image" else "linear") for n, s in sorted(specs.items())
-    )
-    out, _, _ = retrieval.retrieve(
-        jnp.asarray(queries),
-        features,
-        index.lengths,
-        {n: index.arrays[n] for n in specs},
-        jnp.asarray(cond, jnp.int32),
-        jnp.asarray(data.lengths, jnp.int32),
-        out_steps=int(np.asarray(data.t).shape[1]),
-        modes=modes,
-    )
-    out = jax.device_get(out)
-    return {
-        n: np.asarray(x, np.float32) / 255.0 if specs[n].kind == "image" else np.asarray(x)
-        for n, x in out.items()
-    }
 
 
 # ----------------------------------------------------------------------------- tables

@@ -22,7 +22,7 @@ import ml_collections
 import numpy as np
 
 from dmbn_jax import inference
-from dmbn_jax.baselines import mvae
+from dmbn_jax.baselines import mvae, retrieval
 from dmbn_jax.model import DMBN, DMBNConfig
 from dmbn_jax.model.modalities import (
     ModalitySpec,
@@ -118,7 +118,7 @@ def predict_trajectories(
     int [E] conditioning steps; availability: name -> w (missing names 0). DMBN observes the
     modalities with w > 0 at their step and decodes every step of data.t in one call (p = 1/M);
     the MVAE rolls out forward and backward from that step, modalities with w = 0 missing; a
-    retrieval baseline returns its nearest training trajectory (dmbn_jax.analysis.comparison).
+    retrieval baseline returns its nearest training trajectory (dmbn_jax.baselines.retrieval).
     Returns name -> mean [E, Tmax, *shape] in raw units (images float in [0, 1]).
     """
     w = _available(model.specs, availability)
@@ -129,10 +129,8 @@ def predict_trajectories(
         return _dmbn_predict(model, data, cond, w)
     if model.kind == "mvae":
         return _mvae_predict(model, data, cond, w)
-    # lazy: baselines imports this module (its retrieval models are Models)
-    from dmbn_jax.analysis.comparison import retrieval_predict
-
-    return retrieval_predict(model, data, cond, w)
+    kinds = {n: s.kind for n, s in model.specs.items()}
+    return retrieval.retrieval_predict(model.params, kinds, data, cond, w)
 
 
 def _dmbn_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict) -> dict:

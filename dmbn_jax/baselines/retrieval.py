@@ -18,10 +18,13 @@ exactly). Resampling is 'nearest' (images: every output frame is a real training
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from collections.abc import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Array = jax.Array
 RESAMPLE_MODES = ("nearest", "linear")
@@ -133,3 +136,78 @@ def retrieve(
         return out, best, dist
 
     return jax.vmap(one)(queries, query_steps, query_lengths)
+
+
+# ----------------------------------------------------------------------------- experiment models
+
+
+@dataclasses.dataclass(frozen=True)
+class RetrievalIndex:
+    """What a retrieval baseline searches, on the device (put there once, not per query).
+
+    kind: 'pixel_nn' or 'latent_nn'; arrays: name -> [N, Tmax, *shape] training trajectories
+    (stored units, model image size); lengths: int32 [N]; latents: condition key -> [N, Tmax, L]
+    encodings of every training state; encode: (data, steps [E, Tmax] bool) -> encodings of the
+    selected states (``episode`` [S], ``per_modality`` name -> [S, L], ``blended`` [S, L]), the
+    DMBN's encoder (latent-NN only).
+    """
+
+    kind: str
+    arrays: Mapping[str, Array]
+    lengths: Array
+    latents: Mapping[str, Array] = dataclasses.field(default_factory=dict)
+    encode: Callable | None = None
+
+
+def condition_key(w: Mapping[str, float]) -> str:
+    """The observed modalities of availability ``w``, sorted and joined by '+'."""
+    return "+".join(sorted(n for n, v in w.items() if v > 0))
+
+
+def _query_features(index: RetrievalIndex, names, data, cond: np.ndarray, w: dict):
+    """(queries [E, *F], training features [N, Tmax, *F]) for the observed modalities.
+
+    pixel-NN compares stored values (uint8 images: the same order of distances as in [0, 1]
+    units, a constant factor apart)."""
+    seen = [n for n in names if w.get(n, 0.0) > 0]
+    rows = np.arange(cond.shape[0])
+    if index.kind == "pixel_nn":
+        name = "image" if "image" in seen else seen[0]
+        return np.asarray(data.arrays[name])[rows, cond], index.arrays[name]
+    steps = np.zeros(np.asarray(data.t).shape, bool)
+    steps[rows, cond] = True
+    enc = index.encode(data, steps)
+    order = np.argsort(enc.episode)  # one state per episode, in episode order
+    query = enc.per_modality[seen[0]] if len(seen) == 1 else enc.blended
+    return query[order], index.latents[condition_key(w)]
+
+
+def retrieval_predict(
+    index: RetrievalIndex,
+    kinds: Mapping[str, str],
+    data,
+    cond: np.ndarray,
+    w: Mapping[str, float],
+) -> dict[str, np.ndarray]:
+    """The retrieved trajectory of each episode of ``data`` (``arrays``, ``t`` [E, Tmax],
+    ``lengths`` [E]) queried at its step ``cond`` [E] with availability ``w``.
+
+    kinds: modality name -> 'image' | 'vector'. Returns name -> [E, Tmax, *shape] in raw units
+    (images float [0, 1])."""
+    queries, features = _query_features(index, list(kinds), data, np.asarray(cond), dict(w))
+    modes = tuple((n, "nearest" if k == "image" else "linear") for n, k in sorted(kinds.items()))
+    out, _, _ = retrieve(
+        jnp.asarray(queries),
+        features,
+        index.lengths,
+        {n: index.arrays[n] for n in kinds},
+        jnp.asarray(cond, jnp.int32),
+        jnp.asarray(data.lengths, jnp.int32),
+        out_steps=int(np.asarray(data.t).shape[1]),
+        modes=modes,
+    )
+    out = jax.device_get(out)
+    return {
+        n: np.asarray(x, np.float32) / 255.0 if kinds[n] == "image" else np.asarray(x)
+        for n, x in out.items()
+    }

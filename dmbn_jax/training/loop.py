@@ -1,4 +1,5 @@
-"""The training loop shared by DMBN (training/dmbn/trainer.py) and the MVAE (training/mvae/trainer.py).
+"""The training loop shared by DMBN (training/dmbn/trainer.py) and the MVAE
+(training/mvae/trainer.py).
 
 Each step's metrics are checked one step late, so the host never stalls the device; a log,
 evaluation or checkpoint boundary checks at once. A non-finite step raises NonFiniteLossError

@@ -19,7 +19,6 @@ import json
 import math
 import os
 import pathlib
-import sys
 import time
 import uuid
 
@@ -184,15 +183,12 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     out = pathlib.Path(_OUT.value)
-    try:
-        src = reference_paths.find_reference_src(
-            _SRC.value, given_as="--src", missing="no --src", hint=reference_paths.SRC_FLAG_HINT
-        )
-        train, held = demo_range(_TRAIN.value), demo_range(_HELD_OUT.value)
-        if out.exists() and not _OVERWRITE.value:
-            print(f"calibrate_camera: {out} exists; printing only (--overwrite replaces it)")
-    except (ValueError, FileNotFoundError) as err:
-        sys.exit(f"calibrate_camera: {err}")
+    src = reference_paths.find_reference_src(
+        _SRC.value, given_as="--src", missing="no --src", hint=reference_paths.SRC_FLAG_HINT
+    )
+    train, held = demo_range(_TRAIN.value), demo_range(_HELD_OUT.value)
+    if out.exists() and not _OVERWRITE.value:
+        print(f"calibrate_camera: {out} exists; printing only (--overwrite replaces it)")
     t0 = time.perf_counter()
     folders = list(cal.read_folders(src, demos=set(train)))
     held_folders = list(cal.read_folders(src, demos=set(held)))

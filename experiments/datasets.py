@@ -25,7 +25,6 @@ from dmbn_jax.data.reference_import import import_reference
 from dmbn_jax.data.reference_paths import find_reference_src, reference_found
 from dmbn_jax.training import sharding
 from experiments import entry
-from experiments.configs import collect as collect_config
 
 IMPORTED_DIR = "data"
 SIMULATED_DIR = "sim"
@@ -43,6 +42,9 @@ def import_reference_once(src: str | os.PathLike, out: pathlib.Path) -> Dataset:
 def simulate_once(data_config: ml_collections.ConfigDict, out: pathlib.Path) -> Dataset:
     """Collect a small simulated push/grasp dataset into ``out`` unless it is already there."""
     collect = entry.import_simulator()  # only when a dataset is simulated (mujoco, MJX, GL)
+    # lazy: the collect config reads the scene's types (envs, mujoco); only a simulated source
+    from experiments.configs import collect as collect_config
+
     if (out / collect.DATASET_DIR).exists():
         return load_dataset(out / collect.DATASET_DIR)
     config = collect_config.get_config()

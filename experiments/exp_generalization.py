@@ -9,8 +9,6 @@ Uses (or trains, as exp_mirror does) the models under --workdir; writes
 and prints the summary.
 """
 
-import sys
-
 from absl import app
 
 from dmbn_jax.mirror import generalization
@@ -21,16 +19,13 @@ from experiments import entry, mirror_setup
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    try:
-        config, workdir, data = mirror_setup.common("exp_generalization")
-        g = config.generalization
-        scenarios = generalization.generalization_scenarios(
-            tuple(g.variants), int(g.episodes), int(g.seed)
-        )
-        options = mirror_setup.study_options(config)
-        out = mirror_setup.results_dir(workdir, generalization.NAME)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        sys.exit(f"exp_generalization: {err}")
+    config, workdir, data = mirror_setup.common("exp_generalization")
+    g = config.generalization
+    scenarios = generalization.generalization_scenarios(
+        tuple(g.variants), int(g.episodes), int(g.seed)
+    )
+    options = mirror_setup.study_options(config)
+    out = mirror_setup.results_dir(workdir, generalization.NAME)
     with out:
         dataset = mirror_setup.training_dataset(config, workdir, data)
         models = mirror_setup.train_models(config, workdir, dataset)

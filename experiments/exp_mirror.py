@@ -11,8 +11,6 @@ re-run), simulates every scenario, judges every scenario x model x seed and writ
 fig_effectimagine.png, fig_mirrorimagine.png, info.json. Prints Table 1 and the imitation rates.
 """
 
-import sys
-
 from absl import app
 
 from dmbn_jax.mirror import study as mirror_study
@@ -22,12 +20,9 @@ from experiments import entry, mirror_setup
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    try:
-        config, workdir, data = mirror_setup.common("exp_mirror")
-        options = mirror_setup.study_options(config)
-        out = mirror_setup.results_dir(workdir, mirror_study.NAME)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        sys.exit(f"exp_mirror: {err}")
+    config, workdir, data = mirror_setup.common("exp_mirror")
+    options = mirror_setup.study_options(config)
+    out = mirror_setup.results_dir(workdir, mirror_study.NAME)
     with out:
         dataset = mirror_setup.training_dataset(config, workdir, data)
         models = mirror_setup.train_models(config, workdir, dataset)

@@ -9,8 +9,6 @@ Uses (or trains, as exp_mirror does) the models under --workdir; writes
 and prints the summary.
 """
 
-import sys
-
 from absl import app
 
 from dmbn_jax.mirror import template_matching
@@ -20,12 +18,9 @@ from experiments import entry, mirror_setup
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    try:
-        config, workdir, data = mirror_setup.common("exp_template_matching")
-        cases = mirror_setup.case_names(config)
-        out = mirror_setup.results_dir(workdir, template_matching.NAME)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        sys.exit(f"exp_template_matching: {err}")
+    config, workdir, data = mirror_setup.common("exp_template_matching")
+    cases = mirror_setup.case_names(config)
+    out = mirror_setup.results_dir(workdir, template_matching.NAME)
     with out:
         dataset = mirror_setup.training_dataset(config, workdir, data)
         models = mirror_setup.train_models(config, workdir, dataset)

@@ -13,8 +13,6 @@ writes its seeds' summary (<workdir>/<kind>/seed_study.json), so one run without
 them restores every seed and writes the whole study's summary.
 """
 
-import sys
-
 from absl import app, flags
 
 from experiments import entry, mirror_setup
@@ -37,14 +35,11 @@ def parse_share(text: str) -> tuple[int, int]:
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    try:
-        config, workdir, data = mirror_setup.common("mirror_train")
-        runs = mirror_setup.share(config, *parse_share(_SHARE.value))
-        unknown = sorted(set(_KINDS.value) - set(mirror_setup.KINDS))
-        if unknown:
-            raise ValueError(f"--kinds: unknown models {unknown}; use some of {mirror_setup.KINDS}")
-    except (ValueError, FileNotFoundError) as err:
-        sys.exit(f"mirror_train: {err}")
+    config, workdir, data = mirror_setup.common("mirror_train")
+    runs = mirror_setup.share(config, *parse_share(_SHARE.value))
+    unknown = sorted(set(_KINDS.value) - set(mirror_setup.KINDS))
+    if unknown:
+        raise ValueError(f"--kinds: unknown models {unknown}; use some of {mirror_setup.KINDS}")
     dataset = mirror_setup.training_dataset(config, workdir, data)
     for kind, seeds in runs.items():
         if kind in _KINDS.value:

@@ -16,7 +16,6 @@ from envs import replay  # first: it picks the GL backend before anything import
 import json
 import os
 import pathlib
-import sys
 import uuid
 
 import numpy as np
@@ -109,17 +108,14 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     workdir = pathlib.Path(_WORKDIR.value)
-    try:
-        src = reference_paths.find_reference_src(
-            _SRC.value, given_as="--src", missing="no --src", hint=reference_paths.SRC_FLAG_HINT
-        )
-        if _EVERY.value < 1:
-            raise ValueError(f"--every must be >= 1, got {_EVERY.value}")
-        for name in ("replay.png", "replay.json"):
-            if (workdir / name).exists() and not _OVERWRITE.value:
-                raise FileExistsError(f"{workdir / name} exists; pass --overwrite to replace it")
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        sys.exit(f"replay_reference: {err}")
+    src = reference_paths.find_reference_src(
+        _SRC.value, given_as="--src", missing="no --src", hint=reference_paths.SRC_FLAG_HINT
+    )
+    if _EVERY.value < 1:
+        raise ValueError(f"--every must be >= 1, got {_EVERY.value}")
+    for name in ("replay.png", "replay.json"):
+        if (workdir / name).exists() and not _OVERWRITE.value:
+            raise FileExistsError(f"{workdir / name} exists; pass --overwrite to replace it")
     base, lift = published_base()
     model, info = build_scene(scene_config("default"))
     rows, drawn = {"train": [], "held_out": []}, {}

@@ -32,15 +32,17 @@ from dmbn_jax.io.atomic import write_json_atomic
 from envs.render import RenderPool, RenderSettings
 from envs.rollout import plan_episodes, rollout_c, rollout_mjx
 from envs.scene import SceneConfig, build_scene
-from experiments import entry
+from experiments import entry, runtime_flags
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-_MJX_BATCHES = flags.DEFINE_list("mjx_batch_sizes", ["1", "8"], "MJX batch sizes ('' skips)")
+_MJX_BATCHES = runtime_flags.define_int_list(
+    "mjx_batch_sizes", ["1", "8"], "MJX batch sizes ('' skips)"
+)
 _MJX_FRAMES = flags.DEFINE_integer("mjx_frames", 11, "frames per MJX episode (T-1)*substeps steps")
 _C_EPISODES = flags.DEFINE_integer("c_episodes", 4, "full episodes for the C MuJoCo rate")
 _SIZE = flags.DEFINE_integer("image_size", 128, "rendered image side (px)")
-_WORKERS = flags.DEFINE_list("render_workers", ["0", "1", "2"], "render worker counts")
+_WORKERS = runtime_flags.define_int_list("render_workers", ["0", "1", "2"], "render worker counts")
 _RENDER_EPISODES = flags.DEFINE_integer("render_episodes", 4, "episodes (x T frames) per run")
 _REPEATS = flags.DEFINE_integer("repeats", 3, "render runs per setting (best is reported)")
 _DATASET = flags.DEFINE_integer("dataset_episodes", 100, "episodes of the dataset run (0 skips)")

@@ -280,12 +280,12 @@ def main(argv: list[str]) -> None:
     parts = [p for p in args.parts.split(",") if p]
     unknown = sorted(set(parts) - set(PARTS))
     if unknown:
-        raise SystemExit(f"--parts: unknown {unknown}; choose from {PARTS}")
+        raise ValueError(f"--parts: unknown {unknown}; choose from {PARTS}")
     out_dir = pathlib.Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / REPORT
     if path.exists() and not args.overwrite:
-        raise SystemExit(f"{path} exists; pass --overwrite to replace it")
+        raise FileExistsError(f"{path} exists; pass --overwrite to replace it")
     report = Report(path, time.monotonic() + args.budget_s)
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH")) if p)
@@ -366,4 +366,8 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    try:
+        main(sys.argv[1:])
+    except (ValueError, OSError) as err:  # the commands' contract: one line, status 2
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)

@@ -21,12 +21,12 @@ from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training.dmbn import memory
 from dmbn_jax.training.dmbn.settings import validate_config
 from dmbn_jax.training.dmbn.trainer import build_programs, initial_state
-from experiments import entry
+from experiments import entry, runtime_flags
 from experiments.configs import dmbn
 
-_BATCHES = flags.DEFINE_list("batch_sizes", ["4"], "train.batch_size values.")
-_OBS_MAX = flags.DEFINE_list("obs_max", ["5"], "train.obs_max values.")
-_TARGETS = flags.DEFINE_list("num_targets", ["4"], "train.num_targets values.")
+_BATCHES = runtime_flags.define_int_list("batch_sizes", ["4"], "train.batch_size values.")
+_OBS_MAX = runtime_flags.define_int_list("obs_max", ["5"], "train.obs_max values.")
+_TARGETS = runtime_flags.define_int_list("num_targets", ["4"], "train.num_targets values.")
 _DTYPES = flags.DEFINE_list("dtypes", ["float32"], "config.model.dtype values.")
 _IMAGE = flags.DEFINE_integer("image_size", 128, "Image size of the paper model.")
 

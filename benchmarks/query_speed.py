@@ -20,12 +20,12 @@ from absl import app, flags
 from benchmarks import query_timing as query_benchmark
 from dmbn_jax.analysis.results import csv_text, markdown_table
 from dmbn_jax.io.atomic import write_text_atomic
-from experiments import entry
+from experiments import entry, runtime_flags
 from experiments.configs import experiments as experiments_config
 
 _SIZE = flags.DEFINE_enum("size", "small", list(experiments_config.VARIANTS), "Model sizes.")
 _HORIZON = flags.DEFINE_integer("horizon", 100, "Trajectory length T (steps predicted).")
-_BATCHES = flags.DEFINE_list("batch_sizes", ["1", "16"], "Trajectories per call.")
+_BATCHES = runtime_flags.define_int_list("batch_sizes", ["1", "16"], "Trajectories per call.")
 _REPEATS = flags.DEFINE_integer("repeats", 5, "Timed calls per row (after one compile call).")
 _PARAM_SEED = flags.DEFINE_integer("param_seed", 0, "Seed of the random parameters and inputs.")
 _OUT = flags.DEFINE_string("out", None, "Optional CSV file for the rows (not overwritten).")

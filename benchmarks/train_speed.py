@@ -55,14 +55,18 @@ from dmbn_jax.training.dmbn.sampler import packed_size
 from dmbn_jax.training.dmbn.train_step import make_sample_and_step_fn
 from dmbn_jax.training.dmbn.trainer import build_programs, initial_state
 from dmbn_jax.training.types import TrajectoryData
-from experiments import entry
+from experiments import entry, runtime_flags
 from experiments.configs import dmbn, quickstart
 from experiments.configs.tiny import tiny_train_config
 
 _MODEL = flags.DEFINE_enum("model", "paper", ["paper", "quickstart", "tiny"], "Model sizes.")
 _IMAGE_SIZE = flags.DEFINE_integer("image_size", 128, "Image size (paper model: multiple of 64).")
-_BATCH_SIZES = flags.DEFINE_list("batch_sizes", ["1", "8", "32"], "Trajectories per step.")
-_NUM_TARGETS = flags.DEFINE_list("num_targets", ["1"], "Target times per trajectory (paper: 1).")
+_BATCH_SIZES = runtime_flags.define_int_list(
+    "batch_sizes", ["1", "8", "32"], "Trajectories per step."
+)
+_NUM_TARGETS = runtime_flags.define_int_list(
+    "num_targets", ["1"], "Target times per trajectory (paper: 1)."
+)
 _SETTINGS = flags.DEFINE_list(
     "settings",
     None,
@@ -90,7 +94,9 @@ _STEPS = flags.DEFINE_integer(
 _EPISODES = flags.DEFINE_integer("episodes", 16, "Episodes in the on-device dataset.")
 _TMAX = flags.DEFINE_integer("tmax", 114, "Padded episode length (published data: 114).")
 _QUERY_STEPS = flags.DEFINE_integer("query_steps", 100, "Query times per trajectory.")
-_NUM_SETS = flags.DEFINE_list("num_sets", ["1", "16"], "Conditioning sets per query call.")
+_NUM_SETS = runtime_flags.define_int_list(
+    "num_sets", ["1", "16"], "Conditioning sets per query call."
+)
 _REPEATS = flags.DEFINE_integer("repeats", 5, "Timed query calls per setting.")
 _PROFILE_DIR = flags.DEFINE_string(
     "profile_dir",

@@ -8,9 +8,9 @@ Each ``experiments/*.py`` command ends with::
 `run` is ``absl.app.run`` around ``main``: an error of the kinds a user can cause (`ERRORS`:
 a bad config or input, a path, a permission, a full disk, a workdir in use, an unreadable
 checkpoint, a non-finite loss, a simulator that cannot start) prints ``error: <message>`` to
-stderr and exits with status 2. ``--traceback`` (or ``DMBN_DEBUG=1``) lets it propagate with
-its full trace instead. A training stopped by SIGTERM (a checkpoint saved first,
-training/loop.py) prints its message and exits with 128 + the signal (143), as a process
+stderr and exits with status 2, as does a flag absl cannot parse. ``--traceback`` (or
+``DMBN_DEBUG=1``) lets it propagate with its full trace instead. A training stopped by
+SIGTERM (a checkpoint saved first, training/loop.py) prints its message and exits with 128 + the signal (143), as a process
 killed by it would. Anything else is a bug and keeps its traceback. ``main`` itself is left
 as it is, so tests call it and see the exceptions.
 """
@@ -112,9 +112,19 @@ def guarded(main: Callable[[list[str]], None]) -> Callable[[list[str]], None]:
     return wrapper
 
 
+def parse_flags(argv: list[str]) -> list[str]:
+    """absl's flag parsing, with a bad flag (unknown, or a value it cannot take) printed as
+    ``error: ...`` and status 2 like any other user error."""
+    try:
+        return flags.FLAGS(argv)
+    except flags.Error as err:
+        print(f"error: {' '.join(str(err).split())} (--helpfull lists the flags)", file=sys.stderr)
+        sys.exit(EXIT_ERROR)
+
+
 def run(main: Callable[[list[str]], None]) -> None:
     """``absl.app.run(guarded(main))``: the last line of every command."""
-    app.run(guarded(main))
+    app.run(guarded(main), flags_parser=parse_flags)
 
 
 def import_simulator():

@@ -88,3 +88,21 @@ def define_compilation_cache_flag() -> Callable[[], str | None]:
         + compilation_cache.DEFAULT_DIR,
     )
     return lambda: compilation_cache.enable(flag.value)
+
+
+def _is_int(text: str) -> bool:
+    try:
+        int(text)
+    except ValueError:
+        return False
+    return True
+
+
+def define_int_list(name: str, default: list[str], help_text: str) -> flags.FlagHolder:
+    """A comma-separated list flag of integers (its values stay strings); anything else is a
+    flag error (``error: ...``, status 2, before the command starts)."""
+    holder = flags.DEFINE_list(name, default, help_text)
+    flags.register_validator(
+        name, lambda v: all(_is_int(x) for x in v), message=f"--{name}: comma-separated integers"
+    )
+    return holder

@@ -61,8 +61,8 @@ def test_training_run_table(tmp_path):
 
 def test_refuses_to_overwrite_and_unknown_parts(tmp_path):
     (tmp_path / gpu_report.REPORT).write_text("old")
-    with pytest.raises(SystemExit, match="--overwrite"):
+    with pytest.raises(FileExistsError, match="--overwrite"):
         gpu_report.main([f"--out_dir={tmp_path}"])
-    with pytest.raises(SystemExit, match="unknown"):
+    with pytest.raises(ValueError, match="unknown"):
         gpu_report.main([f"--out_dir={tmp_path}", "--parts=train,fly"])
     assert (tmp_path / gpu_report.REPORT).read_text() == "old"

@@ -60,7 +60,7 @@ def test_exp_mirror_writes_table1_and_figures(workdir, capsys):
     info = json.loads((out / "info.json").read_text())
     assert info["thresholds"]["lift_threshold_m"] == 0.15
     # A second run without --overwrite is refused before any work, with one line.
-    with pytest.raises(SystemExit, match="overwrite"):
+    with pytest.raises(FileExistsError, match="overwrite"):
         run(exp_mirror, workdir)
 
 
@@ -90,7 +90,7 @@ def test_a_config_that_is_not_a_mirror_config_is_refused(tmp_path):
     config = experiments_config.get_config("tiny")
     with (
         flagsaver.flagsaver(config=config, workdir=str(tmp_path)),
-        pytest.raises(SystemExit, match="mirror.py"),
+        pytest.raises(ValueError, match="mirror.py"),
     ):
         exp_mirror.main(["prog"])
     assert not any(tmp_path.iterdir())
@@ -163,5 +163,5 @@ def test_mirror_train_shares_then_writes_the_whole_summary(workdir):
     assert json.loads(summary.read_text())["seeds"] == [1]
     run(mirror_train, workdir)
     assert json.loads(summary.read_text())["seeds"] == [0, 1]
-    with flagsaver.flagsaver(kinds=["video"]), pytest.raises(SystemExit, match="--kinds"):
+    with flagsaver.flagsaver(kinds=["video"]), pytest.raises(ValueError, match="--kinds"):
         run(mirror_train, workdir)

@@ -11,8 +11,8 @@ checkpoint, a non-finite loss, a simulator that cannot start) prints ``error: <m
 stderr and exits with status 2, as does a flag absl cannot parse. ``--traceback`` (or
 ``DMBN_DEBUG=1``) lets it propagate with its full trace instead. A training stopped by
 SIGTERM (a checkpoint saved first, training/loop.py) prints its message and exits with 128 +
-the signal (143), as a process killed by it would. Anything else is a bug and keeps its traceback. ``main`` itself is left
-as it is, so tests call it and see the exceptions.
+the signal (143), as a process killed by it would. Anything else is a bug and keeps its
+traceback. ``main`` itself is left as it is, so tests call it and see the exceptions.
 """
 
 from __future__ import annotations

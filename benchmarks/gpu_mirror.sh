@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16's mirror study in one GPU call: exp_mirror (Table 1, fig:effectimagine,
+# The mirror study in one GPU call: exp_mirror (Table 1, fig:effectimagine,
 # fig:mirrorimagine, executed imitation), exp_template_matching (5.6) and exp_generalization
 # (appendix A) on one scratch workdir, so the data is collected and the models are trained once.
 #
@@ -63,7 +63,7 @@ flags+=("$@")
 
 REPORT="$OUT/gpu_mirror.md"
 {
-  echo "# Issue 16: the mirror study, size $SIZE, in one call"
+  echo "# The mirror study, size $SIZE, in one call"
   echo
   echo "- commit: $(git rev-parse --short HEAD 2>/dev/null || echo unknown)"
   echo "- device: $("$PY" -c 'import jax; d = jax.devices()[0]; print(d.platform, d.device_kind)' 2>/dev/null || echo unknown)"

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 14's GPU check in one call: does the paper-size DMBN, trained with our recipe, beat
+# The paper-size quality check in one GPU call: does the paper-size DMBN, trained with our recipe, beat
 # template matching (pixel-NN / latent-NN retrieval) on the published test split?
 #
 #   PYTHONPATH=$PWD bash benchmarks/gpu_quality.sh <data2020 dir> <report dir> \
@@ -75,7 +75,7 @@ run="$WORK/ablation/recipe"
 table="$WORK/results/ablation/ablation.md"
 
 {
-  echo "# Issue 14: paper-size DMBN vs retrieval on the published data"
+  echo "# Paper-size DMBN vs retrieval on the published data"
   echo
   echo "- command: \`bash benchmarks/gpu_quality.sh <data2020> <out> $SECONDS_BUDGET $STEPS $*\`"
   echo "- commit: $(git rev-parse --short HEAD 2>/dev/null || echo unknown); exit status $rc; wall ${wall} s"

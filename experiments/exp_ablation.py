@@ -1,4 +1,4 @@
-"""Ablation of the DMBN recipe beside retrieval baselines (issue 14): the loss reduction, the
+"""Ablation of the DMBN recipe beside retrieval baselines: the loss reduction, the
 image-encoder ReLU, target sampling, the std parameterisation, the lr schedule, availability.
 
 python -m experiments.exp_ablation --workdir=runs/ablation_small \
@@ -9,7 +9,7 @@ python -m experiments.exp_ablation --workdir=runs/ablation \
 
 GPU (one H100, < 10 minutes: the recipe at the paper size for 20k steps in bfloat16, then val
 and test beside pixel-NN / latent-NN with per-episode wins on test):
-python -m experiments.exp_ablation --workdir=runs/issue14_gpu \
+python -m experiments.exp_ablation --workdir=runs/ablation_gpu \
     --config=experiments/configs/experiments.py:paper --variants=recipe --train_steps=20000 \
     --config.dmbn.model.dtype=bfloat16 --config.dmbn.train.progress=False
 

@@ -1,5 +1,5 @@
-"""The quickstart recipe learns on simulated data (issue 14: it used to collapse to black frames
-within ~50 steps), and the authors' settings / ablation variants are what they say."""
+"""The quickstart recipe learns on simulated data (it used to collapse to black frames within
+~50 steps: docs/results/collapse.md), and the authors' settings / ablation variants are what they say."""
 
 import json
 

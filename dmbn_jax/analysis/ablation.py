@@ -1,4 +1,4 @@
-"""Ablation of the DMBN recipe (issue 14): which of the authors' choices and of our recipe's
+"""Ablation of the DMBN recipe: which of the authors' choices and of our recipe's
 changes matter, beside the retrieval baselines.
 
 Every variant of ``config.ablation`` (experiments/configs/ablation.py) is ``config.dmbn`` with a
@@ -145,7 +145,7 @@ def run(
     out.write_json(
         "info.json",
         {
-            "experiment": "ablation of the DMBN recipe (issue 14)",
+            "experiment": "ablation of the DMBN recipe",
             "dataset": str(dataset.path),
             "splits": {"val": base.data.eval_split, "test": split},
             "condition": "image only, one step just before contact",

@@ -2,7 +2,7 @@
 ``config.dmbn`` (experiments.py), then one factor changed at a time, then the authors' choices
 all at once. Each variant is a dict of overrides of ``config.dmbn`` (dotted keys).
 
-The factors (issue 14): the image loss reduction (ours: sum over every value; the authors:
+The factors: the image loss reduction (ours: sum over every value; the authors:
 channels summed, averaged over pixel positions), the image-encoder output ReLU (the authors
 have one), target sampling (the authors never pick an observed step), the image std
 parameterisation (the authors': softplus of a sigmoid; free softplus; fixed), the learning-rate

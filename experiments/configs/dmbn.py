@@ -2,19 +2,13 @@
 Adam lr 1e-4, obs_max 5, p ~ U(0, 1), w = 1 during training, Gaussian NLL with loss weights
 image 1 / joint 0.01, hand-opening column x10.
 
-Differences from the paper, on purpose:
-- batch_size 32 trajectories x num_targets 4 target times per step instead of 1 x 1: the
-  same estimator of the same loss, with less gradient noise and far better accelerator use.
-  50k steps see 6.4M target samples (the paper's 1M steps at batch 1 saw 1M); chosen on the
-  validation split over 20k (experiments/issue14_notes.md: on one H200, bf16, about 200 s of
-  training, it beats pixel-NN retrieval on the test split, images and joints).
-  ``--config.train.batch_size=1 --config.train.num_targets=1 --config.train.steps=1000000``
-  reproduces the paper's schedule exactly.
-- The published notebook trains on pushes only (a bug); here both actions are used.
-- The recipe of issue 14 (measured at the 64x64 scale, experiments/exp_ablation.py): image
-  std fixed at 1 (``std_param='fixed'``; the authors' softplus(sigmoid) std makes training
-  collapse, see model/decoders.py), the authors' image loss reduction (mean over pixel
-  positions), lr 3e-4 after a 1,000-step warm-up with a cosine decay to 0 at train.steps.
+Differences from the paper: batch_size 32 trajectories x num_targets 4 target times per step
+instead of 1 x 1 (the same loss estimator); both actions (the published notebook trains on
+pushes only); the recipe: image std fixed at 1 (``std_param='fixed'``), the image NLL averaged
+over pixel positions, lr 3e-4 after a 1,000-step warm-up with a cosine decay to 0 at
+train.steps. Why, with the measurements: docs/results/recipe.md.
+``--config.train.batch_size=1 --config.train.num_targets=1 --config.train.steps=1000000``
+reproduces the paper's schedule.
 
 Usage: python -m experiments.train --config=experiments/configs/dmbn.py --workdir=runs/dmbn
        python -m experiments.train --config=experiments/configs/dmbn.py:authors ...

@@ -102,8 +102,8 @@ def _small_model(config: ml_collections.ConfigDict) -> None:
     for key in RECIPE_KEYS:
         if key in recipe:
             config.train[key] = recipe[key]
-    # The authors' image std makes this model collapse to black frames on our data (issue 14);
-    # the free softplus std learns. A recipe with a better std (issue 14's) is kept as it is.
+    # The authors' image std makes this model collapse to black frames on our data; the free
+    # softplus std learns (docs/results/collapse.md). A recipe with a better std is kept.
     if config.model.std_param == "authors":
         config.model.std_param = "softplus"
 

@@ -5,21 +5,15 @@ python -m experiments.train --config=experiments/configs/quickstart.py --workdir
 Data: the published DMBN data (imported once into <workdir>/data) when it is found, else a
 40-episode dataset collected with our MuJoCo world into <workdir>/sim (a fresh machine), unless
 --config.data.source=<dataset dir | reference | simulate> is given. Images are block-averaged
-128 -> 64. The model keeps
-the paper's structure (conv encoder/decoder stages, mean aggregation, blending, Gaussian NLL)
-with four stages instead of six, far fewer channels, and a 10x learning rate (warm-up, then
-cosine decay), so that a few thousand steps on two CPU cores show learning.
+128 -> 64. The model keeps the paper's structure (conv encoder/decoder stages, mean
+aggregation, blending, Gaussian NLL) with four stages instead of six, far fewer channels, and a
+10x learning rate (warm-up, then cosine decay), so that a few thousand steps on two CPU cores
+show learning.
 
-The recipe (issue 14, measured on both data sources; see experiments/exp_ablation.py):
-- image std fixed at 1 (``std_param='fixed'``, an MSE): the authors' softplus(sigmoid) std made
-  this config collapse to black frames within ~50 steps (its std can never fall to the size of
-  the residuals, so its gradient never changes sign and Adam drives the shared decoder layers
-  until the mean's sigmoid saturates); a free 'softplus' std learns but leaves arm and object
-  blurred (the confident background takes the weight).
-- the authors' loss reduction (image NLL averaged over pixel positions): the joint term is
-  then 4096x stronger relative to the image than with the sum over every value.
+The recipe: image std fixed at 1 (``std_param='fixed'``, an MSE) and the image NLL averaged
+over pixel positions (the authors' reduction); why, with the measurements on both data
+sources: docs/results/recipe.md.
 Writes <workdir>/quickstart.png: a validation episode conditioned on one image before contact.
-About 7.5 minutes on two CPU cores (published data: import ~10 s, 2500 steps, 3 evaluations).
 """
 
 import ml_collections

@@ -1,5 +1,6 @@
 """The quickstart recipe learns on simulated data (it used to collapse to black frames within
-~50 steps: docs/results/collapse.md), and the authors' settings / ablation variants are what they say."""
+~50 steps: docs/results/collapse.md), and the authors' settings / ablation variants are what
+they say."""
 
 import json
 

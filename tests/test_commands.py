@@ -20,7 +20,8 @@ from experiments import console, runtime_flags
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
-# Entry point -> flags its --help must list (its own required ones and the shared ones).
+# Entry point (experiments.<name>, or a benchmarks module) -> flags its --help must list (its
+# own required ones and the shared ones).
 HELP_FLAGS = {
     "train": ["--config", "--workdir", "--compilation_cache_dir", "--coordinator_address",
               "--num_processes", "--process_id"],
@@ -29,10 +30,10 @@ HELP_FLAGS = {
                 "--compilation_cache_dir"],
     "import_reference": ["--src", "--out", "--overwrite"],
     "quickstart_figure": ["--workdir", "--out", "--split", "--episode"],
-    "benchmark_train": ["--batch_sizes", "--devices"],
-    "benchmark_query": ["--size", "--batch_sizes"],
-    "benchmark_collect": ["--image_size", "--dataset_episodes"],
-    "profile_summary": ["--trace"],
+    "benchmarks.train_speed": ["--batch_sizes", "--devices"],
+    "benchmarks.query_speed": ["--size", "--batch_sizes"],
+    "benchmarks.collect_speed": ["--image_size", "--dataset_episodes"],
+    "benchmarks.profile_summary": ["--trace"],
 }  # fmt: skip
 EXPERIMENT_FLAGS = ["--workdir", "--config", "--dmbn_workdir", "--mvae_workdir", "--data",
                     "--split", "--train_steps", "--checkpoint", "--overwrite"]  # fmt: skip
@@ -52,6 +53,15 @@ def _env(**extra) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "egl", **extra}
 
 
+def _env_without_simulator(root: pathlib.Path) -> dict[str, str]:
+    """``_env`` with mujoco made unimportable: a ``mujoco`` package first on the path that
+    raises ImportError (a GPU machine without the simulator)."""
+    fake = root / "no_simulator" / "mujoco"
+    fake.mkdir(parents=True, exist_ok=True)
+    (fake / "__init__.py").write_text("raise ImportError('mujoco is not installed here')\n")
+    return _env(PYTHONPATH=os.pathsep.join([str(fake.parent), str(REPO)]))
+
+
 # One process imports the heavy libraries once and forks a child per entry point, which runs
 # `python -m experiments.<name> --help` as runpy does (absl exits with 1 after the help); a fresh
 # interpreter per command would spend most of a minute importing JAX 15 times.
@@ -66,10 +76,11 @@ for name in sys.argv[1:]:
         os.close(r)
         os.dup2(w, 1)
         os.dup2(w, 2)
-        sys.argv = [f"experiments/{name}.py", "--help"]
+        module = name if "." in name else f"experiments.{name}"
+        sys.argv = [module.replace(".", "/") + ".py", "--help"]
         code = 0
         try:
-            runpy.run_module(f"experiments.{name}", run_name="__main__", alter_sys=True)
+            runpy.run_module(module, run_name="__main__", alter_sys=True)
         except SystemExit as e:
             code = e.code if isinstance(e.code, int) else 1
         except BaseException:
@@ -250,7 +261,8 @@ def _events(directory: pathlib.Path) -> list:
 @pytest.fixture(scope="module")
 def train_runs(tmp_path_factory):
     """experiments.train twice as a user runs it, output to pipes (a log file): 10 steps, then
-    resumed to 20; quickstart figure on."""
+    resumed to 20; quickstart figure on; mujoco unimportable (training on a dataset directory
+    needs no simulator)."""
     from learnable_data import write_learnable_dataset
 
     root = tmp_path_factory.mktemp("train_cmd")
@@ -268,13 +280,32 @@ def train_runs(tmp_path_factory):
             subprocess.run(
                 [*base, f"--config.train.steps={steps}"],
                 cwd=root,  # not the repository: the config path resolves from it anyway
-                env=_env(),
+                env=_env_without_simulator(root),
                 capture_output=True,
                 text=True,
                 timeout=600,
             )
         )
     return workdir, runs
+
+
+def test_train_help_needs_no_simulator(tmp_path):
+    run = subprocess.run(
+        [sys.executable, "-m", "experiments.train", "--help"],
+        cwd=tmp_path,
+        env=_env_without_simulator(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 1 and "--workdir" in run.stdout, run.stderr[-3000:]
+    probe = subprocess.run(
+        [sys.executable, "-c", "import mujoco"],
+        env=_env_without_simulator(tmp_path),
+        capture_output=True,
+        text=True,
+    )
+    assert "mujoco is not installed here" in probe.stderr  # the fake is what is found
 
 
 def test_train_says_what_it_did(train_runs):

@@ -26,7 +26,7 @@ ENV = {**os.environ, "PYTHONPATH": str(REPO), "JAX_PLATFORMS": "cpu", "MUJOCO_GL
 
 def test_every_command_ends_through_the_wrapper():
     commands = []
-    for path in sorted((REPO / "experiments").glob("*.py")):
+    for path in sorted([*(REPO / "experiments").glob("*.py"), *(REPO / "benchmarks").glob("*.py")]):
         tree = ast.parse(path.read_text())
         guards = [
             n for n in tree.body if isinstance(n, ast.If) and "__main__" in ast.unparse(n.test)

@@ -12,7 +12,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 def _run(script: str, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
-        ["bash", str(ROOT / "experiments" / script), *args],
+        ["bash", str(ROOT / "benchmarks" / script), *args],
         cwd=ROOT, capture_output=True, text=True, timeout=60, check=False,
         env=None if env is None else {**os.environ, **env},
     )  # fmt: skip

@@ -17,7 +17,7 @@ import pathlib
 import jax
 from absl import app, flags
 
-from benchmarks import query_timing as query_benchmark
+from benchmarks import query_timing
 from dmbn_jax.analysis.results import csv_text, markdown_table
 from dmbn_jax.io.atomic import write_text_atomic
 from experiments import entry, runtime_flags
@@ -50,7 +50,7 @@ def main(argv: list[str]) -> None:
     if out is not None and out.exists():
         raise FileExistsError(f"--out={out} exists; choose another file")
     config = experiments_config.get_config(_SIZE.value)
-    rows = query_benchmark.benchmark(
+    rows = query_timing.benchmark(
         config, _HORIZON.value, [int(b) for b in _BATCHES.value], _REPEATS.value, _PARAM_SEED.value
     )
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), size={_SIZE.value}")

@@ -31,8 +31,9 @@
 # | `--out` | `DMBN_OUT` | where figures and the GIF go | `<workdir>/explore` |
 # | `--fps` | `DMBN_FPS` | frames per second of the GIF | `10` |
 #
-# This file is the source; `experiments/explore.ipynb` is generated from it with
-# `jupytext --to ipynb experiments/explore.py`.
+# This file is the only source in git; the notebook `experiments/explore.ipynb` is generated
+# from it with `jupytext --to ipynb experiments/explore.py` (with jupytext installed, Jupyter
+# also opens this file as a notebook directly).
 
 # %%
 import argparse

@@ -214,7 +214,7 @@ def test_line_progress_writes_separate_lines_every_interval():
 
 
 def test_importer_and_collector_progress_is_plain_lines_in_a_log_file(monkeypatch):
-    # The importer and the collector use the same display as training (data/progress.bar).
+    # The importer and the collector use the same display as training (dmbn_jax/io/progress.bar).
     from dmbn_jax.io import progress
 
     out = io.StringIO()  # not a terminal

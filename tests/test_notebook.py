@@ -1,6 +1,6 @@
-"""experiments/explore.ipynb runs in a Jupyter kernel (nbclient) with its plots inline and a
-10 fps GIF; experiments/explore.py, its source, is a command with flags and holds the same
-cells."""
+"""experiments/explore.py, the one source in git, is a command with flags and, through jupytext,
+the notebook experiments/explore.ipynb: the notebook generated from it runs in a Jupyter kernel
+(nbclient) with its plots inline and a 10 fps GIF, and holds the script's cells."""
 
 from __future__ import annotations
 
@@ -17,7 +17,14 @@ from PIL import Image
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "experiments" / "explore.py"
-NOTEBOOK = REPO / "experiments" / "explore.ipynb"
+
+
+def generated_notebook(out: pathlib.Path) -> pathlib.Path:
+    """experiments/explore.ipynb as ``jupytext --to ipynb experiments/explore.py`` writes it,
+    at ``out``."""
+    jupytext = pytest.importorskip("jupytext")
+    jupytext.write(jupytext.read(SCRIPT), out, fmt="ipynb")
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +82,7 @@ def test_notebook_executes_with_inline_plots_and_a_10_fps_gif(tiny_run, tmp_path
     for name, value in {"WORKDIR": workdir, "DATA": data, "EPISODES": "1,0", "OUT": out}.items():
         monkeypatch.setenv(f"DMBN_{name}", str(value))
     monkeypatch.delenv("DMBN_FPS", raising=False)
-    nb = nbformat.read(NOTEBOOK, as_version=4)
+    nb = nbformat.read(generated_notebook(tmp_path / "explore.ipynb"), as_version=4)
     client = nbclient.NotebookClient(
         nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(REPO)}}
     )
@@ -148,14 +155,17 @@ def test_explore_help_lists_flags_and_touches_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_notebook_matches_script():
+def test_the_generated_notebook_holds_the_script_cells(tmp_path):
+    """What jupytext generates is the script cell for cell, and the notebook converts back to
+    the same cells (the percent format loses nothing)."""
     jupytext = pytest.importorskip("jupytext")
-    script, notebook = jupytext.read(SCRIPT), jupytext.read(NOTEBOOK)
+    script = jupytext.read(SCRIPT)
+    notebook = jupytext.read(generated_notebook(tmp_path / "explore.ipynb"))
+    back = jupytext.reads(jupytext.writes(notebook, fmt="py:percent"), fmt="py:percent")
 
     def cells(nb):
         return [(c.cell_type, c.source.strip()) for c in nb.cells]
 
-    assert cells(notebook) == cells(script), (
-        "experiments/explore.ipynb is out of date: run `jupytext --to ipynb experiments/explore.py`"
-    )
+    assert cells(notebook) == cells(script) == cells(back)
     assert len(cells(script)) > 10
+    assert sum(c.cell_type == "markdown" for c in notebook.cells) >= 3

@@ -143,7 +143,7 @@ class ResultsDir:
         return self.write_text(filename, json.dumps(obj, indent=1, sort_keys=True, default=str))
 
     def save_figure(self, fig, stem: str, dpi: int = 150) -> pathlib.Path:
-        """Save a matplotlib Figure (figures.py: made without pyplot, nothing to close) as
+        """Save a matplotlib Figure (dmbn_jax/figures: made without pyplot, nothing to close) as
         <stem>.png."""
         path = self.path(f"{stem}.png")
         fig.savefig(path, dpi=dpi, bbox_inches="tight")

@@ -12,7 +12,7 @@ Each seed s writes ``<workdir>/seed_<s>/`` laid out as a `train_and_evaluate` wo
 (config.json with train.seed = s, checkpoints/, best/, metrics.jsonl, tensorboard/), so
 ``dmbn_jax.inference.restore(<workdir>/seed_<s>)`` loads it and rerunning the study resumes it.
 ``<workdir>/seed_study.json`` holds the last validation metrics per seed and their mean / std.
-The study locks ``<workdir>`` and every seed's workdir (data/locks.py); a resume restores the
+The study locks ``<workdir>`` and every seed's workdir (dmbn_jax/io/locks.py); a resume restores the
 newest step every seed can read (damaged ones are set aside) and repairs each metrics.jsonl.
 Not done here: the quickstart figure (config.figure), and host-resident datasets.
 

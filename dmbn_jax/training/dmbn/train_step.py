@@ -103,7 +103,7 @@ def make_sample_and_step_fn(
     data: TrajectoryData on device (arrays [N, Tmax, ...] in stored dtype). The batch key is
     fold_in(state.rng, state.step). mesh: shard the sampled batch over its 'data' axis.
     packed: encode only the observations present (`packed_obs`); False encodes every slot
-    (the same values; benchmark_train --flops_only compares the two).
+    (the same values; benchmarks.train_speed --flops_only compares the two).
     """
     loss_fn = make_loss_fn(model, specs, packed_obs(sampler_cfg, mesh) if packed else None)
 

@@ -1,7 +1,7 @@
 """`train_and_evaluate(config, workdir, dataset)`: the DMBN training loop.
 
 Order of work: build the typed settings (settings.py: every config check), lock the workdir
-(data/locks.py: a second process fails at once), check a resumed workdir's config and step,
+(dmbn_jax/io/locks.py: a second process fails at once), check a resumed workdir's config and step,
 open and validate the dataset and what a step would need of it (`check_fits`: obs_max within
 the shortest episode, the step's memory estimate within one device), then (only then) build
 and compile. Resuming restores the newest readable checkpoint (damaged ones are set aside,

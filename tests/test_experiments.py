@@ -358,8 +358,8 @@ def test_tsne_all(tmp_path, runs):
 
 
 def test_benchmark_query(capsys):
-    from benchmarks import query_timing as query_benchmark
     from benchmarks import query_speed as benchmark_query
+    from benchmarks import query_timing as query_benchmark
 
     with flagsaver.flagsaver(size="tiny", horizon=4, batch_sizes=["1", "2"], repeats=1):
         benchmark_query.main(["prog"])

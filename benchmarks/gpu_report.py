@@ -66,14 +66,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--run_steps", type=int, default=400, help="steps of the training run")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing report")
     parser.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated, of {PARTS}")
-    parser.add_argument(
-        "--model", default="paper", help="train_speed --model (tiny: smoke)"
-    )
+    parser.add_argument("--model", default="paper", help="train_speed --model (tiny: smoke)")
     parser.add_argument("--bf16_settings", default="128x32,128x1,1x1", help="BxK, bf16 train")
     parser.add_argument("--f32_settings", default="128x32", help="BxK, f32 train")
-    parser.add_argument(
-        "--image_size", type=int, default=128, help="train_speed image size"
-    )
+    parser.add_argument("--image_size", type=int, default=128, help="train_speed image size")
     return parser.parse_args(argv)
 
 

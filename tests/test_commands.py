@@ -53,18 +53,27 @@ def _env(**extra) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "egl", **extra}
 
 
-def _env_without_simulator(root: pathlib.Path) -> dict[str, str]:
-    """``_env`` with mujoco made unimportable: a ``mujoco`` package first on the path that
-    raises ImportError (a GPU machine without the simulator)."""
+def _fake_mujoco(root: pathlib.Path) -> pathlib.Path:
+    """A folder whose ``mujoco`` package raises ImportError: first on the path, it makes mujoco
+    unimportable (a GPU machine without the simulator)."""
     fake = root / "no_simulator" / "mujoco"
     fake.mkdir(parents=True, exist_ok=True)
     (fake / "__init__.py").write_text("raise ImportError('mujoco is not installed here')\n")
-    return _env(PYTHONPATH=os.pathsep.join([str(fake.parent), str(REPO)]))
+    return fake.parent
+
+
+def _env_without_simulator(root: pathlib.Path) -> dict[str, str]:
+    return _env(PYTHONPATH=os.pathsep.join([str(_fake_mujoco(root)), str(REPO)]))
 
 
 # One process imports the heavy libraries once and forks a child per entry point, which runs
 # `python -m experiments.<name> --help` as runpy does (absl exits with 1 after the help); a fresh
 # interpreter per command would spend most of a minute importing JAX 15 times.
+# Commands that start without the simulator (training on a dataset directory or the published
+# data, the importer, the paper's experiments): their --help runs with mujoco unimportable.
+NO_SIMULATOR = ["train", "seed_study", "import_reference", "quickstart_figure", "exp_long_term",
+                "exp_missing_modality", "exp_horizon", "exp_latent", "exp_tsne_all"]  # fmt: skip
+
 HELP_PROGRAM = r"""
 import json, os, runpy, sys, traceback
 import absl.app, flax, jax, matplotlib, ml_collections, numpy, optax, orbax.checkpoint  # noqa
@@ -77,6 +86,10 @@ for name in sys.argv[1:]:
         os.dup2(w, 1)
         os.dup2(w, 2)
         module = name if "." in name else f"experiments.{name}"
+        if name in os.environ["DMBN_TEST_NO_SIMULATOR"].split(","):
+            sys.path.insert(0, os.environ["DMBN_TEST_FAKE_MUJOCO"])  # mujoco: ImportError
+            import importlib.util
+            assert "no_simulator" in importlib.util.find_spec("mujoco").origin
         sys.argv = [module.replace(".", "/") + ".py", "--help"]
         code = 0
         try:
@@ -99,12 +112,16 @@ print(json.dumps(out))
 
 @pytest.fixture(scope="module")
 def helps(tmp_path_factory):
-    """(exit code, output) of every entry point's --help, run from an empty directory."""
+    """(exit code, output) of every entry point's --help, run from an empty directory; those in
+    NO_SIMULATOR with mujoco unimportable."""
     cwd = tmp_path_factory.mktemp("elsewhere")
     run = subprocess.run(
         [sys.executable, "-c", HELP_PROGRAM, *HELP_FLAGS],
         cwd=cwd,
-        env=_env(),
+        env=_env(
+            DMBN_TEST_NO_SIMULATOR=",".join(NO_SIMULATOR),
+            DMBN_TEST_FAKE_MUJOCO=str(_fake_mujoco(tmp_path_factory.mktemp("fake"))),
+        ),
         capture_output=True,
         text=True,
         timeout=600,
@@ -287,25 +304,6 @@ def train_runs(tmp_path_factory):
             )
         )
     return workdir, runs
-
-
-def test_train_help_needs_no_simulator(tmp_path):
-    run = subprocess.run(
-        [sys.executable, "-m", "experiments.train", "--help"],
-        cwd=tmp_path,
-        env=_env_without_simulator(tmp_path),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert run.returncode == 1 and "--workdir" in run.stdout, run.stderr[-3000:]
-    probe = subprocess.run(
-        [sys.executable, "-c", "import mujoco"],
-        env=_env_without_simulator(tmp_path),
-        capture_output=True,
-        text=True,
-    )
-    assert "mujoco is not installed here" in probe.stderr  # the fake is what is found
 
 
 def test_train_says_what_it_did(train_runs):

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from experiments import gpu_report
+from benchmarks import gpu_report
 
 
 def test_parts_report_what_they_printed_even_when_stopped(tmp_path):

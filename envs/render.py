@@ -6,36 +6,14 @@ otherwise EGL is probed, then OSMesa, each in a short subprocess (a failed GL in
 process). Entry points that render should import this module (or call `select_gl_backend`)
 before anything else imports mujoco.
 
-Rendering settings and their cost on the 2-core CPU (Mesa llvmpipe, a software rasteriser).
-Measured while other jobs loaded the machine (load average 5-10), so compare within a table.
-
-Shadows, stand-in scene (one shadow-casting light, three geoms), 128x128, frames/s:
-
-    shadowsize 4096, 4x MSAA:   23        shadowsize 1024, 4x MSAA:  215
-    shadowsize 2048, 4x MSAA:   72        shadowsize 1024, no MSAA:  253
-    no shadows:               ~1150       shadowsize  512, no MSAA:  476
-
-The shadow map (``<visual><quality shadowsize>``) is a depth pass of shadowsize^2 texels per
-shadow-casting light per frame: quadratic in shadowsize, independent of the image size, so at
-128x128 MuJoCo's default of 4096 spends >95% of the time on shadows a few pixels wide. The
-published frames show no visible shadows; the world (assets/world.xml) casts none.
-
-The robot scene (25 geoms, no shadows), CPU ms per frame (all threads):
-
-    offsamples 0: 2.9 (64x64), 4.3 (128x128)      offsamples 2: 11.8 (64), 12.8 (128)
-    offsamples 4: 11.5 (64),  9.6 (128)           numslices 12 / numstacks 6, offsamples 0: 0.8
-                                                  numslices 12 / numstacks 6, offsamples 2: 2.1
-
-Here the cost is geometry, not pixels (64x64 costs what 128x128 does): MuJoCo tessellates
-capsules and cylinders with ``numslices`` x ``numstacks`` (default 28 x 16) and llvmpipe
-transforms every vertex on one thread; 12 x 6 looks the same at 128x128 and is ~4x cheaper.
-Multisampling (``offsamples``) anti-aliases edges (the published frames are smooth) at ~3x
-the cost of none. `RenderSettings` overrides shadowsize and offsamples on a private copy of
-the model (None keeps the model's own); tessellation is the scene's (<visual> is the world's).
+`RenderSettings` overrides the shadow map size and multisampling (``offsamples``) on a private
+copy of the model (None keeps the model's own); tessellation is the scene's (<visual> is the
+world's). What each setting costs, measured: docs/results/rendering_cost.md.
 
 Parallelism: `RenderPool` runs worker processes each with its own GL context. llvmpipe
 rasterises on several threads but transforms vertices on one, so on 2 cores two workers
-rendered 1.3-3.4x the frames/s of one process here (see benchmarks/collect_speed.py).
+render more frames/s than one process (docs/results/rendering_cost.md,
+benchmarks/collect_speed.py).
 """
 
 from __future__ import annotations

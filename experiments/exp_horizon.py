@@ -7,9 +7,8 @@ python -m experiments.exp_horizon --workdir=runs/exp_small \
 python -m experiments.exp_horizon --workdir=runs/exp_tiny \
     --config=experiments/configs/experiments.py:tiny --data=<dataset dir>
 
-Without trained runs it trains a DMBN and an MVAE on the data's training split; at ``small`` on
-the published data that took 33 min on 2 shared CPU cores (load 2-5; the MVAE's 2,100 steps
-26 min of it).
+Without trained runs it trains a DMBN and an MVAE on the data's training split (run times at
+``small``: docs/results/horizon_missing_modality_cpu.md).
 
 Writes <workdir>/results/horizon/{by_step,overall,summary}.{csv,md}, horizon.png, info.json and
 prints the summary. Shared flags: experiments/cli.py.

@@ -8,7 +8,7 @@ python -m experiments.exp_missing_modality --workdir=runs/exp_tiny \
 
 The sweep is the config's ``missing_modality.sizes`` / ``.seeds`` unless --sizes / --seeds are
 given: the paper's 5,10,20,40,80 x seeds 0,1,2 in ``paper``; 10,20,80 x seed 0 in ``small``
-(41 min on the published data on 2 shared CPU cores, load ~2). Trains DMBN and MVAE on each
+(run times: docs/results/horizon_missing_modality_cpu.md). Trains DMBN and MVAE on each
 size and seed (runs under <workdir>/missing_modality/, reused when re-run), evaluates on the
 test split, writes <workdir>/results/missing_modality/{runs,summary}.{csv,md},
 missing_modality.png, info.json and prints the summary. Shared flags: experiments/cli.py.

@@ -5,7 +5,7 @@ just before contact (w_image = 1, w_joint = 0) and imagines the whole trajectory
 variant, model and seed:
 - errors against the truth (image MSE per pixel value in [0, 1] units, joint MSE in rad^2),
   beside the same errors on the default scene's test split;
-- the judge's action and angle (mirror.py: from the images, and from the executed joints)
+- the judge's action and angle (execution.py: from the images, and from the executed joints)
   against the true ones: action right, and the angle error of a right action.
 
 Outputs: runs.csv/.md (one row per episode, model and seed), summary.csv/.md (mean ± std over
@@ -24,7 +24,7 @@ from dmbn_jax.analysis.metrics import mean_and_spread
 from dmbn_jax.analysis.models import Model
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset
-from dmbn_jax.mirror import execution as mirror
+from dmbn_jax.mirror import execution
 from dmbn_jax.mirror.figures import scenario_figure
 from dmbn_jax.mirror.scenarios import Observation, Scenario
 from dmbn_jax.mirror.study import (
@@ -97,7 +97,7 @@ def run(
     size = first.specs["image"].shape[0]
     lib = library(dataset, first.specs, first.config.data.train_split)
     calib = calibration_set(dataset, first)
-    executor = mirror.Executor(size, options.physics)
+    executor = execution.Executor(size, options.physics)
     variants = list(dict.fromkeys(o.scenario.variant for o in observations))
     sets = {
         v: _eval_set([o for o in observations if o.scenario.variant == v], size, v)
@@ -135,14 +135,14 @@ def run(
             "episodes": {v: ev.num_episodes for v, ev in sets.items()},
             "default": f"{calib.split} split of the training data, {calib.num_episodes} episodes",
             "conditioning": "one image just before contact (w_image = 1, w_joint = 0)",
-            "thresholds": mirror.THRESHOLDS,
+            "thresholds": execution.THRESHOLDS,
         },
     )
     return md
 
 
 def _judge_row(j) -> dict:
-    truth = mirror.Response(mirror.repertoire_action(j.obs.scenario.action), j.obs.theta)
+    truth = execution.Response(execution.repertoire_action(j.obs.scenario.action), j.obs.theta)
     row = {
         "variant": j.obs.scenario.variant,
         "model": LABELS[j.kind],
@@ -162,10 +162,10 @@ def _judge_row(j) -> dict:
     return row
 
 
-def _angle_error(r: mirror.Response | None, truth: mirror.Response) -> float:
+def _angle_error(r: execution.Response | None, truth: execution.Response) -> float:
     if r is None or r.action != truth.action:
         return math.nan
-    return math.degrees(float(mirror.angle_between(r.theta, truth.theta)))
+    return math.degrees(float(execution.angle_between(r.theta, truth.theta)))
 
 
 def summarize(errors: Sequence[dict], runs: Sequence[dict]) -> list[dict]:

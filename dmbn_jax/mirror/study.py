@@ -29,7 +29,7 @@ from dmbn_jax.analysis.eval_sets import IMAGE_ONLY, EvalSet, load_eval_set
 from dmbn_jax.analysis.models import Model, predict_trajectories
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, normalised_time
-from dmbn_jax.mirror import execution as mirror
+from dmbn_jax.mirror import execution
 from dmbn_jax.mirror.execution import Executed, Executor, Library, Response
 from dmbn_jax.mirror.figures import scenario_figure
 from dmbn_jax.mirror.scenarios import Observation
@@ -74,7 +74,7 @@ class Options:
 
 @dataclasses.dataclass(frozen=True)
 class Judged:
-    """One imagined trajectory and its judgement (see mirror.py). images / joints: the
+    """One imagined trajectory and its judgement (see execution.py). images / joints: the
     prediction (kept for figures only, else None); nearest: library position; executed: None for
     a model without joints."""
 
@@ -179,7 +179,7 @@ class Calibration:
 
     @property
     def threshold(self) -> float:
-        return mirror.disturbed_threshold(self.distances)
+        return execution.disturbed_threshold(self.distances)
 
 
 def calibrate(model: Model, calib: EvalSet, lib: Library, chunk: int) -> Calibration:
@@ -189,7 +189,7 @@ def calibrate(model: Model, calib: EvalSet, lib: Library, chunk: int) -> Calibra
     for back in range(CALIBRATION_STEPS):
         cond = np.maximum(calib.cond - back, 0)
         images = predict(model, calib.data, cond, chunk)["image"]
-        near, dist = mirror.nearest(images, lib, calib.data.lengths)
+        near, dist = execution.nearest(images, lib, calib.data.lengths)
         first = near if first is None else first
         out.append(dist)
     return Calibration(np.concatenate(out), first)
@@ -205,8 +205,8 @@ def own_actions_recognised(
         r = lib.response(int(cal.nearest[i]))
         if r.action == dataset.actions[int(e)]:
             action += 1
-            diff = mirror.angle_between(r.theta, float(dataset.thetas[int(e)]))
-            angle += int(diff <= mirror.ANGLE_TOLERANCE)
+            diff = execution.angle_between(r.theta, float(dataset.thetas[int(e)]))
+            angle += int(diff <= execution.ANGLE_TOLERANCE)
     return action, angle
 
 
@@ -246,7 +246,7 @@ def judge_predictions(
     """Judge predictions: pred 'image' [N, T, H, W, 3] in [0, 1] and, when there, 'joint'
     [N, T, 7] (executed), one per observation."""
     lengths = np.array([len(o.images) for o in observations])
-    near, dist = mirror.nearest(pred["image"], lib, lengths)
+    near, dist = execution.nearest(pred["image"], lib, lengths)
     executed: list[Executed | None] = [None] * len(observations)
     if "joint" in pred:
         executed = executor.run(pred["joint"])
@@ -254,12 +254,12 @@ def judge_predictions(
     for i, o in enumerate(observations):
         response = lib.response(int(near[i]))
         disturbed = bool(dist[i] > threshold)
-        image_verdict = mirror.verdict(response, o.expected, disturbed)
+        image_verdict = execution.verdict(response, o.expected, disturbed)
         ex = executed[i]
-        joint_verdict = "" if ex is None else mirror.verdict(ex.response, o.expected)
+        joint_verdict = "" if ex is None else execution.verdict(ex.response, o.expected)
         imitation = None
         if ex is not None and image_verdict == "egocentric":
-            imitation = mirror.imitation_success(ex, o.scenario.action, o.observed)
+            imitation = execution.imitation_success(ex, o.scenario.action, o.observed)
         out.append(
             Judged(
                 kind=kind,
@@ -293,7 +293,8 @@ def mean_prediction(dataset: Dataset, specs, split: str, lengths: Sequence[int])
         x = np.asarray(data.arrays[name])
         scale = 255.0 if name == "image" else 1.0
         by_length = {
-            int(n): mirror.phase_frames(x, train_lengths, int(n)).mean(0, dtype=np.float32) / scale
+            int(n): execution.phase_frames(x, train_lengths, int(n)).mean(0, dtype=np.float32)
+            / scale
             for n in np.unique(lengths)
         }
         arr = np.zeros((len(lengths), steps, *x.shape[2:]), np.float32)
@@ -304,7 +305,7 @@ def mean_prediction(dataset: Dataset, specs, split: str, lengths: Sequence[int])
 
 
 def _deg(angle: float) -> float:
-    return math.degrees(float(mirror.wrap(angle))) if not math.isnan(angle) else math.nan
+    return math.degrees(float(execution.wrap(angle))) if not math.isnan(angle) else math.nan
 
 
 def judgement_row(j: Judged, lib: Library) -> dict:
@@ -340,7 +341,7 @@ def judgement_row(j: Judged, lib: Library) -> dict:
 
 def _count(items: Sequence[Judged], judge: str) -> dict[str, int]:
     key = "image_verdict" if judge == "images" else "joint_verdict"
-    return {v: sum(getattr(j, key) == v for j in items) for v in mirror.VERDICTS}
+    return {v: sum(getattr(j, key) == v for j in items) for v in execution.VERDICTS}
 
 
 def summary_rows(judged: Sequence[Judged]) -> list[dict]:
@@ -409,7 +410,7 @@ def table1_rows(judged: Sequence[Judged]) -> list[dict]:
 
 def imitation_rows(judged: Sequence[Judged]) -> list[dict]:
     """Executed imitation per model and scenario: of the egocentric responses (by the images),
-    how many executed imitate the observed agent (mirror.imitation_success)."""
+    how many executed imitate the observed agent (execution.imitation_success)."""
     rows = []
     for kind in KINDS:
         scenarios = list(dict.fromkeys(j.obs.scenario.name for j in judged if j.kind == kind))
@@ -486,7 +487,7 @@ def run(
             "training_trajectories": int(lib.images.shape[0]),
             "calibration": f"{calib.split} split, {calib.num_episodes} episodes x "
             f"{CALIBRATION_STEPS} conditioning steps",
-            "thresholds": mirror.THRESHOLDS,
+            "thresholds": execution.THRESHOLDS,
             "models": {
                 LABELS[k]: {str(s): str(m.workdir) for s, m in v.items()} for k, v in models.items()
             },
@@ -527,7 +528,7 @@ def baseline_calibration(dataset, model, calib: EvalSet, lib: Library) -> dict:
     prediction that ignores its input (the chance level of own_action_right)."""
     lengths = np.asarray(calib.data.lengths)
     pred = mean_prediction(dataset, model.specs, model.config.data.train_split, lengths)
-    near, dist = mirror.nearest(pred["image"], lib, lengths)
+    near, dist = execution.nearest(pred["image"], lib, lengths)
     cal = Calibration(dist, near)
     return calibration_row(LABELS["mean"], "-", cal, calib, dataset, lib, threshold=math.inf)
 

@@ -8,7 +8,7 @@ of every training trajectory:
 - latent matching: the frame whose DMBN image encoding R^image (of the frame at its own time)
   is nearest (squared Euclidean) to the observed image's encoding, per model and seed.
 The matched frame's trajectory is our own action (push / grasp at its angle); the mirror judge
-(`mirror.verdict`) says whether it is egocentric, effect-based or other.
+(`execution.verdict`) says whether it is egocentric, effect-based or other.
 
 A matching library is the training split (``matching_set``). Outputs: matches.csv/.md (one row
 per case, method and seed), summary.csv/.md (verdict counts over seeds), fig_temp_matching.png,
@@ -28,7 +28,7 @@ from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.baselines import retrieval
 from dmbn_jax.data import Dataset
 from dmbn_jax.figures.plots import _image_axis, frame_steps, style
-from dmbn_jax.mirror import execution as mirror
+from dmbn_jax.mirror import execution
 from dmbn_jax.mirror.scenarios import Observation
 from dmbn_jax.mirror.study import LABELS, observation_data
 from dmbn_jax.training.input_pipeline import load_trajectories
@@ -101,7 +101,7 @@ def latent_match(model: Model, obs: TrajectoryData, cond: int, library: np.ndarr
 
 
 def match_row(case_obs: Observation, method: str, model_label: str, seed, m: Match, ms) -> dict:
-    response = mirror.Response(ms.actions[m.episode], float(ms.thetas[m.episode]))
+    response = execution.Response(ms.actions[m.episode], float(ms.thetas[m.episode]))
     return {
         "case": case_obs.scenario.case,
         "scenario": case_obs.scenario.name,
@@ -114,7 +114,7 @@ def match_row(case_obs: Observation, method: str, model_label: str, seed, m: Mat
         "distance": m.distance,
         "egocentric": str(case_obs.expected["egocentric"]),
         "effect_based": str(case_obs.expected["effect-based"]),
-        "verdict": mirror.verdict(response, case_obs.expected),
+        "verdict": execution.verdict(response, case_obs.expected),
     }
 
 
@@ -167,7 +167,7 @@ def run(
             "pixel": "mean squared pixel difference, [0, 1] units",
             "latent": "squared Euclidean distance of DMBN image encodings R^image",
             "figure": "latent rows show each model's first seed",
-            "thresholds": mirror.THRESHOLDS,
+            "thresholds": execution.THRESHOLDS,
         },
     )
     return md
@@ -186,7 +186,7 @@ def summarize(rows: Sequence[dict]) -> list[dict]:
                 "method": method,
                 "model": model,
                 "matches": len(sel),
-                **{v: sum(r["verdict"] == v for r in sel) for v in mirror.VERDICTS[:3]},
+                **{v: sum(r["verdict"] == v for r in sel) for v in execution.VERDICTS[:3]},
             }
         )
     return out
@@ -218,9 +218,11 @@ def matching_figure(cases, obs_data, shown: Mapping, ms: MatchingSet, num_frames
                 axes[r, 1].set_ylabel(method, fontsize=7)
                 for c, s in enumerate(steps):
                     _image_axis(axes[r, c + 2], frames[s], f"(c) t={s}" if r == 0 else None)
-                response = mirror.Response(ms.actions[m.episode], float(ms.thetas[m.episode]))
+                response = execution.Response(ms.actions[m.episode], float(ms.thetas[m.episode]))
                 axes[r, -1].set_title(
-                    f"{response}: {mirror.verdict(response, o.expected)}", fontsize=7, loc="right"
+                    f"{response}: {execution.verdict(response, o.expected)}",
+                    fontsize=7,
+                    loc="right",
                 )
             block.suptitle(
                 f"{o.scenario.case} ({o.scenario.name}): egocentric = {o.expected['egocentric']},"

@@ -8,19 +8,22 @@ Each ``experiments/*.py`` command ends with::
 `run` is ``absl.app.run`` around ``main``: an error of the kinds a user can cause (`ERRORS`:
 a bad config or input, a path, a permission, a full disk, a workdir in use, an unreadable
 checkpoint, a non-finite loss, a simulator that cannot start) prints ``error: <message>`` to
-stderr and exits with status 2. ``--traceback`` (or ``DMBN_DEBUG=1``) lets it propagate with
-its full trace instead. A training stopped by SIGTERM (a checkpoint saved first,
-training/loop.py) prints its message and exits with 128 + the signal (143), as a process
-killed by it would. Anything else is a bug and keeps its traceback. ``main`` itself is left
-as it is, so tests call it and see the exceptions.
+stderr and exits with status 2. So do bad flags (`parse_flags`: an unknown or missing flag, a
+``--config.*`` override naming no field, with the nearest one, a config file that is missing
+or does not load), before any work. ``--traceback`` (or ``DMBN_DEBUG=1``) lets it propagate
+with its full trace instead. A training stopped by SIGTERM or SIGINT (Ctrl-C; a checkpoint
+saved first, training/loop.py) prints its message and exits with 128 + the signal (143, 130),
+as a process killed by it would. Anything else is a bug and keeps its traceback. ``main``
+itself is left as it is, so tests call it and see the exceptions.
 """
 
 from __future__ import annotations
 
+import difflib
 import functools
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from absl import app, flags
 
@@ -52,8 +55,9 @@ def _loaded(module: str, name: str) -> type | None:
 
 
 def show_traceback() -> bool:
-    """--traceback, or $DMBN_DEBUG set to anything but '' / '0'."""
-    flag = TRACEBACK.value if flags.FLAGS.is_parsed() else False
+    """--traceback, or $DMBN_DEBUG set to anything but '' / '0' (before the flags are parsed:
+    --traceback among the arguments)."""
+    flag = TRACEBACK.value if flags.FLAGS.is_parsed() else "--traceback" in sys.argv[1:]
     return bool(flag) or os.environ.get(ENV_DEBUG, "") not in ("", "0")
 
 
@@ -112,9 +116,99 @@ def guarded(main: Callable[[list[str]], None]) -> Callable[[list[str]], None]:
     return wrapper
 
 
+def _fail(text: str) -> None:
+    print(f"error: {text}", file=sys.stderr)
+    sys.exit(EXIT_ERROR)
+
+
+def _config_flags(argv: Sequence[str]) -> dict[str, str]:
+    """Config-file flags given in ``argv`` (name -> value), e.g. {'config': 'x.py:arg'}."""
+    out = {}
+    for arg in argv[1:]:
+        name, eq, value = arg.lstrip("-").partition("=")
+        known = eq and "." not in name and name in flags.FLAGS
+        if known and type(flags.FLAGS[name]).__name__ == "_ConfigFlag":  # ml_collections'
+            out[name] = value
+    return out
+
+
+def unknown_field(config, path: str, flag: str = "config") -> str | None:
+    """What is wrong with the override ``--<flag>.<path>`` of ``config`` (None: every segment
+    of the dotted ``path`` exists), naming the nearest valid key."""
+    node, done = config, []
+    for part in path.split("."):
+        keys = list(node.keys()) if hasattr(node, "keys") else []
+        if part in keys:
+            node, done = node[part], [*done, part]
+            continue
+        where = ".".join(done) or "the config"
+        if not keys:
+            return f"{where} is a value ({type(node).__name__}), not a section"
+        near = difflib.get_close_matches(part, [str(k) for k in keys], n=1, cutoff=0.5)
+        rest = path.split(".")[len(done) + 1 :]
+        if near:
+            key = ".".join([*done, near[0], *rest])
+            return f"no field {part!r} in {where}; did you mean --{flag}.{key}?"
+        return f"no field {part!r} in {where}; its fields: {', '.join(sorted(map(str, keys)))}"
+    return None
+
+
+def _override_message(argv: Sequence[str]) -> str | None:
+    """The one line for a ``--<config>.<path>=...`` override that names no field."""
+    given = _config_flags(argv)
+    for arg in argv[1:]:
+        name = arg.lstrip("-").partition("=")[0]
+        base, _, path = name.partition(".")
+        if not path or base not in given:
+            continue
+        try:
+            config = flags.FLAGS[base].parser.parse(given[base])
+        except Exception:  # noqa: BLE001 (its own error is reported instead)
+            return None
+        problem = unknown_field(config, path, base)
+        if problem:
+            return f"--{name}: {problem} (see get_config() in {given[base].partition(':')[0]})"
+    return None
+
+
+def _flag_message(err: Exception) -> str:
+    """One line for absl's flag errors (their text may embed a config file's traceback)."""
+    text = str(err).strip()
+    if "must have a value other than None" in text:
+        name = text.split("=", 1)[0].removeprefix("flag ").strip()
+        return f"{name} is required"
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    head = lines[0].removesuffix(" Error whilst parsing config file:") if lines else text
+    if len(lines) > 1 and "Traceback" in text:  # a config file that failed: its last line
+        head = head.rstrip(":") + f": the config file failed to load ({lines[-1]})"
+        if "positional argument" in lines[-1]:
+            head += "; the part after ':' is passed to its get_config()"
+    return head
+
+
+def parse_flags(argv: list[str]) -> list[str]:
+    """``absl.flags.FLAGS(argv)`` whose errors (an unknown or missing flag, a bad value, a
+    ``--config.*`` typo, a config file that does not load) print one ``error:`` line and exit
+    2; ``--traceback`` / $DMBN_DEBUG: the trace. --help and friends exit as absl makes them."""
+    try:
+        rest = flags.FLAGS(argv)
+        for name in _config_flags(argv):
+            flags.FLAGS[name].value  # noqa: B018 (a config file that failed to load raises here)
+        return rest
+    except (flags.Error, KeyError, AttributeError, TypeError, OSError) as err:
+        if show_traceback():
+            raise
+        if isinstance(err, flags.Error):
+            _fail(_flag_message(err))
+        _fail(_override_message(argv) or message(err).splitlines()[0])
+    raise AssertionError("unreachable")
+
+
 def run(main: Callable[[list[str]], None]) -> None:
-    """``absl.app.run(guarded(main))``: the last line of every command."""
-    app.run(guarded(main))
+    """``absl.app.run(guarded(main))`` with `parse_flags`: the last line of every command.
+    --traceback is listed in the command's own --help (a key flag of its main module)."""
+    flags.FLAGS.register_key_flag_for_module(sys.argv[0], flags.FLAGS["traceback"])
+    app.run(guarded(main), flags_parser=parse_flags)
 
 
 def import_simulator():

@@ -45,7 +45,13 @@ class _RepoPaths:
         self._parser = parser
 
     def parse(self, path):
-        return self._parser.parse(repo_config_path(path))
+        resolved = repo_config_path(path)
+        file = resolved.partition(":")[0]
+        if not os.path.isfile(file):  # ml_collections would report its internal module name
+            raise ValueError(
+                f"no config file {file!r} (looked in the current directory and in {REPO_ROOT})"
+            )
+        return self._parser.parse(resolved)
 
     def __getattr__(self, name):
         return getattr(self._parser, name)

@@ -36,15 +36,18 @@ def main(argv: list[str]) -> None:
         print(format_alignment(measure_alignment(_SRC.value, workers=_WORKERS.value)))
         return
     if _OUT.value is None:
-        raise app.UsageError("--out is required")
+        raise ValueError("--out is required (unless --check_alignment)")
     start = time.perf_counter()
-    ds = import_reference(
-        _SRC.value,
-        _OUT.value,
-        overwrite=_OVERWRITE.value,
-        frame_offset=_FRAME_OFFSET.value,
-        workers=_WORKERS.value,
-    )
+    try:
+        ds = import_reference(
+            _SRC.value,
+            _OUT.value,
+            overwrite=_OVERWRITE.value,
+            frame_offset=_FRAME_OFFSET.value,
+            workers=_WORKERS.value,
+        )
+    except FileExistsError as err:  # the library names its argument; a user passes the flag
+        raise FileExistsError(str(err).replace("overwrite=True", "--overwrite")) from None
     print(format_summary(ds))
     print(frame_report(ds))
     print(f"wall time: {time.perf_counter() - start:.1f} s")

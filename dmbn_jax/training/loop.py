@@ -4,10 +4,12 @@ Each step's metrics are checked one step late, so the host never stalls the devi
 evaluation or checkpoint boundary checks at once. A non-finite step raises NonFiniteLossError
 before anything is saved after it, so the last good checkpoint stays in place.
 
-SIGTERM (a preemption, a scheduler's stop) does not kill the loop: it finishes the step under
-way, checks it, saves a checkpoint of it and raises TrainingInterrupted, so the run resumes
-exactly there. Only in a single-process run (several processes would have to agree on the
-step), and only when the loop runs in the main thread (where Python delivers signals).
+SIGTERM (a preemption, a scheduler's stop) and SIGINT (Ctrl-C) do not kill the loop: it
+finishes the step under way, checks it, saves a checkpoint of it and raises TrainingInterrupted,
+so the run resumes exactly there. A second Ctrl-C while that happens raises KeyboardInterrupt
+at once (nothing more is saved). Only in a single-process run (several processes would have to
+agree on the step), and only when the loop runs in the main thread (where Python delivers
+signals).
 
 ``CollapseDetector`` watches the logged and validation metrics (``LoopHooks.watch``) and warns,
 naming the step, when training looks collapsed: a validation error no better than predicting
@@ -56,10 +58,12 @@ class StopRequest:
 
 
 @contextlib.contextmanager
-def stop_on_signal(signums: tuple[int, ...] = (signal.SIGTERM,)) -> Iterator[StopRequest]:
+def stop_on_signal(
+    signums: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT),
+) -> Iterator[StopRequest]:
     """``with stop_on_signal() as stop:`` the signals only set ``stop.signum`` while the block
-    runs; the previous handlers are put back after. A no-op outside the main thread and in a
-    multi-process run."""
+    runs (a second SIGINT raises KeyboardInterrupt: Ctrl-C twice stops at once); the previous
+    handlers are put back after. A no-op outside the main thread and in a multi-process run."""
     request = StopRequest()
     if threading.current_thread() is not threading.main_thread() or jax.process_count() > 1:
         yield request
@@ -67,6 +71,8 @@ def stop_on_signal(signums: tuple[int, ...] = (signal.SIGTERM,)) -> Iterator[Sto
 
     def handler(signum, frame):
         del frame
+        if signum == signal.SIGINT and request.signum is not None:
+            raise KeyboardInterrupt
         request.signum = signum
 
     previous = {s: signal.signal(s, handler) for s in signums}

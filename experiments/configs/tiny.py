@@ -54,4 +54,9 @@ def tiny_train_config(
 
 def get_config(dataset: str = "") -> ml_collections.ConfigDict:
     """``tiny_train_config`` on the dataset directory given after the file name."""
+    if not dataset:
+        raise ValueError(
+            "tiny.py needs a dataset directory after its name: "
+            "--config=experiments/configs/tiny.py:<dataset dir>"
+        )
     return tiny_train_config(dataset)

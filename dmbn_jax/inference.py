@@ -52,16 +52,54 @@ def restore(
 ) -> tuple[ml_collections.ConfigDict, Any]:
     """(config, params) of a training workdir; which: 'best' (latest if none) or 'latest'."""
     config = ckpt_lib.load_config(workdir)
-    model_config = DMBNConfig.from_config(config.model)
-    template = jax.eval_shape(
+    template = params_template(DMBNConfig.from_config(config.model))
+    for attempt in range(2):  # once more if a training in the workdir rotated the steps away
+        with ckpt_lib.quiet_orbax():
+            checkpointer = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
+        try:
+            _, params = checkpointer.restore_params(template, which=which)
+            return config, params
+        except ckpt_lib.CheckpointError:
+            if attempt:
+                raise
+        finally:
+            checkpointer.close()
+    raise AssertionError("unreachable")
+
+
+@functools.lru_cache(maxsize=16)
+def params_template(model_config: DMBNConfig):
+    """The shapes and dtypes of the parameters of ``model_config`` (jax.ShapeDtypeStruct)."""
+    return jax.eval_shape(
         lambda: DMBN(model_config).init(jax.random.PRNGKey(0), *dummy_inputs(model_config))
     )["params"]
-    checkpointer = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
+
+
+def check_params(params, model_config: DMBNConfig) -> None:
+    """ValueError naming the first parameter that ``model_config``'s model does not have, lacks,
+    or has with another shape (params of another model or config), before anything compiles."""
+    want = {jax.tree_util.keystr(k): v for k, v in _leaves(params_template(model_config))}
     try:
-        _, params = checkpointer.restore_params(template, which=which)
-    finally:
-        checkpointer.close()
-    return config, params
+        have = {jax.tree_util.keystr(k): v for k, v in _leaves(params)}
+    except TypeError as err:
+        raise ValueError(f"params must be a tree of arrays ({err})") from None
+    for name in sorted(set(want) | set(have)):
+        if name not in have:
+            problem = "is missing"
+        elif name not in want:
+            problem = "is not a parameter of this model"
+        elif tuple(np.shape(have[name])) != tuple(want[name].shape):
+            problem = f"has shape {tuple(np.shape(have[name]))}, this model's is {want[name].shape}"
+        else:
+            continue
+        raise ValueError(
+            f"params do not fit the config's model: params{name} {problem} (params of "
+            "another run or config? restore(workdir) gives both of one run)"
+        )
+
+
+def _leaves(tree) -> list:
+    return jax.tree_util.tree_flatten_with_path(tree)[0]
 
 
 def model_config_of(config) -> DMBNConfig:
@@ -293,6 +331,7 @@ def predict_batch(
     """
     model_config = model_config_of(config)
     specs = model_config.specs
+    check_params(params, model_config)
     obs, obs_t, obs_mask = pack_observations(specs, observations)
     s, m = obs_t.shape[0], len(specs)
     w = _availability(specs, availability, s)

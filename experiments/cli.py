@@ -25,7 +25,6 @@ from absl import flags
 from dmbn_jax.analysis.models import Model, Trainable, load_model, model_kind
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, load_dataset
-from dmbn_jax.training import checkpoint as ckpt_lib
 from experiments import datasets, runtime_flags, trainers
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -170,8 +169,7 @@ def _dataset(common: Common, kinds: tuple[str, ...]) -> Dataset:
     for kind in kinds:
         workdir = given_workdir(common, kind)
         if workdir is not None:
-            run = ckpt_lib.load_config(workdir)
-            return datasets.resolve_dataset(run.data, workdir)
+            return datasets.run_dataset(workdir)
     return datasets.resolve_dataset(run_config(common, kinds[0]).data, common.workdir)
 
 

@@ -18,16 +18,23 @@ from absl import logging as absl_logging
 
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.logging import JSONL_NAME, TENSORBOARD_DIR
+from experiments import entry
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROJECT_DIRS = tuple(f"{REPO_ROOT / name}{os.sep}" for name in ("dmbn_jax", "envs", "experiments"))
 
 
 class ProjectInfoOnly(logging.Filter):
-    """Keeps warnings and errors of everyone, INFO and below only from the project's files."""
+    """Keeps warnings and errors of everyone, INFO and below only from the project's files.
+    Other libraries' errors with a traceback (orbax logs each of its threads' failures so, and
+    raises the error in the main thread too, which the command reports in one line) are kept
+    only with --traceback / $DMBN_DEBUG."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return record.levelno >= logging.WARNING or record.pathname.startswith(PROJECT_DIRS)
+        ours = record.pathname.startswith(PROJECT_DIRS)
+        if not ours and record.exc_info and not entry.show_traceback():
+            return False
+        return record.levelno >= logging.WARNING or ours
 
 
 class PlainFormatter(logging.Formatter):

@@ -21,8 +21,10 @@ import jax
 import ml_collections
 
 from dmbn_jax.data import Dataset, load_dataset
+from dmbn_jax.data.reader import recorded_dataset
 from dmbn_jax.data.reference_import import import_reference
 from dmbn_jax.data.reference_paths import find_reference_src, reference_found
+from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import sharding
 from experiments import entry
 from experiments.configs import collect as collect_config
@@ -71,6 +73,14 @@ def _resolve_here(data_config: ml_collections.ConfigDict, workdir: pathlib.Path)
     if not path.exists():
         raise FileNotFoundError(f"dataset {path} (config.data.source) does not exist")
     return load_dataset(path)
+
+
+def run_dataset(workdir: str | os.PathLike) -> Dataset:
+    """The dataset a training run trained on: the one its dataset.json records, else (a run of
+    a version without it) its config's ``data.source`` resolved again."""
+    if recorded_dataset(workdir) is not None:
+        return load_dataset(workdir)
+    return resolve_dataset(ckpt_lib.load_config(workdir).data, workdir)
 
 
 def resolve_dataset(data_config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> Dataset:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import difflib
 import functools
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 
@@ -104,6 +105,11 @@ def guarded(main: Callable[[list[str]], None]) -> Callable[[list[str]], None]:
             main(argv)
         except app.UsageError:
             raise  # absl prints the usage line itself
+        except KeyboardInterrupt:  # Ctrl-C outside a training loop (which saves and stops)
+            if show_traceback():
+                raise
+            print("error: interrupted (Ctrl-C)", file=sys.stderr)
+            sys.exit(128 + signal.SIGINT)
         except Exception as err:  # noqa: BLE001 (sorted below: user errors vs bugs)
             if _is(err, "dmbn_jax.training.loop", "TrainingInterrupted"):
                 print(f"error: {err}", file=sys.stderr)

@@ -20,25 +20,33 @@
 #
 # The same file is a notebook (`experiments/explore.ipynb`, plots inline) and a command
 # (`python -m experiments.explore --workdir=runs/quickstart`, figures written to files; `--help`
-# lists the flags). In the notebook the parameters come from environment variables:
-#
-# | flag | variable | meaning | default |
-# | --- | --- | --- | --- |
-# | `--workdir` | `DMBN_WORKDIR` | a DMBN run (`experiments.train`) | `runs/quickstart` |
-# | `--data` | `DMBN_DATA` | dataset directory (else the run's own `config.data.source`) | |
-# | `--split` | `DMBN_SPLIT` | split to look at | `test` |
-# | `--episodes` | `DMBN_EPISODES` | positions in the split, comma separated | `0,1` |
-# | `--out` | `DMBN_OUT` | where figures and the GIF go | `<workdir>/explore` |
-# | `--fps` | `DMBN_FPS` | frames per second of the GIF | `10` |
+# lists the flags). Its parameters are the variables of the next cell: in the notebook, edit
+# them there; as a command, the flags of the same names (lower case) set them, with the same
+# defaults, and its errors are one `error:` line as every command's (`--traceback` for the
+# trace).
 #
 # This file is the source; `experiments/explore.ipynb` is generated from it with
 # `jupytext --to ipynb experiments/explore.py`.
 
 # %%
-import argparse
-import os
 import pathlib
+import runpy
 import sys
+
+WORKDIR = "runs/quickstart"  # a DMBN run (experiments.train)
+DATA = ""  # dataset directory ("": the one the run trained on)
+SPLIT = "test"  # the split to look at
+EPISODES = "0,1"  # positions in the split, comma separated
+OUT = ""  # where figures and the GIF go ("": <WORKDIR>/explore)
+FPS = 10.0  # frames per second of the GIF
+HELP = {
+    "WORKDIR": "A DMBN training workdir from experiments.train.",
+    "DATA": "Dataset directory (default: the one the run trained on).",
+    "SPLIT": "The split to look at.",
+    "EPISODES": "Positions in the split, comma separated.",
+    "OUT": "Folder for the figures and the GIF (default: <workdir>/explore).",
+    "FPS": "Frames per second of the GIF.",
+}
 
 
 def in_notebook() -> bool:
@@ -48,53 +56,49 @@ def in_notebook() -> bool:
     return shell is not None and "IPKernelApp" in shell.config
 
 
+def explore(**parameters) -> dict:
+    """This file's cells run with ``parameters`` (e.g. WORKDIR=...) in place of the defaults
+    above, as the command runs them; returns their variables."""
+    return runpy.run_path(__file__, init_globals={"GIVEN": parameters}, run_name="explore")
+
+
 IN_NOTEBOOK = in_notebook()
+if __name__ == "__main__" and not IN_NOTEBOOK:  # the command: flags set the parameters
+    from absl import app, flags
 
+    from experiments import entry
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    """The parameters: flags as a command, environment variables (or defaults) as flag defaults."""
-    env = os.environ.get
-    parser = argparse.ArgumentParser(
-        prog="python -m experiments.explore",
-        description="Restore a DMBN run, predict whole episodes from one image and one joint "
-        "reading, plot predicted vs true joints and frames, and write an animated GIF.",
-    )
-    parser.add_argument(
-        "--workdir",
-        default=env("DMBN_WORKDIR", "runs/quickstart"),
-        help="a DMBN training workdir from experiments.train ($DMBN_WORKDIR; runs/quickstart)",
-    )
-    parser.add_argument(
-        "--data",
-        default=env("DMBN_DATA", ""),
-        help="dataset directory ($DMBN_DATA; default: the run's config.data.source)",
-    )
-    parser.add_argument("--split", default=env("DMBN_SPLIT", "test"), help="split ($DMBN_SPLIT)")
-    parser.add_argument(
-        "--episodes",
-        default=env("DMBN_EPISODES", "0,1"),
-        help="positions in the split, comma separated ($DMBN_EPISODES; 0,1)",
-    )
-    parser.add_argument(
-        "--out",
-        default=env("DMBN_OUT", ""),
-        help="folder for the figures and the GIF ($DMBN_OUT; default <workdir>/explore)",
-    )
-    parser.add_argument(
-        "--fps", type=float, default=float(env("DMBN_FPS", "10")), help="GIF frames per second"
-    )
-    args = parser.parse_args(argv)
-    if args.fps <= 0:
-        parser.error(f"--fps must be > 0, got {args.fps}")
-    try:
-        args.episodes = [int(e) for e in args.episodes.split(",") if e.strip()]
-    except ValueError:
-        parser.error(f"--episodes must be comma-separated integers, got {args.episodes!r}")
-    return args
+    _FLAGS = {
+        name: (flags.DEFINE_float if isinstance(value, float) else flags.DEFINE_string)(
+            name.lower(), value, HELP[name]
+        )
+        for name, value in globals().items()
+        if name in HELP
+    }
 
+    def main(argv: list[str]) -> None:
+        if len(argv) > 1:
+            raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+        explore(**{name: flag.value for name, flag in _FLAGS.items()})
 
-# In the notebook the kernel's own arguments are not ours: defaults (environment) only.
-ARGS = parse_args([] if IN_NOTEBOOK else None)
+    entry.run(main)
+globals().update(globals().get("GIVEN", {}))  # the command's values (explore() above)
+
+# Checked before any work: a bad parameter is one error, nothing written.
+WORKDIR = pathlib.Path(WORKDIR)
+if not (WORKDIR / "config.json").is_file():
+    raise FileNotFoundError(
+        f"WORKDIR (--workdir) {WORKDIR} is not a training workdir (no config.json)"
+    )
+if FPS <= 0:
+    raise ValueError(f"FPS (--fps) must be > 0, got {FPS}")
+try:
+    EPISODES = [int(e) for e in str(EPISODES).split(",") if e.strip()]
+except ValueError:
+    raise ValueError(
+        f"EPISODES (--episodes) must be comma-separated integers, got {EPISODES!r}"
+    ) from None
+OUT = pathlib.Path(OUT or WORKDIR / "explore")
 
 # %%
 import jax  # noqa: E402  (after the flags: --help needs nothing heavy)
@@ -122,10 +126,6 @@ from dmbn_jax.inference import pack_observations, predict_batch, restore  # noqa
 from dmbn_jax.model import DMBN, DMBNConfig, from_model_units  # noqa: E402
 from experiments import datasets  # noqa: E402
 
-WORKDIR = pathlib.Path(ARGS.workdir)
-DATA, SPLIT, EPISODES = ARGS.data, ARGS.split, ARGS.episodes
-OUT = pathlib.Path(ARGS.out or WORKDIR / "explore")
-OUT.mkdir(parents=True, exist_ok=True)
 print(f"run {WORKDIR}, split {SPLIT!r}, episodes {EPISODES}, outputs in {OUT}")
 
 # %% [markdown]
@@ -138,8 +138,9 @@ print(f"run {WORKDIR}, split {SPLIT!r}, episodes {EPISODES}, outputs in {OUT}")
 config, params = restore(WORKDIR)
 model_config = DMBNConfig.from_config(config.model)  # the typed, validated model config
 specs = model_config.specs
-dataset = load_dataset(DATA) if DATA else datasets.resolve_dataset(config.data, WORKDIR)
+dataset = load_dataset(DATA) if DATA else datasets.run_dataset(WORKDIR)  # the one it trained on
 ev = load_eval_set(dataset, SPLIT, specs, config.eval).take(EPISODES)
+OUT.mkdir(parents=True, exist_ok=True)
 lengths = np.asarray(ev.data.lengths)
 print("modalities:", {n: s.shape for n, s in specs.items()})
 print("episodes:", list(zip(ev.actions, lengths.tolist(), ev.cond.tolist(), strict=True)))
@@ -279,8 +280,8 @@ gif_path = OUT / "imagined_vs_true.gif"
 # identical consecutive frames are merged into one with their durations added.
 first, *rest = (Image.fromarray(f) for f in frames)
 with atomic_path(gif_path) as tmp:  # no half-written file if interrupted
-    first.save(tmp, save_all=True, append_images=rest, duration=round(1000 / ARGS.fps), loop=0)
-print(f"wrote {gif_path} ({len(frames)} frames at {ARGS.fps:g} fps)")
+    first.save(tmp, save_all=True, append_images=rest, duration=round(1000 / FPS), loop=0)
+print(f"wrote {gif_path} ({len(frames)} frames at {FPS:g} fps)")
 if IN_NOTEBOOK:
     from IPython.display import Image as ShowImage
     from IPython.display import display

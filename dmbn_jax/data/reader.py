@@ -256,14 +256,39 @@ class Dataset:
         return pad_episodes([self.episode(int(i)) for i in idx], names, idx)
 
 
+# In a training workdir: where the dataset it trains on is (training/checkpoint.record_dataset).
+DATASET_RECORD = "dataset.json"
+
+
+def recorded_dataset(path: str | os.PathLike) -> pathlib.Path | None:
+    """The dataset a training workdir records in its dataset.json (None: no record, or
+    ``path`` is a dataset itself). A relative record is relative to the workdir."""
+    root = pathlib.Path(path)
+    record = root / DATASET_RECORD
+    if (root / METADATA_FILE).is_file() or not record.is_file():
+        return None
+    try:
+        target = pathlib.Path(json.loads(record.read_text())["path"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise SchemaError(f"{record}: unreadable dataset record ({err})") from None
+    target = target if target.is_absolute() else root / target
+    if not target.is_dir():
+        raise MissingFileError(
+            f"{record} names the dataset {target}, which does not exist (moved? pass the "
+            "dataset's directory instead)"
+        )
+    return target
+
+
 def load_dataset(path: str | os.PathLike, verify_checksums: bool = True) -> Dataset:
     """Open a dataset, validating metadata, every file's shape/dtype/length/size and checksums.
+    ``path``: a dataset directory, or a training workdir (the dataset it records).
 
     Raises a DatasetError subclass naming the file and problem: MissingFileError,
     ArrayFileError (unreadable, truncated, wrong shape/dtype/length), ChecksumError,
     SchemaError (bad metadata, unknown schema version), IncompleteDatasetError.
     """
-    root = pathlib.Path(path)
+    root = recorded_dataset(path) or pathlib.Path(path)
     meta = read_metadata(root)
     for entry in meta["episodes"]:
         open_episode(root, entry, meta["modalities"], verify_checksums)

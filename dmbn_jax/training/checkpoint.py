@@ -4,6 +4,7 @@ Layout under the workdir:
     checkpoints/<step>/{params, state}   last ``keep`` full states (state = step, rng, opt_state)
     best/<step>/{params}                 parameters with the lowest validation metric so far
     config.json                          the run's config (written once, compared on resume)
+    dataset.json                         where its dataset is (`record_dataset`)
     damaged_checkpoints/<step>-<id>/     steps that could not be read, set aside on resume
 
 Damage. Orbax does not notice bytes changed inside its files (it restores them silently), so
@@ -11,16 +12,25 @@ every saved step also gets ``manifest.sha256.json`` (size and sha256 of each of 
 Restoring verifies the newest step against it and reads it; a step that fails either is
 skipped with a warning naming it, and the newest good one is used (`Checkpointer.restore`,
 `restore_params`; 'best' falls back to the latest). A step without a manifest (a run of an
-older version, or a crash between orbax's commit and the manifest) is only read.
+older version, a crash between orbax's commit and the manifest, or a step another process is
+saving right now) cannot be verified and is never loaded: an older verified step is used, or
+CheckpointError says why none can be. Reading parameters while another process trains in the
+workdir (`restore_params`) skips steps that are rotated away mid-read or not yet verified,
+without warnings (orbax's 'Metadata file does not exist' included).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import hashlib
 import json
+import logging as logging_std
 import os
 import pathlib
+import re
 import uuid
+from collections.abc import Iterator
 from typing import Any
 
 import jax
@@ -31,6 +41,7 @@ import orbax.checkpoint as ocp
 from absl import logging
 
 from dmbn_jax.data.atomic import write_json_atomic, write_text_atomic
+from dmbn_jax.data.reader import DATASET_RECORD
 
 CHECKPOINT_DIR = "checkpoints"
 BEST_DIR = "best"
@@ -99,15 +110,16 @@ class Checkpointer:
         step = int(jax.device_get(state.step))
         if step in self._last.all_steps():
             return
-        self._last.save(
-            step,
-            args=ocp.args.Composite(
-                params=ocp.args.StandardSave(state.params),
-                state=ocp.args.StandardSave(_state_tree(state)),
-            ),
-        )
-        self._last.wait_until_finished()
-        _write_manifest(self._last, step)
+        with _saving(self._last, step):
+            self._last.save(
+                step,
+                args=ocp.args.Composite(
+                    params=ocp.args.StandardSave(state.params),
+                    state=ocp.args.StandardSave(_state_tree(state)),
+                ),
+            )
+            self._last.wait_until_finished()
+            _write_manifest(self._last, step)
 
     def save_best(self, step: int, params: Any, value: float) -> bool:
         """Keep ``params`` if ``value`` (lower is better) beats the best so far; True if kept."""
@@ -120,13 +132,14 @@ class Checkpointer:
                 return False
         if step in self._best.all_steps():
             return False
-        self._best.save(
-            int(step),
-            args=ocp.args.Composite(params=ocp.args.StandardSave(params)),
-            metrics={"value": float(value)},
-        )
-        self._best.wait_until_finished()
-        _write_manifest(self._best, int(step))
+        with _saving(self._best, int(step)):
+            self._best.save(
+                int(step),
+                args=ocp.args.Composite(params=ocp.args.StandardSave(params)),
+                metrics={"value": float(value)},
+            )
+            self._best.wait_until_finished()
+            _write_manifest(self._best, int(step))
         return True
 
     def best_value(self) -> float | None:
@@ -178,29 +191,45 @@ class Checkpointer:
 
             return read
 
-        best = self._best.best_step()
-        if which == "best" and best is not None:
-            try:
-                return self._first_readable(self._best, [best], reader(self._best), "best")
-            except CheckpointError as err:
-                logging.warning("%s; using the latest checkpoint instead", err)
-        steps = sorted(self.all_steps(), reverse=True)
-        if not steps:
-            raise FileNotFoundError(f"no checkpoint under {self.workdir}")
-        return self._first_readable(self._last, steps, reader(self._last), "checkpoint")
+        with quiet_orbax():
+            best = self._best.best_step()
+            if which == "best" and best is not None:
+                try:
+                    return self._first_readable(
+                        self._best, [best], reader(self._best), "best", reader=True
+                    )
+                except CheckpointError as err:
+                    if pathlib.Path(self._best.directory, str(best)).is_dir():
+                        logging.warning("%s; using the latest checkpoint instead", err)
+            steps = sorted(self.all_steps(), reverse=True)
+            if not steps:
+                raise FileNotFoundError(f"no checkpoint under {self.workdir}")
+            return self._first_readable(
+                self._last, steps, reader(self._last), "checkpoint", reader=True
+            )
 
-    def _first_readable(self, manager, steps, read, what: str):
+    def _first_readable(self, manager, steps, read, what: str, reader: bool = False):
         """(step, read(step)) of the first of ``steps`` that verifies and reads; warns about
-        each one skipped (kept in self.damaged); CheckpointError if none does."""
+        each one skipped (kept in self.damaged); CheckpointError if none does. A step that
+        vanishes while it is read was rotated away by a training that saves: skipped without
+        a warning. ``reader`` (restoring parameters, perhaps while another process trains):
+        a step without its manifest (just saved, its manifest not yet written) is skipped
+        without a warning too, and not set aside."""
         problems = []
         for s in steps:
+            step_dir = pathlib.Path(manager.directory) / str(s)
             problem = verify_step(manager, s)
             if problem is None:
                 try:
                     return s, read(s)
                 except Exception as err:  # noqa: BLE001 (orbax/tensorstore raise many types)
                     problem = _first_line(err)
+                    if not step_dir.is_dir():
+                        problems.append(f"step {s}: removed while it was read")
+                        continue
             problems.append(f"step {s}: {problem}")
+            if reader and not (step_dir / MANIFEST_NAME).is_file():
+                continue
             self.damaged.append((manager, s))
             if s != steps[-1]:
                 logging.warning(
@@ -244,6 +273,56 @@ class Checkpointer:
     def close(self) -> None:
         self._last.close()
         self._best.close()
+
+
+class _DropMessages(logging_std.Filter):
+    def __init__(self, texts: tuple[str, ...]):
+        super().__init__()
+        self.texts = texts
+
+    def filter(self, record: logging_std.LogRecord) -> bool:
+        return not any(t in record.getMessage() for t in self.texts)
+
+
+@contextlib.contextmanager
+def quiet_orbax() -> Iterator[None]:
+    """Hide orbax's warnings about steps that are being written or removed ('Metadata file
+    does not exist', ...) while a workdir is read, perhaps as another process trains in it:
+    a reader skips such steps itself."""
+    drop = _DropMessages(("Metadata file does not exist", "does not exist or is not a directory"))
+    logger = logging_std.getLogger("absl")
+    logger.addFilter(drop)
+    try:
+        yield
+    finally:
+        logger.removeFilter(drop)
+
+
+# tensorstore reports a failed write as ValueError('...: <strerror> [os_error_code=<errno>]')
+_OS_ERROR_CODE = re.compile(r"\[os_error_code='?(\d+)'?\]")
+
+
+@contextlib.contextmanager
+def _saving(manager: ocp.CheckpointManager, step: int) -> Iterator[None]:
+    """A save whose failure to write (a full disk, a permission) is one OSError naming the
+    directory and step, the steps saved before it kept; orbax's thread traces stay out of it
+    (the command shows them with --traceback: the cause is chained)."""
+    try:
+        yield
+    except (OSError, ValueError) as err:
+        code = err.errno if isinstance(err, OSError) else None
+        found = _OS_ERROR_CODE.search(str(err))
+        code = code or (int(found.group(1)) if found else None)
+        if code is None:
+            raise
+        where = pathlib.Path(manager.directory)
+        kept = [s for s in manager.all_steps() if s != step]
+        last = f"step {max(kept)} is kept" if kept else "no earlier step was saved"
+        hint = "free space and run again to resume" if code == errno.ENOSPC else "run again"
+        raise OSError(
+            code,
+            f"cannot save step {step} in {where}: {os.strerror(code)} ({last}; {hint})",
+        ) from err
 
 
 def _state_tree(state) -> dict:
@@ -306,12 +385,17 @@ def _write_manifest(manager: ocp.CheckpointManager, step: int) -> None:
 
 
 def verify_step(manager: ocp.CheckpointManager, step: int) -> str | None:
-    """What is wrong with a saved step's files per its manifest (None: all match, or no
-    manifest to check against)."""
+    """What is wrong with a saved step's files per its manifest (None: all match). A step
+    without a manifest cannot be verified, so it is not read (its problem says why)."""
     step_dir = pathlib.Path(manager.directory) / str(step)
     path = step_dir / MANIFEST_NAME
+    if not step_dir.is_dir():
+        return "removed (rotated away by a training that saves)"
     if not path.is_file():
-        return None
+        return (
+            f"no {MANIFEST_NAME} to verify its files against (saved by a version without "
+            "manifests, or stopped between saving and verifying), so it is not loaded"
+        )
     try:
         files = json.loads(path.read_text())["files"]
     except (OSError, ValueError, KeyError, TypeError) as err:
@@ -360,6 +444,17 @@ def save_config(workdir: str | os.PathLike, config: ml_collections.ConfigDict) -
     )
 
 
+def record_dataset(workdir: str | os.PathLike, dataset: str | os.PathLike) -> pathlib.Path:
+    """Write ``<workdir>/dataset.json``: where the run's dataset is (relative when it is inside
+    the workdir, so the two move together), so that ``load_dataset(workdir)`` finds it."""
+    workdir, dataset = pathlib.Path(workdir), pathlib.Path(dataset).absolute()
+    try:
+        where = dataset.relative_to(workdir.absolute())
+    except ValueError:
+        where = dataset
+    return write_json_atomic(workdir / DATASET_RECORD, {"path": str(where)})
+
+
 def _read_config_json(path: pathlib.Path) -> dict:
     """A config.json's dict; ValueError naming the file if it is not a JSON object."""
     try:
@@ -371,6 +466,12 @@ def _read_config_json(path: pathlib.Path) -> dict:
         ) from None
     if not isinstance(tree, dict):
         raise ValueError(f"{path} does not hold a config (a JSON object)")
+    missing = [k for k in ("model", "train") if not isinstance(tree.get(k), dict)]
+    if missing:
+        raise ValueError(
+            f"{path} holds no run config (no {' or '.join(missing)} section); it is the run's "
+            "config: restore it from a copy, or use another --workdir"
+        )
     return tree
 
 

@@ -9,7 +9,9 @@ training only logs the arrays). View with ``tensorboard --logdir runs/`` (``pip 
 Each record is ``{"step": int, "split": str, "time": float, <name>: float, ...}``, one a line.
 A run that starts at step s (``start_step``: 0, or the step of the checkpoint it resumes) first
 repairs the JSONL file (`repair_jsonl`): a partial last line (a crash mid-write) and the records
-the interrupted run wrote after step s are dropped, so that every step appears once.
+the interrupted run wrote after step s are dropped, so that every step appears once. The
+TensorBoard event files are cut back the same way (`repair_events`), and a resumed run adds no
+second set of hyper-parameters (the first run's stand).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import json
 import math
 import os
 import pathlib
+import struct
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -65,6 +68,7 @@ class MetricLogger:
         start_step: int = 0,
     ):
         self.workdir = pathlib.Path(workdir)
+        self.start_step = int(start_step)
         self._jsonl = self._tb = None
         if not enabled:
             return
@@ -74,6 +78,7 @@ class MetricLogger:
         if tensorboard:
             from tensorboardX import SummaryWriter
 
+            repair_events(self.workdir / TENSORBOARD_DIR, start_step)
             self._tb = SummaryWriter(logdir=str(self.workdir / TENSORBOARD_DIR))
 
     def write(self, step: int, metrics: Mapping[str, float], split: str = "train") -> None:
@@ -92,8 +97,9 @@ class MetricLogger:
     def write_hparams(self, config, metrics: Sequence[str] = ()) -> None:
         """The run's config (a ConfigDict or a mapping) as TensorBoard hyper-parameters (in
         this run's own event file, so the HParams dashboard links them to its scalars
-        ``metrics``, e.g. 'val/loss') and as a JSON text summary."""
-        if self._tb is None:
+        ``metrics``, e.g. 'val/loss') and as a JSON text summary. A resumed run (start_step >
+        0) writes none: the run's first event file has them."""
+        if self._tb is None or self.start_step > 0:
             return
         from tensorboardX.summary import hparams
 
@@ -182,6 +188,56 @@ def repair_jsonl(path: str | os.PathLike, start_step: int) -> int:
         f", {bad} unreadable lines" if bad else "",
     )
     return dropped + bad
+
+
+def _records(data: bytes) -> list[bytes]:
+    """The whole TFRecord records (length, its CRC, data, its CRC) of an event file's bytes; a
+    torn last record (a crash mid-write) is left out."""
+    out, i = [], 0
+    while i + 12 <= len(data):
+        (n,) = struct.unpack("<Q", data[i : i + 8])
+        if i + 12 + n + 4 > len(data):
+            break
+        out.append(data[i : i + 12 + n + 4])
+        i += 12 + n + 4
+    return out
+
+
+def repair_events(directory: str | os.PathLike, start_step: int) -> int:
+    """Cut a TensorBoard directory's event files back to a run that starts at ``start_step``
+    (as `repair_jsonl` does the JSONL file); returns the events dropped. Kept: summaries of
+    steps up to ``start_step`` (> 0), and each file's header. A fresh start (0) drops every
+    summary. Files are rewritten atomically (their records copied unchanged), and removed
+    when no summary is left."""
+    from tensorboardX.proto import event_pb2
+
+    dropped = 0
+    for path in sorted(pathlib.Path(directory).glob("events.out.tfevents.*")):
+        records = _records(path.read_bytes())
+        kept, summaries = [], 0
+        for record in records:
+            event = event_pb2.Event.FromString(record[12:-4])
+            if event.HasField("summary") and (start_step == 0 or event.step > start_step):
+                continue
+            kept.append(record)
+            summaries += event.HasField("summary")
+        if len(kept) == len(records) and path.stat().st_size == sum(map(len, records)):
+            continue
+        dropped += len(records) - len(kept)
+        if summaries:
+            write_bytes_atomic(path, b"".join(kept))
+        else:
+            path.unlink()
+    if dropped:
+        logging.warning(
+            "%s: dropped %d TensorBoard events %s",
+            directory,
+            dropped,
+            f"past step {start_step}, where the run resumes"
+            if start_step
+            else "of an earlier start",
+        )
+    return dropped
 
 
 def read_jsonl(path: str | os.PathLike) -> list[dict]:

@@ -223,6 +223,7 @@ def _train(
     log_start(workdir, resumed)
     if sharding.is_main_process():
         ckpt_lib.save_config(workdir, config)
+        ckpt_lib.record_dataset(workdir, dataset.path)
 
     on_device = where != "host"
     if on_device:

@@ -349,6 +349,7 @@ def _train(config, specs, workdir: pathlib.Path, dataset, eval_images) -> TrainR
     logging.info("training the MVAE on 1 device (%s)", device.platform)
     log_start(workdir, resumed)
     ckpt_lib.save_config(workdir, config)
+    ckpt_lib.record_dataset(workdir, dataset.path)
 
     run = _Run(config, model, ckpt, pair_ep, pair_t, train_data, eval_data, cond)
     logger = MetricLogger(workdir, start_step=int(state.step))

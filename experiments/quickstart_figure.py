@@ -19,7 +19,9 @@ _WORKDIR = flags.DEFINE_string(
 )
 _OUT = flags.DEFINE_string("out", "", "Output PNG (default <workdir>/quickstart.png).")
 _SPLIT = flags.DEFINE_string("split", "", "Split (default: config.figure.split).")
-_EPISODE = flags.DEFINE_integer("episode", None, "Episode position within the split.")
+_EPISODE = flags.DEFINE_integer(
+    "episode", None, "Episode position within the split (default: config.figure.episode, 0)."
+)
 app.call_after_init(console.setup)  # orbax's INFO hidden
 
 
@@ -27,7 +29,7 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     config, params = restore(_WORKDIR.value)
-    dataset = datasets.resolve_dataset(config.data, _WORKDIR.value)
+    dataset = datasets.run_dataset(_WORKDIR.value)  # the one it trained on
     path = write_quickstart_figure(
         _WORKDIR.value,
         dataset,

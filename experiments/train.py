@@ -26,7 +26,12 @@ from dmbn_jax.training import sharding
 from experiments import console, datasets, entry, runtime_flags, trainers
 
 _CONFIG = runtime_flags.define_config_flag(
-    "config", None, "Config file (get_config()), e.g. experiments/configs/quickstart.py (required)."
+    "config",
+    None,
+    "Config file (get_config()), e.g. experiments/configs/quickstart.py (required). Override "
+    "any field with --config.<section>.<field>=<value>; the sections are data, model, train, "
+    "eval and figure, every field set and described in experiments/configs/dmbn.py (the "
+    "MVAE's: configs/mvae.py), e.g. --config.train.steps=2000, --config.data.source=<dir>.",
 )
 _WORKDIR = flags.DEFINE_string(
     "workdir",

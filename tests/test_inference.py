@@ -230,3 +230,17 @@ def test_predict_batch_checks_in_batched_shapes_and_ignores_padding(setup, monke
     ref = inference.predict(state.params, config, obs, [1.0, 1.0], t)
     for name in ref:
         np.testing.assert_allclose(out[name][0][0], ref[name][0], atol=1e-5)
+
+
+def test_params_of_another_model_are_named_before_compiling(setup, monkeypatch):
+    config, state, arrays = setup
+    obs, t = _obs(arrays)
+    other = config.copy_and_resolve_references()
+    other.model.latent_dim = 16  # another run's model
+    monkeypatch.setattr(inference, "predict_fn", None)  # nothing may compile
+    with pytest.raises(ValueError, match=r"params do not fit the config's model: params\[") as e:
+        inference.predict(state.params, other, obs, [1.0, 1.0], t)
+    assert "has shape" in str(e.value) and "this model's is" in str(e.value)
+    fewer = {k: v for k, v in state.params.items() if k != sorted(state.params)[0]}
+    with pytest.raises(ValueError, match="is missing"):
+        inference.predict(fewer, config, obs, [1.0, 1.0], t)

@@ -7,9 +7,11 @@ The command-line runs are subprocesses of `experiments.train` on the tiny config
 reference runs are in-process `train_and_evaluate` calls with the same settings (programs
 compiled once per session)."""
 
+import errno
 import json
 import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,6 +19,7 @@ import time
 
 import jax
 import numpy as np
+import orbax.checkpoint as ocp
 import pytest
 from learnable_data import write_learnable_dataset
 
@@ -27,7 +30,8 @@ from dmbn_jax.training.dmbn import memory
 from dmbn_jax.training.dmbn.settings import validate_config
 from dmbn_jax.training.dmbn.train import train_and_evaluate
 from dmbn_jax.training.logging import read_jsonl, repair_jsonl
-from experiments import trainers
+from dmbn_jax.training.loop import TrainingInterrupted
+from experiments import entry, trainers
 from experiments.configs.tiny import tiny_train_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -208,6 +212,10 @@ def test_config_json_problems(dataset, full_run, tmp_path):
         trainers.train(_config(dataset), work)
     with pytest.raises(ValueError, match=r"config.json is not valid JSON"):
         inference.restore(work)
+    (work / "config.json").write_text("{}")  # no sections: one error, not a diff of every key
+    for call in (lambda: trainers.train(_config(dataset), work), lambda: inference.restore(work)):
+        with pytest.raises(ValueError, match=r"config.json holds no run config \(no model or"):
+            call()
     # A config.json without any checkpoint (a run that failed before its first save) binds
     # nothing: the corrected run starts afresh.
     stale = _config(dataset, learning_rate=1.0)
@@ -273,3 +281,139 @@ def test_second_run_sigterm_kill9_and_exact_resume(dataset, tmp_path):
     records = [json.loads(line) for line in lines]  # every line parses
     steps = [r["step"] for r in records if r["split"] == "train"]
     assert steps == list(range(5, total + 1, 5))  # each step once
+
+
+def _one_line(call, capsys, monkeypatch) -> tuple[int, str]:
+    """(status, last stderr line) of ``call`` as a command ends (experiments/entry.py)."""
+    monkeypatch.setenv(entry.ENV_DEBUG, "")
+    with pytest.raises(SystemExit) as info:
+        entry.guarded(lambda argv: call())(["prog"])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and sum(x.startswith("error:") for x in err.splitlines()) == 1
+    return info.value.code, err.strip().splitlines()[-1]
+
+
+def test_a_full_disk_is_one_line_naming_the_path(dataset, tmp_path, monkeypatch, capsys):
+    from etils import epath
+
+    def full(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    kind = type(epath.Path(tmp_path))  # orbax's writer of a checkpoint's metadata
+    monkeypatch.setattr(kind, "write_text", full)
+    monkeypatch.setattr(kind, "write_bytes", full)
+    work = tmp_path / "run"
+    code, line = _one_line(
+        lambda: train_and_evaluate(_config(dataset, steps=10), work, dataset), capsys, monkeypatch
+    )
+    assert code == 2
+    assert line == (
+        f"error: [Errno 28] cannot save step 10 in {work}/best: No space left on device (no "
+        "earlier step was saved; free space and run again to resume)"
+    )
+
+
+def test_orbax_thread_traces_only_with_traceback(monkeypatch):
+    import logging
+
+    from experiments import console
+
+    orbax = "/site-packages/orbax/checkpoint/_src/futures/future.py"
+    try:
+        raise ValueError("RESOURCE_EXHAUSTED: ... [os_error_code='28']")
+    except ValueError:
+        record = logging.LogRecord("absl", logging.ERROR, orbax, 1, "thread", (), sys.exc_info())
+    monkeypatch.setenv(entry.ENV_DEBUG, "")
+    assert not console.ProjectInfoOnly().filter(record)
+    monkeypatch.setenv(entry.ENV_DEBUG, "1")
+    assert console.ProjectInfoOnly().filter(record)
+
+
+def test_a_step_without_its_manifest_is_never_loaded(dataset, full_run, tmp_path, caplog):
+    work = tmp_path / "run"
+    shutil.copytree(full_run.workdir, work)
+    for what in ("checkpoints", "best"):  # step 20 unverifiable, and damaged besides
+        (work / what / "20" / ckpt_lib.MANIFEST_NAME).unlink()
+        _damage(work / what / "20", "flip")
+    _, params = inference.restore(work)  # best and latest unverified: step 10
+    ckpt = ckpt_lib.Checkpointer(work)
+    assert ckpt.restore_params(params, which="best")[0] == 10
+    ckpt.close()
+    # Training sets the unverified step aside (with a warning) and trains 10 -> 20 again.
+    with caplog.at_level("WARNING"):
+        resumed = train_and_evaluate(_config(dataset), work, dataset)
+    assert f"no {ckpt_lib.MANIFEST_NAME} to verify its files against" in caplog.text
+    assert _same(resumed.state.params, full_run.state.params)
+    for step_dir in (work / "checkpoints").iterdir():  # none verifies: refused, saying why
+        (step_dir / ckpt_lib.MANIFEST_NAME).unlink()
+    shutil.rmtree(work / "best")
+    with pytest.raises(ckpt_lib.CheckpointError, match=f"step 10: no {ckpt_lib.MANIFEST_NAME}"):
+        inference.restore(work)
+
+
+def test_restore_while_training_rotates_steps_is_consistent_and_quiet(
+    full_run, tmp_path, monkeypatch, caplog
+):
+    """The best step vanishes while it is read (a training saved a better one and rotated it
+    away): restore takes the next good step, without a warning."""
+    work = tmp_path / "run"
+    shutil.copytree(full_run.workdir, work)
+    restore = ocp.CheckpointManager.restore
+
+    def rotated_mid_read(self, step, *args, **kwargs):
+        if pathlib.Path(self.directory).name == ckpt_lib.BEST_DIR:
+            shutil.rmtree(pathlib.Path(self.directory) / str(step))
+        return restore(self, step, *args, **kwargs)
+
+    monkeypatch.setattr(ocp.CheckpointManager, "restore", rotated_mid_read)
+    with caplog.at_level("WARNING"):
+        _, params = inference.restore(work)
+    assert _same(params, full_run.state.params)  # checkpoints/20: the same step's parameters
+    assert caplog.records == [], caplog.text
+
+
+def test_sigint_saves_and_resumes_bit_identically(dataset, full_run, tmp_path, monkeypatch):
+    """Ctrl-C in the middle of training (SIGINT, here after the step-5 log line): a checkpoint
+    of the next step, TrainingInterrupted; the resumed run equals the uninterrupted one."""
+    from dmbn_jax.training import logging as train_logging
+
+    write = train_logging.MetricLogger.write
+
+    def write_then_ctrl_c(self, step, metrics, split="train"):
+        write(self, step, metrics, split)
+        if split == "train" and step == 5:
+            os.kill(os.getpid(), signal.SIGINT)  # handled in this (the main) thread
+
+    work = tmp_path / "run"
+    monkeypatch.setattr(train_logging.MetricLogger, "write", write_then_ctrl_c)
+    with pytest.raises(TrainingInterrupted) as stop:
+        train_and_evaluate(_config(dataset), work, dataset)
+    monkeypatch.undo()
+    assert stop.value.signum == signal.SIGINT and stop.value.step == 6
+    assert str(stop.value).startswith("training stopped by SIGINT after step 6; a checkpoint")
+    assert ckpt_lib.saved_step(work) == 6
+    resumed = train_and_evaluate(_config(dataset), work, dataset)
+    assert _same(resumed.state.params, full_run.state.params)
+
+
+def _readme_snippet() -> str:
+    text = (REPO / "README.md").read_text().split("## Querying a trained model", 1)[1]
+    return text.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_readme_query_snippet_runs_on_the_main_job_s_workdir(tmp_path, monkeypatch):
+    """The README's snippet, as written, on the main job's workdir of a fresh machine (its data
+    simulated into runs/quickstart/sim; here a small set put where the collector writes it, so
+    nothing is simulated), trained a few steps: restore and load_dataset find everything."""
+    monkeypatch.chdir(tmp_path)
+    work = pathlib.Path("runs/quickstart")
+    splits = {"train": [0, 1, 2], "val": [3], "test": [4]}
+    write_learnable_dataset(work / "sim" / "dataset", 5, 32, (10, 16), splits=splits)
+    config = _config("simulate", steps=10)
+    trainers.train(config, work)
+    assert json.loads((work / "dataset.json").read_text()) == {"path": "sim/dataset"}
+    namespace = {}
+    exec(compile(_readme_snippet(), "README.md", "exec"), namespace)  # noqa: S102
+    length = len(namespace["joint"])
+    assert namespace["frames"].shape == (length, 16, 16, 3)
+    assert namespace["joints"].shape == (length, 7) and namespace["joints_std"].shape == (length, 7)

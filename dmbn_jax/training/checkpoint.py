@@ -198,8 +198,8 @@ class Checkpointer:
                     return self._first_readable(
                         self._best, [best], reader(self._best), "best", reader=True
                     )
-                except CheckpointError as err:
-                    if pathlib.Path(self._best.directory, str(best)).is_dir():
+                except CheckpointError as err:  # damaged: say so; being saved: quietly
+                    if pathlib.Path(self._best.directory, str(best), MANIFEST_NAME).is_file():
                         logging.warning("%s; using the latest checkpoint instead", err)
             steps = sorted(self.all_steps(), reverse=True)
             if not steps:

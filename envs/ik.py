@@ -14,7 +14,10 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+from envs import import_mjx
+
+mjx = import_mjx()
 
 DEFAULT_DAMPING = 1e-2
 ROTATION_WEIGHT = 0.5  # metres per radian: trades orientation against position error

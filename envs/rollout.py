@@ -41,11 +41,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import export
-from mujoco import mjx
 
-from envs import actions, ik, robot
+from envs import actions, ik, import_mjx, robot
 from envs.actions import CartesianPlan
 from envs.scene import AgentInfo, SceneInfo
+
+mjx = import_mjx()
 
 IK_TOLERANCE = 1e-3  # worst acceptable IK residual along a plan (m, rotation-weighted)
 OBJECT_CLEARANCE = 0.015  # the carried object keeps this far from the arm's own links (m)

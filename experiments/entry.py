@@ -19,10 +19,8 @@ itself is left as it is, so tests call it and see the exceptions.
 
 from __future__ import annotations
 
-import contextlib
 import difflib
 import functools
-import io
 import os
 import signal
 import sys
@@ -33,7 +31,6 @@ from absl import app, flags
 from dmbn_jax.data.locks import WorkdirInUseError
 
 EXIT_ERROR = 2
-WARP_NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 ENV_DEBUG = "DMBN_DEBUG"
 
 TRACEBACK = flags.DEFINE_bool(
@@ -222,11 +219,9 @@ def run(main: Callable[[list[str]], None]) -> None:
 
 def import_simulator():
     """``envs.collect`` (which picks MuJoCo's GL backend at import, from MUJOCO_GL); a backend
-    that cannot load is a SimulatorError naming it, not a traceback. MJX's notices that its
-    optional warp backend is not installed are not printed."""
+    that cannot load is a SimulatorError naming it, not a traceback."""
     try:
-        with contextlib.redirect_stdout(io.StringIO()) as said:
-            from envs import collect  # lazy: mujoco reads MUJOCO_GL when first imported
+        from envs import collect  # lazy: mujoco reads MUJOCO_GL when first imported
     except (RuntimeError, ImportError, OSError) as err:
         backend = os.environ.get("MUJOCO_GL", "")
         raise SimulatorError(
@@ -234,10 +229,6 @@ def import_simulator():
             "MUJOCO_GL=egl or MUJOCO_GL=osmesa, or leave it unset (BUILD.md, off-screen "
             "rendering)"
         ) from err
-    finally:  # MJX prints that the optional GPU backend (warp) is absent: not news on a CPU
-        for line in said.getvalue().splitlines():
-            if not line.startswith(WARP_NOTICES):
-                print(line)
     return collect
 
 

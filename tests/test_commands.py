@@ -38,6 +38,8 @@ EXPERIMENT_FLAGS = ["--workdir", "--config", "--dmbn_workdir", "--mvae_workdir",
                     "--split", "--train_steps", "--checkpoint", "--overwrite"]  # fmt: skip
 for _name in ("exp_long_term", "exp_missing_modality", "exp_horizon", "exp_latent", "exp_tsne_all"):
     HELP_FLAGS[_name] = EXPERIMENT_FLAGS
+HELP_FLAGS["explore"] = ["--workdir", "--data", "--split", "--episodes", "--out", "--fps"]
+SHARED_FLAGS = ["--traceback"]  # experiments/entry.py: every command's
 REQUIRED = {
     "train": ["--config", "--workdir"],
     "seed_study": ["--config", "--workdir"],
@@ -107,14 +109,22 @@ def test_help_lists_required_and_shared_flags(helps, name):
     runs, cwd = helps
     code, text = runs[name]
     assert code == 1 and "Try --helpfull" in text and "Traceback" not in text, text[-3000:]
-    for flag in HELP_FLAGS[name]:
+    for flag in HELP_FLAGS[name] + SHARED_FLAGS:
         assert f"  {flag}:" in text or f"  --[no]{flag[2:]}:" in text, f"{name} --help: {flag}"
+    assert "Failed to import" not in text and "WARNING" not in text  # no import notices
     # Required flags say so (absl only checks them when parsing).
     flat = " ".join(text.split())
     for flag in REQUIRED.get(name, []):
         start = flat.index(f"{flag}:")
         assert "(required" in flat[start : start + 200], f"{name} {flag}"
     assert list(cwd.iterdir()) == []  # --help wrote nothing
+
+
+def test_train_help_says_where_the_config_fields_are(helps):
+    flat = " ".join(helps[0]["train"][1].split())
+    assert "--config.<section>.<field>=<value>" in flat and "experiments/configs/dmbn.py" in flat
+    figure = " ".join(helps[0]["quickstart_figure"][1].split())
+    assert "(default: config.figure.episode, 0)" in figure
 
 
 def test_config_paths_resolve_from_the_repository(tmp_path, monkeypatch):
@@ -306,7 +316,11 @@ def test_tensorboard_gets_config_figure_and_frames(train_runs):
     values = [(e.step, v) for e in events for v in e.summary.value]
     plugins = {v.metadata.plugin_data.plugin_name for _, v in values}
     assert {"hparams", "text"} <= plugins
-    hparams = next(v for _, v in values if v.tag == "_hparams_/session_start_info")
+    starts = [v for _, v in values if v.tag == "_hparams_/session_start_info"]
+    assert len(starts) == 1  # the resumed run adds none
+    scalars = [(step, v.tag) for step, v in values if v.WhichOneof("value") == "simple_value"]
+    assert len(scalars) == len(set(scalars))  # every step once
+    hparams = starts[0]
     from tensorboardX.proto.plugin_hparams_pb2 import HParamsPluginData
 
     start = HParamsPluginData.FromString(hparams.metadata.plugin_data.content).session_start_info

@@ -29,7 +29,7 @@ from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.dmbn import memory
 from dmbn_jax.training.dmbn.settings import validate_config
 from dmbn_jax.training.dmbn.train import train_and_evaluate
-from dmbn_jax.training.logging import read_jsonl, repair_jsonl
+from dmbn_jax.training.logging import MetricLogger, read_jsonl, repair_events, repair_jsonl
 from dmbn_jax.training.loop import TrainingInterrupted
 from experiments import entry, trainers
 from experiments.configs.tiny import tiny_train_config
@@ -157,6 +157,43 @@ def test_repair_jsonl_keeps_complete_lines_up_to_the_resumed_step(tmp_path):
     assert repair_jsonl(path, 10) == 0  # nothing more to drop: the file is left alone
     assert repair_jsonl(path, 0) == 3  # a fresh start logs step 0 again
     assert path.read_text() == ""
+
+
+def _tensorboard(directory: pathlib.Path) -> list[tuple[int, str]]:
+    """(step, tag) of every summary value in a TensorBoard directory's event files."""
+    from tensorboardX.proto import event_pb2
+
+    from dmbn_jax.training.logging import _records
+
+    out = []
+    for path in sorted(directory.glob("events.out.tfevents.*")):
+        for record in _records(path.read_bytes()):
+            event = event_pb2.Event.FromString(record[12:-4])
+            out += [(event.step, v.tag) for v in event.summary.value]
+    return out
+
+
+def test_tensorboard_resumes_without_duplicate_steps_or_hparams(tmp_path):
+    """Killed after logging step 30 (a torn last event), resumed from the step-10 checkpoint:
+    steps 15-30 are cut back, each step is logged once, the hyper-parameters once."""
+    config = {"model": {"name": "dmbn"}, "train": {"steps": 40}}
+    with MetricLogger(tmp_path) as logger:
+        logger.write_hparams(config, ["val/loss"])
+        for step in range(0, 31, 5):
+            logger.write(step, {"loss": float(step)})
+    newest = sorted((tmp_path / "tensorboard").glob("events.out.tfevents.*"))[-1]
+    with open(newest, "ab") as f:
+        f.write(b"\x10\x00\x00")  # a torn record: killed mid-write
+    with MetricLogger(tmp_path, start_step=10) as logger:
+        logger.write_hparams(config, ["val/loss"])  # a resumed run: none again
+        for step in range(15, 41, 5):
+            logger.write(step, {"loss": float(step)})
+    seen = _tensorboard(tmp_path / "tensorboard")
+    scalars = [step for step, tag in seen if tag == "train/loss"]
+    assert scalars == list(range(0, 41, 5))  # each step once
+    assert sum(tag == "_hparams_/session_start_info" for _, tag in seen) == 1
+    assert repair_events(tmp_path / "tensorboard", 0) > 0  # a fresh start: every summary goes
+    assert _tensorboard(tmp_path / "tensorboard") == []
 
 
 def _expect_refused(config, workdir, match):

@@ -22,6 +22,7 @@ import os
 import pathlib
 import struct
 import time
+import uuid
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -79,7 +80,12 @@ class MetricLogger:
             from tensorboardX import SummaryWriter
 
             repair_events(self.workdir / TENSORBOARD_DIR, start_step)
-            self._tb = SummaryWriter(logdir=str(self.workdir / TENSORBOARD_DIR))
+            # tensorboardX names a file by the second it starts: a resume in the same second
+            # would truncate the last run's file, so each gets its own suffix
+            self._tb = SummaryWriter(
+                logdir=str(self.workdir / TENSORBOARD_DIR),
+                filename_suffix=f".{uuid.uuid4().hex[:8]}",
+            )
 
     def write(self, step: int, metrics: Mapping[str, float], split: str = "train") -> None:
         """Log scalars under ``<split>/<name>``; non-finite values are logged as null."""

@@ -72,10 +72,12 @@ def test_notebook_executes_with_inline_plots_and_a_10_fps_gif(tiny_run, tmp_path
     out = tmp_path / "out"
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline backend, as a user's
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    for name, value in {"WORKDIR": workdir, "DATA": data, "EPISODES": "1,0", "OUT": out}.items():
-        monkeypatch.setenv(f"DMBN_{name}", str(value))
-    monkeypatch.delenv("DMBN_FPS", raising=False)
     nb = nbformat.read(NOTEBOOK, as_version=4)
+    # A user edits the parameters at the top (the command's flags, with the same defaults).
+    top = next(c for c in nb.cells if c.cell_type == "code")
+    for name, value in {"WORKDIR": workdir, "DATA": data, "EPISODES": "1,0", "OUT": out}.items():
+        line = next(x for x in top.source.splitlines() if x.startswith(f"{name} = "))
+        top.source = top.source.replace(line, f"{name} = {str(value)!r}")
     client = nbclient.NotebookClient(
         nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(REPO)}}
     )
@@ -107,9 +109,9 @@ def test_explore_as_a_command_takes_flags(tiny_run, tmp_path, monkeypatch):
 
     workdir, data = tiny_run
     out = tmp_path / "cmd"
-    argv = ["explore", f"--workdir={workdir}", f"--data={data}", "--episodes=0", "--fps=5"]
-    monkeypatch.setattr(sys, "argv", [*argv, f"--out={out}"])
-    namespace = runpy.run_path(str(SCRIPT), run_name="__main__")
+    given = {"WORKDIR": str(workdir), "DATA": data, "EPISODES": "0", "FPS": 5.0, "OUT": str(out)}
+    # What the command's main does with its flags' values (explore() in the script).
+    namespace = runpy.run_path(str(SCRIPT), init_globals={"GIVEN": given}, run_name="explore")
     ds = load_dataset(data)
     lengths = ds.lengths[ds.split_indices("test")]
     assert namespace["EPISODES"] == [0]
@@ -122,29 +124,30 @@ def test_explore_as_a_command_takes_flags(tiny_run, tmp_path, monkeypatch):
         assert gif.size == ((2 * 32 + 2) * 4, 32 * 4)
 
 
-def test_explore_help_lists_flags_and_touches_nothing(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(REPO), "DMBN_WORKDIR": str(tmp_path / "run")}
-    run = subprocess.run(
-        [sys.executable, "-m", "experiments.explore", "--help"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert run.returncode == 0, run.stderr
-    for flag in ("--workdir", "--data", "--split", "--episodes", "--out", "--fps"):
-        assert flag in run.stdout
-    assert list(tmp_path.iterdir()) == []  # no <workdir>/explore, nothing else
-    bad = subprocess.run(
-        [sys.executable, "-m", "experiments.explore", "--episodes=a,b"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert bad.returncode == 2 and "--episodes must be comma-separated integers" in bad.stderr
+def test_explore_bad_parameters_are_one_line_and_write_nothing(tiny_run, tmp_path):
+    """As every command: one error line, status 2, before any work (no <workdir>/explore)."""
+    workdir, _ = tiny_run
+    before = sorted(p.name for p in workdir.iterdir())
+    cases = {
+        "--episodes=a,b": "EPISODES (--episodes) must be comma-separated integers, got 'a,b'",
+        "--fps=0": "FPS (--fps) must be > 0, got 0.0",
+        "--fps=x": "flag --fps=x: could not convert string to float: 'x'",  # absl's parser
+    }
+    runs = {
+        arg: subprocess.Popen(
+            [sys.executable, "-m", "experiments.explore", f"--workdir={workdir}", arg],
+            cwd=tmp_path,
+            env={**os.environ, "PYTHONPATH": str(REPO)},
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for arg in cases
+    }
+    for arg, proc in runs.items():
+        err = proc.communicate(timeout=120)[1]
+        assert proc.returncode == 2 and err.splitlines() == [err.strip()], err
+        assert err.startswith("error: ") and cases[arg] in err, err
+    assert sorted(p.name for p in workdir.iterdir()) == before
     assert list(tmp_path.iterdir()) == []
 
 

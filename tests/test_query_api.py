@@ -51,24 +51,25 @@ def readme_query_example() -> str:
     return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
 
-def test_readme_query_example_runs(tmp_path):
+def test_readme_query_example_runs(tmp_path, monkeypatch):
+    """The README's snippet as written, on the main job's workdir of a fresh machine (its data
+    simulated into runs/quickstart/sim; here a small set put where the collector writes it, so
+    nothing is simulated): restore and load_dataset find the run's own data."""
     from learnable_data import write_learnable_dataset
 
     from experiments import trainers
     from experiments.configs.tiny import tiny_train_config
 
+    monkeypatch.chdir(tmp_path)
     data = write_learnable_dataset(
-        tmp_path / "data",
+        tmp_path / "runs" / "quickstart" / "sim" / "dataset",
         num_episodes=5,
         image_size=16,
         lengths=(8, 10),
         splits={"train": [0, 1, 2], "val": [3], "test": [4]},
     )
-    workdir = tmp_path / "run"
-    trainers.train(tiny_train_config(data, steps=2), workdir)
+    trainers.train(tiny_train_config("simulate", steps=2), "runs/quickstart")
     code = readme_query_example()
-    assert 'dmbn_jax.restore("runs/quickstart")' in code
-    code = code.replace("runs/quickstart/data", data).replace("runs/quickstart", str(workdir))
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
     length = int(dmbn_jax.load_dataset(data).lengths[4])

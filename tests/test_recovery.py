@@ -431,26 +431,3 @@ def test_sigint_saves_and_resumes_bit_identically(dataset, full_run, tmp_path, m
     assert ckpt_lib.saved_step(work) == 6
     resumed = train_and_evaluate(_config(dataset), work, dataset)
     assert _same(resumed.state.params, full_run.state.params)
-
-
-def _readme_snippet() -> str:
-    text = (REPO / "README.md").read_text().split("## Querying a trained model", 1)[1]
-    return text.split("```python\n", 1)[1].split("```", 1)[0]
-
-
-def test_readme_query_snippet_runs_on_the_main_job_s_workdir(tmp_path, monkeypatch):
-    """The README's snippet, as written, on the main job's workdir of a fresh machine (its data
-    simulated into runs/quickstart/sim; here a small set put where the collector writes it, so
-    nothing is simulated), trained a few steps: restore and load_dataset find everything."""
-    monkeypatch.chdir(tmp_path)
-    work = pathlib.Path("runs/quickstart")
-    splits = {"train": [0, 1, 2], "val": [3], "test": [4]}
-    write_learnable_dataset(work / "sim" / "dataset", 5, 32, (10, 16), splits=splits)
-    config = _config("simulate", steps=10)
-    trainers.train(config, work)
-    assert json.loads((work / "dataset.json").read_text()) == {"path": "sim/dataset"}
-    namespace = {}
-    exec(compile(_readme_snippet(), "README.md", "exec"), namespace)  # noqa: S102
-    length = len(namespace["joint"])
-    assert namespace["frames"].shape == (length, 16, 16, 3)
-    assert namespace["joints"].shape == (length, 7) and namespace["joints_std"].shape == (length, 7)

@@ -45,6 +45,7 @@ Prediction = dict[str, tuple[np.ndarray, np.ndarray | None]]  # std None with st
 # Query frames (sets x times) per jitted call: 256 sets x 100 steps at 128x128 exhausted an 80 GB
 # H100 in one call; 4096 frames need a few GB.
 MAX_FRAMES_PER_CALL = 4096
+RESTORE_TRIES = 3  # reads of a workdir in which another process trains (steps come and go)
 
 
 def restore(
@@ -53,17 +54,17 @@ def restore(
     """(config, params) of a training workdir; which: 'best' (latest if none) or 'latest'."""
     config = ckpt_lib.load_config(workdir)
     template = params_template(DMBNConfig.from_config(config.model))
-    for attempt in range(2):  # once more if a training in the workdir rotated the steps away
-        with ckpt_lib.quiet_orbax():
-            checkpointer = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
+    for attempt in range(RESTORE_TRIES):  # again if a training there rotated steps away
         try:
-            _, params = checkpointer.restore_params(template, which=which)
-            return config, params
-        except ckpt_lib.CheckpointError:
-            if attempt:
+            with ckpt_lib.quiet_orbax():
+                checkpointer = ckpt_lib.Checkpointer(workdir, int(config.train.keep_checkpoints))
+            try:
+                return config, checkpointer.restore_params(template, which=which)[1]
+            finally:
+                checkpointer.close()
+        except (ckpt_lib.CheckpointError, FileNotFoundError):  # e.g. a step gone mid-listing
+            if attempt == RESTORE_TRIES - 1 or not ckpt_lib.has_checkpoint(workdir):
                 raise
-        finally:
-            checkpointer.close()
     raise AssertionError("unreachable")
 
 

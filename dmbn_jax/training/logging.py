@@ -94,8 +94,11 @@ class MetricLogger:
         values = {k: _to_float(v) for k, v in metrics.items()}
         record = {"step": int(step), "split": split, "time": time.time()}
         record.update({k: (v if math.isfinite(v) else None) for k, v in values.items()})
-        self._jsonl.write(json.dumps(record) + "\n")
-        self._jsonl.flush()
+        try:
+            self._jsonl.write(json.dumps(record) + "\n")
+            self._jsonl.flush()
+        except OSError as err:  # a full disk: name the file (the OSError of a write names none)
+            raise OSError(err.errno, f"cannot write {self._jsonl.name}: {err.strerror}") from err
         if self._tb is not None:
             for k, v in values.items():
                 self._tb.add_scalar(f"{split}/{k}", v, int(step))

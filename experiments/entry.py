@@ -24,7 +24,8 @@ import functools
 import os
 import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 from absl import app, flags
 
@@ -127,14 +128,18 @@ def _fail(text: str) -> None:
     sys.exit(EXIT_ERROR)
 
 
+def _is_config_flag(name: str) -> bool:  # an ml_collections config-file flag
+    return name in flags.FLAGS and type(flags.FLAGS[name]).__name__ == "_ConfigFlag"
+
+
 def _config_flags(argv: Sequence[str]) -> dict[str, str]:
-    """Config-file flags given in ``argv`` (name -> value), e.g. {'config': 'x.py:arg'}."""
+    """Config-file flags given in ``argv`` (name -> value, e.g. {'config': 'x.py:arg'};
+    ``--config x.py`` too)."""
     out = {}
-    for arg in argv[1:]:
+    for i, arg in enumerate(argv[1:], start=1):
         name, eq, value = arg.lstrip("-").partition("=")
-        known = eq and "." not in name and name in flags.FLAGS
-        if known and type(flags.FLAGS[name]).__name__ == "_ConfigFlag":  # ml_collections'
-            out[name] = value
+        if "." not in name and _is_config_flag(name) and (eq or i + 1 < len(argv)):
+            out[name] = value if eq else argv[i + 1]
     return out
 
 
@@ -159,22 +164,37 @@ def unknown_field(config, path: str, flag: str = "config") -> str | None:
     return None
 
 
-def _override_message(argv: Sequence[str]) -> str | None:
-    """The one line for a ``--<config>.<path>=...`` override that names no field."""
-    given = _config_flags(argv)
+ConfigFiles = Mapping[str, tuple[str, Callable[[], Any]]]  # flag -> (its file, its loader)
+
+
+def override_message(argv: Sequence[str], configs: ConfigFiles) -> str | None:
+    """The one line for a ``--<config>.<path>=...`` override in ``argv`` that names no field
+    of its config (None: none found). ``configs``: each config flag's file and a function
+    loading it."""
     for arg in argv[1:]:
         name = arg.lstrip("-").partition("=")[0]
         base, _, path = name.partition(".")
-        if not path or base not in given:
+        if not path or base not in configs:
             continue
+        file, load = configs[base]
         try:
-            config = flags.FLAGS[base].parser.parse(given[base])
+            config = load()
         except Exception:  # noqa: BLE001 (its own error is reported instead)
             return None
         problem = unknown_field(config, path, base)
         if problem:
-            return f"--{name}: {problem} (see get_config() in {given[base].partition(':')[0]})"
+            return f"--{name}: {problem} (see get_config() in {file.partition(':')[0]})"
     return None
+
+
+def exit_on_override_error(err: Exception, configs: ConfigFiles) -> None:
+    """For a config flag defined with a default file (ml_collections applies the command
+    line's overrides to it as the flag is defined, at the command's import): a bad override is
+    one ``error:`` line, status 2 (--traceback / $DMBN_DEBUG: the trace); else ``err`` goes on."""
+    text = None if show_traceback() else override_message(sys.argv, configs)
+    if text is None:
+        raise err
+    _fail(text)
 
 
 def _flag_message(err: Exception) -> str:
@@ -206,7 +226,11 @@ def parse_flags(argv: list[str]) -> list[str]:
             raise
         if isinstance(err, flags.Error):
             _fail(_flag_message(err))
-        _fail(_override_message(argv) or message(err).splitlines()[0])
+        given = {
+            n: (v, functools.partial(flags.FLAGS[n].parser.parse, v))
+            for n, v in _config_flags(argv).items()
+        }
+        _fail(override_message(argv, given) or message(err).splitlines()[0])
     raise AssertionError("unreachable")
 
 

@@ -8,6 +8,7 @@ returns the function its ``main`` calls first thing.
 
 from __future__ import annotations
 
+import functools
 import os
 import pathlib
 from collections.abc import Callable
@@ -17,6 +18,7 @@ from ml_collections import config_flags
 
 from dmbn_jax import compilation_cache
 from dmbn_jax.training import distributed
+from experiments import entry
 
 # Flags defined by the functions below belong to the command that calls them (its --help lists
 # them), not to this module.
@@ -59,8 +61,15 @@ class _RepoPaths:
 
 def define_config_flag(name: str, default: str | None, help_string: str) -> flags.FlagHolder:
     """A config-file flag (ml_collections) whose relative paths also resolve from the repository
-    (`repo_config_path`); ``--<name>.<field>=...`` overrides fields as usual."""
-    holder = config_flags.DEFINE_config_file(name, default, help_string)
+    (`repo_config_path`); ``--<name>.<field>=...`` overrides fields as usual (one naming no field
+    of a default config is an error line here, where ml_collections applies it: entry.py)."""
+    try:
+        holder = config_flags.DEFINE_config_file(name, default, help_string)
+    except (KeyError, AttributeError, TypeError, ValueError) as err:  # a default's override
+        file = repo_config_path(default or "")
+        parser = config_flags.config_flags.ConfigFileFlagParser(name=name)  # loads, no overrides
+        loader = functools.partial(parser.parse, file)
+        entry.exit_on_override_error(err, {name: (file, loader)})
     flags.FLAGS[name].parser = _RepoPaths(flags.FLAGS[name].parser)
     return holder
 

@@ -181,6 +181,10 @@ USER_ERRORS = [
     ("config typo in a section", "train --config=experiments/configs/quickstart.py "
      "--config.trian.steps=5 --workdir={w}", "no field 'trian' in the config; did you mean "
      "--config.train.steps?"),
+    ("config typo, default config", "collect --config.num_epsiodes=3 --workdir={w}",
+     "did you mean --config.num_episodes?"),
+    ("config typo, experiments' config", "exp_latent --config.dmbn.trian.steps=3 --workdir={w}",
+     "no field 'trian' in dmbn; did you mean --config.dmbn.train.steps?"),
     ("config argument it does not take", "train --config=experiments/configs/quickstart.py:foo "
      "--workdir={w}", "get_config() takes 0 positional arguments but 1 was given"),
     ("config file missing", "train --config=nope.py --workdir={w}", "no config file 'nope.py'"),

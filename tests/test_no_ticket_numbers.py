@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pathlib
 import re
+import subprocess
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 TICKET = re.compile(r"\bissue ?#?[0-9]+|issue[0-9]+_", re.IGNORECASE)
@@ -12,9 +13,25 @@ SUFFIXES = {".py", ".md", ".sh", ".toml", ".ipynb", ".txt", ".cfg", ".json", ".y
 SKIP = {".git", ".venv", "runs", "build", "__pycache__", ".pytest_cache", ".ruff_cache"}
 
 
+def _candidates() -> list[pathlib.Path]:
+    """The repository's files: what git tracks or would add (ignored and excluded folders,
+    such as a virtual environment or carried build folders, left out); every file outside git."""
+    try:
+        out = subprocess.run(
+            ["git", "ls-files", "--cached", "--others", "--exclude-standard", "-z"],
+            cwd=REPO,
+            capture_output=True,
+            check=True,
+            text=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return sorted(REPO.rglob("*"))
+    return sorted(REPO / name for name in out.split("\0") if name)
+
+
 def _texts() -> list[pathlib.Path]:
     found = []
-    for path in sorted(REPO.rglob("*")):
+    for path in _candidates():
         parts = path.relative_to(REPO).parts
         if any(p in SKIP or p.endswith(".egg-info") for p in parts) or not path.is_file():
             continue

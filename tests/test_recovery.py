@@ -18,6 +18,7 @@ import sys
 import time
 
 import jax
+import ml_collections
 import numpy as np
 import orbax.checkpoint as ocp
 import pytest
@@ -348,6 +349,18 @@ def test_a_full_disk_is_one_line_naming_the_path(dataset, tmp_path, monkeypatch,
         f"error: [Errno 28] cannot save step 10 in {work}/best: No space left on device (no "
         "earlier step was saved; free space and run again to resume)"
     )
+
+
+def test_a_full_disk_names_the_file_it_could_not_write(tmp_path, monkeypatch):
+    def full(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(pathlib.Path, "write_bytes", full)
+    config = ml_collections.ConfigDict({"model": {"name": "dmbn"}, "train": {"steps": 1}})
+    message = rf"\[Errno 28\] cannot write {tmp_path}/config.json: No space left on device"
+    with pytest.raises(OSError, match=message):
+        ckpt_lib.save_config(tmp_path, config)
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
 
 
 def test_orbax_thread_traces_only_with_traceback(monkeypatch):

@@ -57,6 +57,11 @@ def atomic_path(path: str | os.PathLike) -> Iterator[pathlib.Path]:
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        if err.filename is None and err.errno is not None:  # a full disk's error names no file
+            raise OSError(err.errno, f"cannot write {path}: {err.strerror}") from err
+        raise
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -42,7 +42,7 @@ BAD_INPUTS = {
     "experiments.mirror_train": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.calibrate_camera": ([f"--src={MISSING}", "--out={tmp}/c.json"], MISSING),
     "experiments.replay_reference": ([f"--src={MISSING}", "--workdir={tmp}/w"], MISSING),
-    "experiments.explore": (["--workdir={tmp}/w", "--episodes=a,b"], "--episodes"),
+    "experiments.explore": (["--workdir={tmp}/w", "--episodes=a,b"], "--workdir"),
     "benchmarks.batch_quality": (["--workdir={tmp}/w", "--settings=big"], "BxK"),
     "benchmarks.collect_speed": (["--image_size=large"], "image_size"),
     "benchmarks.memory": (["--batch_sizes=some"], "batch_sizes"),
@@ -90,7 +90,7 @@ def _every_command() -> list[str]:
         for path in sorted((REPO / folder).glob("*.py")):
             if re.search(r'^if __name__ == "__main__":', path.read_text(), re.M):
                 found.append(f"{folder}.{path.stem}")
-    return [*found, "experiments.explore"]  # the notebook's command (argparse, its own check)
+    return [*found, "experiments.explore"]  # the notebook, a command through entry.run too
 
 
 def test_the_table_names_every_command():

@@ -22,7 +22,6 @@ import os
 import pathlib
 import struct
 import time
-import uuid
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -81,10 +80,11 @@ class MetricLogger:
 
             repair_events(self.workdir / TENSORBOARD_DIR, start_step)
             # tensorboardX names a file by the second it starts: a resume in the same second
-            # would truncate the last run's file, so each gets its own suffix
+            # would truncate the last run's file, so each gets its own suffix, the start's
+            # nanosecond, which keeps the files of one second in the order they were written
             self._tb = SummaryWriter(
                 logdir=str(self.workdir / TENSORBOARD_DIR),
-                filename_suffix=f".{uuid.uuid4().hex[:8]}",
+                filename_suffix=f".{time.time_ns()}",
             )
 
     def write(self, step: int, metrics: Mapping[str, float], split: str = "train") -> None:

@@ -25,6 +25,11 @@
     <map znear="0.05" zfar="8"/>
   </visual>
 
+  <!-- The published table is flat grey (45 +- 1.4 levels): no specular highlight. -->
+  <asset>
+    <material name="matte" specular="0" shininess="0" reflectance="0"/>
+  </asset>
+
   <default>
     <geom solref="0.02 1" solimp="0.95 0.99 0.001" condim="3"/>
     <default class="visual">
@@ -39,7 +44,7 @@
 
     <!-- Table: visual top, collision plane at the top surface (hidden group 3). -->
     <geom name="table_top" class="visual" type="box" pos="$table_center" size="$table_half"
-          rgba="$table_rgba"/>
+          material="matte" rgba="$table_rgba"/>
     <geom name="table_plane" type="plane" pos="$table_plane_pos" size="$table_plane_size"
           contype="$table_contype" conaffinity="$table_conaffinity" group="3"
           friction="0.5 0.005 0.0001" rgba="0 0 0 0"/>

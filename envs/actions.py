@@ -37,8 +37,10 @@ from envs.scene import SceneInfo
 
 ACTIONS = ("push", "grasp", "pull")
 AGENTS = ("self", "other")
-PUSH_DISTANCE = 0.30  # object travel of push and pull (m)
-LIFT_HEIGHT = 0.30  # grasp lift (m)
+# Object travel of push and pull, and the grasp's lift (m): the published episodes' medians
+# (moves 0.325-0.346 m, median 0.335; grasps lift 0.242-0.27 m, median 0.260).
+PUSH_DISTANCE = 0.335
+LIFT_HEIGHT = 0.26
 PULL_MAX_ANGLE = math.pi / 3  # pull directions within this angle of "towards the agent"
 # Palm face to the object's surface where the swing ends (m). The published pushes end their
 # approach about 0.15 m behind the object and push from there; grasps start nearer.
@@ -194,7 +196,8 @@ def plan_action(
     way.append((timing.descend, np.r_[tcp_sw[-1][:2], work_z], yaw, 0.0))
     contact_time = t_swing + timing.descend
     if action == "push":
-        end = obj + (PUSH_DISTANCE - r + face) * u  # palm front ends r behind the centre
+        # the object's centre ends PUSH_DISTANCE on, held between the palm's pads
+        end = obj + (PUSH_DISTANCE + robot.TCP_OFFSET - robot.palm_centre_depth(r)) * u
         end[2] = work_z
         t_push = (PUSH_DISTANCE + gap) / timing.push_speed
         contact_time += _min_jerk_time(gap / (PUSH_DISTANCE + gap)) * t_push

@@ -18,7 +18,8 @@ Everything is measured from the published data (data2020, see dmbn_jax/data/refe
    (convex hull of the cylinder's rims, calibrated camera) has the published mask's area and
    width, medians over frames where the object is fully visible.
 4. Table (`fit_table`): its dark-grey pixels' left, right and far borders, cast onto the table
-   plane through the calibrated camera.
+   plane through the calibrated camera; the near edge (`table_near`: the published table ends
+   a few rows above the image's bottom, black below) cast the same way.
 
 Pixel coordinates are continuous (column, row) from the image's top-left corner: pixel (i, j)
 covers [j, j+1) x [i, i+1), its centre is (j + 0.5, i + 0.5). Lengths in metres, angles in
@@ -540,6 +541,20 @@ def cast_to_plane(cam: Camera, pixels: np.ndarray, z: float) -> np.ndarray:
     rays = cam.ray(pixels)
     t = (z - cam.pos[2]) / rays[:, 2]
     return cam.pos + t[:, None] * rays
+
+
+def table_near(cam: Camera, table_z: float, mask: np.ndarray) -> float:
+    """Base-frame x of the table's near edge: the bottom boundary of the lowest row of the bool
+    [S, S] table mask holding S/8 table pixels, cast onto the table plane (median over its
+    columns). If that row is the image's last, the edge is out of view: the bottom boundary
+    then gives an upper bound, returned as it is."""
+    rows = np.flatnonzero(mask.sum(1) > mask.shape[1] // 8)
+    if rows.size == 0:
+        raise ValueError("no table pixels: cannot place the table's near edge")
+    bottom = rows[-1]
+    cols = np.flatnonzero(mask[bottom])
+    pixels = np.stack([cols + 0.5, np.full(cols.size, bottom + 1.0)], 1)
+    return float(np.median(cast_to_plane(cam, pixels, table_z)[:, 0]))
 
 
 def table_borders(mask: np.ndarray) -> dict[str, np.ndarray]:

@@ -75,6 +75,15 @@ SHEET_CELL = 128  # contact sheet frames (px), whatever the dataset's image size
 LIFTING_ACTIONS = ("grasp",)  # actions whose success is a lift; the others move the object
 ON_TABLE_TOLERANCE = 0.02  # m: a pushed object's centre stays this close to its start height
 HIDDEN_PIXELS = 5  # a frame with fewer object pixels (at 128 x 128) hides the object
+# The published episodes' motions (data2020, measured): the move's travel (median of 50, m) and
+# what the twin's motions are held to: push travel within PUSH_TRAVEL_TOLERANCE of it, grasps
+# that drift at most MAX_GRASP_DRIFT sideways (published max 0.012 m) and tilt the object at
+# most MAX_TILT_DEG (published: upright throughout).
+PUBLISHED_PUSH_TRAVEL = 0.335
+PUSH_TRAVEL_TOLERANCE = 0.05  # fraction
+MAX_GRASP_DRIFT = 0.015
+MAX_TILT_DEG = 10.0
+MIN_SUCCESS = 0.95
 
 
 def check_image_size(size: int) -> int:
@@ -260,6 +269,15 @@ def effect_stats(object_pos: np.ndarray) -> dict[str, float]:
     }
 
 
+def motion_stats(object_pos: np.ndarray, object_quat: np.ndarray) -> dict[str, float]:
+    """object_pos [T, 3], object_quat [T, 4] (w, x, y, z) -> the largest horizontal distance
+    from the start (m: a grasp's drift) and the largest tilt of the object's axis (degrees)."""
+    drift = np.linalg.norm(object_pos[:, :2] - object_pos[0, :2], axis=1)
+    x, y = object_quat[:, 1].astype(np.float64), object_quat[:, 2].astype(np.float64)
+    up = np.clip(1 - 2 * (x**2 + y**2), -1.0, 1.0)  # z of the object's axis in the world
+    return {"drift": float(drift.max()), "max_tilt_deg": float(np.degrees(np.arccos(up)).max())}
+
+
 def _scene_record(config, physics: str, model, info, settings: RenderSettings) -> dict[str, Any]:
     """What must match to resume: everything that shapes the bytes of an episode."""
     xml = scene_xml(info.config)
@@ -346,6 +364,7 @@ def make_episode(
         "agent": agent,
         "touch_step": int(traj["touch_step"][b]),
         **effect_stats(traj["object_pos"][b, :t]),
+        **motion_stats(traj["object_pos"][b, :t], traj["object_quat"][b, :t]),
         **(extra_info or {}),
     }
     return Episode(arrays, action, float(theta), info)
@@ -410,6 +429,10 @@ def summarize_collection(ds, config: ml_collections.ConfigDict) -> dict[str, Any
         }
         if clearance:
             per_action[action]["min_agent_distance"] = float(np.min(clearance))
+        if all("drift" in infos[i] for i in idx):
+            per_action[action]["drift_max"] = float(max(infos[i]["drift"] for i in idx))
+            per_action[action]["tilt_max_deg"] = float(max(infos[i]["max_tilt_deg"] for i in idx))
+            per_action[action]["push_distance_median"] = float(np.median(dist))
     splits = {
         name: {a: int(np.sum(actions[ids] == a)) for a in per_action}
         for name, ids in ds.splits.items()
@@ -440,10 +463,38 @@ def format_collection(summary: Mapping[str, Any]) -> str:
             f"{100 * r['object_hidden_fraction']:>7.1f}%{r['object_pixels_median']:>8.0f}"
             + (f"{1000 * clear:>10.1f}" if clear is not None else f"{'-':>10}")
         )
+    lines += motion_targets(summary["per_action"])
     lines.append(f"{'split':<8}" + "".join(f"{a:>8}" for a in summary["per_action"]))
     for name, counts in summary["splits"].items():
         lines.append(f"{name:<8}" + "".join(f"{n:>8}" for n in counts.values()))
     return "\n".join(lines)
+
+
+def motion_targets(per_action: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Lines setting the motions against the published ones' (see PUBLISHED_PUSH_TRAVEL)."""
+    met = lambda ok: "met" if ok else "NOT met"  # noqa: E731
+    lines = []
+    for action, r in per_action.items():
+        if "drift_max" not in r:
+            continue
+        rate = r["success"] / max(r["episodes"], 1)
+        text = f"target {action}: success {100 * rate:.0f} % >= 95 % ({met(rate >= MIN_SUCCESS)})"
+        text += (
+            f", tilt max {r['tilt_max_deg']:.1f} deg <= {MAX_TILT_DEG:.0f}"
+            f" ({met(r['tilt_max_deg'] <= MAX_TILT_DEG)})"
+        )
+        if action in LIFTING_ACTIONS:
+            ok = r["drift_max"] <= MAX_GRASP_DRIFT
+            text += f", drift max {r['drift_max']:.3f} m <= {MAX_GRASP_DRIFT} ({met(ok)})"
+        else:
+            travel = r["push_distance_median"]
+            ok = abs(travel / PUBLISHED_PUSH_TRAVEL - 1) <= PUSH_TRAVEL_TOLERANCE
+            text += (
+                f", travel median {travel:.3f} m vs published {PUBLISHED_PUSH_TRAVEL} m"
+                f" +-{100 * PUSH_TRAVEL_TOLERANCE:.0f} % ({met(ok)})"
+            )
+        lines.append(text)
+    return lines
 
 
 def _write_json_atomic(path: pathlib.Path, obj: Any) -> None:

@@ -85,9 +85,9 @@ FLOAT_ARMATURE = (1.0, 1.0, 1.0, 0.1)
 # Colours of the published frames' robot (sRGB 0..1): light grey tubes, dark grey housings
 # with light blue caps, a white hand.
 GREY = "0.78 0.78 0.79 1"
-DARK_GREY = "0.42 0.42 0.44 1"
-BLUE = "0.45 0.68 0.8 1"
-WHITE = "0.95 0.95 0.95 1"
+DARK_GREY = "0.457 0.464 0.466 1"
+BLUE = "0.433 0.594 0.676 1"
+WHITE = "0.955 0.98 0.96 1"
 
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 FLOAT_JOINTS = ("hand_x", "hand_y", "hand_z", "hand_yaw")
@@ -97,14 +97,20 @@ PALM_GEOMS = ("palm_left", "palm_right")
 # contype bit of each collision class, and the classes it collides with (pairs collide when
 # one's contype meets the other's conaffinity).
 COLLISION_BITS = {"table": 1, "object": 2, "self": 4, "other": 8, "self_static": 16,
-                  "other_static": 32}  # fmt: skip
+                  "other_static": 32, "self_arm": 64, "other_arm": 128}  # fmt: skip
+# The object meets a robot's hand (class 'self' / 'other'), not its arm links ('*_arm'): in the
+# published grasps pointing back at the base the forearm passes through the object's place
+# (replaying the published joints puts our elbow housing up to 68 mm into it in 13 of the 50
+# grasps) while the object lifts straight up, so the published scene did not collide them.
 COLLIDES_WITH = {
-    "table": ("self", "other"),
+    "table": ("self", "other", "self_arm", "other_arm"),
     "object": ("table", "self", "other"),
-    "self": ("table", "object", "other", "other_static"),
-    "other": ("table", "object", "self", "self_static"),
-    "self_static": ("other",),
-    "other_static": ("self",),
+    "self": ("table", "object", "other", "other_arm", "other_static"),
+    "other": ("table", "object", "self", "self_arm", "self_static"),
+    "self_arm": ("table", "other", "other_arm", "other_static"),
+    "other_arm": ("table", "self", "self_arm", "self_static"),
+    "self_static": ("other", "other_arm"),
+    "other_static": ("self", "self_arm"),
 }
 
 
@@ -204,6 +210,15 @@ def _housing(axis_from, axis_to, radius: float) -> str:
     )
 
 
+def palm_centre_depth(radius: float) -> float:
+    """Flange to the centre of an upright cylinder of `radius` pressed against the palm's face,
+    along the tool axis: the face is two pads at x = +-PALM_PAD_X, so the cylinder sits between
+    them, deeper than the pads' front (a push plan must aim the centre, not the surface)."""
+    face = PALM_LENGTH - PALM_PAD_RADIUS
+    reach = radius + PALM_PAD_RADIUS
+    return face + math.sqrt(max(reach**2 - PALM_PAD_X**2, 0.0))
+
+
 def hand_body_xml(prefix: str, cls: str) -> str:
     """Body contents of the hand in the flange frame (tool axis = +z, hand up = +y)."""
     contype, conaffinity = collision_bits(cls)
@@ -252,8 +267,8 @@ def _link_geoms(prefix: str, cls: str) -> list[str]:
     """Visual and collision geoms of links 1..6, each in the body frame of its joint."""
     d, a, r = UR5_D, UR5_A, HOUSING_RADIUS
     s, f = SHOULDER_OFFSET, FOREARM_OFFSET
-    col = lambda i, k, fromto, radius, c=cls: _col(f"{prefix}link_{i}_col{k}", c, fromto, radius)
-    static = f"{cls}_static"
+    static, arm = f"{cls}_static", f"{cls}_arm"
+    col = lambda i, k, fromto, radius, c=arm: _col(f"{prefix}link_{i}_col{k}", c, fromto, radius)
     return [
         # 1: shoulder pan housing, vertical, up to the shoulder-lift axis.
         _housing((0, 0, 0.0), (0, 0, d[0] + r[1] * 0.9), r[0])

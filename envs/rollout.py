@@ -138,9 +138,14 @@ def _object_clearance(
         return float("inf")
     data = mujoco.MjData(model)
     hand = set(info.hand_geom_ids.tolist())
-    links = [int(g) for g in agent.geom_ids if g not in hand]
+    obj_type = model.geom_contype[info.object_geom_id]
+    obj_aff = model.geom_conaffinity[info.object_geom_id]
+    meets = lambda g: (model.geom_contype[g] & obj_aff) or (obj_type & model.geom_conaffinity[g])  # noqa: E731
+    links = [int(g) for g in agent.geom_ids if g not in hand and meets(g)]
+    if not links:  # the object meets none of the arm's links (envs/robot.py COLLIDES_WITH)
+        return float("inf")
     adr = info.object_qpos_adr
-    ahead = info.object_radius - (robot.TCP_OFFSET - robot.PUSH_OFFSET)  # centre past the TCP
+    ahead = robot.palm_centre_depth(info.object_radius) - robot.TCP_OFFSET  # centre past the TCP
     best = float("inf")
     for q, t in zip(refs, times, strict=True):
         data.qpos[agent.joint_qpos_adr[:6]] = q[:6]

@@ -119,7 +119,7 @@ class SceneConfig:
     iterations: int = 20
     ls_iterations: int = 20
     impratio: float = 1.0
-    offsamples: int = 2
+    offsamples: int = 0
     variant: str = "custom"  # the preset these numbers came from (a label; changes nothing)
 
     @property

@@ -42,8 +42,6 @@ _REFINE = flags.DEFINE_bool("refine", True, "pick fovy and the object's lift by 
 _IOU_FOLDERS = flags.DEFINE_integer("iou_folders", 12, "training folders in the IoU objective")
 _IOU_EVERY = flags.DEFINE_integer("iou_every", 4, "every k-th row of those folders")
 
-TABLE_NEAR = -0.15  # table edge behind our base (m, base frame): never in view
-
 
 def demo_range(text: str) -> list[int]:
     lo, _, hi = text.partition("-")
@@ -105,7 +103,7 @@ def fit_camera_and_size(
     return fit, r, h, stats
 
 
-def scene_from(base, cam, r, h, lift, resting_z, table, start, previous: dict) -> dict:
+def scene_from(base, cam, r, h, lift, resting_z, table, near, start, previous: dict) -> dict:
     """SceneConfig defaults: the world origin at the object's resting spot, our base yaw 0."""
     obj = base.to_base(np.zeros(3))  # the published world origin (the object's spot)
     centre_z = resting_z - float(base.pos[2]) + lift  # object centre in the base frame
@@ -116,7 +114,7 @@ def scene_from(base, cam, r, h, lift, resting_z, table, start, previous: dict) -
         "object_radius": round(r, 4),
         "object_half_height": round(h, 4),
         "table_extent": [
-            round(TABLE_NEAR - obj[0], 4),
+            round(near - obj[0], 4),
             round(x_far - obj[0], 4),
             round(y_right - obj[1], 4),
             round(y_left - obj[1], 4),
@@ -246,7 +244,8 @@ def main(argv: list[str]) -> None:
     held_err = np.linalg.norm(
         cal.silhouette_centroids(cam, h_pts + [0.0, 0.0, lift], r, h) - h_pix, axis=1
     )
-    scene = scene_from(base, cam, r, h, lift, resting_z, fit.table, start, previous["scene"])
+    near = cal.table_near(cam, resting_z - float(base.pos[2]) + lift - h, table_frac > 0.3)
+    scene = scene_from(base, cam, r, h, lift, resting_z, fit.table, near, start, previous["scene"])
     colours, colour_stats = match_colours(folders[::8], base, lift, scene)
     scene.update(colours)
     record = {

@@ -26,7 +26,7 @@ from dmbn_jax.data import reference_paths
 from envs import calibration as cal
 from envs.contact_sheet import frame_indices, grid, save_png
 from envs.render import RenderSettings, StateRenderer
-from envs.scene import build_scene, load_calibration, scene_config
+from envs.scene import build_scene, scene_config
 from experiments import entry
 
 _SRC = flags.DEFINE_string("src", "", "published data (data2020); '' = the default locations")
@@ -37,14 +37,6 @@ _FIGURE = flags.DEFINE_list("figure", ["3/move", "12/grasp", "45/move"], "episod
 
 TRAIN = range(0, 40)
 IOU_TARGET, AREA_TOLERANCE = 0.7, 0.25
-
-
-def published_base() -> tuple[cal.BasePose, float]:
-    """The calibrated base pose in the published world and the object's lift."""
-    p = load_calibration()["published"]
-    return cal.BasePose(np.asarray(p["base_pos"]), p["base_yaw"], p["tool"], 0, 0, 0), p[
-        "object_lift"
-    ]
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -120,16 +112,15 @@ def main(argv: list[str]) -> None:
                 raise FileExistsError(f"{workdir / name} exists; pass --overwrite to replace it")
     except (ValueError, FileNotFoundError, FileExistsError) as err:
         sys.exit(f"replay_reference: {err}")
-    base, lift = published_base()
+    base, lift = replay.published_base()
     model, info = build_scene(scene_config("default"))
     rows, drawn = {"train": [], "held_out": []}, {}
+    comparisons = {"train": [], "held_out": []}
     with StateRenderer(model, info.camera, RenderSettings(128, 128)) as renderer:
         for f in cal.read_folders(src):
-            ((pub, ours),) = replay.render_replay(
-                model, info, base, lift, [f], _EVERY.value, renderer
-            )
-            c = replay.compare_frames(pub, ours, info.config.object_rgba)
+            pub, ours, c = replay.compare_folder(model, info, base, lift, f, _EVERY.value, renderer)
             rows["train" if f.demo in TRAIN else "held_out"].append(dataclass_dict(c))
+            comparisons["train" if f.demo in TRAIN else "held_out"].append(c)
             if f"{f.demo}/{f.action}" in _FIGURE.value:
                 drawn[f"{f.demo}/{f.action}"] = (pub, ours)
     table = {
@@ -138,6 +129,13 @@ def main(argv: list[str]) -> None:
         "all": summarize(rows["train"] + rows["held_out"]),
     }
     print(format_table(table))
+    pixels = {
+        "train (0-39)": replay.pixel_summary(comparisons["train"]),
+        "held out": replay.pixel_summary(comparisons["held_out"]),
+        "all": replay.pixel_summary(comparisons["train"] + comparisons["held_out"]),
+    }
+    print(replay.format_pixel_table(pixels))
+    table = {name: {**table[name], **pixels[name]} for name in table}
     workdir.mkdir(parents=True, exist_ok=True)
     save_png(figure(drawn), workdir / "replay.png")
     tmp = workdir / f".replay.json.{uuid.uuid4().hex[:8]}.tmp"

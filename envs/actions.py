@@ -134,7 +134,7 @@ def wrap_angle(a):
 def _grasp_opening(info: SceneInfo, clearance: float) -> float:
     """Opening whose pads clear the object's side by `clearance` (the pads close along x)."""
     reach = info.object_radius + robot.PAD_RADIUS + clearance
-    return max(robot.HAND_CLOSED, min(0.0, reach - robot.FINGER_OPEN))
+    return robot.opening_for_pad_x(reach)
 
 
 def _swing(home, home_yaw: float, centre, yaw: float, standoff: float, height: float, n: int):

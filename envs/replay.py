@@ -85,7 +85,9 @@ def replay_states(
     me = info.agents["self"]
     qpos = np.tile(info.qpos0, (len(rows), 1))
     qpos[:, me.joint_qpos_adr[:6]] = folder.joint[rows, :6]
-    qpos[:, me.finger_qpos_adr] = hand_opening(folder.joint[rows, 6])[:, None]
+    opening = hand_opening(folder.joint[rows, 6])
+    qpos[:, me.joint_qpos_adr[6]] = opening
+    qpos[:, me.finger_qpos_adr] = robot.FINGER_GAIN * opening[:, None]
     obj = base.to_base(folder.object_pos[rows]) + [0.0, 0.0, lift]
     c, s = np.cos(me.base_yaw), np.sin(me.base_yaw)
     world = obj @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) + me.base_pos

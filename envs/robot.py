@@ -57,25 +57,58 @@ HOUSING_RADIUS = (0.06, 0.06, 0.055, 0.04, 0.04, 0.04)  # joints 1..6 (wrists: t
 UPPER_ARM_RADIUS = 0.05
 FOREARM_RADIUS = 0.038
 
-# Hand geometry (metres, flange frame).
-PALM_RADIUS = 0.055  # visual palm disc
+# Hand geometry (metres, flange frame): a palm block, three fingers hinged at its front edge
+# (a thumb on +x, a pair on -x above / below the tool axis), each two rigid segments bent inward,
+# splayed wide open at opening 0 as the published hand is (~0.3 m tip to tip), closing inward
+# about axes parallel to the hand's up (y) axis. A fingertip pad (a vertical capsule on the
+# distal segment's inner side) is each finger's collision geom.
+PALM_HALF = (0.055, 0.04, 0.026)  # visual palm block half sizes (x, y, z)
 PALM_LENGTH = 0.055  # flange to the palm's pushing face (published: ~0.067 to its front)
 PALM_PAD_RADIUS = 0.012  # the face: two vertical capsules at x = +-PALM_PAD_X
 PALM_PAD_X = 0.022
 PALM_PAD_HALF = 0.03
-FINGER_LENGTH = 0.085  # palm face to fingertip
-FINGER_RADIUS = 0.015  # visual finger (the published fingers are broad)
+KNUCKLE_X = 0.042  # |x| of the finger hinges
+KNUCKLE_Z = 0.05  # depth of the finger hinges
+PROXIMAL_LENGTH = 0.07
+DISTAL_LENGTH = 0.065
+FINGER_SPLAY = 1.25  # rad from the tool axis, outward, of the proximal segment at opening 0
+FINGER_BEND = 0.9  # rad the distal segment turns inward from the proximal one
+FINGER_RADIUS = 0.012  # visual segments (the published fingers are broad)
 PAD_RADIUS = 0.012  # fingertip pad: a vertical capsule, the finger's collision geom
 PAD_HALF_LENGTH = 0.014
-FINGER_OPEN = 0.15  # |x| of the fingers at opening 0 (published: ~0.35 m tip to tip)
+PAD_AT = 0.75  # the pad's centre along the distal segment (fraction)
 FINGER_PAIR_Y = 0.028  # the -x pair sits this far above / below the tool axis
 # (side along x, height along y) of fingers 1..3: the thumb on +x, the pair on -x.
 FINGER_LAYOUT = ((1.0, 0.0), (-1.0, FINGER_PAIR_Y), (-1.0, -FINGER_PAIR_Y))
-HAND_CLOSED = -0.1  # opening at the closed end of the slides
-HAND_KP = 3000.0  # N/m on the driver finger; the equality constraints share it over three
-FINGER_ARMATURE = 2.0  # kg: a stiff, high-ratio finger drive (light fingers bounce off the object)
+# The hand opening (the 7th recorded joint value, metres of a driver slide in the palm; 0 open,
+# HAND_CLOSED closed) turns every finger by FINGER_GAIN * opening radians (joint equalities).
+HAND_CLOSED = -0.1
+FINGER_GAIN = 9.0  # rad per m: closed = 0.9 rad in from the splayed pose
+HAND_KP = 3000.0  # N/m on the driver; the equality constraints share it over three fingers
+FINGER_ARMATURE = 2.0  # kg on the driver: a stiff, high-ratio drive (light fingers bounce off)
 HAND_FORCE = 60.0
-TCP_OFFSET = PALM_LENGTH + FINGER_LENGTH - PAD_RADIUS  # flange to the grasp centre
+
+
+def pad_point(opening, side: float = 1.0) -> np.ndarray:
+    """(x, z) [..., 2] in the flange frame of a finger pad's centre at hand opening(s)."""
+    phi = FINGER_SPLAY + FINGER_GAIN * np.asarray(opening, np.float64)
+    psi = phi - FINGER_BEND
+    x = KNUCKLE_X + PROXIMAL_LENGTH * np.sin(phi) + PAD_AT * DISTAL_LENGTH * np.sin(psi)
+    z = KNUCKLE_Z + PROXIMAL_LENGTH * np.cos(phi) + PAD_AT * DISTAL_LENGTH * np.cos(psi)
+    # the pad sits on the segment's inner side
+    x, z = x - PAD_RADIUS * 0.5 * np.cos(psi), z + PAD_RADIUS * 0.5 * np.sin(psi)
+    return np.stack([side * x, z], -1)
+
+
+def opening_for_pad_x(x: float) -> float:
+    """The hand opening whose pads' centres are |x| from the tool axis (clipped to the range)."""
+    grid = np.linspace(HAND_CLOSED, 0.0, 2001)
+    px = pad_point(grid)[:, 0]  # increasing in the opening
+    return float(np.interp(x, px, grid, left=HAND_CLOSED, right=0.0))
+
+
+# The TCP: on the tool axis at the pads' depth where they meet the default object's side.
+TCP_OFFSET = float(pad_point(opening_for_pad_x(0.0557 + PAD_RADIUS))[1])
 PUSH_OFFSET = PALM_LENGTH + PALM_PAD_RADIUS  # flange to the pushing face's front
 
 # Floating hand (variants without the other agent's arm): x, y, z slides and a yaw hinge.
@@ -91,7 +124,8 @@ WHITE = "0.955 0.98 0.96 1"
 
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 FLOAT_JOINTS = ("hand_x", "hand_y", "hand_z", "hand_yaw")
-FINGER_JOINTS = ("finger_1", "finger_2", "finger_3")
+HAND_JOINT = "hand_opening"  # the driver slide: the recorded hand opening
+FINGER_JOINTS = ("finger_1", "finger_2", "finger_3")  # hinges following it
 FINGER_GEOMS = ("finger_1_geom", "finger_2_geom", "finger_3_geom")
 PALM_GEOMS = ("palm_left", "palm_right")
 # contype bit of each collision class, and the classes it collides with (pairs collide when
@@ -199,7 +233,11 @@ def _col(name: str, cls: str, fromto, radius: float) -> str:
 
 
 def _housing(axis_from, axis_to, radius: float) -> str:
-    """A joint housing: dark cylinder between two points on its axis, blue caps at both ends."""
+    """A joint housing: dark cylinder between two points on its axis, blue caps at both ends.
+
+    (Rounded housings with one cap, as the published ones look, were measured against these on
+    the published replay and lost: robot IoU 0.755-0.760 against 0.773, see
+    docs/results/twin.md.)"""
     p, q = np.asarray(axis_from, float), np.asarray(axis_to, float)
     u = (q - p) / np.linalg.norm(q - p)
     cap = 0.02
@@ -219,15 +257,51 @@ def palm_centre_depth(radius: float) -> float:
     return face + math.sqrt(max(reach**2 - PALM_PAD_X**2, 0.0))
 
 
+def _finger_xml(prefix: str, k: int, side: float, y: float, contype: int, conaffinity: int) -> str:
+    """Finger k's body, hinged at the palm's front edge, in its open (splayed) pose."""
+    phi, psi = FINGER_SPLAY, FINGER_SPLAY - FINGER_BEND
+    mid = (side * PROXIMAL_LENGTH * math.sin(phi), 0, PROXIMAL_LENGTH * math.cos(phi))
+    tip = (
+        mid[0] + side * DISTAL_LENGTH * math.sin(psi),
+        0,
+        mid[2] + DISTAL_LENGTH * math.cos(psi),
+    )
+    px, pz = pad_point(0.0, side)
+    pad = (px - side * KNUCKLE_X, pz - KNUCKLE_Z)
+    return (
+        f'<body name="{prefix}finger_{k + 1}" pos="{_f((side * KNUCKLE_X, y, KNUCKLE_Z))}"'
+        ' gravcomp="1">'
+        f'<joint name="{prefix}{FINGER_JOINTS[k]}" type="hinge" axis="{_f((0, side, 0))}"'
+        f' range="{FINGER_GAIN * HAND_CLOSED:.6g} 0" armature="0.002" damping="0.05"/>'
+        + _vis("sphere", (0, 0, 0, 0, 0, 0), FINGER_RADIUS * 1.25, WHITE).replace(
+            'fromto="0 0 0 0 0 0"', 'pos="0 0 0"'
+        )
+        + _vis("capsule", (0, 0, 0, *mid), FINGER_RADIUS, WHITE)
+        + _vis("capsule", (*mid, *tip), FINGER_RADIUS * 0.85, WHITE)
+        + f'<geom name="{prefix}{FINGER_GEOMS[k]}" type="capsule"'
+        f' fromto="{_f((pad[0], -PAD_HALF_LENGTH, pad[1], pad[0], PAD_HALF_LENGTH, pad[1]))}"'
+        f' size="{PAD_RADIUS:.6g}" mass="0.1" contype="{contype}"'
+        f' conaffinity="{conaffinity}" rgba="{WHITE}" friction="1.0 0.005 0.0001"/>'
+        "</body>"
+    )
+
+
 def hand_body_xml(prefix: str, cls: str) -> str:
     """Body contents of the hand in the flange frame (tool axis = +z, hand up = +y)."""
     contype, conaffinity = collision_bits(cls)
     face = PALM_LENGTH - PALM_PAD_RADIUS
+    hx, hy, hz = PALM_HALF
     parts = [
         f'<site name="{prefix}tcp" pos="0 0 {TCP_OFFSET:.6g}" size="0.005" group="4"/>',
-        _cylinder_inertial(1.0, PALM_RADIUS, PALM_LENGTH, 2, (0, 0, PALM_LENGTH / 2)),
+        _cylinder_inertial(1.0, 0.05, PALM_LENGTH, 2, (0, 0, PALM_LENGTH / 2)),
         _vis("cylinder", (0, 0, 0, 0, 0, 0.02), 0.04, DARK_GREY),  # tool flange / coupling
-        _vis("cylinder", (0, 0, 0.02, 0, 0, face), PALM_RADIUS, WHITE),
+        f'<geom class="visual" type="box" pos="0 0 {face - hz:.6g}" size="{_f((hx, hy, hz))}"'
+        f' rgba="{WHITE}"/>',
+        # the driver slide: no geometry, its value is the hand opening
+        f'<body name="{prefix}hand_drive" gravcomp="1">'
+        f'<joint name="{prefix}{HAND_JOINT}" type="slide" axis="1 0 0"'
+        f' range="{HAND_CLOSED:.6g} 0" armature="{FINGER_ARMATURE:.6g}" damping="5"/>'
+        '<inertial pos="0 0 0" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/></body>',
     ]
     for name, x in zip(PALM_GEOMS, (-PALM_PAD_X, PALM_PAD_X), strict=True):
         parts.append(
@@ -236,30 +310,8 @@ def hand_body_xml(prefix: str, cls: str) -> str:
             f' contype="{contype}" conaffinity="{conaffinity}" rgba="{WHITE}"'
             ' friction="0.3 0.005 0.0001"/>'
         )
-    pad_z = FINGER_LENGTH - PAD_RADIUS
-    for k, ((side, y), joint, geom) in enumerate(
-        zip(FINGER_LAYOUT, FINGER_JOINTS, FINGER_GEOMS, strict=True)
-    ):
-        parts.append(
-            f'<body name="{prefix}finger_{k + 1}" pos="{_f((side * FINGER_OPEN, y, face))}"'
-            ' gravcomp="1">'
-            f'<joint name="{prefix}{joint}" type="slide" axis="{_f((side, 0, 0))}"'
-            f' range="{HAND_CLOSED:.6g} 0" armature="{FINGER_ARMATURE:.6g}" damping="5"/>'
-            # knuckle (slides into the palm as the hand closes), finger, bent tip
-            + _vis("capsule", (side * HAND_CLOSED, 0, 0, 0, 0, 0), FINGER_RADIUS * 1.2, WHITE)
-            + _vis("capsule", (0, 0, 0, 0, 0, 0.6 * FINGER_LENGTH), FINGER_RADIUS, WHITE)
-            + _vis(
-                "capsule",
-                (0, 0, 0.6 * FINGER_LENGTH, -side * 0.006, 0, pad_z),
-                FINGER_RADIUS * 0.9,
-                WHITE,
-            )
-            + f'<geom name="{prefix}{geom}" type="capsule"'
-            f' fromto="{_f((0, -PAD_HALF_LENGTH, pad_z, 0, PAD_HALF_LENGTH, pad_z))}"'
-            f' size="{PAD_RADIUS:.6g}" mass="0.1" contype="{contype}"'
-            f' conaffinity="{conaffinity}" rgba="{WHITE}" friction="1.0 0.005 0.0001"/>'
-            "</body>"
-        )
+    for k, (side, y) in enumerate(FINGER_LAYOUT):
+        parts.append(_finger_xml(prefix, k, side, y, contype, conaffinity))
     return "".join(parts)
 
 
@@ -380,17 +432,18 @@ def floating_hand_xml(prefix: str, tcp_home, yaw_home: float, cls: str = "other"
 
 
 def hand_equality_xml(prefix: str) -> str:
-    """Fingers 2 and 3 follow finger 1 (q_k = q_1)."""
-    j1 = f"{prefix}{FINGER_JOINTS[0]}"
+    """Every finger hinge follows the driver: angle = FINGER_GAIN * opening."""
+    drive = f"{prefix}{HAND_JOINT}"
     return "".join(
-        f'<joint joint1="{prefix}{j}" joint2="{j1}" polycoef="0 1 0 0 0" solref="0.01 1"/>'
-        for j in FINGER_JOINTS[1:]
+        f'<joint joint1="{prefix}{j}" joint2="{drive}" polycoef="0 {FINGER_GAIN:.6g} 0 0 0"'
+        ' solref="0.01 1"/>'
+        for j in FINGER_JOINTS
     )
 
 
 def hand_actuator_xml(prefix: str) -> str:
     return (
-        f'<position name="{prefix}hand" joint="{prefix}{FINGER_JOINTS[0]}" kp="{HAND_KP:.6g}"'
+        f'<position name="{prefix}hand" joint="{prefix}{HAND_JOINT}" kp="{HAND_KP:.6g}"'
         f' dampratio="1" ctrlrange="{HAND_CLOSED:.6g} 0" forcerange="-{HAND_FORCE:.6g}'
         f' {HAND_FORCE:.6g}"/>'
     )

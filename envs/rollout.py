@@ -121,6 +121,14 @@ def _agent_refs(
     return refs, worst
 
 
+def _meets(model: mujoco.MjModel, g1: int, g2: int) -> bool:
+    """Whether geoms g1 and g2 can collide (contype / conaffinity)."""
+    return bool(
+        (model.geom_contype[g1] & model.geom_conaffinity[g2])
+        or (model.geom_contype[g2] & model.geom_conaffinity[g1])
+    )
+
+
 def _object_clearance(
     model: mujoco.MjModel,
     info: SceneInfo,
@@ -130,19 +138,24 @@ def _object_clearance(
     times: np.ndarray,
     start: np.ndarray,
 ) -> float:
-    """Smallest distance (m), less OBJECT_CLEARANCE, between the object and the agent's own links
-    (hand excluded) along the plan: at its start position until the planned contact, then where
-    the plan carries it (at the TCP for grasps; in front of the palm for pushes and pulls); inf
-    for a floating hand. start [3]: the object's start position."""
+    """Smallest distance (m), less OBJECT_CLEARANCE, along the plan between the agent's own links
+    (hand excluded) and what they collide with of the object (at its start position until the
+    planned contact, then where the plan carries it: at the TCP for grasps, in front of the palm
+    for pushes and pulls) and the table; inf for a floating hand. start [3]: the object's start
+    position."""
     if agent.kind == "hand":
         return float("inf")
     data = mujoco.MjData(model)
     hand = set(info.hand_geom_ids.tolist())
-    obj_type = model.geom_contype[info.object_geom_id]
-    obj_aff = model.geom_conaffinity[info.object_geom_id]
-    meets = lambda g: (model.geom_contype[g] & obj_aff) or (obj_type & model.geom_conaffinity[g])  # noqa: E731
-    links = [int(g) for g in agent.geom_ids if g not in hand and meets(g)]
-    if not links:  # the object meets none of the arm's links (envs/robot.py COLLIDES_WITH)
+    table = model.geom("table_plane").id
+    pairs = [
+        (other, int(g))
+        for g in agent.geom_ids
+        if g not in hand
+        for other in (info.object_geom_id, table)
+        if _meets(model, other, int(g))
+    ]
+    if not pairs:
         return float("inf")
     adr = info.object_qpos_adr
     ahead = robot.palm_centre_depth(info.object_radius) - robot.TCP_OFFSET  # centre past the TCP
@@ -157,9 +170,8 @@ def _object_clearance(
         data.qpos[adr : adr + 3] = start if t < plan.contact_time else carried
         data.qpos[adr + 3 : adr + 7] = (1.0, 0.0, 0.0, 0.0)
         mujoco.mj_kinematics(model, data)
-        for g in links:
-            d = mujoco.mj_geomDistance(model, data, info.object_geom_id, g, 0.2, None)
-            best = min(best, d)
+        for g1, g2 in pairs:
+            best = min(best, mujoco.mj_geomDistance(model, data, g1, g2, 0.2, None))
     return best - OBJECT_CLEARANCE
 
 

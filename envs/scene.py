@@ -259,7 +259,7 @@ class AgentInfo:
     joint_qpos_adr: np.ndarray  # [n] int
     dof_adr: np.ndarray  # [n] int
     ctrl_ids: np.ndarray  # [n] int
-    finger_qpos_adr: np.ndarray  # [3] int
+    finger_qpos_adr: np.ndarray  # [3] int: the finger hinges (robot.FINGER_GAIN * opening)
     finger_geom_ids: np.ndarray  # [3] int
     geom_ids: np.ndarray  # all of its collision geoms
     tcp_site_id: int
@@ -414,7 +414,7 @@ def _agent_info(model: mujoco.MjModel, config: SceneConfig, name: str, idle: boo
     kind = "arm" if name == "self" or config.other_kind == "arm" else "hand"
     base = config.self_base if name == "self" else config.other_base
     joints = robot.ARM_JOINTS if kind == "arm" else robot.FLOAT_JOINTS
-    joints = (*joints, robot.FINGER_JOINTS[0])
+    joints = (*joints, robot.HAND_JOINT)
     jid = [model.joint(prefix + j).id for j in joints]
     fingers = [model.joint(prefix + j).id for j in robot.FINGER_JOINTS]
     pose = np.asarray(config.idle_pose if idle else config.start_pose, float)
@@ -461,7 +461,7 @@ def build_scene(config: SceneConfig | None = None) -> tuple[mujoco.MjModel, Scen
     ctrl0 = np.zeros(model.nu)
     for agent in agents.values():
         qpos0[agent.joint_qpos_adr] = agent.home_ctrl
-        qpos0[agent.finger_qpos_adr] = agent.home_ctrl[-1]
+        qpos0[agent.finger_qpos_adr] = robot.FINGER_GAIN * agent.home_ctrl[-1]
         ctrl0[agent.ctrl_ids] = agent.home_ctrl
     scale = object_scale(config)
     obj_body = model.body("object").id

@@ -34,6 +34,7 @@ _WORKDIR = flags.DEFINE_string("workdir", "runs/replay", "where replay.png / rep
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace an existing replay.png / .json")
 _EVERY = flags.DEFINE_integer("every", 1, "compare every k-th row")
 _FIGURE = flags.DEFINE_list("figure", ["3/move", "12/grasp", "45/move"], "episodes drawn")
+_DEMOS = flags.DEFINE_string("demos", "0-49", "demos replayed (a-b range)")
 
 TRAIN = range(0, 40)
 IOU_TARGET, AREA_TOLERANCE = 0.7, 0.25
@@ -105,6 +106,10 @@ def main(argv: list[str]) -> None:
         src = reference_paths.find_reference_src(
             _SRC.value, given_as="--src", missing="no --src", hint=reference_paths.SRC_FLAG_HINT
         )
+        lo, _, hi = _DEMOS.value.partition("-")
+        if not (lo.isdigit() and (hi or lo).isdigit()):
+            raise ValueError(f"--demos must look like 0-49, got {_DEMOS.value!r}")
+        demos = set(range(int(lo), int(hi or lo) + 1))
         if _EVERY.value < 1:
             raise ValueError(f"--every must be >= 1, got {_EVERY.value}")
         for name in ("replay.png", "replay.json"):
@@ -117,27 +122,24 @@ def main(argv: list[str]) -> None:
     rows, drawn = {"train": [], "held_out": []}, {}
     comparisons = {"train": [], "held_out": []}
     with StateRenderer(model, info.camera, RenderSettings(128, 128)) as renderer:
-        for f in cal.read_folders(src):
+        for f in cal.read_folders(src, demos=demos):
             pub, ours, c = replay.compare_folder(model, info, base, lift, f, _EVERY.value, renderer)
             rows["train" if f.demo in TRAIN else "held_out"].append(dataclass_dict(c))
             comparisons["train" if f.demo in TRAIN else "held_out"].append(c)
             if f"{f.demo}/{f.action}" in _FIGURE.value:
                 drawn[f"{f.demo}/{f.action}"] = (pub, ours)
-    table = {
-        "train (0-39)": summarize(rows["train"]),
-        "held out": summarize(rows["held_out"]),
-        "all": summarize(rows["train"] + rows["held_out"]),
-    }
+    groups = {"train (0-39)": "train", "held out": "held_out"}
+    groups = {name: key for name, key in groups.items() if rows[key]}  # --demos may leave one
+    table = {name: summarize(rows[key]) for name, key in groups.items()}
+    table["all"] = summarize(rows["train"] + rows["held_out"])
     print(format_table(table))
-    pixels = {
-        "train (0-39)": replay.pixel_summary(comparisons["train"]),
-        "held out": replay.pixel_summary(comparisons["held_out"]),
-        "all": replay.pixel_summary(comparisons["train"] + comparisons["held_out"]),
-    }
+    pixels = {name: replay.pixel_summary(comparisons[key]) for name, key in groups.items()}
+    pixels["all"] = replay.pixel_summary(comparisons["train"] + comparisons["held_out"])
     print(replay.format_pixel_table(pixels))
     table = {name: {**table[name], **pixels[name]} for name in table}
     workdir.mkdir(parents=True, exist_ok=True)
-    save_png(figure(drawn), workdir / "replay.png")
+    if drawn:  # the --figure episodes among --demos
+        save_png(figure(drawn), workdir / "replay.png")
     tmp = workdir / f".replay.json.{uuid.uuid4().hex[:8]}.tmp"
     tmp.write_text(json.dumps(table, indent=1) + "\n")
     os.replace(tmp, workdir / "replay.json")

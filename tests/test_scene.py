@@ -164,12 +164,13 @@ def test_one_actuator_closes_all_three_fingers(default_scene):
     data.qpos[:] = info.qpos0
     data.ctrl[:] = info.ctrl0
     data.ctrl[me.ctrl_ids[-1]] = robot.HAND_CLOSED
-    assert model.actuator_trnid[me.ctrl_ids[-1], 0] == model.joint("self_finger_1").id
+    assert model.actuator_trnid[me.ctrl_ids[-1], 0] == model.joint("self_hand_opening").id
     for _ in range(200):
         mujoco.mj_step(model, data)
-    fingers = data.qpos[me.finger_qpos_adr]
-    assert fingers[0] < 0.8 * robot.HAND_CLOSED  # closed most of the way in 1 s
-    np.testing.assert_allclose(fingers, fingers[0], atol=2e-3)
+    opening = data.qpos[me.joint_qpos_adr[6]]
+    assert opening < 0.8 * robot.HAND_CLOSED  # closed most of the way in 1 s
+    fingers = data.qpos[me.finger_qpos_adr]  # the hinges follow the driver slide
+    np.testing.assert_allclose(fingers, robot.FINGER_GAIN * opening, atol=2e-2)
     hand_actuators = [a for a in range(model.nu) if "hand" in model.actuator(a).name]
     assert len(hand_actuators) == 1  # one actuated opening value per gripper
 

@@ -71,7 +71,7 @@ KNUCKLE_X = 0.042  # |x| of the finger hinges
 KNUCKLE_Z = 0.05  # depth of the finger hinges
 PROXIMAL_LENGTH = 0.07
 DISTAL_LENGTH = 0.065
-FINGER_SPLAY = 1.25  # rad from the tool axis, outward, of the proximal segment at opening 0
+FINGER_SPLAY = 1.45  # rad from the tool axis, outward, of the proximal segment at opening 0
 FINGER_BEND = 0.9  # rad the distal segment turns inward from the proximal one
 FINGER_RADIUS = 0.012  # visual segments (the published fingers are broad)
 PAD_RADIUS = 0.012  # fingertip pad: a vertical capsule, the finger's collision geom
@@ -83,7 +83,7 @@ FINGER_LAYOUT = ((1.0, 0.0), (-1.0, FINGER_PAIR_Y), (-1.0, -FINGER_PAIR_Y))
 # The hand opening (the 7th recorded joint value, metres of a driver slide in the palm; 0 open,
 # HAND_CLOSED closed) turns every finger by FINGER_GAIN * opening radians (joint equalities).
 HAND_CLOSED = -0.1
-FINGER_GAIN = 9.0  # rad per m: closed = 0.9 rad in from the splayed pose
+FINGER_GAIN = 11.0  # rad per m: closed = 1.1 rad in from the splayed pose
 HAND_KP = 3000.0  # N/m on the driver; the equality constraints share it over three fingers
 FINGER_ARMATURE = 2.0  # kg on the driver: a stiff, high-ratio drive (light fingers bounce off)
 HAND_FORCE = 60.0

@@ -10,18 +10,19 @@ recorded joints and the published joint files share one convention.
 
 Hand (flange frame: z = tool axis out of the flange, y = the hand's "up", x = its side): a palm
 whose face is two vertical capsules (the pushing face), a thumb on +x and a finger pair on -x
-(one above, one below the tool axis), each on a slide along x and ending in a vertical pad
-capsule. The hand approaches horizontally, as the published one does: closing squeezes a
-standing object from its sides. Finger 1 is the only actuated one; the others follow it through
-joint equality constraints, so one value, the *hand opening* (0 = open, HAND_CLOSED = closed,
-metres of travel), drives the hand. It is the 7th recorded joint value. The tool centre point
-(site ``<prefix>tcp``) is on the tool axis at the depth of the pads' centres: a grasped object's
-centre sits there.
+(one above, one below the tool axis), each hinged at the palm's front edge about an axis
+parallel to y, two rigid segments bent inward and a vertical pad capsule on the distal one's
+inner side: splayed wide open at opening 0, as the published hand is, closing inward around the
+object. The *hand opening* (0 = open, HAND_CLOSED = closed, metres) is a driver slide inside the
+palm, the only actuated hand joint and the 7th recorded joint value; every finger hinge follows
+it (angle = FINGER_GAIN * opening) through joint equality constraints. The tool centre point
+(site ``<prefix>tcp``) is on the tool axis at the pads' depth where they meet the default
+object's side: a grasped object's centre sits there.
 
 Collision bits (contype / conaffinity, see assets/world.xml; `collision_bits`): the table,
 the object, our robot and the other agent each have their own contype bit: no self-collision
 inside one robot (its neighbouring housings overlap by design), every robot geom against the
-table, the object and the other robot. A robot's shoulder housings (classes 'self_static' /
+table and the other robot, and the object against the hands only (COLLIDES_WITH says why). A robot's shoulder housings (classes 'self_static' /
 'other_static') move only about the vertical axis, at a fixed height beside the table top, so
 they can meet nothing but the other robot; leaving out their impossible pairs keeps MJX's
 collision work down. Collision geoms are capsules (MJX collides capsules with planes, capsules

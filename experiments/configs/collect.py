@@ -48,7 +48,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.splits = ml_collections.ConfigDict({"train": 0.8, "val": 0.1, "test": 0.1})
     c.split_seed = 0
     # Summary only: an episode succeeds if the object moved (push) or rose (grasp) its target
-    # (0.30 m, envs/actions.py) within this many metres, and did nothing else.
+    # (0.335 m / 0.26 m, the published medians, envs/actions.py) within this many metres, and
+    # did nothing else.
     c.success_tolerance = 0.1
     c.contact_sheet = True  # contact_sheet.png in the workdir: published vs ours, then views
     # The published data (data2020) for the contact sheet's comparison rows; '' = the

@@ -30,8 +30,9 @@ Here the cost is geometry, not pixels (64x64 costs what 128x128 does): MuJoCo te
 capsules and cylinders with ``numslices`` x ``numstacks`` (default 28 x 16) and llvmpipe
 transforms every vertex on one thread; 12 x 6 looks the same at 128x128 and is ~4x cheaper.
 Multisampling (``offsamples``) anti-aliases edges at ~3x the cost of none; the published frames
-are not anti-aliased, and the world renders without it (SceneConfig.offsamples = 0). `RenderSettings` overrides shadowsize and offsamples on a private copy of
-the model (None keeps the model's own); tessellation is the scene's (<visual> is the world's).
+are not anti-aliased, and the world renders without it (SceneConfig.offsamples = 0).
+`RenderSettings` overrides shadowsize and offsamples on a private copy of the model (None keeps
+the model's own); tessellation is the scene's (<visual> is the world's).
 
 Parallelism: `RenderPool` runs worker processes each with its own GL context. llvmpipe
 rasterises on several threads but transforms vertices on one, so on 2 cores two workers

@@ -19,14 +19,14 @@ it (angle = FINGER_GAIN * opening) through joint equality constraints. The tool 
 (site ``<prefix>tcp``) is on the tool axis at the pads' depth where they meet the default
 object's side: a grasped object's centre sits there.
 
-Collision bits (contype / conaffinity, see assets/world.xml; `collision_bits`): the table,
-the object, our robot and the other agent each have their own contype bit: no self-collision
-inside one robot (its neighbouring housings overlap by design), every robot geom against the
-table and the other robot, and the object against the hands only (COLLIDES_WITH says why). A robot's shoulder housings (classes 'self_static' /
-'other_static') move only about the vertical axis, at a fixed height beside the table top, so
-they can meet nothing but the other robot; leaving out their impossible pairs keeps MJX's
-collision work down. Collision geoms are capsules (MJX collides capsules with planes, capsules
-and cylinders); the cylinders drawn are visual only.
+Collision bits (contype / conaffinity, see assets/world.xml; `collision_bits`): the table, the
+object, our robot and the other agent each have their own contype bit: no self-collision inside
+one robot (its neighbouring housings overlap by design), every robot geom against the table and
+the other robot, and the object against the hands only (COLLIDES_WITH says why). A robot's
+shoulder housings (classes 'self_static' / 'other_static') move only about the vertical axis, at
+a fixed height beside the table top, so they can meet nothing but the other robot; leaving out
+their impossible pairs keeps MJX's collision work down. Collision geoms are capsules (MJX
+collides capsules with planes, capsules and cylinders); the cylinders drawn are visual only.
 """
 
 from __future__ import annotations

@@ -28,6 +28,7 @@ from dmbn_jax.analysis.evaluation import IMAGE_ONLY, load_eval_set
 from dmbn_jax.analysis.models import load_model
 from dmbn_jax.data import load_dataset
 from experiments import console, datasets, entry, runtime_flags, trainers
+from experiments.configs import collect as collect_config
 
 _CONFIG = runtime_flags.define_config_flag(
     "config", None, "Training config (get_config()), e.g. experiments/configs/quickstart.py."
@@ -51,8 +52,6 @@ def twin_dataset(workdir: pathlib.Path, episodes: int, seed: int):
     out = workdir / TWIN_DATA
     if (out / collect.DATASET_DIR).exists():
         return load_dataset(out / collect.DATASET_DIR)
-    from experiments.configs import collect as collect_config  # noqa: PLC0415 (the simulator)
-
     config = collect_config.get_config()
     config.num_episodes = episodes
     config.image_size = PUBLISHED_IMAGE_SIZE

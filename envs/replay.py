@@ -37,7 +37,7 @@ import numpy as np
 
 from envs import calibration, robot
 from envs.calibration import BasePose, Folder
-from envs.scene import SceneInfo, load_calibration
+from envs.scene import SceneInfo
 
 ROBOT_MIN_GREY = 85  # robot pixels are brighter than the table (about 45)
 BLUE_MARGIN = 25  # light-blue caps: blue this much above red
@@ -223,12 +223,6 @@ def render_replay(
     finally:
         if own:
             renderer.close()
-
-
-def published_base() -> tuple[BasePose, float]:
-    """The calibrated base pose in the published world and the object's lift (calibration)."""
-    p = load_calibration()["published"]
-    return BasePose(np.asarray(p["base_pos"]), p["base_yaw"], p["tool"], 0, 0, 0), p["object_lift"]
 
 
 def compare_folder(

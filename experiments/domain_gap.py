@@ -12,7 +12,7 @@ on the published data (<workdir>/published) and one on twin episodes collected b
 (<workdir>/twin_data: --twin_episodes pushes and grasps, alternating as the published ones, at
 the published image size, split 80/10/10 as the collector splits), then scores each on both
 test splits, conditioned as the training's own evaluation is (config.eval: one image before
-contact), with the evaluation experiments.train's summary uses (analysis.baselines
+contact), with the evaluation experiments.train's summary uses (analysis.comparison
 .compare_models). Prints, per model, image and joint MSE on its own data and on the other's,
 and their ratio (the target at paper size: the published-trained model on twin episodes within
 2x its own image MSE and 3x its joint MSE).
@@ -23,8 +23,8 @@ import pathlib
 
 from absl import app, flags
 
-from dmbn_jax.analysis.baselines import compare_models
-from dmbn_jax.analysis.evaluation import IMAGE_ONLY, load_eval_set
+from dmbn_jax.analysis.comparison import compare_models
+from dmbn_jax.analysis.eval_sets import IMAGE_ONLY, load_eval_set
 from dmbn_jax.analysis.models import load_model
 from dmbn_jax.data import load_dataset
 from experiments import console, datasets, entry, runtime_flags, trainers

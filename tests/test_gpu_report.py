@@ -1,4 +1,4 @@
-"""experiments/gpu_report.py without a GPU: parts under limits, partial output, the kernel/HLO
+"""benchmarks/gpu_report.py without a GPU: parts under limits, partial output, the kernel/HLO
 join, the training run's table, refusing to overwrite."""
 
 import json
@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from experiments import gpu_report
+from benchmarks import gpu_report
 
 
 def test_parts_report_what_they_printed_even_when_stopped(tmp_path):
@@ -61,8 +61,8 @@ def test_training_run_table(tmp_path):
 
 def test_refuses_to_overwrite_and_unknown_parts(tmp_path):
     (tmp_path / gpu_report.REPORT).write_text("old")
-    with pytest.raises(SystemExit, match="--overwrite"):
+    with pytest.raises(FileExistsError, match="--overwrite"):
         gpu_report.main([f"--out_dir={tmp_path}"])
-    with pytest.raises(SystemExit, match="unknown"):
+    with pytest.raises(ValueError, match="unknown"):
         gpu_report.main([f"--out_dir={tmp_path}", "--parts=train,fly"])
     assert (tmp_path / gpu_report.REPORT).read_text() == "old"

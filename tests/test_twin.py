@@ -14,6 +14,7 @@ from envs.rollout import plan_episodes, rollout_c
 from envs.scene import build_scene, scene_config
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = "experiments/configs/tiny.py:replaced"  # the command sets each run's data source
 THETAS = (0.3, 2.9, 4.5)  # ahead, pointing back at the base, to the right
 
 
@@ -71,7 +72,7 @@ def test_replay_command_reports_iou_and_pixel_error(reference_data_dir, tmp_path
 
 def test_domain_gap_command_runs_on_a_tiny_config(reference_data_dir, tmp_path):
     run = subprocess.run(
-        [sys.executable, "-m", "experiments.domain_gap", "--config=experiments/configs/tiny.py",
+        [sys.executable, "-m", "experiments.domain_gap", f"--config={TINY}",
          f"--workdir={tmp_path}", "--twin_episodes=20", "--config.train.steps=4",
          "--config.train.eval_every=4", "--config.train.checkpoint_every=4",
          f"--config.data.reference_src={reference_data_dir}"],
@@ -87,7 +88,7 @@ def test_domain_gap_command_runs_on_a_tiny_config(reference_data_dir, tmp_path):
 
 def test_domain_gap_refuses_a_tiny_twin_set(tmp_path):
     run = subprocess.run(
-        [sys.executable, "-m", "experiments.domain_gap", "--config=experiments/configs/tiny.py",
+        [sys.executable, "-m", "experiments.domain_gap", f"--config={TINY}",
          f"--workdir={tmp_path}", "--twin_episodes=4"],
         cwd=REPO, env=_env(), capture_output=True, text=True, timeout=300,
     )  # fmt: skip

@@ -102,8 +102,8 @@ def _small_model(config: ml_collections.ConfigDict) -> None:
     for key in RECIPE_KEYS:
         if key in recipe:
             config.train[key] = recipe[key]
-    # The authors' image std makes this model collapse to black frames on our data (issue 14);
-    # the free softplus std learns. A recipe with a better std (issue 14's) is kept as it is.
+    # The authors' image std makes this model collapse to black frames on our data; the free
+    # softplus std learns (docs/results/collapse.md). A recipe with a better std is kept.
     if config.model.std_param == "authors":
         config.model.std_param = "softplus"
 
@@ -148,7 +148,7 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
     c.size = size
     c.seeds = "0,1,2,3,4,5,6,7,8,9"
     # 'auto': one seed after another, unless there is one device per seed (then vmapped over
-    # the devices); 'vmap' | 'sequential' force it (dmbn_jax/training/dmbn/seed_study.py: a
+    # the devices); 'vmap' | 'sequential' force it (dmbn_jax/training/dmbn/multi_seed.py: a
     # vmapped seed runs ~10x slower on an H200, ~5x on a CPU)
     c.seed_study = "auto"
     c.collect = collect.get_config()  # 100 episodes: 50 pushes + 50 grasps, all angles

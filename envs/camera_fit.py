@@ -17,8 +17,6 @@ from envs import calibration as cal
 from envs import robot
 from envs.scene import CALIBRATION_FILE, build_scene, lookat_xyaxes, scene_config
 
-TABLE_NEAR = -0.15  # table edge behind our base (m, base frame): never in view
-
 
 def demo_range(text: str) -> list[int]:
     lo, _, hi = text.partition("-")
@@ -80,7 +78,7 @@ def fit_camera_and_size(
     return fit, r, h, stats
 
 
-def scene_from(base, cam, r, h, lift, resting_z, table, start, previous: dict) -> dict:
+def scene_from(base, cam, r, h, lift, resting_z, table, near, start, previous: dict) -> dict:
     """SceneConfig defaults: the world origin at the object's resting spot, our base yaw 0."""
     obj = base.to_base(np.zeros(3))  # the published world origin (the object's spot)
     centre_z = resting_z - float(base.pos[2]) + lift  # object centre in the base frame
@@ -91,7 +89,7 @@ def scene_from(base, cam, r, h, lift, resting_z, table, start, previous: dict) -
         "object_radius": round(r, 4),
         "object_half_height": round(h, 4),
         "table_extent": [
-            round(TABLE_NEAR - obj[0], 4),
+            round(near - obj[0], 4),  # the near edge (calibration.table_near)
             round(x_far - obj[0], 4),
             round(y_right - obj[1], 4),
             round(y_left - obj[1], 4),
@@ -223,7 +221,8 @@ def calibrate(
     held_err = np.linalg.norm(
         cal.silhouette_centroids(cam, h_pts + [0.0, 0.0, lift], r, h) - h_pix, axis=1
     )
-    scene = scene_from(base, cam, r, h, lift, resting_z, fit.table, start, previous["scene"])
+    near = cal.table_near(cam, resting_z - float(base.pos[2]) + lift - h, table_frac > 0.3)
+    scene = scene_from(base, cam, r, h, lift, resting_z, fit.table, near, start, previous["scene"])
     colours, colour_stats = match_colours(folders[::8], base, lift, scene)
     scene.update(colours)
     record = {

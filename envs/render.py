@@ -8,7 +8,8 @@ before anything else imports mujoco.
 
 `RenderSettings` overrides the shadow map size and multisampling (``offsamples``) on a private
 copy of the model (None keeps the model's own); tessellation is the scene's (<visual> is the
-world's). What each setting costs, measured: docs/results/rendering_cost.md.
+world's). What each setting costs, measured: docs/results/rendering_cost.md. The published
+frames are not anti-aliased: the world renders without multisampling (SceneConfig.offsamples 0).
 
 Parallelism: `RenderPool` runs worker processes each with its own GL context. llvmpipe
 rasterises on several threads but transforms vertices on one, so on 2 cores two workers

@@ -70,6 +70,9 @@ def format_table(table: dict[str, dict]) -> str:
         f" within +-{100 * AREA_TOLERANCE:.0f} % ({met(abs(ratio - 1) <= AREA_TOLERANCE)});"
         " centroid px = median/p90"
     )
+    pixels = {name: row for name, row in table.items() if "image_mse_median" in row}
+    if pixels:
+        lines.append(replay.format_pixel_table(pixels))
     return "\n".join(lines)
 
 
@@ -87,26 +90,33 @@ def figure(pairs: dict[str, tuple[np.ndarray, np.ndarray]], n: int = 6) -> np.nd
 
 
 def replay_report(
-    src: pathlib.Path, every: int = 1, figure_episodes: Sequence[str] = ()
+    src: pathlib.Path,
+    every: int = 1,
+    figure_episodes: Sequence[str] = (),
+    demos: set[int] | None = None,
 ) -> tuple[dict[str, dict], np.ndarray]:
-    """(table, figure) of the replay of every published episode at ``src`` (every
-    ``every``-th row): demos -> ``summarize`` of its episodes ('train (0-39)', 'held out',
+    """(table, figure) of the replay of the published episodes at ``src`` (``demos``, default
+    all; every ``every``-th row): demos -> ``summarize`` of its episodes and
+    ``replay.pixel_summary`` of its frames ('train (0-39)', 'held out' where there are any,
     'all'), and the ``figure`` [H, W, 3] uint8 of the ``figure_episodes`` ('<demo>/<action>')."""
     base, lift = published_base()
     model, info = build_scene(scene_config("default"))
     rows, drawn = {"train": [], "held_out": []}, {}
+    comparisons = {"train": [], "held_out": []}
     with StateRenderer(model, info.camera, RenderSettings(128, 128)) as renderer:
-        for f in cal.read_folders(src):
-            ((pub, ours),) = replay.render_replay(model, info, base, lift, [f], every, renderer)
-            c = replay.compare_frames(pub, ours, info.config.object_rgba)
-            rows["train" if f.demo in TRAIN else "held_out"].append(dataclass_dict(c))
+        for f in cal.read_folders(src, demos=demos):
+            pub, ours, c = replay.compare_folder(model, info, base, lift, f, every, renderer)
+            group = "train" if f.demo in TRAIN else "held_out"
+            rows[group].append(dataclass_dict(c))
+            comparisons[group].append(c)
             if f"{f.demo}/{f.action}" in figure_episodes:
                 drawn[f"{f.demo}/{f.action}"] = (pub, ours)
-    table = {
-        "train (0-39)": summarize(rows["train"]),
-        "held out": summarize(rows["held_out"]),
-        "all": summarize(rows["train"] + rows["held_out"]),
-    }
+    groups = {"train (0-39)": ["train"], "held out": ["held_out"], "all": ["train", "held_out"]}
+    table = {}
+    for name, keys in groups.items():
+        if any(rows[k] for k in keys):
+            row_sum = summarize([r for k in keys for r in rows[k]])
+            table[name] = row_sum | replay.pixel_summary([c for k in keys for c in comparisons[k]])
     return table, figure(drawn)
 
 

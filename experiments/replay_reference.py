@@ -31,6 +31,7 @@ _WORKDIR = flags.DEFINE_string("workdir", "runs/replay", "where replay.png / rep
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "replace an existing replay.png / .json")
 _EVERY = flags.DEFINE_integer("every", 1, "compare every k-th row")
 _FIGURE = flags.DEFINE_list("figure", ["3/move", "12/grasp", "45/move"], "episodes drawn")
+_DEMOS = flags.DEFINE_string("demos", "0-49", "demos replayed (a-b range)")
 
 
 def main(argv: list[str]) -> None:
@@ -45,7 +46,11 @@ def main(argv: list[str]) -> None:
     for name in ("replay.png", "replay.json"):
         if (workdir / name).exists() and not _OVERWRITE.value:
             raise FileExistsError(f"{workdir / name} exists; pass --overwrite to replace it")
-    table, image = replay_report.replay_report(src, _EVERY.value, _FIGURE.value)
+    lo, _, hi = _DEMOS.value.partition("-")
+    if not (lo.isdigit() and (hi or lo).isdigit()):
+        raise ValueError(f"--demos must look like 0-49, got {_DEMOS.value!r}")
+    demos = set(range(int(lo), int(hi or lo) + 1))
+    table, image = replay_report.replay_report(src, _EVERY.value, _FIGURE.value, demos)
     print(replay_report.format_table(table))
     workdir.mkdir(parents=True, exist_ok=True)
     save_png(image, workdir / "replay.png")

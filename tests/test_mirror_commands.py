@@ -48,13 +48,28 @@ def test_exp_mirror_writes_table1_and_figures(workdir, capsys):
                      ("image only", "images"), (BASELINE, "images"), (BASELINE, "executed joints"))
         for c in ("case 1", "case 2")
     }  # fmt: skip
+    verdicts = ("success (egocentric)", "effect-based", "other", "uninformative")
+    verdicts += ("fail (disturbed)",)
     for r in table1:
-        counts = [int(r[k]) for k in ("success (egocentric)", "effect-based", "other")]
+        counts = sum(int(r[k]) for k in verdicts)
         seeds = 1 if r["model"] == BASELINE else 2
-        assert sum(counts) + int(r["fail (disturbed)"]) == int(r["seeds"]) == seeds
+        assert counts + int(r["not answerable (gate failed)"]) == int(r["seeds"]) == seeds
+        assert 0 < float(r["chance egocentric"]) < 0.5
+    # Three steps of training: every seed fails the gate, so Table 1 is not answerable; the
+    # baseline (not gated) says nothing: uninformative.
+    gate = read_csv(out / "gate.csv")
+    assert len(gate) == 4 and {g["gate"] for g in gate} == {"failed"}
+    for r in table1:
+        if r["model"] == BASELINE:
+            assert int(r["uninformative"]) + int(r["fail (disturbed)"]) == 1
+        else:
+            assert r["answer"] == "not answerable" and int(r["success (egocentric)"]) == 0
     rows = read_csv(out / "judgements.csv")
     assert len(rows) == (2 * 2 + 1) * 2 * 2  # (models x seeds + baseline) x scenarios x angles
-    assert {r["image_verdict"] for r in rows} <= {"egocentric", "effect-based", "other", "fail"}
+    assert {r["image_verdict"] for r in rows} <= {"egocentric", "effect-based", "other",
+                                                   "uninformative", "fail"}  # fmt: skip
+    assert {r["image_verdict"] for r in rows if r["model"] == BASELINE} <= {"uninformative"}
+    assert read_csv(out / "chance.csv")
     assert (out / "fig_mirrorimagine.png").stat().st_size > 0
     assert read_csv(out / "imitation.csv")
     info = json.loads((out / "info.json").read_text())

@@ -31,6 +31,7 @@ from dmbn_jax.analysis.mirror_study import (
     calibration_set,
     judge_model,
     library,
+    mean_distances,
     observation_data,
 )
 from dmbn_jax.analysis.models import Model
@@ -98,6 +99,9 @@ def run(
     lib = library(dataset, first.specs, first.config.data.train_split)
     calib = calibration_set(dataset, first)
     executor = mirror.Executor(size, options.physics)
+    split = first.config.data.train_split
+    lengths = [len(o.images) for o in observations]
+    mean_d = mean_distances(dataset, first.specs, split, lib, lengths)
     variants = list(dict.fromkeys(o.scenario.variant for o in observations))
     sets = {
         v: _eval_set([o for o in observations if o.scenario.variant == v], size, v)
@@ -112,8 +116,9 @@ def run(
                 errors += _error_rows(model, ev, kind, seed, v, options.chunk)
             threshold = calibrate(model, calib, lib, options.chunk).threshold
             judged = judge_model(
-                kind, seed, model, observations, lib, threshold, executor, options, seed == fig_seed
-            )
+                kind, seed, model, observations, lib, threshold, mean_d, executor, options,
+                seed == fig_seed,
+            )  # fmt: skip
             kept += [j for j in judged if j.images is not None]
             runs += [_judge_row(j) for j in judged]
     summary = summarize(errors, runs)

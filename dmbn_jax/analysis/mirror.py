@@ -12,13 +12,21 @@ The paper judged by eye; here every imagined trajectory is judged by stated crit
 - From the images (both models): the training trajectory nearest to the predicted frames
   (mean squared pixel difference at PHASES common normalised times: the model imagines in
   normalised time, and episodes differ in length) gives the action and the angle.
-- Disturbed: that nearest distance exceeds the DISTURBED_PERCENTILE-th percentile of the same
-  distance over the model's own predictions of test episodes: "Fail", as in Table 1.
+- Measured against the prediction that ignores what it sees (the training-mean trajectory of
+  the same length, `mirror_study.mean_prediction`), whose nearest distance is d_mean:
+  - disturbed ("Fail", as in Table 1): the prediction is farther from every training
+    trajectory than d_mean, or than the DISTURBED_PERCENTILE-th percentile of the same distance
+    over the model's own test predictions, whichever is smaller (`disturbed_limit`): a bad
+    model's spread cannot loosen it;
+  - uninformative: not disturbed, but not nearer than (1 - UNINFORMATIVE_MARGIN) * d_mean
+    (`informative`): it says no more than the mean does, so it is neither egocentric nor
+    effect-based (the training-mean prediction itself is always uninformative).
 - Verdict (`verdict`): 'egocentric' if the response is the observed action at the observed
   angle in OUR body frame (the actor's angle in ITS frame), 'effect-based' if it moves the
   object the same way in the world frame, each within ANGLE_TOLERANCE; else 'other' ('fail'
-  when disturbed). Our repertoire is push + grasp at all angles, so a pull (moving the object
-  along theta, towards the puller) maps to a push along the same angle (`repertoire_action`).
+  when disturbed, 'uninformative' when uninformative). Our repertoire is push + grasp at
+  all angles, so a pull (moving the object along theta, towards the puller) maps to a push
+  along the same angle (`repertoire_action`). Chance rates: mirror_chance.py.
 
 Angles are in an agent's body frame (envs/actions.py: 0 = straight ahead, away from its base,
 pi = towards it, counter-clockwise from above); the mapping between frames comes from the
@@ -46,10 +54,11 @@ APPROACH_ABOVE_TOP = 0.02  # m: a grasp's angle is read where the TCP first come
 PHASES = 32  # normalised times (0..1) at which the image judge compares trajectories
 ANGLE_TOLERANCE = math.radians(45)  # a response matches an expected angle within this
 DISTURBED_PERCENTILE = 99.0  # of the nearest-trajectory distance over the model's test predictions
+UNINFORMATIVE_MARGIN = 0.10  # informative: nearer than (1 - this) x the mean prediction's distance
 IMITATION_MIN_EFFECT = 0.20  # m: executed imitation moves or lifts the object at least this
 IMITATION_ANGLE_TOLERANCE = math.radians(20)  # and along the observed direction within this
 REPERTOIRE = ("push", "grasp")
-VERDICTS = ("egocentric", "effect-based", "other", "fail")
+VERDICTS = ("egocentric", "effect-based", "other", "uninformative", "fail")
 EXPECTED = ("egocentric", "effect-based")
 
 THRESHOLDS = {
@@ -59,6 +68,13 @@ THRESHOLDS = {
     "image_judge_phases": PHASES,
     "angle_tolerance_deg": math.degrees(ANGLE_TOLERANCE),
     "disturbed_percentile": DISTURBED_PERCENTILE,
+    "disturbed_rule": "nearest-trajectory distance > min(the training-mean prediction's, "
+    "the disturbed_percentile-th percentile of the model's own test predictions')",
+    "uninformative_margin": UNINFORMATIVE_MARGIN,
+    "uninformative_rule": "not disturbed and distance >= (1 - uninformative_margin) x the "
+    "training-mean prediction's: verdict 'uninformative' (neither egocentric nor effect-based)",
+    "joint_verdict_rule": "the executed joints of a prediction that is disturbed or "
+    "uninformative by its images get the same verdict",
     "imitation_min_effect_m": IMITATION_MIN_EFFECT,
     "imitation_angle_tolerance_deg": math.degrees(IMITATION_ANGLE_TOLERANCE),
 }
@@ -123,13 +139,19 @@ def expected_responses(
 
 
 def verdict(
-    response: Response | None, expected: Mapping[str, Response], disturbed: bool = False
+    response: Response | None,
+    expected: Mapping[str, Response],
+    disturbed: bool = False,
+    uninformative: bool = False,
 ) -> str:
-    """'fail' if disturbed; else the expected response (egocentric / effect-based) of the same
-    action whose angle is within ANGLE_TOLERANCE of the response's (the nearer if both; equal
-    distances count as egocentric); else 'other' (also when no action was recognised)."""
+    """'fail' if disturbed; else 'uninformative' if uninformative; else the expected response
+    (egocentric / effect-based) of the same action whose angle is within ANGLE_TOLERANCE of the
+    response's (the nearer if both; equal distances count as egocentric); else 'other' (also
+    when no action was recognised)."""
     if disturbed:
         return "fail"
+    if uninformative:
+        return "uninformative"
     if response is None:
         return "other"
     best, best_diff = "other", math.inf
@@ -242,6 +264,34 @@ def disturbed_threshold(test_distances: Sequence[float]) -> float:
     if d.size == 0 or not np.all(np.isfinite(d)):
         raise ValueError("the disturbed threshold needs finite test distances")
     return float(np.percentile(d, DISTURBED_PERCENTILE))
+
+
+def disturbed_limit(own_threshold: float, mean_distance) -> np.ndarray:
+    """The distance above which a prediction is disturbed: the smaller of the model's own
+    threshold (`disturbed_threshold`; inf for none) and the training-mean prediction's nearest
+    distance(s) mean_distance (per observation)."""
+    return np.minimum(float(own_threshold), np.asarray(mean_distance, np.float64))
+
+
+def informative(distance, mean_distance) -> np.ndarray:
+    """bool: nearer its nearest training trajectory than (1 - UNINFORMATIVE_MARGIN) x the
+    training-mean prediction's nearest distance (both per prediction)."""
+    d, m = np.asarray(distance, np.float64), np.asarray(mean_distance, np.float64)
+    return d < (1.0 - UNINFORMATIVE_MARGIN) * m
+
+
+def image_verdict(
+    response: Response,
+    expected: Mapping[str, Response],
+    distance: float,
+    own_threshold: float,
+    mean_distance: float,
+) -> str:
+    """The image judge's verdict on one prediction (see the module doc): disturbed, then
+    uninformative, then `verdict`."""
+    disturbed = bool(distance > disturbed_limit(own_threshold, mean_distance))
+    uninformative = not bool(informative(distance, mean_distance))
+    return verdict(response, expected, disturbed, uninformative)
 
 
 # ------------------------------------------------------------------------ from the joints

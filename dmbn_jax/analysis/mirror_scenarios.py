@@ -24,6 +24,7 @@ from dmbn_jax.analysis.mirror import (
     object_top,
     scene_config,
 )
+from dmbn_jax.data import normalised_time
 from dmbn_jax.training.evaluate import conditioning_step
 from envs.actions import ACTIONS, validate_action
 from envs.execute import object_effect
@@ -43,7 +44,9 @@ class Scenario:
     theta: the paper's angle (rad, actor's frame); jitter: offsets (rad) of the extra angles;
     figure / row: the paper's figure label and row ('' / 0: none); case: Table 1 case ('' none);
     paper: the paper's outcome ('egocentric', 'effect-based' or '' when the paper shows none,
-    e.g. our robot acting)."""
+    e.g. our robot acting); cond_time: the normalised time the model is told the conditioning
+    image was seen at (None: its own time; a control of the time cue: it changes the
+    conditioning time and nothing else)."""
 
     name: str
     variant: str
@@ -56,8 +59,11 @@ class Scenario:
     case: str = ""
     paper: str = ""
     scene: tuple[tuple[str, Any], ...] = ()
+    cond_time: float | None = None
 
     def __post_init__(self):
+        if self.cond_time is not None and not 0.0 <= self.cond_time <= 1.0:
+            raise ValueError(f"scenario {self.name!r}: cond_time must be in [0, 1] or None")
         try:
             config = self.scene_at(64)
         except ValueError as err:
@@ -92,10 +98,15 @@ def _overrides(scene: Mapping | None) -> tuple[tuple[str, Any], ...]:
     )
 
 
+def _cond_time(value) -> float | None:
+    """None or a negative value (ml_collections fields cannot be None-or-float): own time."""
+    return None if value is None or float(value) < 0 else float(value)
+
+
 def scenarios_from_config(entries: Mapping) -> list[Scenario]:
     """Scenarios from a config section name -> {variant, scene (SceneConfig overrides, None
-    keeps the preset's), agent, action, theta_deg, jitter_deg, figure, row, case, paper}
-    (angles in degrees there)."""
+    keeps the preset's), agent, action, theta_deg, jitter_deg, figure, row, case, paper,
+    cond_time (None or a negative value: the frame's own time)} (angles in degrees there)."""
     out = []
     for name, e in entries.items():
         out.append(
@@ -111,6 +122,7 @@ def scenarios_from_config(entries: Mapping) -> list[Scenario]:
                 case=str(e.get("case", "")),
                 paper=str(e.get("paper", "")),
                 scene=_overrides(e.get("scene")),
+                cond_time=_cond_time(e.get("cond_time")),
             )
         )
     if not out:
@@ -145,6 +157,14 @@ class Observation:
     @property
     def key(self) -> str:
         return f"{self.scenario.name}@{math.degrees(self.theta):.0f}"
+
+    @property
+    def cond_time(self) -> float:
+        """The normalised time the model is given with the conditioning image: the
+        scenario's cond_time, else the frame's own (cond / (T - 1))."""
+        if self.scenario.cond_time is not None:
+            return float(self.scenario.cond_time)
+        return float(normalised_time(len(self.images))[self.cond])
 
 
 def actor_conditioning_step(

@@ -1,20 +1,27 @@
 """Paper 5.5 and 5.7 (Table 1), and executed imitation: every scenario x model x seed judged.
 
-For each model (image + joint, image only) and seed, the model observes ONE image of the other
-agent, just before it interacts with the object (w_image = 1, w_joint = 0), and imagines the
-whole trajectory for itself. The judge (dmbn_jax/analysis/mirror.py) reads the imagined action
-from the images (nearest training trajectory; disturbed above the model's own test-prediction
-percentile) and, for the image + joint model, by executing the imagined joints on our robot.
+For each model (image + joint, image only) and seed, the model first passes the gate
+(mirror_gate.py: it imagines its OWN test episodes right) or its answers count as "not
+answerable". It observes ONE image of the other agent, just before it interacts with the object
+(w_image = 1, w_joint = 0), and imagines the whole trajectory for itself. The judge
+(dmbn_jax/analysis/mirror.py) reads the imagined action from the images (nearest training
+trajectory; disturbed or uninformative against the training-mean prediction) and, for the
+image + joint model, by executing the imagined joints on our robot.
 Every egocentric response is then checked as an imitation: does executing it do to the object
 what the observed agent did, seen from the actor's own frame?
 
 Outputs (``ResultsDir``), named by the paper's LaTeX labels where it has them: tab_my-table
-(Table 1, the paper's counts beside ours), judgements (one row per prediction), summary
-(verdict counts per scenario, model and judge), imitation (success rate per model and
-scenario), calibration (every model's and seed's disturbed threshold and how well the judge
-recognises its predictions of its own test episodes), fig_<label> figures (observation,
-imagined frames and joints, executed result) and info.json. The training-mean baseline (the
-same imagined trajectory whatever is seen) is judged beside the models.
+(Table 1 over the seeds that passed the gate, chance rates and binomial p-values beside, the
+paper's counts beside), judgements (one row per prediction), summary (verdict counts per
+scenario, model and judge), imitation (success rate per model and scenario), calibration
+(every model's and seed's disturbed threshold and distances on its own test episodes), gate
+(per model and seed), chance (per scenario), fig_<label> figures (observation, imagined frames
+and joints, executed result) and info.json. The training-mean baseline (the same imagined
+trajectory whatever is seen) is judged beside the models.
+
+The study is made of units, one per model kind and seed (`judge_unit`, plus `baseline_unit`),
+each reduced to JSON-able rows; `compose` makes every table from any list of units, so the
+study in one process (`run`) and the study in shards (mirror_shards.py) write the same tables.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from dmbn_jax.analysis import mirror
+from dmbn_jax.analysis import mirror, mirror_chance, mirror_gate
 from dmbn_jax.analysis.evaluation import IMAGE_ONLY, EvalSet, load_eval_set
 from dmbn_jax.analysis.mirror import Executed, Executor, Library, Response
 from dmbn_jax.analysis.mirror_figures import scenario_figure
@@ -84,6 +91,7 @@ class Judged:
     nearest: int
     distance: float
     threshold: float
+    mean_distance: float
     image_response: Response
     image_verdict: str
     executed: Executed | None
@@ -94,7 +102,11 @@ class Judged:
 
     @property
     def disturbed(self) -> bool:
-        return self.distance > self.threshold
+        return bool(self.distance > mirror.disturbed_limit(self.threshold, self.mean_distance))
+
+    @property
+    def informative(self) -> bool:
+        return bool(mirror.informative(self.distance, self.mean_distance))
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -140,11 +152,16 @@ def hold_last(x: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 
 
 def predict(
-    model: Model, data: TrajectoryData, cond: np.ndarray, chunk: int
+    model: Model,
+    data: TrajectoryData,
+    cond: np.ndarray,
+    chunk: int,
+    cond_t: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Whole trajectories imagined from the image at step cond [N] alone (w_joint = 0), in
     chunks of `chunk` episodes (the last padded); steps past an episode's length hold its last
-    predicted step (`hold_last`)."""
+    predicted step (`hold_last`). cond_t [N]: the times the model is told the images were seen
+    at (default: their own, data.t at cond); the times it imagines at stay data.t."""
     n = len(cond)
     size = min(chunk, n)
     parts: dict[str, list] = {}
@@ -155,7 +172,8 @@ def predict(
             t=np.asarray(data.t)[idx],
             lengths=np.asarray(data.lengths)[idx],
         )
-        out = predict_trajectories(model, part, np.asarray(cond)[idx], IMAGE_ONLY)
+        times = None if cond_t is None else np.asarray(cond_t, np.float32)[idx]
+        out = predict_trajectories(model, part, np.asarray(cond)[idx], IMAGE_ONLY, times)
         for k, v in out.items():
             parts.setdefault(k, []).append(v[: min(size, n - start)])
     lengths = np.asarray(data.lengths)
@@ -171,11 +189,13 @@ def calibration_set(dataset: Dataset, model: Model, split: str = "test") -> Eval
 @dataclasses.dataclass(frozen=True)
 class Calibration:
     """A model's predictions of its own test episodes: distances [N * CALIBRATION_STEPS] to
-    their nearest training trajectories (the disturbed threshold's sample) and, for the
-    predictions from the step before contact, the nearest trajectories' positions [N]."""
+    their nearest training trajectories (the disturbed threshold's sample; the first N: from the
+    step before contact) and, for the predictions from the step before contact, the nearest
+    trajectories' positions [N] and the imagined joints [N, T, 7] (None without joints)."""
 
     distances: np.ndarray
     nearest: np.ndarray
+    joints: np.ndarray | None = None
 
     @property
     def threshold(self) -> float:
@@ -185,14 +205,15 @@ class Calibration:
 def calibrate(model: Model, calib: EvalSet, lib: Library, chunk: int) -> Calibration:
     """The model's predictions of the calibration episodes, each conditioned on its image at
     the step before contact and at the CALIBRATION_STEPS - 1 steps before it."""
-    out, first = [], None
+    out, first, joints = [], None, None
     for back in range(CALIBRATION_STEPS):
         cond = np.maximum(calib.cond - back, 0)
-        images = predict(model, calib.data, cond, chunk)["image"]
-        near, dist = mirror.nearest(images, lib, calib.data.lengths)
-        first = near if first is None else first
+        pred = predict(model, calib.data, cond, chunk)
+        near, dist = mirror.nearest(pred["image"], lib, calib.data.lengths)
+        if first is None:
+            first, joints = near, pred.get("joint")
         out.append(dist)
-    return Calibration(np.concatenate(out), first)
+    return Calibration(np.concatenate(out), first, joints)
 
 
 def own_actions_recognised(
@@ -220,6 +241,7 @@ def judge_model(
     observations: Sequence[Observation],
     lib: Library,
     threshold: float,
+    mean_distances: np.ndarray,
     executor: Executor,
     options: Options,
     keep: bool = False,
@@ -229,8 +251,11 @@ def judge_model(
     size = model.specs["image"].shape[0]
     data = observation_data(observations, size)
     cond = np.array([o.cond for o in observations])
-    pred = predict(model, data, cond, options.chunk)
-    return judge_predictions(kind, seed, observations, pred, lib, threshold, executor, keep)
+    cond_t = np.array([o.cond_time for o in observations], np.float32)
+    pred = predict(model, data, cond, options.chunk, cond_t)
+    return judge_predictions(
+        kind, seed, observations, pred, lib, threshold, mean_distances, executor, keep
+    )
 
 
 def judge_predictions(
@@ -240,11 +265,15 @@ def judge_predictions(
     pred: Mapping[str, np.ndarray],
     lib: Library,
     threshold: float,
+    mean_distances: np.ndarray,
     executor: Executor,
     keep: bool = False,
 ) -> list[Judged]:
     """Judge predictions: pred 'image' [N, T, H, W, 3] in [0, 1] and, when there, 'joint'
-    [N, T, 7] (executed), one per observation."""
+    [N, T, 7] (executed), one per observation; threshold: the model's own disturbed threshold
+    (inf: none); mean_distances [N]: the training-mean prediction's nearest distances for the
+    same observations. The executed joints of a prediction that is disturbed or uninformative
+    by its images get the same verdict (one imagined trajectory, one verdict of its content)."""
     lengths = np.array([len(o.images) for o in observations])
     near, dist = mirror.nearest(pred["image"], lib, lengths)
     executed: list[Executed | None] = [None] * len(observations)
@@ -253,10 +282,16 @@ def judge_predictions(
     out = []
     for i, o in enumerate(observations):
         response = lib.response(int(near[i]))
-        disturbed = bool(dist[i] > threshold)
-        image_verdict = mirror.verdict(response, o.expected, disturbed)
+        m = float(mean_distances[i])
+        image_verdict = mirror.image_verdict(response, o.expected, float(dist[i]), threshold, m)
         ex = executed[i]
-        joint_verdict = "" if ex is None else mirror.verdict(ex.response, o.expected)
+        joint_verdict = ""
+        if ex is not None:
+            joint_verdict = (
+                image_verdict
+                if image_verdict in ("fail", "uninformative")
+                else mirror.verdict(ex.response, o.expected)
+            )
         imitation = None
         if ex is not None and image_verdict == "egocentric":
             imitation = mirror.imitation_success(ex, o.scenario.action, o.observed)
@@ -268,6 +303,7 @@ def judge_predictions(
                 nearest=int(near[i]),
                 distance=float(dist[i]),
                 threshold=float(threshold),
+                mean_distance=m,
                 image_response=response,
                 image_verdict=image_verdict,
                 executed=ex,
@@ -303,29 +339,47 @@ def mean_prediction(dataset: Dataset, specs, split: str, lengths: Sequence[int])
     return out
 
 
+def mean_distances(dataset: Dataset, specs, split: str, lib: Library, lengths) -> np.ndarray:
+    """The training-mean prediction's nearest-trajectory distance [n] for observations of
+    lengths [n] (what the uninformative and disturbed rules compare with)."""
+    lengths = np.asarray(lengths, np.int64)
+    pred = mean_prediction(dataset, specs, split, lengths)
+    return mirror.nearest(pred["image"], lib, lengths)[1]
+
+
 def _deg(angle: float) -> float:
     return math.degrees(float(mirror.wrap(angle))) if not math.isnan(angle) else math.nan
 
 
-def judgement_row(j: Judged, lib: Library) -> dict:
+def judgement_row(j: Judged, lib: Library, gate: str, chance: Mapping[str, float]) -> dict:
+    """One prediction's row (JSON-able): gate: its model's and seed's gate status
+    (mirror_gate); chance: the verdicts' chance rates for its observation (mirror_chance)."""
     o, ex = j.obs, j.executed
     row = {
+        "kind": j.kind,
         "model": LABELS[j.kind],
         "seed": j.seed,
+        "gate": gate,
         "scenario": o.scenario.name,
         "variant": o.scenario.variant,
         "action": o.scenario.action,
         "theta_deg": _deg(o.theta),
         "paper_angle": o.paper_angle,
         "case": o.scenario.case,
+        "paper": o.scenario.paper,
         "cond_step": o.cond,
+        "cond_time": o.cond_time,
         "egocentric": str(o.expected["egocentric"]),
         "effect_based": str(o.expected["effect-based"]),
+        "chance_egocentric": chance["egocentric"],
+        "chance_effect_based": chance["effect-based"],
         "nearest_episode": int(lib.indices[j.nearest]),
         "image_response": str(j.image_response),
         "distance": j.distance,
         "threshold": j.threshold,
+        "mean_distance": j.mean_distance,
         "disturbed": j.disturbed,
+        "informative": j.informative,
         "image_verdict": j.image_verdict,
         "executed_response": "" if ex is None else str(ex.response or "none"),
         "executed_travel_m": math.nan if ex is None else ex.effect["push_distance"],
@@ -338,101 +392,287 @@ def judgement_row(j: Judged, lib: Library) -> dict:
     return row
 
 
-def _count(items: Sequence[Judged], judge: str) -> dict[str, int]:
+def _count(rows: Sequence[Mapping], judge: str) -> dict[str, int]:
     key = "image_verdict" if judge == "images" else "joint_verdict"
-    return {v: sum(getattr(j, key) == v for j in items) for v in mirror.VERDICTS}
+    return {v: sum(r[key] == v for r in rows) for v in mirror.VERDICTS}
 
 
-def summary_rows(judged: Sequence[Judged]) -> list[dict]:
-    """Verdict counts per scenario, model, judge and angle set ('paper' angle, 'all' angles)."""
-    rows = []
-    scenarios = list(dict.fromkeys(j.obs.scenario.name for j in judged))
-    for name in scenarios:
+def _answerable(rows: Sequence[Mapping]) -> list[Mapping]:
+    """The rows of seeds that did not fail the gate (the baseline is not gated)."""
+    return [r for r in rows if r["gate"] != mirror_gate.FAILED]
+
+
+def _has_joints(rows: Sequence[Mapping]) -> bool:
+    return bool(rows) and rows[0]["executed_response"] != ""
+
+
+def summary_rows(rows: Sequence[Mapping]) -> list[dict]:
+    """Verdict counts per scenario, model, judge and angle set ('paper' angle, 'all' angles),
+    over the predictions of seeds that passed the gate; those of the others are counted as
+    not answerable."""
+    out = []
+    for name in dict.fromkeys(r["scenario"] for r in rows):
         for kind in KINDS:
-            mine = [j for j in judged if j.kind == kind and j.obs.scenario.name == name]
+            mine = [r for r in rows if r["kind"] == kind and r["scenario"] == name]
             if not mine:
                 continue
-            paper = mine[0].obs.scenario.paper
             for judge in JUDGES:
-                if judge == "joints" and mine[0].executed is None:
+                if judge == "joints" and not _has_joints(mine):
                     continue
                 for angles in ("paper", "all"):
-                    sel = [j for j in mine if j.obs.paper_angle or angles == "all"]
-                    rows.append(
+                    sel = [r for r in mine if r["paper_angle"] or angles == "all"]
+                    ok = _answerable(sel)
+                    out.append(
                         {
                             "scenario": name,
                             "model": LABELS[kind],
                             "judge": JUDGES[judge],
                             "angles": angles,
                             "predictions": len(sel),
-                            **_count(sel, judge),
-                            "paper": paper or "-",
+                            "not answerable": len(sel) - len(ok),
+                            **_count(ok, judge),
+                            "paper": mine[0]["paper"] or "-",
                         }
                     )
-    return rows
+    return out
 
 
-def table1_rows(judged: Sequence[Judged]) -> list[dict]:
-    """Table 1: per model, judge and case, over the seeds at the paper's angle: success
-    (egocentric), the other verdicts, fail (disturbed); the paper's success / fail beside."""
-    rows = []
-    cases = sorted({j.obs.scenario.case for j in judged if j.obs.scenario.case})
+def _p(count: int, n: int, rate: float) -> float:
+    return mirror_chance.binomial_tail(count, n, rate) if n else math.nan
+
+
+def table1_rows(rows: Sequence[Mapping]) -> list[dict]:
+    """Table 1: per model, judge and case, over the seeds at the paper's angle. Seeds that failed
+    the gate are 'not answerable'; over the others: success (egocentric), effect-based, other,
+    uninformative, fail (disturbed), each of the first two with its chance rate
+    (mirror_chance) and one-sided binomial p-value; the paper's success / fail beside."""
+    out = []
+    cases = sorted({r["case"] for r in rows if r["case"]})
     for kind in KINDS:
         for judge in JUDGES:
             for case in cases:
-                sel = [
-                    j
-                    for j in judged
-                    if j.kind == kind and j.obs.scenario.case == case and j.obs.paper_angle
-                ]
-                if not sel or (judge == "joints" and sel[0].executed is None):
+                sel = [r for r in rows if r["kind"] == kind and r["case"] == case]
+                sel = [r for r in sel if r["paper_angle"]]
+                if not sel or (judge == "joints" and not _has_joints(sel)):
                     continue
-                c = _count(sel, judge)
+                ok = _answerable(sel)
+                c, n = _count(ok, judge), len(ok)
+                ego, eff = float(sel[0]["chance_egocentric"]), float(sel[0]["chance_effect_based"])
                 paper = PAPER_TABLE1.get((kind, case)) if judge == "images" else None
-                rows.append(
+                out.append(
                     {
                         "model": LABELS[kind],
                         "judge": JUDGES[judge],
                         "case": case,
-                        "scenario": sel[0].obs.scenario.name,
+                        "scenario": sel[0]["scenario"],
                         "seeds": len(sel),
+                        "answer": "not answerable" if not ok else f"{n} seeds passed the gate",
+                        "not answerable (gate failed)": len(sel) - n,
                         "success (egocentric)": c["egocentric"],
                         "effect-based": c["effect-based"],
                         "other": c["other"],
+                        "uninformative": c["uninformative"],
                         "fail (disturbed)": c["fail"],
+                        "chance egocentric": ego,
+                        "p egocentric": _p(c["egocentric"], n, ego),
+                        "chance effect-based": eff,
+                        "p effect-based": _p(c["effect-based"], n, eff),
                         "paper success": "-" if paper is None else paper[0],
                         "paper fail": "-" if paper is None else paper[1],
                     }
                 )
-    return rows
+    return out
 
 
-def imitation_rows(judged: Sequence[Judged]) -> list[dict]:
-    """Executed imitation per model and scenario: of the egocentric responses (by the images),
-    how many executed imitate the observed agent (mirror.imitation_success)."""
-    rows = []
+def imitation_rows(rows: Sequence[Mapping]) -> list[dict]:
+    """Executed imitation per model and scenario: of the egocentric responses (by the images)
+    of seeds that passed the gate, how many executed imitate the observed agent
+    (mirror.imitation_success)."""
+    out = []
     for kind in KINDS:
-        scenarios = list(dict.fromkeys(j.obs.scenario.name for j in judged if j.kind == kind))
-        for name in scenarios:
-            mine = [j for j in judged if j.kind == kind and j.obs.scenario.name == name]
-            ego = [j for j in mine if j.image_verdict == "egocentric"]
-            has_joints = mine[0].executed is not None
-            ok = sum(bool(j.imitation) for j in ego)
-            rows.append(
+        for name in dict.fromkeys(r["scenario"] for r in rows if r["kind"] == kind):
+            mine = [r for r in rows if r["kind"] == kind and r["scenario"] == name]
+            ok = _answerable(mine)
+            ego = [r for r in ok if r["image_verdict"] == "egocentric"]
+            has_joints = _has_joints(mine)
+            done = sum(r["imitation"] is True for r in ego)
+            out.append(
                 {
                     "model": LABELS[kind],
                     "scenario": name,
                     "predictions": len(mine),
+                    "not answerable": len(mine) - len(ok),
                     "egocentric": len(ego),
-                    "imitated": ok if has_joints else "-",
-                    "rate": (ok / len(ego) if ego else math.nan) if has_joints else "-",
+                    "imitated": done if has_joints else "-",
+                    "rate": (done / len(ego) if ego else math.nan) if has_joints else "-",
                     "note": "" if has_joints else "no joints predicted: nothing to execute",
                 }
             )
-    return rows
+    return out
+
+
+def chance_rows(rows: Sequence[Mapping]) -> list[dict]:
+    """Per scenario at the paper's angle: the rate at which a uniformly random repertoire
+    response is judged egocentric / effect-based (mirror_chance.chance_rates)."""
+    out, seen = [], set()
+    for r in rows:
+        if r["paper_angle"] and r["scenario"] not in seen:
+            seen.add(r["scenario"])
+            out.append(
+                {
+                    "scenario": r["scenario"],
+                    "case": r["case"] or "-",
+                    "egocentric response": r["egocentric"],
+                    "effect-based response": r["effect_based"],
+                    "chance egocentric": float(r["chance_egocentric"]),
+                    "chance effect-based": float(r["chance_effect_based"]),
+                }
+            )
+    return out
 
 
 # ----------------------------------------------------------------------------- the study
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """What every unit of the study shares: the library, the calibration episodes, the
+    executor, the observations, the training-mean prediction's nearest distances for the
+    observations [O] and the calibration episodes [N], and each observation's chance rates."""
+
+    dataset: Dataset
+    specs: Mapping
+    train_split: str
+    lib: Library
+    calib: EvalSet
+    executor: Executor
+    observations: Sequence[Observation]
+    mean_observed: np.ndarray
+    mean_calib: np.ndarray
+    chance: tuple[dict, ...]
+    options: Options
+
+
+def make_context(
+    dataset: Dataset,
+    specs: Mapping,
+    eval_config,
+    train_split: str,
+    observations: Sequence[Observation],
+    options: Options,
+) -> Context:
+    """The shared inputs, from the image + joint model's specs and eval config (its
+    conditioning rule calibrates both models)."""
+    lib = library(dataset, specs, train_split)
+    calib = load_eval_set(dataset, "test", specs, eval_config)
+    executor = Executor(specs["image"].shape[0], options.physics)
+    lengths = [len(o.images) for o in observations]
+    d_obs = mean_distances(dataset, specs, train_split, lib, lengths)
+    d_cal = mean_distances(dataset, specs, train_split, lib, calib.data.lengths)
+    chance = tuple(mirror_chance.chance_rates(o.expected) for o in observations)
+    return Context(
+        dataset, specs, train_split, lib, calib, executor, observations, d_obs, d_cal, chance,
+        options,
+    )  # fmt: skip
+
+
+def judge_unit(
+    kind: str, seed: int, model: Model, ctx: Context, keep: bool = False
+) -> tuple[dict, list[Judged]]:
+    """One model kind and seed: calibrated and gated on its own test episodes, then every
+    observation judged. Returns ({'rows', 'calibration', 'gate'}: JSON-able, what `compose`
+    reads) and the Judged (with predictions when keep, for figures)."""
+    if model.specs["image"].shape != ctx.specs["image"].shape:
+        raise ValueError(
+            f"the {kind} model's images {model.specs['image'].shape} != the study's "
+            f"{ctx.specs['image'].shape}"
+        )
+    cal = calibrate(model, ctx.calib, ctx.lib, ctx.options.chunk)
+    n = ctx.calib.num_episodes
+    executed = None if cal.joints is None else ctx.executor.run(cal.joints)
+    idx = ctx.calib.indices
+    gate = mirror_gate.gate_row(
+        LABELS[kind],
+        seed,
+        [ctx.dataset.actions[int(e)] for e in idx],
+        np.asarray(ctx.dataset.thetas, np.float64)[idx],
+        cal.nearest,
+        cal.distances[:n],
+        ctx.mean_calib,
+        ctx.lib,
+        executed,
+    )
+    judged = judge_model(
+        kind, seed, model, ctx.observations, ctx.lib, cal.threshold, ctx.mean_observed,
+        ctx.executor, ctx.options, keep,
+    )  # fmt: skip
+    rows = [judgement_row(j, ctx.lib, gate["gate"], ctx.chance[i]) for i, j in enumerate(judged)]
+    calibration = calibration_row(LABELS[kind], seed, cal, ctx)
+    return {"rows": rows, "calibration": calibration, "gate": gate}, judged
+
+
+def baseline_unit(ctx: Context) -> tuple[dict, list[Judged]]:
+    """The training-mean baseline judged like a model (`judge_unit`). Its prediction is the same
+    whatever it sees, so its own test distances have no spread: its own threshold is inf (the
+    mean-relative rules still apply, so it is uninformative). It is not gated (it would fail
+    by construction): its rows show what the judge makes of a prediction that says nothing."""
+    lengths = [len(o.images) for o in ctx.observations]
+    pred = mean_prediction(ctx.dataset, ctx.specs, ctx.train_split, lengths)
+    judged = judge_predictions(
+        "mean", 0, ctx.observations, pred, ctx.lib, math.inf, ctx.mean_observed, ctx.executor
+    )
+    gate = mirror_gate.BASELINE
+    rows = [judgement_row(j, ctx.lib, gate, ctx.chance[i]) for i, j in enumerate(judged)]
+    mean_cal = mean_prediction(
+        ctx.dataset, ctx.specs, ctx.train_split, np.asarray(ctx.calib.data.lengths)
+    )
+    near, dist = mirror.nearest(mean_cal["image"], ctx.lib, ctx.calib.data.lengths)
+    cal = Calibration(dist, near)
+    calibration = calibration_row(LABELS["mean"], "-", cal, ctx, threshold=math.inf)
+    return {"rows": rows, "calibration": calibration, "gate": None}, judged
+
+
+def compose(units: Sequence[Mapping], out: ResultsDir) -> str:
+    """Every table of the study from its units (`judge_unit`, `baseline_unit`; in any order:
+    they are sorted by kind and seed), written to ``out``; returns the Table 1 Markdown."""
+    order = {k: i for i, k in enumerate(KINDS)}
+
+    def key(u):
+        r = u["rows"][0]
+        return order[r["kind"]], int(r["seed"])
+
+    units = sorted(units, key=key)
+    rows = [r for u in units for r in u["rows"]]
+    out.write_table("judgements", rows)
+    out.write_table("summary", summary_rows(rows))
+    out.write_table("calibration", [u["calibration"] for u in units])
+    gates = [u["gate"] for u in units if u["gate"] is not None]
+    if gates:
+        out.write_table("gate", gates)
+    out.write_table("chance", chance_rows(rows))
+    table1 = table1_rows(rows)
+    md = out.write_table(TABLE1, table1) if table1 else "(no scenario is a Table 1 case)\n"
+    out.write_table("imitation", imitation_rows(rows))
+    return md
+
+
+def info(ctx: Context, models: Mapping[str, Mapping]) -> dict:
+    """The study's info.json: data, calibration, every rule stated."""
+    return {
+        "experiment": "5.5 / 5.7 mirror responses, Table 1, executed imitation",
+        "dataset": str(ctx.dataset.path),
+        "training_trajectories": int(ctx.lib.images.shape[0]),
+        "calibration": f"{ctx.calib.split} split, {ctx.calib.num_episodes} episodes x "
+        f"{CALIBRATION_STEPS} conditioning steps",
+        "thresholds": mirror.THRESHOLDS,
+        "gate": mirror_gate.GATE_RULES,
+        "chance": "a uniformly random response (action uniform over "
+        f"{list(mirror.REPERTOIRE)} x angle uniform), through the same verdict "
+        f"({mirror_chance.CHANCE_ANGLES} angles per action); p: one-sided binomial "
+        "P(X >= count) over the seeds that passed the gate",
+        "models": {LABELS[k]: {str(s): str(w) for s, w in v.items()} for k, v in models.items()},
+        "physics": ctx.options.physics,
+    }
 
 
 def run(
@@ -455,81 +695,46 @@ def run(
     sizes = {m.specs["image"].shape for ms in models.values() for m in ms.values()}
     if len(sizes) != 1:
         raise ValueError(f"the models differ in image size: {sorted(sizes)}")
-    lib = library(dataset, first.specs, first.config.data.train_split)
-    calib = calibration_set(dataset, first)
-    executor = Executor(first.specs["image"].shape[0], options.physics)
-    judged, calibration = [], []
+    ctx = make_context(
+        dataset, first.specs, first.config.eval, first.config.data.train_split, observations,
+        options,
+    )  # fmt: skip
+    units, judged = [], []
     for kind, seeds in models.items():
         fig_seed = options.figure_seed if options.figure_seed is not None else min(seeds)
         for seed, model in sorted(seeds.items()):
-            cal = calibrate(model, calib, lib, options.chunk)
-            calibration.append(calibration_row(LABELS[kind], seed, cal, calib, dataset, lib))
-            judged += judge_model(
-                kind, seed, model, observations, lib, cal.threshold, executor, options,
-                keep=seed == fig_seed,
-            )  # fmt: skip
-    judged += judge_baseline(dataset, first, observations, lib, executor)
-    calibration.append(baseline_calibration(dataset, first, calib, lib))
-    out.write_table("judgements", [judgement_row(j, lib) for j in judged])
-    out.write_table("summary", summary_rows(judged))
-    out.write_table("calibration", calibration)
-    table1 = table1_rows(judged)
-    md = out.write_table(TABLE1, table1) if table1 else "(no scenario is a Table 1 case)\n"
-    out.write_table("imitation", imitation_rows(judged))
-    for label, fig in figures(judged, executor, options).items():
+            unit, js = judge_unit(kind, seed, model, ctx, keep=seed == fig_seed)
+            units.append(unit)
+            judged += js
+    unit, js = baseline_unit(ctx)
+    units.append(unit)
+    judged += js
+    md = compose(units, out)
+    for label, fig in figures(judged, ctx.executor, options).items():
         out.save_figure(fig, "fig_" + label.removeprefix("fig:"))
-    out.write_json(
-        "info.json",
-        {
-            "experiment": "5.5 / 5.7 mirror responses, Table 1, executed imitation",
-            "dataset": str(dataset.path),
-            "training_trajectories": int(lib.images.shape[0]),
-            "calibration": f"{calib.split} split, {calib.num_episodes} episodes x "
-            f"{CALIBRATION_STEPS} conditioning steps",
-            "thresholds": mirror.THRESHOLDS,
-            "models": {
-                LABELS[k]: {str(s): str(m.workdir) for s, m in v.items()} for k, v in models.items()
-            },
-            "physics": options.physics,
-        },
-    )
+    workdirs = {k: {s: m.workdir for s, m in v.items()} for k, v in models.items()}
+    out.write_json("info.json", info(ctx, workdirs))
     return md
 
 
-def judge_baseline(dataset, model, observations, lib, executor) -> list[Judged]:
-    """The training-mean baseline judged like a model. Its prediction is the same whatever it
-    sees, so its test distances have no spread to calibrate with: it is never 'disturbed'."""
-    lengths = [len(o.images) for o in observations]
-    pred = mean_prediction(dataset, model.specs, model.config.data.train_split, lengths)
-    return judge_predictions("mean", 0, observations, pred, lib, math.inf, executor)
-
-
 def calibration_row(
-    label: str, seed, cal: Calibration, calib: EvalSet, dataset, lib, threshold: float | None = None
+    label: str, seed, cal: Calibration, ctx: Context, threshold: float | None = None
 ) -> dict:
-    """One row of the calibration table (threshold: the model's, default cal.threshold)."""
-    action_ok, angle_ok = own_actions_recognised(cal, calib, dataset, lib)
+    """One row of the calibration table (threshold: the model's own, default cal.threshold):
+    its distances on its own test episodes beside the training-mean prediction's."""
+    action_ok, angle_ok = own_actions_recognised(cal, ctx.calib, ctx.dataset, ctx.lib)
     return {
         "model": label,
         "seed": seed,
         "test_predictions": cal.distances.size,
         "median_distance": float(np.median(cal.distances)),
         "max_distance": float(cal.distances.max()),
+        "mean_prediction_distance": float(np.median(ctx.mean_calib)),
         "threshold": cal.threshold if threshold is None else threshold,
-        "own_test_episodes": calib.num_episodes,
+        "own_test_episodes": ctx.calib.num_episodes,
         "own_action_right": action_ok,
         "own_action_and_angle_right": angle_ok,
     }
-
-
-def baseline_calibration(dataset, model, calib: EvalSet, lib: Library) -> dict:
-    """The calibration row of the training-mean baseline: what the image judge makes of a
-    prediction that ignores its input (the chance level of own_action_right)."""
-    lengths = np.asarray(calib.data.lengths)
-    pred = mean_prediction(dataset, model.specs, model.config.data.train_split, lengths)
-    near, dist = mirror.nearest(pred["image"], lib, lengths)
-    cal = Calibration(dist, near)
-    return calibration_row(LABELS["mean"], "-", cal, calib, dataset, lib, threshold=math.inf)
 
 
 def figures(judged: Sequence[Judged], executor: Executor, options: Options) -> dict:

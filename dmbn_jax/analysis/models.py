@@ -111,6 +111,7 @@ def predict_trajectories(
     data: TrajectoryData,
     cond: np.ndarray,
     availability: Mapping[str, float],
+    cond_t: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Whole trajectories conditioned on ONE step per episode.
 
@@ -120,13 +121,17 @@ def predict_trajectories(
     the MVAE rolls out forward and backward from that step, modalities with w = 0 missing; a
     retrieval baseline returns its nearest training trajectory (dmbn_jax.analysis.baselines).
     Returns name -> mean [E, Tmax, *shape] in raw units (images float in [0, 1]).
+    cond_t [E] (DMBN only): the times the observations are given at instead of data.t at cond
+    (a control of the time cue; the times it decodes at stay data.t).
     """
     w = _available(model.specs, availability)
     cond = np.asarray(cond, np.int32)
     if cond.shape != (data.t.shape[0],):
         raise ValueError(f"cond must be [{data.t.shape[0]}], got {cond.shape}")
+    if cond_t is not None and model.kind != "dmbn":
+        raise ValueError(f"cond_t is only for DMBN models, not {model.kind!r}")
     if model.kind == "dmbn":
-        return _dmbn_predict(model, data, cond, w)
+        return _dmbn_predict(model, data, cond, w, cond_t)
     if model.kind == "mvae":
         return _mvae_predict(model, data, cond, w)
     # lazy: baselines imports this module (its retrieval models are Models)
@@ -135,11 +140,14 @@ def predict_trajectories(
     return retrieval_predict(model, data, cond, w)
 
 
-def _dmbn_predict(model: Model, data: TrajectoryData, cond: np.ndarray, w: dict) -> dict:
+def _dmbn_predict(
+    model: Model, data: TrajectoryData, cond: np.ndarray, w: dict, cond_t=None
+) -> dict:
     rows = np.arange(cond.shape[0])
     t = np.asarray(data.t, np.float32)
+    seen = t[rows, cond] if cond_t is None else np.asarray(cond_t, np.float32)
     observations = {
-        n: (t[rows, cond][:, None], np.asarray(data.arrays[n])[rows, cond][:, None])
+        n: (seen[:, None], np.asarray(data.arrays[n])[rows, cond][:, None])
         for n, v in w.items()
         if v > 0
     }

@@ -1,0 +1,93 @@
+"""The gate of the mirror study: a model is asked what it imagines of ANOTHER agent only after it
+has shown, on its OWN test episodes conditioned as in the study (one image just before contact,
+w_joint = 0), that it imagines its own actions:
+
+- the image judge (nearest training trajectory) names the action in >= GATE['action'] of them,
+  and the action with the angle within GATE_ANGLE_TOLERANCE in >= GATE['angle'];
+- executed on our robot, the imagined joints perform that action in >= GATE['executed']
+  (image + joint model; a model without joints has no such criterion);
+- the predictions are informative (mirror.informative: nearer their nearest training trajectory
+  than (1 - UNINFORMATIVE_MARGIN) x the training-mean prediction's) in >= GATE['informative'].
+
+A seed that fails counts in Table 1 as "not answerable", never as success or fail.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from dmbn_jax.analysis import mirror
+from dmbn_jax.analysis.mirror import Executed, Library
+
+GATE = {"action": 0.9, "angle": 0.8, "executed": 0.8, "informative": 0.9}  # fractions of episodes
+GATE_ANGLE_TOLERANCE = math.radians(30)
+PASSED, FAILED, BASELINE = "passed", "failed", "not gated (baseline)"
+
+GATE_RULES = {
+    "action_min_fraction": GATE["action"],
+    "angle_min_fraction": GATE["angle"],
+    "angle_tolerance_deg": math.degrees(GATE_ANGLE_TOLERANCE),
+    "executed_action_min_fraction": GATE["executed"],
+    "informative_min_fraction": GATE["informative"],
+    "episodes": "the model's own test episodes, conditioned on the image before contact alone",
+}
+
+
+def gate_row(
+    label: str,
+    seed,
+    true_actions: Sequence[str],
+    true_thetas: np.ndarray,
+    nearest: np.ndarray,
+    distances: np.ndarray,
+    mean_distances: np.ndarray,
+    lib: Library,
+    executed: Sequence[Executed] | None,
+) -> dict:
+    """The gate of one model and seed on N test episodes: true_actions / true_thetas (rad, our
+    frame) of the episodes; nearest (library positions) and distances of its predictions;
+    mean_distances: the training-mean prediction's nearest distances for the same episodes;
+    executed: its executed imagined joints (None: a model without joints)."""
+    n = len(true_actions)
+    if not n:
+        raise ValueError("the gate needs at least one test episode")
+    responses = [lib.response(int(i)) for i in nearest]
+    action = [r.action == a for r, a in zip(responses, true_actions, strict=True)]
+    angle = [
+        ok and float(mirror.angle_between(r.theta, t)) <= GATE_ANGLE_TOLERANCE
+        for ok, r, t in zip(action, responses, true_thetas, strict=True)
+    ]
+    informative = mirror.informative(distances, mean_distances)
+    counts = {"action": sum(action), "angle": sum(angle), "informative": int(informative.sum())}
+    if executed is not None:
+        counts["executed"] = sum(
+            e.response is not None and e.response.action == mirror.repertoire_action(a)
+            for e, a in zip(executed, true_actions, strict=True)
+        )
+    failed = [k for k, c in counts.items() if c < GATE[k] * n - 1e-9]
+    return {
+        "model": label,
+        "seed": seed,
+        "test_episodes": n,
+        "action_right": counts["action"],
+        "angle_within_30deg": counts["angle"],
+        "executed_action_right": counts.get("executed", "-"),
+        "informative": counts["informative"],
+        "gate": FAILED if failed else PASSED,
+        "failed_on": ", ".join(failed) if failed else "-",
+    }
+
+
+def gate_curve_row(step: int, row: dict) -> dict:
+    """A gate row as a point of the gate's curve (own-action recognition against training
+    steps)."""
+    n = row["test_episodes"]
+    out = {"step": int(step), "model": row["model"], "seed": row["seed"]}
+    for key in ("action_right", "angle_within_30deg", "executed_action_right", "informative"):
+        v = row[key]
+        out[key] = v if v == "-" else f"{v}/{n}"
+    out["gate"] = row["gate"]
+    return out

@@ -1,0 +1,171 @@
+"""The mirror judge cannot be fooled: predictions that say nothing (constant grey frames, the
+training-mean trajectory, noise) are never egocentric or effect-based, however lenient the
+model's own threshold, while recorded trajectories are; the chance rates go through the same
+verdict; the gate passes only what imagines its own actions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dmbn_jax.analysis import mirror  # isort: skip (envs.render picks the GL backend first)
+from dmbn_jax.analysis import mirror_chance, mirror_gate, mirror_scenarios
+from dmbn_jax.analysis.mirror import Response
+
+IMAGE = 32
+D = math.radians
+LIBRARY = [("push", a) for a in (0, 90, 180, 270)] + [("grasp", a) for a in (0, 90, 180, 270)]
+QUERIES = [("push", 100), ("grasp", 75)]
+
+
+def _held(arrays, length: int | None = None) -> np.ndarray:
+    length = length or max(len(a) for a in arrays)
+    return np.stack([np.concatenate([a, np.repeat(a[-1:], length - len(a), 0)]) for a in arrays])
+
+
+def _simulate(items):
+    scen = [mirror_scenarios.Scenario(f"{a}{t}", "default", "self", a, D(t)) for a, t in items]
+    return mirror_scenarios.simulate(scen, IMAGE)
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    lib_obs, queries = _simulate(LIBRARY), _simulate(QUERIES)
+    lib = mirror.Library(
+        images=_held([o.images for o in lib_obs]),
+        lengths=np.array([len(o.images) for o in lib_obs]),
+        actions=tuple(a for a, _ in LIBRARY),
+        thetas=np.array([D(t) for _, t in LIBRARY]),
+        indices=np.arange(len(LIBRARY)),
+    )
+    return lib, queries
+
+
+def _mean_trajectory(lib: mirror.Library, length: int) -> np.ndarray:
+    """The library's mean frame at each normalised time (mirror_study.mean_prediction's rule)."""
+    return mirror.phase_frames(lib.images, lib.lengths, length).mean(0, dtype=np.float32) / 255.0
+
+
+def _verdicts(pred: np.ndarray, lib, length: int, threshold: float) -> list[str]:
+    """The image verdicts of predictions [Q, T, ...], each asked with the expected responses
+    set to exactly what the judge reads from it (the easiest case to fool)."""
+    mean = _mean_trajectory(lib, length)[None]
+    _, d_mean = mirror.nearest(mean, lib, [length])
+    idx, dist = mirror.nearest(pred, lib, [length] * len(pred))
+    out = []
+    for i, d in zip(idx, dist, strict=True):
+        r = lib.response(int(i))
+        expected = {"egocentric": r, "effect-based": Response(r.action, r.theta + math.pi)}
+        out.append(mirror.image_verdict(r, expected, float(d), threshold, float(d_mean[0])))
+    return out
+
+
+@pytest.mark.parametrize("threshold", [math.inf, 1.0])  # a bad model's lenient own threshold
+def test_grey_mean_and_noise_are_never_egocentric_or_effect_based(recorded, threshold):
+    lib, _ = recorded
+    length = int(lib.lengths.min())
+    shape = (length, IMAGE, IMAGE, 3)
+    rng = np.random.default_rng(0)
+    preds = {
+        "grey": np.stack([np.full(shape, v, np.float32) for v in (0.3, 0.5, 0.7)]),
+        "mean": _mean_trajectory(lib, length)[None],
+        "noise": rng.uniform(size=(3, *shape)).astype(np.float32),
+        "blurred mean": np.clip(
+            _mean_trajectory(lib, length)[None] + rng.normal(0, 0.02, (2, *shape)), 0, 1
+        ).astype(np.float32),
+    }
+    for name, pred in preds.items():
+        verdicts = _verdicts(pred, lib, length, threshold)
+        assert set(verdicts) <= {"uninformative", "fail"}, (name, verdicts)
+    assert _verdicts(preds["mean"], lib, length, threshold) == ["uninformative"]
+    assert set(_verdicts(preds["noise"], lib, length, threshold)) == {"fail"}
+
+
+def test_recorded_trajectories_are_informative_and_judged(recorded):
+    """The rules do not reject what a good model would imagine: our own recorded episodes."""
+    lib, queries = recorded
+    for q in queries:
+        n = len(q.images)
+        _, d_mean = mirror.nearest(_mean_trajectory(lib, n)[None], lib, [n])
+        (i,), (d,) = mirror.nearest(q.images[None], lib, [n])
+        assert mirror.informative(d, d_mean[0]), (q.key, d, d_mean)
+        truth = {"egocentric": Response(q.scenario.action, q.theta)}
+        truth["effect-based"] = Response(q.scenario.action, q.theta + math.pi)
+        v = mirror.image_verdict(lib.response(int(i)), truth, float(d), math.inf, float(d_mean[0]))
+        assert v == "egocentric", q.key
+
+
+def test_disturbed_limit_never_exceeds_the_mean_predictions_distance():
+    assert mirror.disturbed_limit(math.inf, 0.01) == 0.01
+    assert mirror.disturbed_limit(0.005, 0.01) == 0.005
+    assert not mirror.informative(0.0091, 0.01) and mirror.informative(0.0089, 0.01)
+
+
+def test_chance_rates_go_through_the_verdict():
+    apart = {"egocentric": Response("push", math.pi), "effect-based": Response("push", 0.0)}
+    rates = mirror_chance.chance_rates(apart)
+    # half the repertoire is pushes; 90 of 360 degrees lie within 45 of each expected angle
+    assert rates["egocentric"] == pytest.approx(0.125, abs=1e-3)
+    assert rates["effect-based"] == pytest.approx(0.125, abs=1e-3)
+    assert sum(rates.values()) == pytest.approx(1.0)
+    same = {"egocentric": Response("grasp", 0.0), "effect-based": Response("grasp", 0.0)}
+    rates = mirror_chance.chance_rates(same)  # ties count as egocentric
+    assert rates["egocentric"] == pytest.approx(0.125, abs=1e-3)
+    assert rates["effect-based"] == 0.0
+    near = {"egocentric": Response("push", 0.0), "effect-based": Response("push", D(60))}
+    rates = mirror_chance.chance_rates(near)  # overlapping windows split at 30 degrees
+    assert rates["egocentric"] == pytest.approx((75 / 360) / 2, abs=1e-3)
+    assert rates["effect-based"] == pytest.approx((75 / 360) / 2, abs=1e-3)
+
+
+def test_binomial_tail():
+    assert mirror_chance.binomial_tail(0, 10, 0.3) == 1.0
+    assert mirror_chance.binomial_tail(10, 10, 0.125) == pytest.approx(0.125**10)
+    assert mirror_chance.binomial_tail(11, 10, 0.5) == 0.0
+    brute = sum(math.comb(10, i) * 0.125**i * 0.875 ** (10 - i) for i in range(3, 11))
+    assert mirror_chance.binomial_tail(3, 10, 0.125) == pytest.approx(brute)
+    assert mirror_chance.binomial_tail(9, 10, 0.125) < 1e-6  # the paper's 10/10 is far past
+    with pytest.raises(ValueError):
+        mirror_chance.binomial_tail(1, 10, 1.5)
+
+
+class _Lib:
+    def __init__(self, responses):
+        self.responses = responses
+
+    def response(self, i):
+        return self.responses[i]
+
+
+def test_gate_passes_only_what_imagines_its_own_actions():
+    n = 10
+    actions = ["push"] * 5 + ["grasp"] * 5
+    thetas = np.linspace(-3, 3, n)
+    lib = _Lib([Response(a, float(t)) for a, t in zip(actions, thetas, strict=True)])
+    near, dist, mean = np.arange(n), np.full(n, 0.005), np.full(n, 0.01)
+
+    class Ex:
+        def __init__(self, action):
+            self.response = Response(action, 0.0)
+
+    executed = [Ex(a) for a in actions]
+    row = mirror_gate.gate_row("m", 0, actions, thetas, near, dist, mean, lib, executed)
+    assert row["gate"] == mirror_gate.PASSED and row["failed_on"] == "-"
+    # 2 of 10 uninformative: fails (needs 9 / 10)
+    worse = dist.copy()
+    worse[:2] = 0.0095
+    row = mirror_gate.gate_row("m", 0, actions, thetas, near, worse, mean, lib, executed)
+    assert row["gate"] == mirror_gate.FAILED and row["failed_on"] == "informative"
+    # the angle 40 degrees off in 3: fails on the angle only
+    off = thetas.copy()
+    off[:3] += D(40)
+    row = mirror_gate.gate_row("m", 0, actions, off, near, dist, mean, lib, executed)
+    assert row["failed_on"] == "angle"
+    # executed joints that do nothing: fails; no joints (image only): not asked
+    none = [type("E", (), {"response": None})() for _ in actions]
+    row = mirror_gate.gate_row("m", 0, actions, thetas, near, dist, mean, lib, none)
+    assert row["failed_on"] == "executed"
+    row = mirror_gate.gate_row("m", 0, actions, thetas, near, dist, mean, lib, None)
+    assert row["gate"] == mirror_gate.PASSED and row["executed_action_right"] == "-"

@@ -118,6 +118,25 @@ def train_kind(
     return root
 
 
+def train_seed(
+    config: ml_collections.ConfigDict,
+    workdir: pathlib.Path,
+    dataset: Dataset,
+    kind: str,
+    seed: int,
+    which: str = "best",
+) -> Model:
+    """One seed of model ``kind`` trained (or resumed) into <workdir>/<kind>/seed_<s> and
+    loaded; a seed already at its last step with this config is only read (no lock), so the
+    shards of one study may share a workdir."""
+    run, root = kind_config(config, kind, dataset), workdir / kind
+    path = seed_workdir(root, seed)
+    done = ckpt_lib.saved_step(path) == int(run.train.steps)
+    if not (done and ckpt_lib.check_resume_config(path, seed_config(run, seed))):
+        run_seed_study(run, root, dataset, (seed,), str(config.get("seed_study", "auto")))
+    return load_model(path, which=which)
+
+
 def train_models(
     config: ml_collections.ConfigDict,
     workdir: pathlib.Path,

@@ -180,3 +180,34 @@ def test_mirror_train_shares_then_writes_the_whole_summary(workdir):
     assert json.loads(summary.read_text())["seeds"] == [0, 1]
     with flagsaver.flagsaver(kinds=["video"]), pytest.raises(SystemExit, match="--kinds"):
         run(mirror_train, workdir)
+
+
+def test_merged_shards_give_the_tables_of_one_process(workdir):
+    """The tiny study in shards (two processes' parts, the models already trained, so only
+    read), merged: the same tables as exp_mirror wrote in one process; a rerun skips every
+    shard; a merge of some shards names the missing ones."""
+    from dmbn_jax.data import shards
+    from experiments import mirror_merge, mirror_shard
+
+    out = workdir / "results" / "mirror"
+    tables = ("gate", "tab_my-table", "chance", "summary", "judgements", "imitation",
+              "calibration")  # fmt: skip
+    one = {t: (out / f"{t}.csv").read_text() for t in tables}
+    for part in ("0/2", "1/2"):
+        with flagsaver.flagsaver(shard=part):
+            run(mirror_shard, workdir)
+    every = mirror_shard.study(mirror_config.get_config("tiny"))
+    found, missing = shards.read_shards(workdir, every)
+    assert len(found) == 5 and not missing  # the baseline + 2 kinds x 2 seeds
+    assert list((workdir / "shards" / "figures").glob("fig_mirrorimagine_*.png"))
+    with flagsaver.flagsaver(overwrite=True):
+        run(mirror_merge, workdir)
+    for t in tables:
+        assert (out / f"{t}.csv").read_text() == one[t], t
+    # a rerun runs nothing; without a shard, the merge names it
+    run(mirror_shard, workdir)
+    (workdir / "shards" / "twin-image_only-seed1.json").unlink()
+    with flagsaver.flagsaver(overwrite=True):
+        run(mirror_merge, workdir)
+    info = json.loads((out / "info.json").read_text())
+    assert info["shards_missing"] == ["twin-image_only-seed1"]

@@ -1,0 +1,62 @@
+"""The mirror study as shards (dmbn_jax/data/shards.py): one per model kind and seed, plus one
+for the training-mean baseline. A shard of a model trains its run, gates and judges it on the
+machine it runs on and keeps its rows (mirror_study.judge_unit); `compose` makes the study's
+tables from any set of them, the same tables the study writes in one process."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+
+import ml_collections
+
+from dmbn_jax.analysis import mirror_study
+from dmbn_jax.analysis.results import ResultsDir
+from dmbn_jax.data.shards import Shard
+
+SOURCES = ("twin",)  # the twin's own collection (the published data: not yet a source here)
+BASELINE = "mean"
+STUDY_KEYS = ("collect", "models", "scenarios", "physics")  # what a shard's result depends on
+
+
+def fingerprint(config: ml_collections.ConfigDict) -> str:
+    """A short hash of the parts of a mirror config every shard's result depends on (not the
+    seeds, not the figures): shard files of another config are refused, never merged."""
+    parts = {k: config[k].to_dict() if hasattr(config[k], "to_dict") else config[k]
+             for k in STUDY_KEYS}  # fmt: skip
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def shard_name(kind: str, seed: int | None, source: str = "twin") -> str:
+    return f"{source}-{kind}" if seed is None else f"{source}-{kind}-seed{seed}"
+
+
+def study_shards(
+    config: ml_collections.ConfigDict,
+    kinds: Sequence[str],
+    seeds: Sequence[int],
+    source: str = "twin",
+) -> list[Shard]:
+    """The baseline's shard, then kinds x seeds (seed-major, so that a part of the shards of
+    several processes trains both kinds of the first seeds first)."""
+    if source not in SOURCES:
+        raise ValueError(f"unknown source {source!r}; use one of {SOURCES}")
+    key = fingerprint(config)
+    out = [Shard(shard_name(BASELINE, None, source), {"kind": BASELINE, "source": source,
+                                                      "config": key})]  # fmt: skip
+    for seed in seeds:
+        for kind in kinds:
+            spec = {"kind": kind, "seed": int(seed), "source": source, "config": key}
+            out.append(Shard(shard_name(kind, seed, source), spec))
+    return out
+
+
+def compose(results: Mapping[str, Mapping], out: ResultsDir) -> str:
+    """The study's tables (mirror_study.compose) from shard results (name -> the result of a
+    shard file); returns the Table 1 Markdown."""
+    units = [r for r in results.values() if r.get("rows")]
+    if not units:
+        raise ValueError("no finished shard with rows to merge")
+    return mirror_study.compose(units, out)

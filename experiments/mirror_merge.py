@@ -1,0 +1,56 @@
+"""Compose the mirror study's tables from its shard files (experiments/mirror_shard.py):
+<workdir>/results/mirror/{gate,tab_my-table,chance,summary,judgements,imitation,calibration}
+.{csv,md}, the shards' figures, info.json (the shards merged and those missing). Prints the
+gate table, Table 1 with chance rates and p-values, and names the missing shards.
+
+python -m experiments.mirror_merge --config=experiments/configs/mirror.py:tiny --workdir=W
+"""
+
+from __future__ import annotations
+
+import shutil
+
+from absl import app
+
+from dmbn_jax.analysis import mirror, mirror_gate, mirror_shards
+from dmbn_jax.data import shards
+from experiments import entry, mirror_setup, mirror_shard
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    config, workdir, _ = mirror_setup.common("mirror_merge")
+    every = mirror_shard.study(config)
+    found, missing = shards.read_shards(workdir, every)
+    if not found:
+        raise ValueError(f"no finished shard under {workdir / shards.SHARDS_DIR}")
+    out = mirror_setup.results_dir(workdir, "mirror")
+    with out:
+        results = {name: data["result"] for name, data in found.items()}
+        table = mirror_shards.compose(results, out)
+        figures = workdir / shards.SHARDS_DIR / mirror_shard.FIGURES_DIR
+        for png in sorted(figures.glob("*.png")) if figures.is_dir() else ():
+            shutil.copyfile(png, out.path(png.name))
+        out.write_json(
+            "info.json",
+            {
+                "experiment": "5.5 / 5.7 mirror responses, Table 1, executed imitation (merged)",
+                "shards_merged": {
+                    n: {"seconds": d["seconds"], "host": d["host"]} for n, d in found.items()
+                },  # fmt: skip
+                "shards_missing": missing,
+                "thresholds": mirror.THRESHOLDS,
+                "gate": mirror_gate.GATE_RULES,
+            },
+        )
+    print((out.final / "gate.md").read_text() if (out.final / "gate.md").exists() else "")
+    print(table)
+    if missing:
+        print(f"mirror_merge: {len(missing)} of {len(every)} shards missing: {', '.join(missing)}")
+    else:
+        print(f"mirror_merge: all {len(every)} shards merged")
+
+
+if __name__ == "__main__":
+    entry.run(main)

@@ -1,0 +1,108 @@
+"""Run shards of the mirror study: each trains one (kind, seed) run, gates and judges it on this
+machine, and writes <workdir>/shards/<name>.json (dmbn_jax/data/shards.py); the baseline's
+shard judges the training-mean prediction. A rerun skips the finished shards.
+
+python -m experiments.mirror_shard --config=experiments/configs/mirror.py:tiny --workdir=W
+python -m experiments.mirror_shard ... --shard=1/4    # every 4th shard, from the second
+python -m experiments.mirror_shard ... --list         # the study's shards and their state
+python -m experiments.mirror_merge --config=... --workdir=W   # the tables, from any shards
+
+Collects <workdir>/data first if it is not there (run one shard process first, or
+`python -m experiments.mirror_train --kinds= ...`, before several start at once). The figures of
+the first seed (config.figure_seed) go to <workdir>/shards/figures/. docs/results/mirror_shards.md
+gives a SLURM array and the one-GPU commands.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+
+from absl import app, flags
+
+from dmbn_jax.analysis import mirror_shards, mirror_study
+from dmbn_jax.data import shards
+from dmbn_jax.data.atomic import atomic_path
+from dmbn_jax.training.dmbn.seed_study import parse_seeds
+from dmbn_jax.training.dmbn.settings import validate_config
+from experiments import entry, mirror_setup
+
+_SHARD = flags.DEFINE_string("shard", "0/1", "i/n: run every n-th shard, from the i-th.")
+_LIST = flags.DEFINE_bool("list", False, "List the study's shards and which are finished.")
+FIGURES_DIR = "figures"
+
+
+class Worker:
+    """Runs one shard (`__call__`); the shared inputs (observations, library, calibration
+    episodes) are made once per process, at the first shard that needs them."""
+
+    def __init__(self, config, workdir: pathlib.Path, dataset):
+        self.config, self.workdir, self.dataset = config, workdir, dataset
+        self.options = mirror_setup.study_options(config)
+        seeds = parse_seeds(config.seeds)
+        self.figure_seed = (
+            min(seeds) if self.options.figure_seed is None else self.options.figure_seed
+        )
+        self._ctx = None
+
+    @property
+    def ctx(self) -> mirror_study.Context:
+        if self._ctx is None:
+            run = mirror_setup.kind_config(self.config, "image_joint", self.dataset)
+            specs = validate_config(run).model.specs
+            observations = mirror_setup.observations(self.config)
+            self._ctx = mirror_study.make_context(
+                self.dataset, specs, run.eval, run.data.train_split, observations, self.options
+            )
+        return self._ctx
+
+    def __call__(self, shard: shards.Shard) -> dict:
+        kind = shard.spec["kind"]
+        if kind == mirror_shards.BASELINE:
+            unit, _ = mirror_study.baseline_unit(self.ctx)
+            return unit
+        seed = int(shard.spec["seed"])
+        model = mirror_setup.train_seed(self.config, self.workdir, self.dataset, kind, seed)
+        keep = seed == self.figure_seed
+        unit, judged = mirror_study.judge_unit(kind, seed, model, self.ctx, keep=keep)
+        if keep:
+            self.save_figures(judged, kind)
+        return unit
+
+    def save_figures(self, judged, kind: str) -> None:
+        out = self.workdir / shards.SHARDS_DIR / FIGURES_DIR
+        out.mkdir(parents=True, exist_ok=True)
+        figs = mirror_study.figures(judged, self.ctx.executor, self.options)
+        for label, fig in figs.items():
+            with atomic_path(out / f"fig_{label.removeprefix('fig:')}_{kind}.png") as tmp:
+                fig.savefig(tmp, dpi=150)
+
+
+def study(config) -> list[shards.Shard]:
+    return mirror_shards.study_shards(config, mirror_setup.KINDS, parse_seeds(config.seeds))
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    config, workdir, data = mirror_setup.common("mirror_shard")
+    index, count = shards.parse_part(_SHARD.value)
+    every = study(config)
+    if _LIST.value:
+        found, missing = shards.read_shards(workdir, every)
+        for s in every:
+            print(f"{s.name}: {'finished' if s.name in found else 'missing'}")
+        return
+    mine = shards.part(every, index, count)
+    if not mine:
+        print(f"mirror_shard: part {index}/{count} of {len(every)} shards is empty")
+        return
+    dataset = mirror_setup.training_dataset(config, workdir, data)
+    status = shards.run_shards(workdir, mine, Worker(config, workdir, dataset))
+    done = sum(v == "done" for v in status.values())
+    print(f"mirror_shard: {done} of {len(mine)} shards run here, {len(mine) - done} skipped")
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    entry.run(main)

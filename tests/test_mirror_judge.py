@@ -169,3 +169,68 @@ def test_gate_passes_only_what_imagines_its_own_actions():
     assert row["failed_on"] == "executed"
     row = mirror_gate.gate_row("m", 0, actions, thetas, near, dist, mean, lib, None)
     assert row["gate"] == mirror_gate.PASSED and row["executed_action_right"] == "-"
+
+
+def test_time_cue_control_changes_the_conditioning_time_and_nothing_else(monkeypatch):
+    """The config's time-cue control of case 1: the same simulated episode, the same image at
+    the same step; the model is told another time for it, and imagines at the same times."""
+    import dataclasses
+
+    from dmbn_jax.analysis import mirror_study, models
+    from dmbn_jax.analysis.models import Model
+    from experiments.configs import mirror as mirror_config
+
+    config = mirror_config.get_config("small")
+    found = mirror_scenarios.scenarios_from_config(config.scenarios)
+    by_name = {s.name: dataclasses.replace(s, jitter=()) for s in found}
+    base, control = by_name["case1_pull_across"], by_name["case1_at_push180_time"]
+    assert control.control_of == base.name and control.cond_time == mirror_config.PUSH180_TIME
+    what = ("variant", "agent", "action", "theta", "scene", "scene_key")
+    assert [getattr(control, k) for k in what] == [getattr(base, k) for k in what]
+    obs = mirror_scenarios.simulate([base, control], IMAGE)
+    a, b = obs
+    for field in ("images", "joint", "object_pos", "qpos"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    assert a.cond == b.cond and a.expected == b.expected and a.observed == b.observed
+    assert a.cond_time == pytest.approx(a.cond / (len(a.images) - 1))
+    assert b.cond_time == mirror_config.PUSH180_TIME
+
+    seen = []
+
+    def fake_predict_batch(params, cfg, observations, w, t):
+        seen.append(({k: (np.array(v[0]), np.array(v[1])) for k, v in observations.items()}, t))
+        shape = t.shape
+        return {"image": (np.zeros((*shape, IMAGE, IMAGE, 3)), None),
+                "joint": (np.zeros((*shape, 7)), None)}  # fmt: skip
+
+    monkeypatch.setattr(models.inference, "predict_batch", fake_predict_batch)
+    run = config.models.image_joint.copy_and_resolve_references()
+    run.model.modalities.image.shape = (IMAGE, IMAGE, 3)
+    model = Model("dmbn", run, params=None)
+    data = mirror_study.observation_data(obs, IMAGE)
+    cond = np.array([o.cond for o in obs])
+    mirror_study.predict(model, data, cond, 2, np.array([o.cond_time for o in obs], np.float32))
+    ((observed, t),) = seen
+    times, images = observed["image"]
+    np.testing.assert_array_equal(images[0], images[1])  # the same image
+    assert times[0, 0] == pytest.approx(a.cond_time) and times[1, 0] == pytest.approx(0.734)
+    np.testing.assert_array_equal(t[0], t[1])  # imagined at the same times
+    assert set(observed) == {"image"}  # w_joint = 0
+
+
+def test_the_controls_are_valid_scenarios():
+    """The other agent's push at 180 moves the object as its pull does; our arm left visible
+    changes the scene and nothing of the actor's action."""
+    import dataclasses
+
+    from experiments.configs import mirror as mirror_config
+
+    found = mirror_scenarios.scenarios_from_config(mirror_config.get_config("small").scenarios)
+    by_name = {s.name: dataclasses.replace(s, jitter=()) for s in found}
+    names = ("case1_pull_across", "push180_across", "case1_arm_visible")
+    pull, push, visible = mirror_scenarios.simulate([by_name[n] for n in names], IMAGE)
+    assert push.expected == pull.expected  # both move the object towards the other agent
+    assert mirror.angle_between(push.observed["direction"], pull.observed["direction"]) < D(10)
+    assert visible.cond == pull.cond and visible.expected == pull.expected
+    assert np.abs(visible.object_pos - pull.object_pos).max() < 0.01
+    assert np.abs(visible.images[0].astype(float) - pull.images[0]).mean() > 5  # our arm shows

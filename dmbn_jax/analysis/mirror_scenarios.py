@@ -46,7 +46,8 @@ class Scenario:
     paper: the paper's outcome ('egocentric', 'effect-based' or '' when the paper shows none,
     e.g. our robot acting); cond_time: the normalised time the model is told the conditioning
     image was seen at (None: its own time; a control of the time cue: it changes the
-    conditioning time and nothing else)."""
+    conditioning time and nothing else); control_of: the scenario a control is compared with
+    ('' none)."""
 
     name: str
     variant: str
@@ -60,6 +61,7 @@ class Scenario:
     paper: str = ""
     scene: tuple[tuple[str, Any], ...] = ()
     cond_time: float | None = None
+    control_of: str = ""
 
     def __post_init__(self):
         if self.cond_time is not None and not 0.0 <= self.cond_time <= 1.0:
@@ -106,7 +108,8 @@ def _cond_time(value) -> float | None:
 def scenarios_from_config(entries: Mapping) -> list[Scenario]:
     """Scenarios from a config section name -> {variant, scene (SceneConfig overrides, None
     keeps the preset's), agent, action, theta_deg, jitter_deg, figure, row, case, paper,
-    cond_time (None or a negative value: the frame's own time)} (angles in degrees there)."""
+    cond_time (None or a negative value: the frame's own time), control_of} (angles in degrees
+    there); ValueError for a control_of that names no scenario."""
     out = []
     for name, e in entries.items():
         out.append(
@@ -123,10 +126,15 @@ def scenarios_from_config(entries: Mapping) -> list[Scenario]:
                 paper=str(e.get("paper", "")),
                 scene=_overrides(e.get("scene")),
                 cond_time=_cond_time(e.get("cond_time")),
+                control_of=str(e.get("control_of", "")),
             )
         )
     if not out:
         raise ValueError("no scenarios given")
+    names = {s.name for s in out}
+    for s in out:
+        if s.control_of and s.control_of not in names:
+            raise ValueError(f"scenario {s.name!r}: control_of {s.control_of!r} is no scenario")
     return out
 
 

@@ -369,12 +369,15 @@ def judgement_row(j: Judged, lib: Library, gate: str, chance: Mapping[str, float
         "paper": o.scenario.paper,
         "cond_step": o.cond,
         "cond_time": o.cond_time,
+        "control_of": o.scenario.control_of,
         "egocentric": str(o.expected["egocentric"]),
         "effect_based": str(o.expected["effect-based"]),
         "chance_egocentric": chance["egocentric"],
         "chance_effect_based": chance["effect-based"],
         "nearest_episode": int(lib.indices[j.nearest]),
         "image_response": str(j.image_response),
+        "image_action": j.image_response.action,
+        "image_deg": _deg(j.image_response.theta),
         "distance": j.distance,
         "threshold": j.threshold,
         "mean_distance": j.mean_distance,
@@ -511,6 +514,52 @@ def imitation_rows(rows: Sequence[Mapping]) -> list[dict]:
     return out
 
 
+def _responses(rows: Sequence[Mapping]) -> str:
+    """'push 180 deg x3, grasp 0 deg x1': the image responses of rows, most frequent first."""
+    names = [r["image_response"] for r in rows]
+    counts = sorted({n: names.count(n) for n in names}.items(), key=lambda kv: -kv[1])
+    return ", ".join(f"{n} x{c}" for n, c in counts) or "-"
+
+
+def _same(a: Mapping, b: Mapping) -> bool:
+    """The same image response: action, and angle within ANGLE_TOLERANCE."""
+    diff = float(mirror.angle_between(math.radians(a["image_deg"]), math.radians(b["image_deg"])))
+    return a["image_action"] == b["image_action"] and diff <= mirror.ANGLE_TOLERANCE
+
+
+def controls_rows(rows: Sequence[Mapping]) -> list[dict]:
+    """Per control scenario (control_of set) and model, at the paper's angle, over the seeds that
+    passed the gate: its image responses beside those of the scenario it controls, and in how
+    many seeds they are the same (a time-cue control whose responses stay the same follows the
+    image; one whose responses change follows the time)."""
+    out = []
+    paper = [r for r in rows if r["paper_angle"]]
+    for name in dict.fromkeys(r["scenario"] for r in paper if r["control_of"]):
+        for kind in KINDS:
+            mine = _answerable([r for r in paper if r["scenario"] == name and r["kind"] == kind])
+            base_name = next((r["control_of"] for r in mine), "")
+            base = {r["seed"]: r for r in paper if r["scenario"] == base_name and r["kind"] == kind}
+            pairs = [(r, base[r["seed"]]) for r in mine if r["seed"] in base]
+            if not mine:
+                continue
+            out.append(
+                {
+                    "control": name,
+                    "of": base_name,
+                    "model": LABELS[kind],
+                    "cond_time": float(mine[0]["cond_time"]),
+                    "its cond_time": float(pairs[0][1]["cond_time"]) if pairs else math.nan,
+                    "seeds": len(mine),
+                    "responses": _responses(mine),
+                    "its responses": _responses([b for _, b in pairs]),
+                    "same response": sum(_same(a, b) for a, b in pairs),
+                    "egocentric": sum(r["image_verdict"] == "egocentric" for r in mine),
+                    "its egocentric": sum(b["image_verdict"] == "egocentric" for _, b in pairs),
+                }
+            )
+    return out
+
+
 def chance_rows(rows: Sequence[Mapping]) -> list[dict]:
     """Per scenario at the paper's angle: the rate at which a uniformly random repertoire
     response is judged egocentric / effect-based (mirror_chance.chance_rates)."""
@@ -567,7 +616,7 @@ def make_context(
     calib = load_eval_set(dataset, "test", specs, eval_config)
     executor = Executor(specs["image"].shape[0], options.physics)
     lengths = [len(o.images) for o in observations]
-    d_obs = mean_distances(dataset, specs, train_split, lib, lengths)
+    d_obs = mean_distances(dataset, specs, train_split, lib, lengths) if lengths else np.zeros(0)
     d_cal = mean_distances(dataset, specs, train_split, lib, calib.data.lengths)
     chance = tuple(mirror_chance.chance_rates(o.expected) for o in observations)
     return Context(
@@ -576,19 +625,15 @@ def make_context(
     )  # fmt: skip
 
 
-def judge_unit(
-    kind: str, seed: int, model: Model, ctx: Context, keep: bool = False
-) -> tuple[dict, list[Judged]]:
-    """One model kind and seed: calibrated and gated on its own test episodes, then every
-    observation judged. Returns ({'rows', 'calibration', 'gate'}: JSON-able, what `compose`
-    reads) and the Judged (with predictions when keep, for figures)."""
+def gate_unit(kind: str, seed: int, model: Model, ctx: Context) -> tuple[dict, Calibration]:
+    """The gate of one model kind and seed on its own test episodes (mirror_gate.gate_row) and
+    its calibration."""
     if model.specs["image"].shape != ctx.specs["image"].shape:
         raise ValueError(
             f"the {kind} model's images {model.specs['image'].shape} != the study's "
             f"{ctx.specs['image'].shape}"
         )
     cal = calibrate(model, ctx.calib, ctx.lib, ctx.options.chunk)
-    n = ctx.calib.num_episodes
     executed = None if cal.joints is None else ctx.executor.run(cal.joints)
     idx = ctx.calib.indices
     gate = mirror_gate.gate_row(
@@ -597,11 +642,21 @@ def judge_unit(
         [ctx.dataset.actions[int(e)] for e in idx],
         np.asarray(ctx.dataset.thetas, np.float64)[idx],
         cal.nearest,
-        cal.distances[:n],
+        cal.distances[: ctx.calib.num_episodes],
         ctx.mean_calib,
         ctx.lib,
         executed,
     )
+    return gate, cal
+
+
+def judge_unit(
+    kind: str, seed: int, model: Model, ctx: Context, keep: bool = False
+) -> tuple[dict, list[Judged]]:
+    """One model kind and seed: calibrated and gated on its own test episodes, then every
+    observation judged. Returns ({'rows', 'calibration', 'gate'}: JSON-able, what `compose`
+    reads) and the Judged (with predictions when keep, for figures)."""
+    gate, cal = gate_unit(kind, seed, model, ctx)
     judged = judge_model(
         kind, seed, model, ctx.observations, ctx.lib, cal.threshold, ctx.mean_observed,
         ctx.executor, ctx.options, keep,
@@ -653,6 +708,9 @@ def compose(units: Sequence[Mapping], out: ResultsDir) -> str:
     table1 = table1_rows(rows)
     md = out.write_table(TABLE1, table1) if table1 else "(no scenario is a Table 1 case)\n"
     out.write_table("imitation", imitation_rows(rows))
+    controls = controls_rows(rows)
+    if controls:
+        out.write_table("controls", controls)
     return md
 
 

@@ -17,7 +17,9 @@ envs.scene.PRESETS, with any of its numbers overridden in ``scene``; None keeps 
 the acting agent ('other', or 'self' for our robot), its action (push | grasp | pull), the
 paper's angle ``theta_deg`` in the actor's frame (0 = straight ahead, away from its base;
 180 = towards it), extra ``jitter_deg`` offsets, the paper's ``figure`` label and ``row``, its
-Table 1 ``case`` and the ``paper`` outcome. A new case is a new value, e.g.
+Table 1 ``case`` and the ``paper`` outcome, ``cond_time`` (the normalised time the model is
+told the conditioning image was seen at; -1: the frame's own) and ``control_of`` (the scenario
+a control is compared with). A new case is a new value, e.g.
 ``--config.scenarios.case1_pull_across.theta_deg=160`` or
 ``--config.scenarios.case2_pull_left.scene.other_base='(0.1, 0.7, -1.2)'``.
 """
@@ -26,7 +28,7 @@ import ml_collections
 
 from dmbn_jax.model import image_modality_config, vector_modality_config
 from dmbn_jax.model.config import PAPER_JOINT_SCALE
-from envs.scene import override_types
+from envs.scene import SceneConfig, override_types
 from experiments.configs import collect, dmbn, dmbn_image_only, quickstart
 
 SIZES = ("paper", "small", "tiny")
@@ -40,11 +42,26 @@ def scene_overrides() -> ml_collections.ConfigDict:
     )
 
 
+# Normalised times of the step before contact (C MuJoCo, measured by simulating the scenarios):
+# the other agent's scripted pull across at 180 (0.622), its push at 180 and our own push at 180
+# (both 0.734). In our own training data this time follows the angle (correlation ~0.9).
+PULL_TIME, PUSH180_TIME = 0.622, 0.734
+# Our arm visible while it waits: half-way between its start pose (every training episode's
+# first frame; at the start pose itself our hand touches the object the other agent acts on)
+# and the folded idle pose.
+_SCENE = SceneConfig()
+VISIBLE_POSE = tuple(
+    0.5 * (a + b) for a, b in zip(_SCENE.start_pose, _SCENE.idle_pose, strict=True)
+)
+
+
 def _scenario(variant, action, theta_deg, figure="", row=0, case="", paper="", agent="other"):
     return ml_collections.ConfigDict(
         {
             "variant": variant,
             "scene": scene_overrides(),
+            "cond_time": -1.0,
+            "control_of": "",
             "agent": agent,
             "action": action,
             "theta_deg": float(theta_deg),
@@ -80,6 +97,28 @@ def scenarios() -> ml_collections.ConfigDict:
     )
     s.case2_pull_left = _scenario("other_left", "pull", 180, "", 0, "case 2", "egocentric")
     return s
+
+
+def controls() -> ml_collections.ConfigDict:
+    """Controls of case 1, each only data: the other agent pushes the object towards itself
+    (push at 180) instead of pulling it; the time cue (the same image given at another time:
+    that of a push at 180, of a pull, a fixed 0.5); our arm visible instead of folded away.
+    Each names the scenario it is compared with (control_of)."""
+    c = ml_collections.ConfigDict()
+
+    def control(of, action="pull", cond_time=-1.0, pose=None):
+        s = _scenario("other_across", action, 180)
+        s.update(cond_time=float(cond_time), control_of=of)
+        if pose is not None:
+            s.scene.idle_pose = pose
+        return s
+
+    c.push180_across = control("case1_pull_across", action="push")
+    c.push180_across_at_pull_time = control("push180_across", "push", PULL_TIME)
+    c.case1_at_push180_time = control("case1_pull_across", cond_time=PUSH180_TIME)
+    c.case1_at_half_time = control("case1_pull_across", cond_time=0.5)
+    c.case1_arm_visible = control("case1_pull_across", pose=VISIBLE_POSE)
+    return c
 
 
 def generalization() -> ml_collections.ConfigDict:
@@ -166,6 +205,8 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
         {"image_joint": joint, "image_only": dmbn_image_only.image_only(joint)}
     )
     c.scenarios = scenarios()
+    for name, control in controls().items():
+        c.scenarios[name] = control
     c.generalization = generalization()
     c.physics = "c"  # executions of imagined joints: C MuJoCo (float64), or 'mjx'
     c.figure_seed = -1  # -1: the first seed

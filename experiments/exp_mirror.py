@@ -6,9 +6,12 @@ python -m experiments.exp_mirror --config=experiments/configs/mirror.py:paper --
 
 Collects our robot's own pushes and grasps (<workdir>/data, or --data), trains the image + joint
 and the image-only DMBN for every seed (<workdir>/image_joint, <workdir>/image_only; reused when
-re-run), simulates every scenario, judges every scenario x model x seed and writes
-<workdir>/results/mirror/{tab_my-table,summary,judgements,imitation,calibration}.{csv,md},
-fig_effectimagine.png, fig_mirrorimagine.png, info.json. Prints Table 1 and the imitation rates.
+re-run), simulates every scenario, gates every model and seed on its own test episodes, judges
+every scenario x model x seed and writes <workdir>/results/mirror/{gate,tab_my-table,chance,
+controls,summary,judgements,imitation,calibration}.{csv,md}, fig_effectimagine.png,
+fig_mirrorimagine.png, info.json. Prints the gate, Table 1 (seeds that failed the gate: not
+answerable; chance rates and binomial p-values beside), the controls and the imitation rates.
+The same study in shards: experiments/mirror_shard.py and mirror_merge.py.
 """
 
 import sys
@@ -33,8 +36,12 @@ def main(argv: list[str]) -> None:
         models = mirror_setup.train_models(config, workdir, dataset)
         observations = mirror_setup.observations(config)
         table = mirror_study.run(models, dataset, observations, options, out)
+    for name in ("gate", "chance"):
+        print((out.final / f"{name}.md").read_text())
     print(table)
-    print((out.final / "imitation.md").read_text())
+    for name in ("controls", "imitation"):
+        if (out.final / f"{name}.md").exists():
+            print((out.final / f"{name}.md").read_text())
 
 
 if __name__ == "__main__":

@@ -211,3 +211,22 @@ def test_merged_shards_give_the_tables_of_one_process(workdir):
         run(mirror_merge, workdir)
     info = json.loads((out / "info.json").read_text())
     assert info["shards_missing"] == ["twin-image_only-seed1"]
+
+
+def test_gate_curve_points_are_shards(workdir, capsys):
+    """The gate's curve: one point per (steps, kind, seed), each its own run, gated; a second
+    call only reports."""
+    from experiments import mirror_gate_curve
+
+    config = mirror_config.get_config("tiny")
+    config.seeds = "0"
+    with flagsaver.flagsaver(config=config, workdir=str(workdir), steps=["2"]):
+        mirror_gate_curve.main(["prog"])
+        with flagsaver.flagsaver(report=True):
+            mirror_gate_curve.main(["prog"])
+    rows = read_csv(workdir / "curve" / "gate_curve.csv")
+    assert [(r["step"], r["model"], r["seed"], r["gate"]) for r in rows] == [
+        ("2", "image + joint", "0", "failed")
+    ]
+    assert rows[0]["action_right"].endswith("/2")
+    assert (workdir / "curve" / "steps_2" / "image_joint" / "seed_0").is_dir()

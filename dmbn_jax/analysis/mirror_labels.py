@@ -1,0 +1,66 @@
+"""Action angles of the published episodes (data2020: the paper robot's own experience), read
+from its tracks with the judge's own rules, so that the published data can be the robot's
+experience in the mirror study as the twin's collection is:
+
+- a push ('move' folder): the direction of the object's horizontal travel, start to end
+  (envs.execute.object_effect), in the robot's frame;
+- a grasp: the direction in which the hand approached the object (mirror.approach_angle: where
+  the endpoint first came down to the object's top + APPROACH_ABOVE_TOP).
+
+The robot's frame: its base yaw in the published world (the object starts at the origin), as the
+twin's calibration measured it (envs.scene.SceneConfig().self_base).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from dmbn_jax.analysis import mirror
+from envs.execute import object_effect
+
+PUBLISHED_ACTIONS = {"move": "push", "grasp": "grasp"}
+
+
+def push_angle(object_pos: np.ndarray, base_yaw: float) -> float:
+    """The object's travel direction (rad, the robot's frame); nan if it moved < 1 mm."""
+    obj = np.asarray(object_pos, np.float64)
+    if np.linalg.norm(obj[-1, :2] - obj[0, :2]) < 1e-3:
+        return math.nan
+    return float(object_effect(obj, base_yaw)["direction"])
+
+
+def grasp_angle(
+    endpoint: np.ndarray, object_pos: np.ndarray, half_height: float, base_yaw: float
+) -> float:
+    """The hand's approach direction (rad, the robot's frame; nan if it never came down to the
+    object's top): endpoint [T, >= 3] world positions, object_pos [T, 3] (its centre)."""
+    obj = np.asarray(object_pos, np.float64)
+    top = float(obj[0, 2] + half_height)
+    return mirror.approach_angle(np.asarray(endpoint)[:, :3], obj[0], top, base_yaw)
+
+
+def episode_label(
+    action: str, endpoint, object_pos, half_height: float, base_yaw: float
+) -> tuple[str, float]:
+    """(our action, its angle) of one published episode (action: its folder, move | grasp)."""
+    if action not in PUBLISHED_ACTIONS:
+        raise ValueError(f"unknown published action {action!r}; expected {list(PUBLISHED_ACTIONS)}")
+    ours = PUBLISHED_ACTIONS[action]
+    if ours == "push":
+        return ours, push_angle(object_pos, base_yaw)
+    return ours, grasp_angle(endpoint, object_pos, half_height, base_yaw)
+
+
+def published_labels(src: str | os.PathLike, half_height: float, base_yaw: float) -> list[dict]:
+    """One row per published episode under src: demo, folder, action, angle (deg)."""
+    from envs.calibration import read_folders  # noqa: PLC0415 (the reader on demand)
+
+    rows = []
+    for f in read_folders(src, with_images=False):
+        action, theta = episode_label(f.action, f.endpoint, f.object_pos, half_height, base_yaw)
+        deg = math.degrees(float(mirror.wrap(theta))) if not math.isnan(theta) else math.nan
+        rows.append({"demo": f.demo, "folder": f.action, "action": action, "angle_deg": deg})
+    return rows

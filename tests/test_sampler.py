@@ -233,3 +233,23 @@ def test_paper_setting_batch_one():
 def test_config_errors(kw, match):
     with pytest.raises(ValueError, match=match):
         _cfg(**kw)
+
+
+def test_time_jitter_shifts_only_the_observation_times():
+    """time_jitter draws nothing else differently: the same steps, targets and blends; the
+    observations' times move by at most j (clipped to [0, 1]), the targets' not at all."""
+    data = _data()
+    plain, jittered = _cfg(), _cfg(time_jitter=0.1)
+    a, b = _indices(5, plain), _indices(5, jittered)
+    for name in ("episode", "obs_idx", "obs_valid", "target_idx", "w", "p"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert not np.any(a.obs_dt)
+    assert 0 < np.abs(b.obs_dt).max() <= 0.1
+    ba, bb = gather_batch(data, a, plain.modalities), gather_batch(data, b, plain.modalities)
+    np.testing.assert_array_equal(ba.target_t, bb.target_t)
+    np.testing.assert_array_equal(ba.obs["image"], bb.obs["image"])
+    shift = np.asarray(bb.obs_t) - np.asarray(ba.obs_t)
+    assert np.abs(shift).max() <= 0.1 + 1e-6 and np.abs(shift).max() > 0
+    assert np.all((np.asarray(bb.obs_t) >= 0) & (np.asarray(bb.obs_t) <= 1))
+    with pytest.raises(ValueError, match="time_jitter"):
+        _cfg(time_jitter=-0.1)

@@ -168,6 +168,9 @@ def _training(size: str, steps: int) -> ml_collections.ConfigDict:
         _tiny_model(config)
     config.data.source = ""  # the collected dataset (set by the command)
     config.train.steps = steps
+    # Observation times jittered by U(-j, j) in training (a model that cannot read the action
+    # from the time an image was seen at); 0: the paper's exact times.
+    config.train.time_jitter = 0.0
     config.train.update(log_every=max(steps // 10, 1), progress=False)
     # One evaluation (for the best checkpoint) half-way and one at the end (tiny: at the end).
     # Checkpoints at least every 1000 steps: a study cut short (a time limit) resumes there.

@@ -18,6 +18,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from dmbn_jax.training.config_checks import check_int
@@ -44,6 +45,9 @@ class SamplerConfig:
     availability: 'ones' (w = 1, the paper's training) or 'drop' (each modality dropped with
         probability drop_prob, at least one kept).
     dirichlet_alpha: concentration of the symmetric Dirichlet for p (1.0 and M = 2: p ~ U(0, 1)).
+    time_jitter: the observations' times are shifted by U(-j, j) (clipped to [0, 1]; targets keep
+        theirs), so that the model cannot read the action from the time an image was seen at;
+        0 (default, the paper's training): exact times.
     """
 
     batch_size: int
@@ -54,6 +58,7 @@ class SamplerConfig:
     drop_prob: float = 0.5
     dirichlet_alpha: float = 1.0
     target_sampling: str = "all"
+    time_jitter: float = 0.0
 
     def __post_init__(self):
         for name in ("batch_size", "obs_max", "num_targets"):
@@ -68,6 +73,8 @@ class SamplerConfig:
             )
         if not 0.0 <= float(self.drop_prob) < 1.0:
             raise ValueError(f"drop_prob must be in [0, 1), got {self.drop_prob}")
+        if not 0.0 <= float(self.time_jitter) <= 1.0:
+            raise ValueError(f"time_jitter must be in [0, 1], got {self.time_jitter}")
         if float(self.dirichlet_alpha) <= 0.0:
             raise ValueError(f"dirichlet_alpha must be > 0, got {self.dirichlet_alpha}")
         if self.target_sampling not in TARGET_SAMPLING:
@@ -79,7 +86,8 @@ class SamplerConfig:
 @struct.dataclass
 class BatchIndices:
     """What one batch draws. episode [B]; obs_idx [B, obs_max]; obs_valid [B, obs_max] bool;
-    target_idx [B, K]; w, p [B, M] float32."""
+    target_idx [B, K]; w, p [B, M] float32; obs_dt [B, obs_max]: the observations' time shifts
+    (zeros without time_jitter)."""
 
     episode: jax.Array
     obs_idx: jax.Array
@@ -87,6 +95,7 @@ class BatchIndices:
     target_idx: jax.Array
     w: jax.Array
     p: jax.Array
+    obs_dt: jax.Array
 
 
 @struct.dataclass
@@ -198,7 +207,16 @@ def sample_indices(
         target_idx=target_idx.astype(jnp.int32),
         w=sample_availability(k_w, cfg),
         p=sample_blend(k_p, cfg),
+        obs_dt=_time_shifts(key, (b, cfg.obs_max), float(cfg.time_jitter)),
     )
+
+
+def _time_shifts(key: jax.Array, shape: tuple[int, int], jitter: float) -> jax.Array:
+    """U(-jitter, jitter) [B, obs_max] from a key of its own (the other draws stay as they are
+    without jitter), or zeros."""
+    if jitter <= 0.0:
+        return jnp.zeros(shape, jnp.float32)
+    return jax.random.uniform(jax.random.fold_in(key, 7), shape, jnp.float32, -jitter, jitter)
 
 
 def _unobserved_targets(key, length, n, obs_idx, obs_valid, k: int) -> jax.Array:
@@ -228,13 +246,20 @@ def gather_batch(data: TrajectoryData, idx: BatchIndices, names: tuple[str, ...]
     ep = idx.episode[:, None]
     return Batch(
         obs={n: data.arrays[n][ep, idx.obs_idx] for n in names},
-        obs_t=data.t[ep, idx.obs_idx],
+        obs_t=_shifted(data.t[ep, idx.obs_idx], idx.obs_dt),
         obs_mask={n: idx.obs_valid for n in names},
         w=idx.w,
         p=idx.p,
         targets={n: data.arrays[n][ep, idx.target_idx] for n in names},
         target_t=data.t[ep, idx.target_idx],
     )
+
+
+def _shifted(t, dt):
+    """Observation times t shifted by dt, clipped to [0, 1] (numpy or jax)."""
+    if isinstance(t, np.ndarray):
+        return np.clip(t + np.asarray(dt, t.dtype), 0.0, 1.0)
+    return jnp.clip(t + dt.astype(t.dtype), 0.0, 1.0)
 
 
 def sample_batch(key: jax.Array, data: TrajectoryData, cfg: SamplerConfig) -> Batch:

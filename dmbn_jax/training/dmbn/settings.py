@@ -96,6 +96,7 @@ def sampler_config(train: ml_collections.ConfigDict, names: tuple[str, ...]) -> 
             drop_prob=float(train.drop_prob),
             dirichlet_alpha=float(train.dirichlet_alpha),
             target_sampling=str(train.get("target_sampling", "all") or "all"),
+            time_jitter=float(train.get("time_jitter", 0.0) or 0.0),
         ),
         prefix="train.",
     )

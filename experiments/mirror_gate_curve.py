@@ -3,7 +3,7 @@ run of that many steps (its own learning-rate schedule), as shards (dmbn_jax/dat
 of (steps, kind, seed), so the points may come from several processes or machines.
 
 python -m experiments.mirror_gate_curve --config=experiments/configs/mirror.py:small \\
-    --workdir=runs/mirror_curve --steps=1500,4000,8000 --kinds=image_joint [--shard=i/n]
+    --workdir=runs/mirror_curve --steps=1500,4000,8000 --curve_kinds=image_joint [--shard=i/n]
 
 Collects <workdir>/data if it is not there, trains <workdir>/curve/steps_<n>/<kind>/seed_<s>
 (config.seeds), gates each run on its own test episodes, writes
@@ -21,11 +21,10 @@ from dmbn_jax.data import shards
 from dmbn_jax.data.atomic import write_text_atomic
 from dmbn_jax.training.dmbn.seed_study import parse_seeds
 from dmbn_jax.training.dmbn.settings import validate_config
-from experiments import entry, mirror_setup
+from experiments import entry, mirror_setup, mirror_shard
 
 _STEPS = flags.DEFINE_list("steps", ["1500", "4000", "8000"], "Training steps of each point.")
-_KINDS = flags.DEFINE_list("kinds", ["image_joint"], "Models, of image_joint, image_only.")
-_SHARD = flags.DEFINE_string("shard", "0/1", "i/n: run every n-th point, from the i-th.")
+_KINDS = flags.DEFINE_list("curve_kinds", ["image_joint"], "Models, of image_joint, image_only.")
 _REPORT = flags.DEFINE_bool("report", False, "Only print the curve of the finished points.")
 CURVE_DIR = "curve"
 
@@ -81,11 +80,11 @@ def main(argv: list[str]) -> None:
         raise ValueError(f"--steps must be positive, got {steps}")
     unknown = sorted(set(_KINDS.value) - set(mirror_setup.KINDS))
     if unknown:
-        raise ValueError(f"--kinds: unknown models {unknown}; use some of {mirror_setup.KINDS}")
+        raise ValueError(f"--curve_kinds: unknown {unknown}; use some of {mirror_setup.KINDS}")
     every = curve_shards(config, steps, _KINDS.value)
     root = workdir / CURVE_DIR
     if not _REPORT.value:
-        mine = shards.part(every, *shards.parse_part(_SHARD.value))
+        mine = shards.part(every, *shards.parse_part(mirror_shard.SHARD.value))
         dataset = mirror_setup.training_dataset(config, workdir, data)
         shards.run_shards(root, mine, Point(config, workdir, dataset))
     found, missing = shards.read_shards(root, every)

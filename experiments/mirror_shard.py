@@ -27,7 +27,7 @@ from dmbn_jax.training.dmbn.seed_study import parse_seeds
 from dmbn_jax.training.dmbn.settings import validate_config
 from experiments import entry, mirror_setup
 
-_SHARD = flags.DEFINE_string("shard", "0/1", "i/n: run every n-th shard, from the i-th.")
+SHARD = flags.DEFINE_string("shard", "0/1", "i/n: run every n-th shard, from the i-th.")
 _LIST = flags.DEFINE_bool("list", False, "List the study's shards and which are finished.")
 FIGURES_DIR = "figures"
 
@@ -86,7 +86,7 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     config, workdir, data = mirror_setup.common("mirror_shard")
-    index, count = shards.parse_part(_SHARD.value)
+    index, count = shards.parse_part(SHARD.value)
     every = study(config)
     if _LIST.value:
         found, missing = shards.read_shards(workdir, every)

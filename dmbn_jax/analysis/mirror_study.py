@@ -462,6 +462,9 @@ def table1_rows(rows: Sequence[Mapping]) -> list[dict]:
                 c, n = _count(ok, judge), len(ok)
                 ego, eff = float(sel[0]["chance_egocentric"]), float(sel[0]["chance_effect_based"])
                 paper = PAPER_TABLE1.get((kind, case)) if judge == "images" else None
+                answer = "not answerable" if not ok else f"{n} seeds passed the gate"
+                if sel[0]["gate"] == mirror_gate.BASELINE:
+                    answer = mirror_gate.BASELINE
                 out.append(
                     {
                         "model": LABELS[kind],
@@ -469,7 +472,7 @@ def table1_rows(rows: Sequence[Mapping]) -> list[dict]:
                         "case": case,
                         "scenario": sel[0]["scenario"],
                         "seeds": len(sel),
-                        "answer": "not answerable" if not ok else f"{n} seeds passed the gate",
+                        "answer": answer,
                         "not answerable (gate failed)": len(sel) - n,
                         "success (egocentric)": c["egocentric"],
                         "effect-based": c["effect-based"],

@@ -21,11 +21,12 @@ import jax
 import ml_collections
 
 from dmbn_jax.data import Dataset, load_dataset
+from dmbn_jax.data.reader import recorded_dataset
 from dmbn_jax.data.reference_import import import_reference
 from dmbn_jax.data.reference_paths import find_reference_src, reference_found
+from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import sharding
 from experiments import entry
-from experiments.configs import collect as collect_config
 
 IMPORTED_DIR = "data"
 SIMULATED_DIR = "sim"
@@ -43,6 +44,9 @@ def import_reference_once(src: str | os.PathLike, out: pathlib.Path) -> Dataset:
 def simulate_once(data_config: ml_collections.ConfigDict, out: pathlib.Path) -> Dataset:
     """Collect a small simulated push/grasp dataset into ``out`` unless it is already there."""
     collect = entry.import_simulator()  # only when a dataset is simulated (mujoco, MJX, GL)
+    # lazy: the collect config reads the scene's types (envs, mujoco); only a simulated source
+    from experiments.configs import collect as collect_config
+
     if (out / collect.DATASET_DIR).exists():
         return load_dataset(out / collect.DATASET_DIR)
     config = collect_config.get_config()
@@ -71,6 +75,14 @@ def _resolve_here(data_config: ml_collections.ConfigDict, workdir: pathlib.Path)
     if not path.exists():
         raise FileNotFoundError(f"dataset {path} (config.data.source) does not exist")
     return load_dataset(path)
+
+
+def run_dataset(workdir: str | os.PathLike) -> Dataset:
+    """The dataset a training run trained on: the one its dataset.json records, else (a run of
+    a version without it) its config's ``data.source`` resolved again."""
+    if recorded_dataset(workdir) is not None:
+        return load_dataset(workdir)
+    return resolve_dataset(ckpt_lib.load_config(workdir).data, workdir)
 
 
 def resolve_dataset(data_config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> Dataset:

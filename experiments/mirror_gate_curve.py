@@ -1,5 +1,5 @@
-"""The gate's curve: own-action recognition (mirror_gate.py) against training steps, each point a
-run of that many steps (its own learning-rate schedule), as shards (dmbn_jax/data/shards.py)
+"""The gate's curve: own-action recognition (gate.py) against training steps, each point a
+run of that many steps (its own learning-rate schedule), as shards (dmbn_jax/io/shards.py)
 of (steps, kind, seed), so the points may come from several processes or machines.
 
 python -m experiments.mirror_gate_curve --config=experiments/configs/mirror.py:small \\
@@ -15,11 +15,13 @@ from __future__ import annotations
 
 from absl import app, flags
 
-from dmbn_jax.analysis import mirror_gate, mirror_shards, mirror_study
 from dmbn_jax.analysis.results import csv_text, markdown_table
-from dmbn_jax.data import shards
-from dmbn_jax.data.atomic import write_text_atomic
-from dmbn_jax.training.dmbn.seed_study import parse_seeds
+from dmbn_jax.io import shards
+from dmbn_jax.io.atomic import write_text_atomic
+from dmbn_jax.mirror import gate as mirror_gate
+from dmbn_jax.mirror import shards as mirror_shards
+from dmbn_jax.mirror import study as mirror_study
+from dmbn_jax.training.dmbn.multi_seed import parse_seeds
 from dmbn_jax.training.dmbn.settings import validate_config
 from experiments import entry, mirror_setup, mirror_shard
 

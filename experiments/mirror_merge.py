@@ -12,8 +12,10 @@ import shutil
 
 from absl import app
 
-from dmbn_jax.analysis import mirror, mirror_gate, mirror_shards
-from dmbn_jax.data import shards
+from dmbn_jax.io import shards
+from dmbn_jax.mirror import execution
+from dmbn_jax.mirror import gate as mirror_gate
+from dmbn_jax.mirror import shards as mirror_shards
 from experiments import entry, mirror_setup, mirror_shard
 
 
@@ -40,7 +42,7 @@ def main(argv: list[str]) -> None:
                     n: {"seconds": d["seconds"], "host": d["host"]} for n, d in found.items()
                 },  # fmt: skip
                 "shards_missing": missing,
-                "thresholds": mirror.THRESHOLDS,
+                "thresholds": execution.THRESHOLDS,
                 "gate": mirror_gate.GATE_RULES,
             },
         )

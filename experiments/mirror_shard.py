@@ -1,5 +1,5 @@
 """Run shards of the mirror study: each trains one (kind, seed) run, gates and judges it on this
-machine, and writes <workdir>/shards/<name>.json (dmbn_jax/data/shards.py); the baseline's
+machine, and writes <workdir>/shards/<name>.json (dmbn_jax/io/shards.py); the baseline's
 shard judges the training-mean prediction. A rerun skips the finished shards.
 
 python -m experiments.mirror_shard --config=experiments/configs/mirror.py:tiny --workdir=W
@@ -20,10 +20,11 @@ import sys
 
 from absl import app, flags
 
-from dmbn_jax.analysis import mirror_shards, mirror_study
-from dmbn_jax.data import shards
-from dmbn_jax.data.atomic import atomic_path
-from dmbn_jax.training.dmbn.seed_study import parse_seeds
+from dmbn_jax.io import shards
+from dmbn_jax.io.atomic import atomic_path
+from dmbn_jax.mirror import shards as mirror_shards
+from dmbn_jax.mirror import study as mirror_study
+from dmbn_jax.training.dmbn.multi_seed import parse_seeds
 from dmbn_jax.training.dmbn.settings import validate_config
 from experiments import entry, mirror_setup
 

@@ -15,12 +15,13 @@ import sys
 
 import pytest
 
-from dmbn_jax.training.progress import LineProgress
+from dmbn_jax.training.reporting import LineProgress
 from experiments import console, runtime_flags
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
-# Entry point -> flags its --help must list (its own required ones and the shared ones).
+# Entry point (experiments.<name>, or a benchmarks module) -> flags its --help must list (its
+# own required ones and the shared ones).
 HELP_FLAGS = {
     "train": ["--config", "--workdir", "--compilation_cache_dir", "--coordinator_address",
               "--num_processes", "--process_id"],
@@ -29,15 +30,17 @@ HELP_FLAGS = {
                 "--compilation_cache_dir"],
     "import_reference": ["--src", "--out", "--overwrite"],
     "quickstart_figure": ["--workdir", "--out", "--split", "--episode"],
-    "benchmark_train": ["--batch_sizes", "--devices"],
-    "benchmark_query": ["--size", "--batch_sizes"],
-    "benchmark_collect": ["--image_size", "--dataset_episodes"],
-    "profile_summary": ["--trace"],
+    "benchmarks.train_speed": ["--batch_sizes", "--devices"],
+    "benchmarks.query_speed": ["--size", "--batch_sizes"],
+    "benchmarks.collect_speed": ["--image_size", "--dataset_episodes"],
+    "benchmarks.profile_summary": ["--trace"],
 }  # fmt: skip
 EXPERIMENT_FLAGS = ["--workdir", "--config", "--dmbn_workdir", "--mvae_workdir", "--data",
                     "--split", "--train_steps", "--checkpoint", "--overwrite"]  # fmt: skip
 for _name in ("exp_long_term", "exp_missing_modality", "exp_horizon", "exp_latent", "exp_tsne_all"):
     HELP_FLAGS[_name] = EXPERIMENT_FLAGS
+HELP_FLAGS["explore"] = ["--workdir", "--data", "--split", "--episodes", "--out", "--fps"]
+SHARED_FLAGS = ["--traceback"]  # experiments/entry.py: every command's
 REQUIRED = {
     "train": ["--config", "--workdir"],
     "seed_study": ["--config", "--workdir"],
@@ -52,9 +55,27 @@ def _env(**extra) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "egl", **extra}
 
 
+def _fake_mujoco(root: pathlib.Path) -> pathlib.Path:
+    """A folder whose ``mujoco`` package raises ImportError: first on the path, it makes mujoco
+    unimportable (a GPU machine without the simulator)."""
+    fake = root / "no_simulator" / "mujoco"
+    fake.mkdir(parents=True, exist_ok=True)
+    (fake / "__init__.py").write_text("raise ImportError('mujoco is not installed here')\n")
+    return fake.parent
+
+
+def _env_without_simulator(root: pathlib.Path) -> dict[str, str]:
+    return _env(PYTHONPATH=os.pathsep.join([str(_fake_mujoco(root)), str(REPO)]))
+
+
 # One process imports the heavy libraries once and forks a child per entry point, which runs
 # `python -m experiments.<name> --help` as runpy does (absl exits with 1 after the help); a fresh
 # interpreter per command would spend most of a minute importing JAX 15 times.
+# Commands that start without the simulator (training on a dataset directory or the published
+# data, the importer, the paper's experiments): their --help runs with mujoco unimportable.
+NO_SIMULATOR = ["train", "seed_study", "import_reference", "quickstart_figure", "exp_long_term",
+                "exp_missing_modality", "exp_horizon", "exp_latent", "exp_tsne_all"]  # fmt: skip
+
 HELP_PROGRAM = r"""
 import json, os, runpy, sys, traceback
 import absl.app, flax, jax, matplotlib, ml_collections, numpy, optax, orbax.checkpoint  # noqa
@@ -66,10 +87,15 @@ for name in sys.argv[1:]:
         os.close(r)
         os.dup2(w, 1)
         os.dup2(w, 2)
-        sys.argv = [f"experiments/{name}.py", "--help"]
+        module = name if "." in name else f"experiments.{name}"
+        if name in os.environ["DMBN_TEST_NO_SIMULATOR"].split(","):
+            sys.path.insert(0, os.environ["DMBN_TEST_FAKE_MUJOCO"])  # mujoco: ImportError
+            import importlib.util
+            assert "no_simulator" in importlib.util.find_spec("mujoco").origin
+        sys.argv = [module.replace(".", "/") + ".py", "--help"]
         code = 0
         try:
-            runpy.run_module(f"experiments.{name}", run_name="__main__", alter_sys=True)
+            runpy.run_module(module, run_name="__main__", alter_sys=True)
         except SystemExit as e:
             code = e.code if isinstance(e.code, int) else 1
         except BaseException:
@@ -88,12 +114,16 @@ print(json.dumps(out))
 
 @pytest.fixture(scope="module")
 def helps(tmp_path_factory):
-    """(exit code, output) of every entry point's --help, run from an empty directory."""
+    """(exit code, output) of every entry point's --help, run from an empty directory; those in
+    NO_SIMULATOR with mujoco unimportable."""
     cwd = tmp_path_factory.mktemp("elsewhere")
     run = subprocess.run(
         [sys.executable, "-c", HELP_PROGRAM, *HELP_FLAGS],
         cwd=cwd,
-        env=_env(),
+        env=_env(
+            DMBN_TEST_NO_SIMULATOR=",".join(NO_SIMULATOR),
+            DMBN_TEST_FAKE_MUJOCO=str(_fake_mujoco(tmp_path_factory.mktemp("fake"))),
+        ),
         capture_output=True,
         text=True,
         timeout=600,
@@ -107,14 +137,22 @@ def test_help_lists_required_and_shared_flags(helps, name):
     runs, cwd = helps
     code, text = runs[name]
     assert code == 1 and "Try --helpfull" in text and "Traceback" not in text, text[-3000:]
-    for flag in HELP_FLAGS[name]:
+    for flag in HELP_FLAGS[name] + SHARED_FLAGS:
         assert f"  {flag}:" in text or f"  --[no]{flag[2:]}:" in text, f"{name} --help: {flag}"
+    assert "Failed to import" not in text and "WARNING" not in text  # no import notices
     # Required flags say so (absl only checks them when parsing).
     flat = " ".join(text.split())
     for flag in REQUIRED.get(name, []):
         start = flat.index(f"{flag}:")
         assert "(required" in flat[start : start + 200], f"{name} {flag}"
     assert list(cwd.iterdir()) == []  # --help wrote nothing
+
+
+def test_train_help_says_where_the_config_fields_are(helps):
+    flat = " ".join(helps[0]["train"][1].split())
+    assert "--config.<section>.<field>=<value>" in flat and "experiments/configs/dmbn.py" in flat
+    figure = " ".join(helps[0]["quickstart_figure"][1].split())
+    assert "(default: config.figure.episode, 0)" in figure
 
 
 def test_config_paths_resolve_from_the_repository(tmp_path, monkeypatch):
@@ -203,8 +241,8 @@ def test_line_progress_writes_separate_lines_every_interval():
 
 
 def test_importer_and_collector_progress_is_plain_lines_in_a_log_file(monkeypatch):
-    # The importer and the collector use the same display as training (data/progress.bar).
-    from dmbn_jax.data import progress
+    # The importer and the collector use the same display as training (dmbn_jax/io/progress.bar).
+    from dmbn_jax.io import progress
 
     out = io.StringIO()  # not a terminal
     monkeypatch.setattr(sys, "stderr", out)
@@ -250,7 +288,8 @@ def _events(directory: pathlib.Path) -> list:
 @pytest.fixture(scope="module")
 def train_runs(tmp_path_factory):
     """experiments.train twice as a user runs it, output to pipes (a log file): 10 steps, then
-    resumed to 20; quickstart figure on."""
+    resumed to 20; quickstart figure on; mujoco unimportable (training on a dataset directory
+    needs no simulator)."""
     from learnable_data import write_learnable_dataset
 
     root = tmp_path_factory.mktemp("train_cmd")
@@ -268,7 +307,7 @@ def train_runs(tmp_path_factory):
             subprocess.run(
                 [*base, f"--config.train.steps={steps}"],
                 cwd=root,  # not the repository: the config path resolves from it anyway
-                env=_env(),
+                env=_env_without_simulator(root),
                 capture_output=True,
                 text=True,
                 timeout=600,
@@ -306,7 +345,11 @@ def test_tensorboard_gets_config_figure_and_frames(train_runs):
     values = [(e.step, v) for e in events for v in e.summary.value]
     plugins = {v.metadata.plugin_data.plugin_name for _, v in values}
     assert {"hparams", "text"} <= plugins
-    hparams = next(v for _, v in values if v.tag == "_hparams_/session_start_info")
+    starts = [v for _, v in values if v.tag == "_hparams_/session_start_info"]
+    assert len(starts) == 1  # the resumed run adds none
+    scalars = [(step, v.tag) for step, v in values if v.WhichOneof("value") == "simple_value"]
+    assert len(scalars) == len(set(scalars))  # every step once
+    hparams = starts[0]
     from tensorboardX.proto.plugin_hparams_pb2 import HParamsPluginData
 
     start = HParamsPluginData.FromString(hparams.metadata.plugin_data.content).session_start_info

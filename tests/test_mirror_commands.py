@@ -75,7 +75,7 @@ def test_exp_mirror_writes_table1_and_figures(workdir, capsys):
     info = json.loads((out / "info.json").read_text())
     assert info["thresholds"]["lift_threshold_m"] == 0.15
     # A second run without --overwrite is refused before any work, with one line.
-    with pytest.raises(SystemExit, match="overwrite"):
+    with pytest.raises(FileExistsError, match="overwrite"):
         run(exp_mirror, workdir)
 
 
@@ -105,7 +105,7 @@ def test_a_config_that_is_not_a_mirror_config_is_refused(tmp_path):
     config = experiments_config.get_config("tiny")
     with (
         flagsaver.flagsaver(config=config, workdir=str(tmp_path)),
-        pytest.raises(SystemExit, match="mirror.py"),
+        pytest.raises(ValueError, match="mirror.py"),
     ):
         exp_mirror.main(["prog"])
     assert not any(tmp_path.iterdir())
@@ -178,7 +178,7 @@ def test_mirror_train_shares_then_writes_the_whole_summary(workdir):
     assert json.loads(summary.read_text())["seeds"] == [1]
     run(mirror_train, workdir)
     assert json.loads(summary.read_text())["seeds"] == [0, 1]
-    with flagsaver.flagsaver(kinds=["video"]), pytest.raises(SystemExit, match="--kinds"):
+    with flagsaver.flagsaver(kinds=["video"]), pytest.raises(ValueError, match="--kinds"):
         run(mirror_train, workdir)
 
 
@@ -186,7 +186,7 @@ def test_merged_shards_give_the_tables_of_one_process(workdir):
     """The tiny study in shards (two processes' parts, the models already trained, so only
     read), merged: the same tables as exp_mirror wrote in one process; a rerun skips every
     shard; a merge of some shards names the missing ones."""
-    from dmbn_jax.data import shards
+    from dmbn_jax.io import shards
     from experiments import mirror_merge, mirror_shard
 
     out = workdir / "results" / "mirror"

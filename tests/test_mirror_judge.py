@@ -10,9 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from dmbn_jax.analysis import mirror  # isort: skip (envs.render picks the GL backend first)
-from dmbn_jax.analysis import mirror_chance, mirror_gate, mirror_scenarios
-from dmbn_jax.analysis.mirror import Response
+from dmbn_jax.mirror import execution  # isort: skip (envs.render picks the GL backend first)
+from dmbn_jax.mirror import chance as mirror_chance
+from dmbn_jax.mirror import gate as mirror_gate
+from dmbn_jax.mirror import scenarios as mirror_scenarios
+from dmbn_jax.mirror.execution import Response
 
 IMAGE = 32
 D = math.radians
@@ -33,7 +35,7 @@ def _simulate(items):
 @pytest.fixture(scope="module")
 def recorded():
     lib_obs, queries = _simulate(LIBRARY), _simulate(QUERIES)
-    lib = mirror.Library(
+    lib = execution.Library(
         images=_held([o.images for o in lib_obs]),
         lengths=np.array([len(o.images) for o in lib_obs]),
         actions=tuple(a for a, _ in LIBRARY),
@@ -43,22 +45,22 @@ def recorded():
     return lib, queries
 
 
-def _mean_trajectory(lib: mirror.Library, length: int) -> np.ndarray:
+def _mean_trajectory(lib: execution.Library, length: int) -> np.ndarray:
     """The library's mean frame at each normalised time (mirror_study.mean_prediction's rule)."""
-    return mirror.phase_frames(lib.images, lib.lengths, length).mean(0, dtype=np.float32) / 255.0
+    return execution.phase_frames(lib.images, lib.lengths, length).mean(0, dtype=np.float32) / 255.0
 
 
 def _verdicts(pred: np.ndarray, lib, length: int, threshold: float) -> list[str]:
     """The image verdicts of predictions [Q, T, ...], each asked with the expected responses
     set to exactly what the judge reads from it (the easiest case to fool)."""
     mean = _mean_trajectory(lib, length)[None]
-    _, d_mean = mirror.nearest(mean, lib, [length])
-    idx, dist = mirror.nearest(pred, lib, [length] * len(pred))
+    _, d_mean = execution.nearest(mean, lib, [length])
+    idx, dist = execution.nearest(pred, lib, [length] * len(pred))
     out = []
     for i, d in zip(idx, dist, strict=True):
         r = lib.response(int(i))
         expected = {"egocentric": r, "effect-based": Response(r.action, r.theta + math.pi)}
-        out.append(mirror.image_verdict(r, expected, float(d), threshold, float(d_mean[0])))
+        out.append(execution.image_verdict(r, expected, float(d), threshold, float(d_mean[0])))
     return out
 
 
@@ -88,19 +90,21 @@ def test_recorded_trajectories_are_informative_and_judged(recorded):
     lib, queries = recorded
     for q in queries:
         n = len(q.images)
-        _, d_mean = mirror.nearest(_mean_trajectory(lib, n)[None], lib, [n])
-        (i,), (d,) = mirror.nearest(q.images[None], lib, [n])
-        assert mirror.informative(d, d_mean[0]), (q.key, d, d_mean)
+        _, d_mean = execution.nearest(_mean_trajectory(lib, n)[None], lib, [n])
+        (i,), (d,) = execution.nearest(q.images[None], lib, [n])
+        assert execution.informative(d, d_mean[0]), (q.key, d, d_mean)
         truth = {"egocentric": Response(q.scenario.action, q.theta)}
         truth["effect-based"] = Response(q.scenario.action, q.theta + math.pi)
-        v = mirror.image_verdict(lib.response(int(i)), truth, float(d), math.inf, float(d_mean[0]))
+        v = execution.image_verdict(
+            lib.response(int(i)), truth, float(d), math.inf, float(d_mean[0])
+        )
         assert v == "egocentric", q.key
 
 
 def test_disturbed_limit_never_exceeds_the_mean_predictions_distance():
-    assert mirror.disturbed_limit(math.inf, 0.01) == 0.01
-    assert mirror.disturbed_limit(0.005, 0.01) == 0.005
-    assert not mirror.informative(0.0091, 0.01) and mirror.informative(0.0089, 0.01)
+    assert execution.disturbed_limit(math.inf, 0.01) == 0.01
+    assert execution.disturbed_limit(0.005, 0.01) == 0.005
+    assert not execution.informative(0.0091, 0.01) and execution.informative(0.0089, 0.01)
 
 
 def test_chance_rates_go_through_the_verdict():
@@ -176,8 +180,9 @@ def test_time_cue_control_changes_the_conditioning_time_and_nothing_else(monkeyp
     the same step; the model is told another time for it, and imagines at the same times."""
     import dataclasses
 
-    from dmbn_jax.analysis import mirror_study, models
+    from dmbn_jax.analysis import models
     from dmbn_jax.analysis.models import Model
+    from dmbn_jax.mirror import study as mirror_study
     from experiments.configs import mirror as mirror_config
 
     config = mirror_config.get_config("small")
@@ -230,7 +235,7 @@ def test_the_controls_are_valid_scenarios():
     names = ("case1_pull_across", "push180_across", "case1_arm_visible")
     pull, push, visible = mirror_scenarios.simulate([by_name[n] for n in names], IMAGE)
     assert push.expected == pull.expected  # both move the object towards the other agent
-    assert mirror.angle_between(push.observed["direction"], pull.observed["direction"]) < D(10)
+    assert execution.angle_between(push.observed["direction"], pull.observed["direction"]) < D(10)
     assert visible.cond == pull.cond and visible.expected == pull.expected
     assert np.abs(visible.object_pos - pull.object_pos).max() < 0.01
     assert np.abs(visible.images[0].astype(float) - pull.images[0]).mean() > 5  # our arm shows

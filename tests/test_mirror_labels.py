@@ -9,7 +9,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from dmbn_jax.analysis import mirror, mirror_labels
+from dmbn_jax.mirror import execution
+from dmbn_jax.mirror import labels as mirror_labels
 
 HALF = 0.06
 Z = 0.915  # the object's centre
@@ -41,12 +42,12 @@ def _grasp(world_from_deg: float, steps: int = 40):
 @pytest.mark.parametrize("world", [0.0, 75.0, 180.0, -120.0])
 def test_push_and_grasp_angles_from_synthetic_tracks(yaw, world):
     theta = mirror_labels.push_angle(_push(world), yaw)
-    assert mirror.angle_between(theta, math.radians(world) - yaw) < 1e-6
+    assert execution.angle_between(theta, math.radians(world) - yaw) < 1e-6
     tcp, obj = _grasp(world)
     # the hand approaches along world + 180 (from its side towards the object)
     want = math.radians(world) + math.pi - yaw
     label = mirror_labels.episode_label("grasp", tcp, obj, HALF, yaw)
-    assert label[0] == "grasp" and mirror.angle_between(label[1], want) < math.radians(2)
+    assert label[0] == "grasp" and execution.angle_between(label[1], want) < math.radians(2)
     assert mirror_labels.episode_label("move", tcp, _push(world), HALF, yaw)[0] == "push"
 
 

@@ -1,4 +1,4 @@
-"""Studies in shards (dmbn_jax/data/shards.py): a shard's result is written once it finished, a
+"""Studies in shards (dmbn_jax/io/shards.py): a shard's result is written once it finished, a
 rerun skips it, a merge names what is missing, another study's files are refused, and results
 come back as they were written (non-finite floats included)."""
 
@@ -8,8 +8,8 @@ import math
 
 import pytest
 
-from dmbn_jax.data import shards
-from dmbn_jax.data.shards import Shard
+from dmbn_jax.io import shards
+from dmbn_jax.io.shards import Shard
 
 STUDY = [Shard(f"run-{i}", {"seed": i, "config": "abc"}) for i in range(5)]
 

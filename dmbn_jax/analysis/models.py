@@ -22,7 +22,7 @@ import ml_collections
 import numpy as np
 
 from dmbn_jax import inference
-from dmbn_jax.baselines import mvae
+from dmbn_jax.baselines import mvae, retrieval
 from dmbn_jax.model import DMBN, DMBNConfig
 from dmbn_jax.model.modalities import (
     ModalitySpec,
@@ -31,11 +31,11 @@ from dmbn_jax.model.modalities import (
     to_model_units,
 )
 from dmbn_jax.training import checkpoint as ckpt_lib
-from dmbn_jax.training.mvae import train as mvae_train
+from dmbn_jax.training.mvae import trainer as mvae_train
 from dmbn_jax.training.types import TrajectoryData
 
 KINDS = ("dmbn", "mvae")
-# Trained models, then the retrieval baselines (dmbn_jax.analysis.baselines), which answer the
+# Trained models, then the retrieval baselines (dmbn_jax.analysis.comparison), which answer the
 # same queries from the training trajectories.
 LABELS = {"dmbn": "DMBN", "mvae": "MVAE", "pixel_nn": "pixel-NN", "latent_nn": "latent-NN"}
 
@@ -119,7 +119,7 @@ def predict_trajectories(
     int [E] conditioning steps; availability: name -> w (missing names 0). DMBN observes the
     modalities with w > 0 at their step and decodes every step of data.t in one call (p = 1/M);
     the MVAE rolls out forward and backward from that step, modalities with w = 0 missing; a
-    retrieval baseline returns its nearest training trajectory (dmbn_jax.analysis.baselines).
+    retrieval baseline returns its nearest training trajectory (dmbn_jax.baselines.retrieval).
     Returns name -> mean [E, Tmax, *shape] in raw units (images float in [0, 1]).
     cond_t [E] (DMBN only): the times the observations are given at instead of data.t at cond
     (a control of the time cue; the times it decodes at stay data.t).
@@ -134,10 +134,8 @@ def predict_trajectories(
         return _dmbn_predict(model, data, cond, w, cond_t)
     if model.kind == "mvae":
         return _mvae_predict(model, data, cond, w)
-    # lazy: baselines imports this module (its retrieval models are Models)
-    from dmbn_jax.analysis.baselines import retrieval_predict
-
-    return retrieval_predict(model, data, cond, w)
+    kinds = {n: s.kind for n, s in model.specs.items()}
+    return retrieval.retrieval_predict(model.params, kinds, data, cond, w)
 
 
 def _dmbn_predict(

@@ -17,7 +17,7 @@ import ml_collections
 
 from dmbn_jax.model import DMBNConfig
 from dmbn_jax.training import config_checks as checks
-from dmbn_jax.training.dmbn.evaluate import LOSS_KEY
+from dmbn_jax.training.dmbn.eval_program import LOSS_KEY
 from dmbn_jax.training.dmbn.sampler import SamplerConfig
 from dmbn_jax.training.evaluate import validate_eval
 from dmbn_jax.training.train_state import LR_SCHEDULES, learning_rate_schedule
@@ -132,7 +132,7 @@ def validate_config(config: ml_collections.ConfigDict) -> Settings:
     checks.require_sections(config, SECTIONS)
     model = model_config(config)
     train = config.train
-    checks.int_at_least(train, "steps", 0, "train")
+    checks.int_at_least(train, "steps", 1, "train")
     for key in LOOP_KEYS:
         checks.int_at_least(train, key, 1, "train")
     collapse = float(train.get("collapse_grad_norm", 0.0) or 0.0)

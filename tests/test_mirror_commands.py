@@ -48,13 +48,28 @@ def test_exp_mirror_writes_table1_and_figures(workdir, capsys):
                      ("image only", "images"), (BASELINE, "images"), (BASELINE, "executed joints"))
         for c in ("case 1", "case 2")
     }  # fmt: skip
+    verdicts = ("success (egocentric)", "effect-based", "other", "uninformative")
+    verdicts += ("fail (disturbed)",)
     for r in table1:
-        counts = [int(r[k]) for k in ("success (egocentric)", "effect-based", "other")]
+        counts = sum(int(r[k]) for k in verdicts)
         seeds = 1 if r["model"] == BASELINE else 2
-        assert sum(counts) + int(r["fail (disturbed)"]) == int(r["seeds"]) == seeds
+        assert counts + int(r["not answerable (gate failed)"]) == int(r["seeds"]) == seeds
+        assert 0 < float(r["chance egocentric"]) < 0.5
+    # Three steps of training: every seed fails the gate, so Table 1 is not answerable; the
+    # baseline (not gated) says nothing: uninformative.
+    gate = read_csv(out / "gate.csv")
+    assert len(gate) == 4 and {g["gate"] for g in gate} == {"failed"}
+    for r in table1:
+        if r["model"] == BASELINE:
+            assert int(r["uninformative"]) + int(r["fail (disturbed)"]) == 1
+        else:
+            assert r["answer"] == "not answerable" and int(r["success (egocentric)"]) == 0
     rows = read_csv(out / "judgements.csv")
     assert len(rows) == (2 * 2 + 1) * 2 * 2  # (models x seeds + baseline) x scenarios x angles
-    assert {r["image_verdict"] for r in rows} <= {"egocentric", "effect-based", "other", "fail"}
+    assert {r["image_verdict"] for r in rows} <= {"egocentric", "effect-based", "other",
+                                                   "uninformative", "fail"}  # fmt: skip
+    assert {r["image_verdict"] for r in rows if r["model"] == BASELINE} <= {"uninformative"}
+    assert read_csv(out / "chance.csv")
     assert (out / "fig_mirrorimagine.png").stat().st_size > 0
     assert read_csv(out / "imitation.csv")
     info = json.loads((out / "info.json").read_text())
@@ -165,3 +180,53 @@ def test_mirror_train_shares_then_writes_the_whole_summary(workdir):
     assert json.loads(summary.read_text())["seeds"] == [0, 1]
     with flagsaver.flagsaver(kinds=["video"]), pytest.raises(ValueError, match="--kinds"):
         run(mirror_train, workdir)
+
+
+def test_merged_shards_give_the_tables_of_one_process(workdir):
+    """The tiny study in shards (two processes' parts, the models already trained, so only
+    read), merged: the same tables as exp_mirror wrote in one process; a rerun skips every
+    shard; a merge of some shards names the missing ones."""
+    from dmbn_jax.io import shards
+    from experiments import mirror_merge, mirror_shard
+
+    out = workdir / "results" / "mirror"
+    tables = ("gate", "tab_my-table", "chance", "summary", "judgements", "imitation",
+              "calibration")  # fmt: skip
+    one = {t: (out / f"{t}.csv").read_text() for t in tables}
+    for part in ("0/2", "1/2"):
+        with flagsaver.flagsaver(shard=part):
+            run(mirror_shard, workdir)
+    every = mirror_shard.study(mirror_config.get_config("tiny"))
+    found, missing = shards.read_shards(workdir, every)
+    assert len(found) == 5 and not missing  # the baseline + 2 kinds x 2 seeds
+    assert list((workdir / "shards" / "figures").glob("fig_mirrorimagine_*.png"))
+    with flagsaver.flagsaver(overwrite=True):
+        run(mirror_merge, workdir)
+    for t in tables:
+        assert (out / f"{t}.csv").read_text() == one[t], t
+    # a rerun runs nothing; without a shard, the merge names it
+    run(mirror_shard, workdir)
+    (workdir / "shards" / "twin-image_only-seed1.json").unlink()
+    with flagsaver.flagsaver(overwrite=True):
+        run(mirror_merge, workdir)
+    info = json.loads((out / "info.json").read_text())
+    assert info["shards_missing"] == ["twin-image_only-seed1"]
+
+
+def test_gate_curve_points_are_shards(workdir, capsys):
+    """The gate's curve: one point per (steps, kind, seed), each its own run, gated; a second
+    call only reports."""
+    from experiments import mirror_gate_curve
+
+    config = mirror_config.get_config("tiny")
+    config.seeds = "0"
+    with flagsaver.flagsaver(config=config, workdir=str(workdir), steps=["2"]):
+        mirror_gate_curve.main(["prog"])
+        with flagsaver.flagsaver(report=True):
+            mirror_gate_curve.main(["prog"])
+    rows = read_csv(workdir / "curve" / "gate_curve.csv")
+    assert [(r["step"], r["model"], r["seed"], r["gate"]) for r in rows] == [
+        ("2", "image + joint", "0", "failed")
+    ]
+    assert rows[0]["action_right"].endswith("/2")
+    assert (workdir / "curve" / "steps_2" / "image_joint" / "seed_0").is_dir()

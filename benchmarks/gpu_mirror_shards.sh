@@ -6,13 +6,13 @@
 # workdir here and merge: python -m experiments.mirror_merge --config=... --workdir=<it>.
 #
 #   PYTHONPATH=$PWD MUJOCO_GL=egl DMBN_MIRROR_PROCS=4 \
-#       bash experiments/gpu_mirror_shards.sh <out dir> <size> <call c> <calls C> [--config.* ...]
+#       bash benchmarks/gpu_mirror_shards.sh <out dir> <size> <call c> <calls C> [--config.* ...]
 #
 # Call c of C runs shards (c*P + k)/(C*P) for k < P (P = DMBN_MIRROR_PROCS), one process each:
 # every shard runs in exactly one call. size 'paper' also sets bfloat16 for both models.
 # DMBN_MIRROR_BUDGET_S (default 520): the shards are stopped that many seconds after the start,
 # and what finished is packed.
-# CPU smoke (tiny, 2 calls x 3 processes): bash experiments/gpu_mirror_shards.sh /tmp/s tiny 0 2
+# CPU smoke (tiny, 2 calls x 3 processes): bash benchmarks/gpu_mirror_shards.sh /tmp/s tiny 0 2
 set -euo pipefail
 
 if [[ $# -lt 4 ]]; then

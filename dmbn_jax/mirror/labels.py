@@ -19,6 +19,7 @@ import os
 import numpy as np
 
 from dmbn_jax.mirror import execution
+from envs.calibration import read_folders
 from envs.execute import object_effect
 
 PUBLISHED_ACTIONS = {"move": "push", "grasp": "grasp"}
@@ -56,8 +57,6 @@ def episode_label(
 
 def published_labels(src: str | os.PathLike, half_height: float, base_yaw: float) -> list[dict]:
     """One row per published episode under src: demo, folder, action, angle (deg)."""
-    from envs.calibration import read_folders  # noqa: PLC0415 (the reader on demand)
-
     rows = []
     for f in read_folders(src, with_images=False):
         action, theta = episode_label(f.action, f.endpoint, f.object_pos, half_height, base_yaw)

@@ -45,12 +45,17 @@ def simulate_once(data_config: ml_collections.ConfigDict, out: pathlib.Path) -> 
     collect = entry.import_simulator()  # only when a dataset is simulated (mujoco, MJX, GL)
     if (out / collect.DATASET_DIR).exists():
         return load_dataset(out / collect.DATASET_DIR)
+    collect.collect_dataset(simulate_config(data_config), out)
+    return load_dataset(out / collect.DATASET_DIR)
+
+
+def simulate_config(data_config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """The collection config (experiments/configs/collect.py) of a 'simulate' source."""
     config = collect_config.get_config()
     config.num_episodes = int(data_config.get("simulate_episodes", 40))
     config.image_size = int(data_config.get("simulate_image_size", 64))
     config.seed = int(data_config.get("simulate_seed", 0))
-    collect.collect_dataset(config, out)
-    return load_dataset(out / collect.DATASET_DIR)
+    return config
 
 
 def source_kind(data_config: ml_collections.ConfigDict) -> str:

@@ -80,6 +80,14 @@ def check_outputs(workdir: pathlib.Path, runs: dict, overwrite: bool) -> None:
             raise FileExistsError(f"{workdir / out} exists; pass --overwrite to replace it")
 
 
+def run_curve(config, run_dir: pathlib.Path, cores: int) -> list[dict]:
+    """Train ``config`` (a `curve_config`) in ``run_dir``; its curve points."""
+    dataset = datasets.resolve_dataset(config.data, run_dir)
+    recorder = learning_curve.CurveRecorder(config, dataset, cores=cores, label=run_dir.name)
+    dmbn_train.train_and_evaluate(config, run_dir, dataset, eval_images=recorder)
+    return recorder.points
+
+
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
@@ -95,12 +103,9 @@ def main(argv: list[str]) -> None:
     check_outputs(workdir, runs, _OVERWRITE.value)
     curves, finals = {}, {}
     for name, config in runs.items():
-        run_dir = workdir / name
-        dataset = datasets.resolve_dataset(config.data, run_dir)
-        recorder = learning_curve.CurveRecorder(config, dataset, cores=cores, label=name)
-        dmbn_train.train_and_evaluate(config, run_dir, dataset, eval_images=recorder)
-        curves[name], finals[name] = recorder.points, learning_curve.final_summary(recorder.points)
-        for row in learning_curve.curve_rows(recorder.points[-1:], cores=cores):
+        curves[name] = run_curve(config, workdir / name, cores)
+        finals[name] = learning_curve.final_summary(curves[name])
+        for row in learning_curve.curve_rows(curves[name][-1:], cores=cores):
             print(f"{name}: {row}", flush=True)
     table = learning_curve.curve_markdown(curves, cores)
     write_text_atomic(workdir / MD_NAME, table)

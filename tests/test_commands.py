@@ -33,6 +33,7 @@ HELP_FLAGS = {
     "benchmark_query": ["--size", "--batch_sizes"],
     "benchmark_collect": ["--image_size", "--dataset_episodes"],
     "profile_summary": ["--trace"],
+    "learning_curve": ["--config", "--workdir", "--sources", "--points", "--cores", "--overwrite"],
 }  # fmt: skip
 EXPERIMENT_FLAGS = ["--workdir", "--config", "--dmbn_workdir", "--mvae_workdir", "--data",
                     "--split", "--train_steps", "--checkpoint", "--overwrite"]  # fmt: skip
@@ -40,6 +41,7 @@ for _name in ("exp_long_term", "exp_missing_modality", "exp_horizon", "exp_laten
     HELP_FLAGS[_name] = EXPERIMENT_FLAGS
 REQUIRED = {
     "train": ["--config", "--workdir"],
+    "learning_curve": ["--config", "--workdir"],
     "seed_study": ["--config", "--workdir"],
     "collect": ["--workdir"],
     "import_reference": ["--src"],

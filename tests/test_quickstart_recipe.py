@@ -1,5 +1,6 @@
-"""The quickstart recipe learns on simulated data (issue 14: it used to collapse to black frames
-within ~50 steps), and the authors' settings / ablation variants are what they say."""
+"""The quickstart recipe learns in 150 steps on simulated and on the published data (validation
+errors fall; it once collapsed to black frames within ~50 steps), and the authors' settings /
+ablation variants are what they say."""
 
 import json
 
@@ -22,25 +23,39 @@ def _records(workdir, split):
     return [r for r in rows if r["split"] == split]
 
 
+def _short_run(config, workdir):
+    config.train.update(steps=STEPS, log_every=25, eval_every=STEPS, checkpoint_every=STEPS)
+    config.train.progress = False
+    config.figure.enabled = False
+    result = trainers.train(config, workdir)
+    train = _records(workdir, "train")
+    losses = np.array([r["loss"] for r in train])
+    assert np.all(np.isfinite(losses))
+    assert losses[-4:].mean() < losses[:2].mean()  # the loss falls
+    val = _records(workdir, "val")
+    first, last = val[0], val[-1]
+    assert (first["step"], last["step"]) == (0, STEPS)
+    assert result.eval_metrics["image/image_mse"] == pytest.approx(last["image/image_mse"])
+    return first, last
+
+
 def test_quickstart_learns_on_simulated_data(tmp_path):
     config = quickstart.get_config()
     config.data.source = "simulate"
     config.data.simulate_episodes = 20  # splits 16 / 2 / 2 (per action 8 / 1 / 1)
-    config.train.update(steps=STEPS, log_every=25, eval_every=STEPS, checkpoint_every=STEPS)
-    config.train.progress = False
-    config.figure.enabled = False
-    result = trainers.train(config, tmp_path)
-    train = _records(tmp_path, "train")
-    losses = np.array([r["loss"] for r in train])
-    assert np.all(np.isfinite(losses))
-    assert losses[-4:].mean() < losses[:2].mean()  # the loss falls
-    val = _records(tmp_path, "val")
-    first, last = val[0], val[-1]
-    assert (first["step"], last["step"]) == (0, STEPS)
+    first, last = _short_run(config, tmp_path)
     # Not the black-frame collapse: the image error fell well below it, and so did the joints'.
     assert last["image/image_mse"] < BLACK_FRAME_LEVEL < first["image/image_mse"]
     assert last["image/joint_mse"] < 0.5 * first["image/joint_mse"]
-    assert result.eval_metrics["image/image_mse"] == pytest.approx(last["image/image_mse"])
+
+
+def test_quickstart_learns_on_published_data(tmp_path, reference_data_dir):
+    config = quickstart.get_config()
+    config.data.source = "reference"
+    config.data.reference_src = str(reference_data_dir)
+    first, last = _short_run(config, tmp_path)
+    for key in ("image/image_mse", "image/joint_mse", "all/image_mse", "all/joint_mse"):
+        assert last[key] < 0.5 * first[key], key
 
 
 def test_authors_config_is_the_authors_settings():

@@ -46,18 +46,22 @@ class CurveRecorder:
 
     config: the run's config; dataset: its resolved Dataset; cores: CPU cores of the run (the
     divisor of CPU seconds); chunk_episodes: episodes per prediction call; label: the run's
-    name in tables (e.g. its data source)."""
+    name in tables (e.g. its data source); latent_every_point: latent-NN (which encodes every
+    training state with the current parameters: the slowest part) at every point, not only at
+    the last (train.steps)."""
 
     config: object
     dataset: object
     cores: int = 2
     chunk_episodes: int = 4
     label: str = ""
+    latent_every_point: bool = False
     points: list = dataclasses.field(default_factory=list)
 
     def __post_init__(self):
         if self.cores < 1:
             raise ValueError(f"cores must be >= 1, got {self.cores}")
+        self._pixel = None
         self._wall = self._cpu = 0.0  # training time so far (evaluations excluded)
         self._left: tuple[float, float] | None = None  # clocks when the last hook returned
         self._programs = dmbn_train.build_programs(self.config)
@@ -77,6 +81,13 @@ class CurveRecorder:
         self._left = _clocks()
         return {}  # no images for TensorBoard
 
+    def _pixel_nn(self, like: Model) -> Model:
+        """pixel-NN over the training split (built once: it does not depend on the model)."""
+        if self._pixel is None:
+            split = self.config.data.train_split
+            (self._pixel,) = retrieval_models(self.dataset, split, like, kinds=("pixel_nn",))
+        return self._pixel
+
     def _time_trainer_evaluation(self, params) -> tuple[float, float]:
         """(wall, CPU) seconds of the trainer's own validation pass (compiled already)."""
         start = _clocks()
@@ -88,7 +99,10 @@ class CurveRecorder:
         """One curve point: the clocks, then per condition each model's episode-mean errors,
         DMBN's wins over pixel-NN and the observed frame's MSE."""
         dmbn = Model("dmbn", self.config, params)
-        models = [dmbn, *retrieval_models(self.dataset, self.config.data.train_split, dmbn)]
+        models = [dmbn, self._pixel_nn(dmbn)]
+        if self.latent_every_point or step >= int(self.config.train.steps):
+            train_split = self.config.data.train_split
+            models += retrieval_models(self.dataset, train_split, dmbn, kinds=("latent_nn",))
         conditions = {"image only": IMAGE_ONLY, "all": {n: 1.0 for n in dmbn.specs}}
         rows, _ = compare_models(models, self._eval, conditions, self.chunk_episodes)
         point = {
@@ -151,7 +165,9 @@ def curve_markdown(curves: Mapping[str, list[Mapping]], cores: int = 2) -> str:
             continue
         for condition in CONDITIONS:
             parts.append(f"\n### {label}: {condition} ({points[0]['episodes']} episodes)\n\n")
-            parts.append(markdown_table(curve_rows(points, condition, cores)))
+            rows = curve_rows(points, condition, cores)
+            columns = list(dict.fromkeys(k for r in [rows[-1], *rows] for k in r))  # latent-NN
+            parts.append(markdown_table(rows, columns))
     return "".join(parts)
 
 

@@ -29,24 +29,40 @@ from dmbn_jax.model.config import PAPER_JOINT_SCALE
 from experiments.configs import dmbn
 
 
-def quickstart_model_config() -> ml_collections.ConfigDict:
+# The model's widths per image size: 64 is the earlier quickstart model (four stages, the
+# decoder from a 4x4x32 grid), 32 the CPU recipe's (three stages, from a 4x4x64 grid).
+WIDTHS = {
+    32: dict(encoder=(16, 32, 64), decoder=(64, 32, 16), latent_dim=128),
+    64: dict(encoder=(8, 16, 32, 32), decoder=(32, 32, 16, 8), latent_dim=64),
+}
+IMAGE_SIZE = 32  # the CPU recipe's (docs/results/cpu_recipe.md)
+
+
+def quickstart_model_config(image_size: int = IMAGE_SIZE) -> ml_collections.ConfigDict:
+    """The quickstart model at ``image_size`` (a key of WIDTHS)."""
+    if image_size not in WIDTHS:
+        raise ValueError(f"quickstart image size must be one of {sorted(WIDTHS)}, got {image_size}")
+    widths = WIDTHS[image_size]
     model = ml_collections.ConfigDict()
     model.name = "dmbn"
     model.dtype = "float32"
-    model.latent_dim = 64
-    # Four stages each way: the decoder starts from a 4x4x32 grid (4 * 4 * 32 = 512 features).
-    # With six stages a 64x64 decoder would start from 1x1, where nearest upsampling makes every
-    # position equal and only the convs' zero padding can create layout: blobs, not scenes.
-    model.decoder_dense = 512
+    model.latent_dim = widths["latent_dim"]
+    # The decoder starts from a 4x4 grid: with more stages a small image would start from 1x1,
+    # where nearest upsampling makes every position equal and only the convs' zero padding can
+    # create layout: blobs, not scenes.
+    start = image_size // 2 ** len(widths["decoder"])
+    model.decoder_dense = start * start * widths["decoder"][0]
     model.shared_dense = True
     # Pixels weighted equally (an MSE), as the authors' nearly constant std does, without its
     # runaway gradient (see the module doc and model/decoders.py).
     model.std_param = "fixed"
+    model.upsample_conv = "fused"  # the fastest path on a CPU (BUILD.md, "Convolution paths")
+    model.encoder_stem = "direct"
     model.modalities = ml_collections.ConfigDict()
     model.modalities.image = image_modality_config(
-        64,
-        encoder=(8, 16, 32, 32),
-        decoder=(32, 32, 16, 8),
+        image_size,
+        encoder=widths["encoder"],
+        decoder=widths["decoder"],
         refine=(),
         loss_reduction="mean_positions",
     )

@@ -8,7 +8,8 @@ separated; default the config's own) in <workdir>/<source>/ and, at every evalua
 current parameters with experiments.train's final protocol (one image, or everything, observed
 just before contact -> the whole validation trajectory) beside pixel-NN and latent-NN
 retrieval (dmbn_jax/analysis/learning_curve.py). Writes <workdir>/learning_curve.md (the tables)
-and <workdir>/learning_curve.json (every point), and prints the tables.
+and <workdir>/learning_curve.json (every point), and prints the tables; each run's points so far
+are also in <workdir>/<source>/curve_points.json after every evaluation.
 
 Times exclude the evaluations. On a shared machine the wall clock is inflated by the other
 processes, so the tables also give process CPU seconds / --cores, the estimate of the unloaded
@@ -28,6 +29,7 @@ from dmbn_jax.training.dmbn import train as dmbn_train
 from experiments import console, datasets, entry, runtime_flags
 
 MD_NAME, JSON_NAME = "learning_curve.md", "learning_curve.json"
+POINTS_NAME = "curve_points.json"  # in each run's directory, rewritten at every point
 
 _CONFIG = runtime_flags.define_config_flag(
     "config", None, "DMBN config file (get_config()), e.g. experiments/configs/quickstart.py."
@@ -83,7 +85,9 @@ def check_outputs(workdir: pathlib.Path, runs: dict, overwrite: bool) -> None:
 def run_curve(config, run_dir: pathlib.Path, cores: int) -> list[dict]:
     """Train ``config`` (a `curve_config`) in ``run_dir``; its curve points."""
     dataset = datasets.resolve_dataset(config.data, run_dir)
-    recorder = learning_curve.CurveRecorder(config, dataset, cores=cores, label=run_dir.name)
+    recorder = learning_curve.CurveRecorder(
+        config, dataset, cores=cores, label=run_dir.name, out=run_dir / POINTS_NAME
+    )
     dmbn_train.train_and_evaluate(config, run_dir, dataset, eval_images=recorder)
     return recorder.points
 

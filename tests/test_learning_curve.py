@@ -52,7 +52,7 @@ def test_learning_curve_command_writes_its_table(tmp_path):
     points = out["curves"]["data"]
     assert [p["step"] for p in points] == [0, 5, 10]
     assert points[0]["cpu_s"] == 0.0 and points[-1]["cpu_s"] > 0.0  # step 0: the clocks' zero
-    assert all(b["wall_s"] >= a["wall_s"] for a, b in zip(points, points[1:]))
+    assert all(b["wall_s"] >= a["wall_s"] for a, b in zip(points, points[1:], strict=False))
     last = points[-1]
     for model in ("DMBN", "pixel-NN", "latent-NN"):
         for modality in ("image", "joint"):
@@ -60,6 +60,8 @@ def test_learning_curve_command_writes_its_table(tmp_path):
     assert 0.0 <= last["image only/DMBN/image_mse_wins"] <= 2
     assert last["observed_image_mse"] > 0.0
     assert out["final"]["data"]["step"] == 10
+    kept = json.loads((workdir / "data" / "curve_points.json").read_text())["points"]
+    assert [p["step"] for p in kept] == [0, 5, 10]  # the points so far, after each evaluation
     # pixel-NN does not depend on the model: the same at every point.
     values = {p["image only/pixel-NN/image_mse"] for p in points}
     assert len(values) == 1

@@ -29,6 +29,7 @@ from dmbn_jax.analysis.baselines import compare_models, retrieval_models
 from dmbn_jax.analysis.evaluation import IMAGE_ONLY, load_eval_set, trajectory_errors
 from dmbn_jax.analysis.models import Model
 from dmbn_jax.analysis.results import markdown_table
+from dmbn_jax.data.atomic import write_json_atomic
 from dmbn_jax.training.dmbn import train as dmbn_train
 from dmbn_jax.training.evaluate import load_eval_split
 
@@ -48,7 +49,8 @@ class CurveRecorder:
     divisor of CPU seconds); chunk_episodes: episodes per prediction call; label: the run's
     name in tables (e.g. its data source); latent_every_point: latent-NN (which encodes every
     training state with the current parameters: the slowest part) at every point, not only at
-    the last (train.steps)."""
+    the last (train.steps); out: a JSON file the points so far are written to after each one
+    (atomically: a run cut short keeps its curve)."""
 
     config: object
     dataset: object
@@ -56,6 +58,7 @@ class CurveRecorder:
     chunk_episodes: int = 4
     label: str = ""
     latent_every_point: bool = False
+    out: os.PathLike | None = None
     points: list = dataclasses.field(default_factory=list)
 
     def __post_init__(self):
@@ -78,6 +81,8 @@ class CurveRecorder:
             self._wall += entered[0] - self._left[0] - took[0]
             self._cpu += entered[1] - self._left[1] - took[1]
         self.points.append(self.score(int(step), params))
+        if self.out is not None:
+            write_json_atomic(self.out, {"label": self.label, "points": self.points}, indent=1)
         self._left = _clocks()
         return {}  # no images for TensorBoard
 

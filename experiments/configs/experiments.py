@@ -27,10 +27,13 @@ VARIANTS = ("paper", "small", "tiny")
 
 def _small(config: ml_collections.ConfigDict) -> None:
     d = config.dmbn
-    d.model = quickstart.quickstart_model_config()
-    q = quickstart.get_config().train  # the quickstart's recipe and length
-    for key in ("steps", "batch_size", "num_targets", "learning_rate", "lr_schedule"):
+    # The quickstart's model at 64x64 (the MVAE's image size: both answer one evaluation set)
+    # and its recipe, at the 2,500 steps this study's hour was measured with.
+    d.model = quickstart.quickstart_model_config(64)
+    q = quickstart.get_config().train
+    for key in ("batch_size", "num_targets", "learning_rate", "lr_schedule"):
         d.train[key] = q[key]
+    d.train.steps = 2_500
     d.train.update(warmup_steps=q.warmup_steps, eval_every=1_250, checkpoint_every=1_250)
     config.ablation.train_steps = 1_500  # its 9 variants in about an hour on 2 CPU cores
     # 5.2 on 2 CPU cores within an hour (measured: 41 min at load ~2): 10, 20 and all 80

@@ -28,7 +28,6 @@ from dmbn_jax.model import image_modality_config, vector_modality_config
 from dmbn_jax.model.config import PAPER_JOINT_SCALE
 from experiments.configs import dmbn
 
-
 # The model's widths per image size: 64 is the earlier quickstart model (four stages, the
 # decoder from a 4x4x32 grid), 32 the CPU recipe's (three stages, from a 4x4x64 grid).
 WIDTHS = {
@@ -75,18 +74,22 @@ def quickstart_model_config(image_size: int = IMAGE_SIZE) -> ml_collections.Conf
 def get_config() -> ml_collections.ConfigDict:
     config = dmbn.get_config()
     config.model = quickstart_model_config()
-    config.train.steps = 2500
+    # The CPU recipe (docs/results/cpu_recipe.md): 32x32 images, B 8 x K 4, a constant lr
+    # 1e-3 (it beat warm-up + cosine in 3/3 seeds at 1,500 steps), 6,000 steps: about 3 min of
+    # training on 2 unloaded cores (~33 steps/s), the evaluations and the data aside.
+    config.train.steps = 6000
     config.train.batch_size = 8
     config.train.num_targets = 4
     config.train.learning_rate = 1e-3
-    config.train.update(lr_schedule="cosine", warmup_steps=100, final_lr_fraction=0.0)
-    config.train.log_every = 50
-    config.train.eval_every = 1250
-    config.train.checkpoint_every = 1250
+    config.train.update(lr_schedule="constant", warmup_steps=0, final_lr_fraction=0.0)
+    config.train.log_every = 100
+    config.train.eval_every = 1500
+    config.train.checkpoint_every = 1500
     config.eval.chunk_episodes = 5
-    # 'auto': the published data when ../shared has it, else 40 episodes from our simulator.
+    # 'auto': the published data when ../shared has it, else 100 episodes from our simulator
+    # (splits 80 / 10 / 10: a validation split of 10 episodes; ~51 s on 2 cores).
     config.data.source = "auto"
-    config.data.simulate_episodes = 40
-    config.data.simulate_image_size = 64
+    config.data.simulate_episodes = 100
+    config.data.simulate_image_size = 64  # collected at 64 (a multiple of 64), trained at 32
     config.data.simulate_seed = 0
     return config

@@ -3,23 +3,26 @@
 python -m experiments.train --config=experiments/configs/quickstart.py --workdir=runs/quickstart
 
 Data: the published DMBN data (imported once into <workdir>/data) when it is found, else a
-40-episode dataset collected with our MuJoCo world into <workdir>/sim (a fresh machine), unless
---config.data.source=<dataset dir | reference | simulate> is given. Images are block-averaged
-128 -> 64. The model keeps
-the paper's structure (conv encoder/decoder stages, mean aggregation, blending, Gaussian NLL)
-with four stages instead of six, far fewer channels, and a 10x learning rate (warm-up, then
-cosine decay), so that a few thousand steps on two CPU cores show learning.
+100-episode dataset collected with our MuJoCo world into <workdir>/sim (a fresh machine; splits
+80 / 10 / 10, ~51 s on 2 cores), unless --config.data.source=<dataset dir | reference |
+simulate> is given. Images are block-averaged to 32x32. The model keeps the paper's structure
+(conv encoder/decoder stages, mean aggregation, blending, Gaussian NLL) with three stages
+instead of six, far fewer channels, and a 10x learning rate, so that a few thousand steps on two
+CPU cores learn. ``quickstart_model_config(64)`` is the earlier 64x64 model (four stages).
 
-The recipe (issue 14, measured on both data sources; see experiments/exp_ablation.py):
+The CPU recipe, chosen on validation with experiments/learning_curve.py
+(docs/results/cpu_recipe.md): 32x32 images (about 2x the steps per CPU second of 64x64 and a
+lower error at equal CPU time), B 8 x K 4, a constant lr 1e-3 (it beat the warm-up + cosine),
+6,000 steps (about 3 minutes of training on 2 unloaded cores), the 'fused' convolution path
+(the fastest on a CPU). Kept from the earlier recipe (measured on both data sources; see
+experiments/exp_ablation.py):
 - image std fixed at 1 (``std_param='fixed'``, an MSE): the authors' softplus(sigmoid) std made
   this config collapse to black frames within ~50 steps (its std can never fall to the size of
   the residuals, so its gradient never changes sign and Adam drives the shared decoder layers
   until the mean's sigmoid saturates); a free 'softplus' std learns but leaves arm and object
   blurred (the confident background takes the weight).
-- the authors' loss reduction (image NLL averaged over pixel positions): the joint term is
-  then 4096x stronger relative to the image than with the sum over every value.
+- the authors' loss reduction (image NLL averaged over pixel positions).
 Writes <workdir>/quickstart.png: a validation episode conditioned on one image before contact.
-About 7.5 minutes on two CPU cores (published data: import ~10 s, 2500 steps, 3 evaluations).
 """
 
 import ml_collections

@@ -32,9 +32,11 @@ MD_NAME, JSON_NAME = "learning_curve.md", "learning_curve.json"
 POINTS_NAME = "curve_points.json"  # in each run's directory, rewritten at every point
 
 _CONFIG = runtime_flags.define_config_flag(
-    "config", None, "DMBN config file (get_config()), e.g. experiments/configs/quickstart.py."
+    "config", None, "DMBN config file, e.g. experiments/configs/quickstart.py (required)."
 )
-_WORKDIR = flags.DEFINE_string("workdir", None, "Output directory (one run per source in it).")
+_WORKDIR = flags.DEFINE_string(
+    "workdir", None, "Output directory, one run per source in it (required)."
+)
 _SOURCES = flags.DEFINE_list(
     "sources", [], "Data sources (config.data.source values); default: the config's."
 )

@@ -44,17 +44,22 @@ def import_reference_once(src: str | os.PathLike, out: pathlib.Path) -> Dataset:
 def simulate_once(data_config: ml_collections.ConfigDict, out: pathlib.Path) -> Dataset:
     """Collect a small simulated push/grasp dataset into ``out`` unless it is already there."""
     collect = entry.import_simulator()  # only when a dataset is simulated (mujoco, MJX, GL)
+    if (out / collect.DATASET_DIR).exists():
+        return load_dataset(out / collect.DATASET_DIR)
+    collect.collect_dataset(simulate_config(data_config), out)
+    return load_dataset(out / collect.DATASET_DIR)
+
+
+def simulate_config(data_config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """The collection config (experiments/configs/collect.py) of a 'simulate' source."""
     # lazy: the collect config reads the scene's types (envs, mujoco); only a simulated source
     from experiments.configs import collect as collect_config
 
-    if (out / collect.DATASET_DIR).exists():
-        return load_dataset(out / collect.DATASET_DIR)
     config = collect_config.get_config()
     config.num_episodes = int(data_config.get("simulate_episodes", 40))
     config.image_size = int(data_config.get("simulate_image_size", 64))
     config.seed = int(data_config.get("simulate_seed", 0))
-    collect.collect_dataset(config, out)
-    return load_dataset(out / collect.DATASET_DIR)
+    return config
 
 
 def source_kind(data_config: ml_collections.ConfigDict) -> str:

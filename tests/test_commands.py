@@ -34,6 +34,7 @@ HELP_FLAGS = {
     "benchmarks.query_speed": ["--size", "--batch_sizes"],
     "benchmarks.collect_speed": ["--image_size", "--dataset_episodes"],
     "benchmarks.profile_summary": ["--trace"],
+    "learning_curve": ["--config", "--workdir", "--sources", "--points", "--cores", "--overwrite"],
 }  # fmt: skip
 EXPERIMENT_FLAGS = ["--workdir", "--config", "--dmbn_workdir", "--mvae_workdir", "--data",
                     "--split", "--train_steps", "--checkpoint", "--overwrite"]  # fmt: skip
@@ -43,6 +44,7 @@ HELP_FLAGS["explore"] = ["--workdir", "--data", "--split", "--episodes", "--out"
 SHARED_FLAGS = ["--traceback"]  # experiments/entry.py: every command's
 REQUIRED = {
     "train": ["--config", "--workdir"],
+    "learning_curve": ["--config", "--workdir"],
     "seed_study": ["--config", "--workdir"],
     "collect": ["--workdir"],
     "import_reference": ["--src"],

@@ -42,6 +42,10 @@ BAD_INPUTS = {
     "experiments.mirror_gate_curve": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.mirror_merge": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.mirror_shard": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
+    "experiments.learning_curve": (
+        ["--config=experiments/configs/quickstart.py", "--workdir={tmp}/w", "--points=0"],
+        "--points",
+    ),
     "experiments.mirror_train": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.calibrate_camera": ([f"--src={MISSING}", "--out={tmp}/c.json"], MISSING),
     "experiments.replay_reference": ([f"--src={MISSING}", "--workdir={tmp}/w"], MISSING),

@@ -12,13 +12,23 @@ given: the paper's 5,10,20,40,80 x seeds 0,1,2 in ``paper``; 10,20,80 x seed 0 i
 size and seed (runs under <workdir>/missing_modality/, reused when re-run), evaluates on the
 test split, writes <workdir>/results/missing_modality/{runs,summary}.{csv,md},
 missing_modality.png, info.json and prints the summary. Shared flags: experiments/cli.py.
+
+As shards (dmbn_jax/io/shards.py; one per model kind, size and seed, which trains and scores its
+run, the DMBN's shard the retrieval baselines too; files <workdir>/missing_modality/shards/):
+
+python -m experiments.exp_missing_modality --workdir=W --shard=1/4   # every 4th, from the 2nd
+python -m experiments.exp_missing_modality --workdir=W --list        # the shards and their state
+python -m experiments.exp_missing_modality --workdir=W --merge       # the tables, from any shards
+
+Without --shard / --merge the command runs every shard in this process, then merges (a rerun
+skips the finished shards). docs/results/sweep_shards.md gives a SLURM array and GPU calls.
 """
 
 import ml_collections
 from absl import app, flags
 
 from dmbn_jax.analysis import missing_modality
-from experiments import cli, console, entry
+from experiments import cli, console, entry, shard_flags
 
 _SIZES = flags.DEFINE_list(
     "sizes", None, "Training-set sizes (default: the config's missing_modality.sizes)."
@@ -62,12 +72,33 @@ def main(argv: list[str]) -> None:
     cli.refuse_given_runs(
         common, "exp_missing_modality", ("dmbn", "mvae"), "trains one run per size and seed"
     )
-    with cli.results_dir(common, missing_modality.NAME) as out:
+    if shard_flags.MERGE.value and (shard_flags.LIST.value or shard_flags.given()):
+        raise ValueError("--merge runs no shard: give it without --shard / --list")
+    if shard_flags.LIST.value or shard_flags.given():
         dataset = cli.resolve_dataset(common)
-        trainable = cli.trainable(common, options.trained, dataset, missing_modality.RUNS)
-        table = missing_modality.run(trainable, dataset, options, out)
+        plan = _plan(common, options, dataset)
+        if shard_flags.LIST.value:
+            shard_flags.print_list(plan.root, missing_modality.study_shards(plan))
+            return
+        status = missing_modality.run_shards(plan, *shard_flags.part())
+        done = sum(v == "done" for v in status.values())
+        print(f"exp_missing_modality: {done} of {len(status)} shards run here, "
+              f"{len(status) - done} skipped")  # fmt: skip
+        return
+    with cli.results_dir(common, missing_modality.NAME) as out:
+        plan = _plan(common, options, cli.resolve_dataset(common))
+        if not shard_flags.MERGE.value:
+            missing_modality.run_shards(plan)
+        table, missing = missing_modality.merge(plan, out)
     print(table)
+    if missing:
+        print(f"exp_missing_modality: {len(missing)} shards missing: {', '.join(missing)}")
     print(f"results in {out.final}")
+
+
+def _plan(common, options, dataset) -> missing_modality.Sweep:
+    trainable = cli.trainable(common, options.trained, dataset, missing_modality.RUNS)
+    return missing_modality.prepare(trainable, dataset, options)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from dmbn_jax.mirror import shards as mirror_shards
 from dmbn_jax.mirror import study as mirror_study
 from dmbn_jax.training.dmbn.multi_seed import parse_seeds
 from dmbn_jax.training.dmbn.settings import validate_config
-from experiments import entry, mirror_setup, mirror_shard
+from experiments import entry, mirror_setup, shard_flags
 
 _STEPS = flags.DEFINE_list("steps", ["1500", "4000", "8000"], "Training steps of each point.")
 _KINDS = flags.DEFINE_list("curve_kinds", ["image_joint"], "Models, of image_joint, image_only.")
@@ -86,7 +86,7 @@ def main(argv: list[str]) -> None:
     every = curve_shards(config, steps, _KINDS.value)
     root = workdir / CURVE_DIR
     if not _REPORT.value:
-        mine = shards.part(every, *shards.parse_part(mirror_shard.SHARD.value))
+        mine = shards.part(every, *shard_flags.part())
         dataset = mirror_setup.training_dataset(config, workdir, data)
         shards.run_shards(root, mine, Point(config, workdir, dataset))
     found, missing = shards.read_shards(root, every)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import pathlib
 import sys
 
-from absl import app, flags
+from absl import app
 
 from dmbn_jax.io import shards
 from dmbn_jax.io.atomic import atomic_path
@@ -26,10 +26,9 @@ from dmbn_jax.mirror import shards as mirror_shards
 from dmbn_jax.mirror import study as mirror_study
 from dmbn_jax.training.dmbn.multi_seed import parse_seeds
 from dmbn_jax.training.dmbn.settings import validate_config
-from experiments import entry, mirror_setup
+from experiments import entry, mirror_setup, shard_flags
 
-SHARD = flags.DEFINE_string("shard", "0/1", "i/n: run every n-th shard, from the i-th.")
-_LIST = flags.DEFINE_bool("list", False, "List the study's shards and which are finished.")
+SHARD = shard_flags.SHARD  # --shard, --list: shared with the other sharded studies
 FIGURES_DIR = "figures"
 
 
@@ -87,12 +86,10 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     config, workdir, data = mirror_setup.common("mirror_shard")
-    index, count = shards.parse_part(SHARD.value)
+    index, count = shard_flags.part()
     every = study(config)
-    if _LIST.value:
-        found, missing = shards.read_shards(workdir, every)
-        for s in every:
-            print(f"{s.name}: {'finished' if s.name in found else 'missing'}")
+    if shard_flags.LIST.value:
+        shard_flags.print_list(workdir, every)
         return
     mine = shards.part(every, index, count)
     if not mine:

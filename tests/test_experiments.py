@@ -200,7 +200,17 @@ def test_horizon_trains_and_compares(tmp_path, dataset_dir, runs):
     }
 
 
-def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
+@pytest.fixture(scope="module")
+def missing_modality_sweep(tmp_path_factory, dataset_dir) -> pathlib.Path:
+    """The workdir of the tiny config's 5.2 sweep (sizes 2, 3 x seeds 0, 1) run in one process."""
+    from experiments import exp_missing_modality
+
+    workdir = tmp_path_factory.mktemp("missing_modality")
+    run_command(exp_missing_modality, workdir=str(workdir), data=dataset_dir)
+    return workdir
+
+
+def test_missing_modality_sweep(tmp_path, dataset_dir, runs, missing_modality_sweep):
     from dmbn_jax.data import load_dataset
     from experiments import exp_missing_modality
 
@@ -208,10 +218,12 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
         run_command(exp_missing_modality, workdir=str(tmp_path), dmbn_workdir=str(runs["dmbn"]))
     with pytest.raises(ValueError, match="has 6"):  # checked before anything is trained
         run_command(exp_missing_modality, workdir=str(tmp_path), data=dataset_dir, sizes=["7"])
+    with pytest.raises(ValueError, match="--merge runs no shard"):
+        run_command(exp_missing_modality, workdir=str(tmp_path), merge=True, shard="0/2")
     assert not (tmp_path / "missing_modality" / "dmbn").exists()
 
     # No --sizes / --seeds: the tiny config's sweep, sizes 2, 3 x seeds 0, 1.
-    run_command(exp_missing_modality, workdir=str(tmp_path), data=dataset_dir)
+    tmp_path = missing_modality_sweep
     out = results(tmp_path, "missing_modality")
     assert (out / "missing_modality.png").is_file()
     runs_rows = read_csv(out / "runs.csv")
@@ -249,6 +261,47 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs):
     assert small.split_indices("train").tolist() == [0, 1]
     assert sorted({small.actions[0], small.actions[1]}) == ["grasp", "push"]
     assert (tmp_path / "missing_modality" / "mvae" / "n3_s1" / "config.json").is_file()
+
+
+def test_missing_modality_shards_merge_to_the_one_process_sweep(
+    tmp_path, dataset_dir, missing_modality_sweep, capsys
+):
+    """The tiny 5.2 sweep as shards run by two processes' parts (--shard=0/2: the DMBN runs with
+    the retrieval baselines, --shard=1/2: the MVAE runs), then --merge: byte-identical tables to
+    the one-process sweep; a rerun skips every shard; a merge without a shard names it."""
+    from experiments import exp_missing_modality
+
+    def sweep(**flag_values):
+        run_command(exp_missing_modality, workdir=str(tmp_path), data=dataset_dir, **flag_values)
+
+    sweep(shard="0/2")
+    assert not (tmp_path / "results").exists()  # a shard writes only its shard files
+    capsys.readouterr()
+    sweep(list=True)
+    state = dict(line.split(": ") for line in capsys.readouterr().out.splitlines())
+    assert state == {
+        f"{kind}-n{n}-s{seed}": "finished" if kind == "dmbn" else "missing"
+        for seed in (0, 1) for n in (2, 3) for kind in ("dmbn", "mvae")
+    }  # fmt: skip
+    sweep(shard="1/2")
+    sweep(merge=True)
+    one, merged = (results(w, "missing_modality") for w in (missing_modality_sweep, tmp_path))
+    for name in ("runs.csv", "runs.md", "summary.csv", "summary.md"):
+        assert (merged / name).read_bytes() == (one / name).read_bytes(), name
+    info = [json.loads((d / "info.json").read_text()) for d in (one, merged)]
+    assert [i.pop("runs_dir") for i in info] == [
+        str(w / "missing_modality") for w in (missing_modality_sweep, tmp_path)
+    ]
+    assert info[0] == info[1] and info[1]["shards_missing"] == []
+    assert "pixel-NN" in capsys.readouterr().out  # the merge prints retrieval beside the models
+
+    capsys.readouterr()
+    sweep(shard="0/1")  # a rerun trains nothing
+    assert "0 of 8 shards run here, 8 skipped" in capsys.readouterr().out
+    (tmp_path / "missing_modality" / "shards" / "mvae-n3-s1.json").unlink()
+    sweep(merge=True, overwrite=True)
+    assert json.loads((merged / "info.json").read_text())["shards_missing"] == ["mvae-n3-s1"]
+    assert "1 shards missing: mvae-n3-s1" in capsys.readouterr().out
 
 
 def test_missing_modality_sweep_from_config_or_flags():

@@ -16,8 +16,13 @@ points' trainer (``Trainable``).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import pathlib
+import time
+from collections.abc import Mapping, Sequence
 
+import ml_collections
 import numpy as np
 
 from dmbn_jax.analysis import metrics
@@ -35,6 +40,8 @@ from dmbn_jax.analysis.models import LABELS, Trainable
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, DatasetWriter, Episode, load_dataset
 from dmbn_jax.figures.plots import missing_modality_figure
+from dmbn_jax.io import locks, shards
+from dmbn_jax.io.shards import Shard
 
 NAME = "missing_modality"
 RUNS = "missing_modality"
@@ -126,9 +133,32 @@ def write_subset(dataset, path: pathlib.Path, train: np.ndarray, eval_split: str
     return load_dataset(path)
 
 
-def run(trainable: Trainable, dataset: Dataset, options: Options, out: ResultsDir) -> str:
-    """Train the sweep of ``trainable.configs`` on subsets of ``dataset`` (or reuse it),
-    evaluate, write results to ``out``; returns the summary Markdown."""
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A checked sweep: what every shard needs (the models' configs, the pool of training
+    trajectories, the evaluated split and the runs' evaluation split)."""
+
+    trainable: Trainable
+    dataset: Dataset
+    options: Options
+    configs: Mapping[str, ml_collections.ConfigDict]
+    pool: np.ndarray
+    split: str
+    eval_split: str
+
+    @property
+    def root(self) -> pathlib.Path:
+        return pathlib.Path(self.trainable.runs_dir)
+
+    @property
+    def host(self) -> str:
+        """The trained kind whose shard also scores the retrieval baselines (latent-NN uses the
+        DMBN's encodings)."""
+        return "dmbn" if "dmbn" in self.options.trained else self.options.trained[0]
+
+
+def prepare(trainable: Trainable, dataset: Dataset, options: Options) -> Sweep:
+    """The sweep of ``trainable.configs`` on subsets of ``dataset``, checked before any work."""
     split = options.split_or("test")
     configs = {k: trainable.configs[k] for k in options.trained}
     train_split = configs[options.trained[0]].data.train_split
@@ -138,80 +168,173 @@ def run(trainable: Trainable, dataset: Dataset, options: Options, out: ResultsDi
             raise ValueError(f"{dataset.path} has no split {s!r}: {sorted(dataset.splits)}")
     if len(eval_splits) != 1:
         raise ValueError(f"the models' data.eval_split differ: {sorted(eval_splits)}")
-    eval_split = eval_splits.pop()
     pool = np.asarray(dataset.split_indices(train_split))
     if max(options.sizes) > pool.size:
         raise ValueError(
             f"--sizes asks for {max(options.sizes)} training trajectories; split "
             f"{train_split!r} of {dataset.path} has {pool.size}"
         )
-    runs = _train_and_evaluate(trainable, options, dataset, configs, pool, split, eval_split)
+    return Sweep(trainable, dataset, options, configs, pool, split, eval_splits.pop())
+
+
+def fingerprint(sweep: Sweep) -> str:
+    """A short hash of what every shard's rows depend on but its name does not say (configs,
+    data, evaluation): shard files of another sweep in the same folder are refused."""
+    o = sweep.options
+    parts = {
+        "configs": {k: c.to_dict() for k, c in sweep.configs.items()},
+        "dataset": str(sweep.dataset.path),
+        "split": sweep.split,
+        "max_episodes": o.max_episodes,
+        "chunk_episodes": o.chunk_episodes,
+        "retrieval": list(o.retrieval),
+    }
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def study_shards(sweep: Sweep) -> list[Shard]:
+    """One shard per (seed, size, trained kind), seed-major then size: it trains its run, scores
+    it (and, for the host kind, the retrieval baselines over the same trajectories)."""
+    key = fingerprint(sweep)
+    out = []
+    for seed in sweep.options.seeds:
+        for n in sorted(sweep.options.sizes):
+            for kind in sweep.options.trained:
+                spec = {"kind": kind, "n_train": int(n), "seed": int(seed), "config": key}
+                out.append(Shard(f"{kind}-n{n}-s{seed}", spec))
+    return out
+
+
+class Worker:
+    """Runs one shard (``__call__`` -> {"rows": {kind: rows}}); evaluation sets are loaded once
+    per process and model kind."""
+
+    def __init__(self, sweep: Sweep):
+        self.sweep = sweep
+        self._eval_sets: dict = {}
+        self._first: dict = {}
+
+    def __call__(self, shard: Shard) -> dict:
+        sw, o = self.sweep, self.sweep.options
+        kind, n, seed = shard.spec["kind"], int(shard.spec["n_train"]), int(shard.spec["seed"])
+        actions = [sw.dataset.actions[int(i)] for i in sw.pool]
+        order = sw.pool[subset_order(actions, seed)]
+        tag = f"n{n}_s{seed}"
+        subset = _subset(sw.dataset, sw.root / "data" / tag, order[:n], sw.eval_split)
+        config = sw.configs[kind].copy_and_resolve_references()
+        config.data.source = str(subset.path)
+        config.train.seed = seed
+        model = sw.trainable.train(config, sw.root / kind / tag)
+        models = [(kind, model)]
+        if kind == sw.host:  # retrieval over the same n trajectories
+            dmbn = model if kind == "dmbn" else None
+            baselines = retrieval_models(subset, "train", model, o.retrieval, dmbn)
+            models += [(b.kind, b) for b in baselines]
+        return {"rows": {k: self.score(m, n, seed) for k, m in models}}
+
+    def score(self, model, n: int, seed: int) -> list[dict]:
+        sw = self.sweep
+        if model.kind not in self._eval_sets:
+            # DMBN's conditioning rule for every model: the same steps for all.
+            rule = sw.configs[sw.options.trained[0]].eval
+            self._eval_sets[model.kind] = load_eval_set(
+                sw.dataset, sw.split, model.specs, rule, sw.options.max_episodes
+            )
+            self._first[model.kind] = model
+            check_same_shapes(list(self._first.values()))
+        ev = self._eval_sets[model.kind]
+        rows = []
+        for cname, availability in CONDITIONS.items():
+            err = trajectory_errors(model, ev, availability, sw.options.chunk_episodes)
+            for key in sorted(err.steps):
+                target, metric = key.split("/")
+                rows.append(
+                    {
+                        "model": model.label,
+                        "n_train": n,
+                        "seed": seed,
+                        "condition": cname,
+                        "target": target,
+                        "metric": metric,
+                        "value": float(err.per_episode(key).mean()),
+                        "episodes": ev.num_episodes,
+                    }
+                )
+        return rows
+
+
+def _subset(dataset, path: pathlib.Path, train: np.ndarray, eval_split: str):
+    """write_subset, waiting while another process (a shard of the other kind) writes it."""
+    while True:
+        try:
+            with locks.locked(path, "dataset"):
+                return write_subset(dataset, path, train, eval_split)
+        except locks.WorkdirInUseError:
+            time.sleep(1.0)
+
+
+def compose(
+    sweep: Sweep, results: Mapping[str, Mapping], out: ResultsDir, missing: Sequence[str] = ()
+) -> str:
+    """The sweep's tables, figure and info from shard results (name -> a shard file's result),
+    in the one-process order (seed, size, trained kinds then retrieval); returns the summary
+    Markdown."""
+    by_unit: dict = {}
+    for result in results.values():
+        for kind, rows in result["rows"].items():
+            if rows:
+                by_unit.setdefault((rows[0]["seed"], rows[0]["n_train"]), {})[kind] = rows
+    if not by_unit:
+        raise ValueError("no finished shard with rows to merge")
+    o = sweep.options
+    runs = [
+        row
+        for seed in o.seeds
+        for n in sorted(o.sizes)
+        for kind in (*o.trained, *o.retrieval)
+        for row in by_unit.get((seed, n), {}).get(kind, ())
+    ]
     summary = summarize(runs)
     out.write_table("runs", runs)
-    md = out.write_table("summary", summary, md_rows=pivot(summary, options))
+    md = out.write_table("summary", summary, md_rows=pivot(summary, o))
     out.save_figure(figure(summary), "missing_modality")
     out.write_json(
         "info.json",
         {
             "experiment": "5.2 missing-modality prediction vs training-set size",
-            "dataset": str(dataset.path),
-            "split": split,
-            "sizes": list(options.sizes),
-            "seeds": list(options.seeds),
-            "runs_dir": str(trainable.runs_dir),
+            "dataset": str(sweep.dataset.path),
+            "split": sweep.split,
+            "sizes": list(o.sizes),
+            "seeds": list(o.seeds),
+            "runs_dir": str(sweep.root),
+            "shards_missing": list(missing),
         },
     )
     return md
 
 
-def _train_and_evaluate(trainable, options, dataset, configs, pool, split, eval_split) -> list:
-    actions = [dataset.actions[int(i)] for i in pool]
-    eval_sets, first = {}, {}
-    rows = []
-    root = trainable.runs_dir
-    for seed in options.seeds:
-        order = pool[subset_order(actions, seed)]
-        for n in sorted(options.sizes):
-            tag = f"n{n}_s{seed}"
-            subset = write_subset(dataset, root / "data" / tag, order[:n], eval_split)
-            trained = {}
-            for kind in options.trained:
-                config = configs[kind].copy_and_resolve_references()
-                config.data.source = str(subset.path)
-                config.train.seed = int(seed)
-                trained[kind] = trainable.train(config, root / kind / tag)
-            # Retrieval over the same n trajectories (latent-NN: this DMBN's encodings).
-            like = trained[options.trained[0]]
-            baselines = retrieval_models(
-                subset, "train", like, options.retrieval, trained.get("dmbn")
-            )
-            for kind, model in [*trained.items(), *((b.kind, b) for b in baselines)]:
-                if kind not in eval_sets:
-                    # DMBN's conditioning rule for every model: the same steps for all.
-                    rule = configs[options.trained[0]].eval
-                    eval_sets[kind] = load_eval_set(
-                        dataset, split, model.specs, rule, options.max_episodes
-                    )
-                    first[kind] = model
-                    check_same_shapes(list(first.values()))
-                ev = eval_sets[kind]
-                for cname, availability in CONDITIONS.items():
-                    err = trajectory_errors(model, ev, availability, options.chunk_episodes)
-                    for key in sorted(err.steps):
-                        target, metric = key.split("/")
-                        rows.append(
-                            {
-                                "model": model.label,
-                                "n_train": n,
-                                "seed": seed,
-                                "condition": cname,
-                                "target": target,
-                                "metric": metric,
-                                "value": float(err.per_episode(key).mean()),
-                                "episodes": ev.num_episodes,
-                            }
-                        )
-    return rows
+def run_shards(sweep: Sweep, index: int = 0, count: int = 1) -> dict[str, str]:
+    """Run the index-th of count parts of the sweep's shards (files under <runs_dir>/shards)."""
+    mine = shards.part(study_shards(sweep), index, count)
+    return shards.run_shards(sweep.root, mine, Worker(sweep))
+
+
+def merge(sweep: Sweep, out: ResultsDir) -> tuple[str, list[str]]:
+    """(summary Markdown, names of the missing shards) from the finished shard files."""
+    found, missing = shards.read_shards(sweep.root, study_shards(sweep))
+    results = {name: data["result"] for name, data in found.items()}
+    return compose(sweep, results, out, missing), missing
+
+
+def run(trainable: Trainable, dataset: Dataset, options: Options, out: ResultsDir) -> str:
+    """Train the sweep of ``trainable.configs`` on subsets of ``dataset`` (or reuse it),
+    evaluate, write results to ``out``: every shard in this process, then their merge; returns
+    the summary Markdown."""
+    sweep = prepare(trainable, dataset, options)
+    run_shards(sweep)
+    md, _ = merge(sweep, out)
+    return md
 
 
 def summarize(runs: list[dict]) -> list[dict]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import shutil
 import subprocess
 import sys
 
@@ -302,6 +303,15 @@ def test_missing_modality_shards_merge_to_the_one_process_sweep(
     sweep(merge=True, overwrite=True)
     assert json.loads((merged / "info.json").read_text())["shards_missing"] == ["mvae-n3-s1"]
     assert "1 shards missing: mvae-n3-s1" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="of another study"):  # refused before any training
+        sweep(shard="0/1", train_steps=4)
+    # shards made on a machine with other folders merge here (the data found by its content)
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(tmp_path / "missing_modality" / "shards", moved / "missing_modality" / "shards")
+    data = shutil.copytree(dataset_dir, tmp_path / "data_copy")
+    run_command(exp_missing_modality, workdir=str(moved), data=str(data), merge=True)
+    moved_runs = results(moved, "missing_modality") / "runs.csv"
+    assert moved_runs.read_bytes() == (merged / "runs.csv").read_bytes()
 
 
 def test_missing_modality_sweep_from_config_or_flags():

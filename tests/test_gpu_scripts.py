@@ -44,3 +44,19 @@ def test_mirror_script_refuses_a_bad_process_count(tmp_path, procs):
     result = _run("gpu_mirror.sh", str(tmp_path / "r"), "tiny", env={"DMBN_MIRROR_PROCS": procs})
     assert result.returncode == 2 and "DMBN_MIRROR_PROCS" in result.stderr
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    "args, env, message",
+    [
+        (("only-one",), {}, "usage"),
+        (("/nonexistent/data2020", "out", "tiny", "0", "2"), {}, "does not exist"),
+        ((".", "out", "tiny", "2", "2"), {}, "<call> must be"),
+        ((".", "out", "tiny", "0", "2"), {"DMBN_SWEEP_PROCS": "two"}, "DMBN_SWEEP_PROCS"),
+    ],
+)
+def test_sweep_shards_script_refuses_bad_arguments(tmp_path, args, env, message):
+    args = tuple(str(tmp_path / a) if a == "out" else a for a in args)
+    result = _run("gpu_sweep_shards.sh", *args, env=env)
+    assert result.returncode == 2 and message in result.stderr
+    assert not (tmp_path / "out").exists()

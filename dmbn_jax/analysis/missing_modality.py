@@ -179,11 +179,16 @@ def prepare(trainable: Trainable, dataset: Dataset, options: Options) -> Sweep:
 
 def fingerprint(sweep: Sweep) -> str:
     """A short hash of what every shard's rows depend on but its name does not say (configs,
-    data, evaluation): shard files of another sweep in the same folder are refused."""
-    o = sweep.options
+    data, evaluation): shard files of another sweep in the same folder are refused. Machine
+    paths are left out (the data by its episodes' actions and splits), so that shards of
+    machines with other folders merge."""
+    o, d = sweep.options, sweep.dataset
+    configs = {k: c.to_dict() for k, c in sweep.configs.items()}
+    for c in configs.values():
+        c["data"].pop("source", None)
     parts = {
-        "configs": {k: c.to_dict() for k, c in sweep.configs.items()},
-        "dataset": str(sweep.dataset.path),
+        "configs": configs,
+        "data": {"actions": list(d.actions), "splits": {k: list(v) for k, v in d.splits.items()}},
         "split": sweep.split,
         "max_episodes": o.max_episodes,
         "chunk_episodes": o.chunk_episodes,

@@ -54,7 +54,7 @@ fi
 flags+=("$@")
 LOG="$OUT/gpu_sweep_shards.log"
 began=$(date +%s)
-echo "call $CALL of $CALLS, $PROCS processes, flags: ${flags[*]:1}" | tee "$LOG"
+echo "call $CALL of $CALLS, $PROCS processes, flags: ${flags[*]}" | tee "$LOG"
 # --list imports the published data into <workdir>/data once, before the processes start.
 "$PY" -m experiments.exp_missing_modality "${flags[@]}" --list >> "$LOG" 2>&1
 echo "data ready in $(( $(date +%s) - began )) s" | tee -a "$LOG"

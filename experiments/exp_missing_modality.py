@@ -74,13 +74,14 @@ def main(argv: list[str]) -> None:
     )
     if shard_flags.MERGE.value and (shard_flags.LIST.value or shard_flags.given()):
         raise ValueError("--merge runs no shard: give it without --shard / --list")
+    index, count = shard_flags.part()  # a bad --shard fails here, before any work
     if shard_flags.LIST.value or shard_flags.given():
         dataset = cli.resolve_dataset(common)
         plan = _plan(common, options, dataset)
         if shard_flags.LIST.value:
             shard_flags.print_list(plan.root, missing_modality.study_shards(plan))
             return
-        status = missing_modality.run_shards(plan, *shard_flags.part())
+        status = missing_modality.run_shards(plan, index, count)
         done = sum(v == "done" for v in status.values())
         print(f"exp_missing_modality: {done} of {len(status)} shards run here, "
               f"{len(status) - done} skipped")  # fmt: skip

@@ -221,6 +221,8 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs, missing_modality_sw
         run_command(exp_missing_modality, workdir=str(tmp_path), data=dataset_dir, sizes=["7"])
     with pytest.raises(ValueError, match="--merge runs no shard"):
         run_command(exp_missing_modality, workdir=str(tmp_path), merge=True, shard="0/2")
+    with pytest.raises(ValueError, match="0 <= i < n"):
+        run_command(exp_missing_modality, workdir=str(tmp_path), data=dataset_dir, shard="2/2")
     assert not (tmp_path / "missing_modality" / "dmbn").exists()
 
     # No --sizes / --seeds: the tiny config's sweep, sizes 2, 3 x seeds 0, 1.

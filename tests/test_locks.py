@@ -78,9 +78,13 @@ def test_a_killed_holder_releases_the_lock(tmp_path):
     assert not locks.lock_file(tmp_path / "run").exists()
 
 
-def test_reentrant_within_a_process(tmp_path):
-    with locks.locked(tmp_path / "w"), locks.locked(tmp_path / "w"):
-        assert locks.is_locked_here(tmp_path / "w")
+def test_a_second_acquire_in_one_process_is_an_error(tmp_path):
+    with locks.locked(tmp_path / "w"):
+        with pytest.raises(locks.WorkdirInUseError, match="already locked by this process"):
+            locks.acquire(tmp_path / "w")
+        with pytest.raises(locks.WorkdirInUseError, match="already locked by this process"):
+            locks.acquire(tmp_path / "x" / ".." / "w")  # the same directory, spelled otherwise
+        assert locks.is_locked_here(tmp_path / "w")  # a refused acquire releases nothing
     assert not locks.is_locked_here(tmp_path / "w")
     with locks.locked(tmp_path / "w", enabled=False):  # e.g. process 1 of a multi-host run
         assert not locks.is_locked_here(tmp_path / "w")

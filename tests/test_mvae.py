@@ -348,14 +348,14 @@ def test_train_evaluate_checkpoint_and_resume(tmp_path):
     from dmbn_jax.training import checkpoint as ckpt_lib
     from dmbn_jax.training.logging import read_jsonl
     from dmbn_jax.training.mvae import trainer as mvae_train
-    from experiments.trainers import get_trainer
+    from experiments.trainers import get_task
 
     data = write_learnable_dataset(
         tmp_path / "data", num_episodes=4, image_size=IMAGE, lengths=(6, 8)
     )
     config = tiny_run_config(data)
     workdir = tmp_path / "run"
-    assert get_trainer("mvae").train_and_evaluate is mvae_train.train_and_evaluate
+    assert isinstance(get_task("mvae"), mvae_train.MVAETask)
     result = mvae_train.train_and_evaluate(config, workdir, data)
     assert int(result.state.step) == 3
     for cond in ("image", "joint", "all"):

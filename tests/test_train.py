@@ -223,9 +223,11 @@ def test_entry_point_checks_the_config_before_any_data_work(dataset, tmp_path):
 
 
 def test_registry_dispatch():
-    assert trainers.get_trainer("dmbn").train_and_evaluate is library_train
+    from dmbn_jax.training.dmbn.trainer import DMBNTask
+
+    assert isinstance(trainers.get_task("dmbn"), DMBNTask)
     with pytest.raises(ValueError, match="unknown model name"):
-        trainers.get_trainer("transformer")
+        trainers.get_task("transformer")
 
 
 def test_reference_data_training_improves_validation(reference_data_dir, tmp_path):

@@ -395,7 +395,9 @@ def _import(src, out, overwrite, frame_offset, workers, progress, split_demos) -
     }
     source = f"DMBN authors' published data (data2020) from {src.resolve()}"
     with (
-        DatasetWriter(out, source=source, scene=scene, overwrite=overwrite, atomic=True) as writer,
+        DatasetWriter(
+            out, source=source, scene=scene, overwrite=overwrite, atomic=True, lock=False
+        ) as writer,  # import_reference holds the lock of out
         concurrent.futures.ThreadPoolExecutor(workers) as pool,
     ):
         shown = bar(len(plans), desc="import", unit="episode", disable=not progress)

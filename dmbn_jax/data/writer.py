@@ -100,6 +100,7 @@ class DatasetWriter:
     resume: continue an existing (possibly interrupted) dataset; a missing path starts fresh.
     atomic: build aside and move into place at close even for a new path, so that an
       exception leaves nothing at `path` (no resume possible).
+    lock: take the lock of `path` (False: the caller holds it already).
     """
 
     def __init__(
@@ -111,6 +112,7 @@ class DatasetWriter:
         overwrite: bool = False,
         resume: bool = False,
         atomic: bool = False,
+        lock: bool = True,
     ):
         if not isinstance(source, str) or not source:
             raise ValueError("source must be a non-empty string")
@@ -134,7 +136,7 @@ class DatasetWriter:
         self._dirty = False
         self._closed = False
         self._replace = bool(overwrite)  # an existing dataset may be swapped out at close()
-        self._lock = locks.acquire(self.path, "dataset")
+        self._lock = locks.acquire(self.path, "dataset") if lock else None
         try:
             self._open(overwrite, resume, atomic)
         except BaseException:  # e.g. a full disk: leave nothing half-made behind

@@ -9,9 +9,10 @@ pid into the file, so a second process fails at once with ``WorkdirInUseError('w
 use by pid N')``, and deletes the file when it releases the lock (a file left by a killed
 process is harmless: the next holder takes it over).
 
-Within one process a lock is re-entrant (a command locks its workdir, and the library trainer
-it calls locks it again). Locks are per host: processes of a multi-host run lock nothing but
-on process 0 (the callers decide).
+Within one process a directory is locked once: a second `acquire` of it before its `release`
+is a WorkdirInUseError too (one owner per directory: the training setup, training/run.py, locks
+a workdir, and nothing it calls locks it again). Locks are per host: processes of a multi-host
+run lock nothing but on process 0 (the callers decide).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ LOCK_SUFFIX = ".lock"
 _UNSUPPORTED = {errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS}
 
 _log = logging.getLogger(__name__)
-_held: dict[pathlib.Path, list] = {}  # lock file -> [fd or None, depth] of this process
+_held: dict[pathlib.Path, int | None] = {}  # lock file -> its fd (None: no flock) here
 _guard = threading.Lock()
 
 
@@ -53,7 +54,8 @@ def _holder(fd: int) -> str:
 
 
 def acquire(path: str | os.PathLike, what: str = "workdir") -> pathlib.Path:
-    """Lock directory ``path`` (non-blocking); WorkdirInUseError if another process holds it.
+    """Lock directory ``path`` (non-blocking); WorkdirInUseError if another process holds it,
+    or this one already does.
 
     ``what`` names the directory in messages ('workdir', 'dataset', 'results folder'). Returns
     the lock file; pair every call with `release`.
@@ -61,10 +63,11 @@ def acquire(path: str | os.PathLike, what: str = "workdir") -> pathlib.Path:
     key = lock_file(path)
     with _guard:
         if key in _held:
-            _held[key][1] += 1
-            return key
-        fd = _open_locked(key, path, what)
-        _held[key] = [fd, 1]
+            raise WorkdirInUseError(
+                f"{what} {path} is already locked by this process (pid {os.getpid()}, lock "
+                f"{key}): a directory has one writer at a time"
+            )
+        _held[key] = _open_locked(key, path, what)
         return key
 
 
@@ -109,20 +112,16 @@ def _same_file(fd: int, key: pathlib.Path) -> bool:
     return (st.st_dev, st.st_ino) == (mine.st_dev, mine.st_ino)
 
 
-def release(key: pathlib.Path) -> None:
-    """Undo one `acquire` (the lock goes when the outermost one is released)."""
+def release(key: pathlib.Path | None) -> None:
+    """Undo `acquire` (nothing if ``key`` is None or not held)."""
     with _guard:
-        entry = _held.get(key)
-        if entry is None:
+        if key not in _held:
             return
-        entry[1] -= 1
-        if entry[1] > 0:
-            return
-        del _held[key]
-        if entry[0] is not None:
+        fd = _held.pop(key)
+        if fd is not None:
             with contextlib.suppress(OSError):
                 key.unlink()  # still locked: a process that opened it retries on a new file
-            os.close(entry[0])  # closing the file releases the flock
+            os.close(fd)  # closing the file releases the flock
 
 
 @contextlib.contextmanager

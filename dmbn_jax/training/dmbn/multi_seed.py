@@ -12,8 +12,9 @@ Each seed s writes ``<workdir>/seed_<s>/`` laid out as a `train_and_evaluate` wo
 (config.json with train.seed = s, checkpoints/, best/, metrics.jsonl, tensorboard/), so
 ``dmbn_jax.inference.restore(<workdir>/seed_<s>)`` loads it and rerunning the study resumes it.
 ``<workdir>/seed_study.json`` holds the last validation metrics per seed and their mean / std.
-The study locks ``<workdir>`` and every seed's workdir (dmbn_jax/io/locks.py); a resume restores the
-newest step every seed can read (damaged ones are set aside) and repairs each metrics.jsonl.
+The study is `SeedStudyTask` in the one training setup (training/run.py, a member per seed):
+it locks ``<workdir>`` and every seed's workdir; a resume restores the newest step every seed
+can read (damaged ones are set aside) and repairs each metrics.jsonl.
 Not done here: the quickstart figure (config.figure), and host-resident datasets.
 
 ``train_seeds_sequential`` runs the same study one seed after another (``train_and_evaluate``
@@ -28,7 +29,6 @@ config, 10 seeds: 0.29 seed-steps/s vmapped against ~1.5 steps/s for one seed al
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import json
@@ -41,26 +41,15 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
-from absl import logging
 
 from dmbn_jax.data import Dataset
 from dmbn_jax.io import locks
 from dmbn_jax.io.atomic import write_text_atomic
-from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import input_pipeline, sharding
+from dmbn_jax.training import run as run_lib
 from dmbn_jax.training.dmbn.settings import validate_config
-from dmbn_jax.training.dmbn.trainer import (
-    check_fits,
-    evaluate,
-    initial_state,
-    placement,
-    programs,
-    train_and_evaluate,
-)
-from dmbn_jax.training.evaluate import constant_prediction_errors, load_eval_split
-from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import LoopHooks, NonFiniteLossError, collapse_detector, run_loop
-from dmbn_jax.training.reporting import log_start
+from dmbn_jax.training.dmbn.trainer import DMBNTask, check_fits, placement, train_and_evaluate
+from dmbn_jax.training.loop import NonFiniteLossError
 from dmbn_jax.training.train_state import TrainState
 
 SUMMARY_NAME = "seed_study.json"
@@ -140,54 +129,6 @@ def make_seed_step(step, mesh):
     return sharding.jit_step(vstep, mesh, seeds=True)
 
 
-def _check(step: int, metrics: dict, seeds: tuple[int, ...], names) -> list[dict]:
-    """Per-seed host metrics; NonFiniteLossError naming the seeds whose step was not finite."""
-    host = {k: np.asarray(v, np.float64) for k, v in jax.device_get(metrics).items()}
-    per_seed = [{k: float(v[i]) for k, v in host.items()} for i in range(len(seeds))]
-    bad = [s for s, m in zip(seeds, per_seed, strict=True) if m["finite"] < 1.0]
-    if bad:
-        nlls = {s: {f"nll_{n}": per_seed[seeds.index(s)][f"nll_{n}"] for n in names} for s in bad}
-        raise NonFiniteLossError(
-            f"non-finite loss at training step {step} for seed(s) {bad}: {nlls}; the study "
-            "stopped, states were not updated and nothing was saved after the last checkpoint"
-        )
-    return per_seed
-
-
-def _common_restore_steps(ckpts: dict) -> list[int]:
-    """Steps every seed has a checkpoint of, newest first; [] if no seed has any."""
-    steps = {s: set(c.all_steps()) for s, c in ckpts.items()}
-    if not any(steps.values()):
-        return []
-    common = set.intersection(*steps.values())
-    if not common:
-        have = {s: sorted(v) for s, v in steps.items()}
-        raise ValueError(
-            f"cannot resume the seed study: its seeds have no checkpoint step in common {have}; "
-            "use a new --workdir (or the same seeds as before)"
-        )
-    return sorted(common, reverse=True)
-
-
-def _restore_common(ckpts: dict, states: list, seeds) -> tuple[list, int | None]:
-    """The states at the newest common step every seed can read (a step damaged in one seed
-    is skipped with a warning); (states, step), or (states unchanged, None) with no
-    checkpoint."""
-    steps = _common_restore_steps(ckpts)
-    problems = []
-    for step in steps:
-        try:
-            return [
-                ckpts[s].restore(st, step=step) for s, st in zip(seeds, states, strict=True)
-            ], step
-        except ckpt_lib.CheckpointError as err:
-            problems.append(str(err))
-            logging.warning("seed study: step %d cannot be read (%s)", step, err)
-    if steps:
-        raise ckpt_lib.CheckpointError("no step every seed can read: " + "; ".join(problems))
-    return states, None
-
-
 def _write_summary(
     workdir: pathlib.Path, metrics: dict[int, dict[str, float]], warnings: dict | None = None
 ) -> None:
@@ -217,85 +158,88 @@ def train_seeds(
     seeds: str | Sequence[int],
     seed_devices: int = 0,
 ) -> SeedStudyResult:
-    """Train ``config`` once per seed on ``dataset``, all seeds at once (see module doc).
+    """Train ``config`` once per seed on ``dataset``, all seeds at once (see module doc):
+    `run.run` with a `SeedStudyTask`.
 
     seed_devices: devices on the mesh's 'seed' axis (0 = `auto_seed_devices`); the rest split
     each seed's batch (config.train.batch_size must be divisible by their number).
     """
-    workdir = pathlib.Path(workdir)
-    seeds = parse_seeds(seeds)
-    settings = validate_config(config)
-    main = sharding.is_main_process()
-    with contextlib.ExitStack() as held:
-        for path in (workdir, *(seed_workdir(workdir, s) for s in seeds)):
-            held.enter_context(locks.locked(path, "workdir", enabled=main))
-        return _train_seeds(config, settings, workdir, dataset, seeds, seed_devices)
+    return run_lib.run(config, workdir, dataset, SeedStudyTask(seeds, seed_devices))
 
 
-def _train_seeds(config, settings, workdir, dataset, seeds, seed_devices) -> SeedStudyResult:
-    specs = settings.model.specs
-    n_dev = len(jax.devices())
-    k = seed_devices or auto_seed_devices(len(seeds), n_dev)
-    if len(seeds) % k:
-        raise ValueError(f"seed_devices={k} must divide the number of seeds ({len(seeds)})")
-    mesh = sharding.make_mesh(k)
-    sharding.check_batch_size(settings.sampler.batch_size, mesh)
-    configs = {s: seed_config(config, s) for s in seeds}
-    for s in seeds:
-        ckpt_lib.check_resume_config(seed_workdir(workdir, s), configs[s])
+class SeedStudyTask(DMBNTask):
+    """The seeds of one config as one run.Task: a member per seed (``<workdir>/seed_<s>``),
+    their states stacked on a leading seed axis and trained by one vmapped step."""
 
-    dataset = input_pipeline.open_dataset(dataset)
-    input_pipeline.check_dataset(dataset, specs, (config.data.train_split, config.data.eval_split))
-    split = config.data.train_split
-    check_fits(settings, dataset, split, mesh, seeds_per_device=len(seeds) // k)
-    where = placement(config, dataset, specs, mesh)
-    if where == "host":
-        raise ValueError(
-            "a seed study needs the training split on the devices (config.data.on_device "
-            "'always', 'sharded' or 'auto' with enough device memory); train the seeds one by "
-            "one with experiments/train.py instead"
+    def __init__(self, seeds: str | Sequence[int], seed_devices: int = 0):
+        super().__init__()
+        self.seeds = parse_seeds(seeds)
+        self.seed_devices = seed_devices
+
+    def validate(self, config):
+        k = self.seed_devices or auto_seed_devices(len(self.seeds), len(jax.devices()))
+        if len(self.seeds) % k:
+            raise ValueError(
+                f"seed_devices={k} must divide the number of seeds ({len(self.seeds)})"
+            )
+        self.mesh, self.seeds_per_device = sharding.make_mesh(k), len(self.seeds) // k
+        return super().validate(config)
+
+    def members(self, config, workdir):
+        return tuple(
+            run_lib.Member(seed_config(config, s), seed_workdir(workdir, s), f"seed {s}: ")
+            for s in self.seeds
         )
-    local, lengths = input_pipeline.load_split(dataset, split, specs, mesh, where)
-    data = input_pipeline.place_dataset(local, lengths, mesh, where)
-    eval_data, cond = load_eval_split(
-        dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
-    )
-    constant = constant_prediction_errors(local, eval_data, specs)
-    del local
-    detectors = {s: collapse_detector(config.train, constant, f"seed {s}: ") for s in seeds}
-    logging.info("seed study %s on %s (%s data)", seeds, sharding.describe(mesh), where)
 
-    study = programs(settings, mesh)
-    keep = int(config.train.keep_checkpoints)
-    ckpts = {s: ckpt_lib.Checkpointer(seed_workdir(workdir, s), keep=keep) for s in seeds}
-    loggers = {}
-    try:
-        take = make_take(mesh)
-        states = [sharding.replicate(initial_state(configs[s], study), mesh) for s in seeds]
-        states, step0 = _restore_common(ckpts, states, seeds)
-        if step0 is not None and jax.process_count() == 1:
-            for c in ckpts.values():
-                c.set_aside_damaged()
-        log_start(workdir, step0)
-        if sharding.is_main_process():
-            for s in seeds:
-                ckpt_lib.save_config(seed_workdir(workdir, s), configs[s])
-                loggers[s] = MetricLogger(seed_workdir(workdir, s), start_step=step0 or 0)
-        sharding.sync("seed_study_configs")
-        stacked = stack_states(states, mesh)
-        del states
-        step_fn = make_seed_step(study.fused_step_fn, mesh)
-        context = _Context(config, study, ckpts, loggers, take, eval_data, cond, seeds, detectors)
-        stacked, final = _loop(context, stacked, data, step_fn)
-        warnings = {s: [] if d is None else list(d.warnings) for s, d in detectors.items()}
+    def load(self, config, dataset: Dataset):
+        specs = self.settings.model.specs
+        check_fits(
+            self.settings, dataset, config.data.train_split, self.mesh, self.seeds_per_device
+        )
+        if placement(config, dataset, specs, self.mesh) == "host":
+            raise ValueError(
+                "a seed study needs the training split on the devices (config.data.on_device "
+                "'always', 'sharded' or 'auto' with enough device memory); train the seeds one "
+                "by one with experiments/train.py instead"
+            )
+        local = super().load(config, dataset)
+        self.seed_step = make_seed_step(self.programs.fused_step_fn, self.mesh)
+        self.take_seed = make_take(self.mesh)
+        return local
+
+    def stack(self, states):
+        return stack_states(states, self.mesh)
+
+    def take(self, tree, index: int):
+        return self.take_seed(tree, jnp.int32(index))
+
+    def step(self, state, step: int):
+        return self.seed_step(state, self.data)
+
+    def check(self, step: int, metrics, ckpts) -> dict[int, dict]:
+        """Per-seed host metrics; NonFiniteLossError naming the seeds whose step was not
+        finite."""
+        host = {k: np.asarray(v, np.float64) for k, v in jax.device_get(metrics).items()}
+        per_seed = {i: {k: float(v[i]) for k, v in host.items()} for i in range(len(self.seeds))}
+        bad = [i for i, m in per_seed.items() if m["finite"] < 1.0]
+        if bad:
+            names = self.programs.names
+            nlls = {
+                self.seeds[i]: {f"nll_{n}": per_seed[i][f"nll_{n}"] for n in names} for i in bad
+            }
+            raise NonFiniteLossError(
+                f"non-finite loss at training step {step} for seed(s) {list(nlls)}: {nlls}; the "
+                "study stopped, states were not updated and nothing was saved after the last "
+                "checkpoint"
+            )
+        return per_seed
+
+    def result(self, workdir, state, final, initial, warnings) -> SeedStudyResult:
+        final = {s: final[i] for i, s in enumerate(self.seeds)}
+        warnings = dict(zip(self.seeds, warnings, strict=True))
         if sharding.is_main_process():
             _write_summary(workdir, final, warnings)
-        return SeedStudyResult(seeds, stacked, final, workdir, warnings)
-    finally:
-        for logger in loggers.values():
-            logger.close()
-        for c in ckpts.values():
-            c.close()
+        return SeedStudyResult(self.seeds, state, final, workdir, warnings)
 
 
 def train_seeds_sequential(
@@ -349,66 +293,3 @@ def run_seed_study(
     if mode == "sequential":
         return train_seeds_sequential(config, workdir, dataset, seeds)
     return train_seeds(config, workdir, dataset, seeds, seed_devices)
-
-
-@dataclasses.dataclass
-class _Context:
-    config: ml_collections.ConfigDict
-    programs: object
-    ckpts: dict
-    loggers: dict
-    take: object
-    eval_data: object
-    cond: np.ndarray
-    seeds: tuple[int, ...]
-    detectors: dict = dataclasses.field(default_factory=dict)
-
-    def watch(self, split: str, step: int, metrics) -> None:
-        """Each seed's collapse detector: train metrics come as a list, val as seed -> dict."""
-        per_seed = dict(zip(self.seeds, metrics, strict=True)) if split == "train" else metrics
-        for s, m in (per_seed or {}).items():
-            if self.detectors.get(s) is not None:
-                self.detectors[s](split, step, m)
-
-    def evaluate(self, stacked: TrainState, step: int, record: bool) -> dict[int, dict]:
-        """Validation metrics per seed; when ``record``: logged, and the best parameters kept
-        per seed (step > 0)."""
-        out = {}
-        for i, s in enumerate(self.seeds):
-            params = self.take(stacked.params, jnp.int32(i))
-            # one device of this process, as train.py
-            metrics = evaluate(self.programs, params, self.eval_data, self.cond, self.config)
-            if record and s in self.loggers:
-                self.loggers[s].write(step, metrics, split="val")
-            if record and step > 0:
-                best = float(metrics[self.config.eval.best_metric])
-                self.ckpts[s].save_best(step, params, float(sharding.broadcast_from_main(best)))
-            out[s] = metrics
-        return out
-
-    def save(self, stacked: TrainState) -> None:
-        for i, s in enumerate(self.seeds):
-            self.ckpts[s].save(self.take(stacked, jnp.int32(i)))
-
-    def log(self, step: int, per_seed: list[dict], rate: float) -> None:
-        for s, metrics in zip(self.seeds, per_seed, strict=True):
-            if s in self.loggers:
-                self.loggers[s].write(step, {**metrics, "steps_per_s": rate}, split="train")
-
-
-def _loop(ctx: _Context, stacked: TrainState, data, step_fn):
-    """The study's loop (loop.run_loop, per seed); returns (stacked, seed -> last val metrics)."""
-    names = ctx.programs.names
-    hooks = LoopHooks(
-        step=lambda stacked, step: step_fn(stacked, data),
-        check=lambda step, metrics: _check(step, metrics, ctx.seeds, names),
-        log=ctx.log,
-        evaluate=ctx.evaluate,
-        save=ctx.save,
-        loss=lambda per_seed: None,
-        main=sharding.is_main_process(),
-        watch=ctx.watch,
-    )
-    start = int(jax.device_get(stacked.step)[0])
-    stacked, final, _ = run_loop(ctx.config, stacked, start, int(ctx.config.train.steps), hooks)
-    return stacked, final

@@ -1,14 +1,11 @@
-"""`train_and_evaluate(config, workdir, dataset)`: the DMBN training loop.
+"""`train_and_evaluate(config, workdir, dataset)`: DMBN training, `DMBNTask` in the one
+training setup (training/run.py: lock, resume, dataset checks, checkpoints, logs, loop).
 
-Order of work: build the typed settings (settings.py: every config check), lock the workdir
-(dmbn_jax/io/locks.py: a second process fails at once), check a resumed workdir's config and step,
-open and validate the dataset and what a step would need of it (`check_fits`: obs_max within
-the shortest episode, the step's memory estimate within one device), then (only then) build
-and compile. Resuming restores the newest readable checkpoint (damaged ones are set aside,
-checkpoint.py) and repairs metrics.jsonl up to its step (logging.py). The loop
-(training/loop.py) runs the fused sample+step function, checks each step's metrics one step
-late (so the host never stalls the device), logs, evaluates on the validation split,
-checkpoints (last N + best by val loss) and resumes automatically.
+What the task adds: the typed settings (settings.py: every config check) and the mesh; before
+anything is loaded, what a step needs of the dataset (`check_fits`: obs_max within the shortest
+episode, the step's memory estimate within one device); the training split on the devices
+(replicated or sharded by episode) for the fused sample+step function, or on the host for
+per-step gathered batches; the validation metrics (val loss picks the best checkpoint).
 
 ``dataset`` is already resolved (a dataset directory or a loaded Dataset): which data to use
 (a path, the published data, a simulated set) and the quickstart figure after training are
@@ -24,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
-import pathlib
 from collections.abc import Callable
 
 import jax
@@ -33,10 +29,9 @@ import optax
 from absl import logging
 
 from dmbn_jax.data import Dataset
-from dmbn_jax.io import locks
 from dmbn_jax.model import DMBN, DMBNConfig, ModalitySpec, dummy_inputs
-from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import input_pipeline, sharding
+from dmbn_jax.training import run as run_lib
 from dmbn_jax.training.dmbn import memory
 from dmbn_jax.training.dmbn.eval_program import LOSS_KEY, make_eval_chunk
 from dmbn_jax.training.dmbn.sampler import gather_batch, sample_indices_jit
@@ -46,14 +41,7 @@ from dmbn_jax.training.dmbn.train_step import (
     make_sample_and_step,
     make_sample_and_step_fn,
 )
-from dmbn_jax.training.evaluate import (
-    constant_prediction_errors,
-    evaluate_trajectories,
-    load_eval_split,
-)
-from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import check_metrics, collapse_detector, run_hooks, run_loop
-from dmbn_jax.training.reporting import log_start
+from dmbn_jax.training.evaluate import evaluate_trajectories
 from dmbn_jax.training.train_state import (
     TrainResult,
     TrainState,
@@ -178,86 +166,68 @@ def train_and_evaluate(
     eval_images: Callable | None = None,
 ) -> TrainResult:
     """Train DMBN per ``config`` in ``workdir`` (resuming if it holds a run) on ``dataset``
-    (a directory or a loaded Dataset). See module doc.
+    (a directory or a loaded Dataset): `run.run` with a `DMBNTask`.
 
     mesh: the devices to train on (default ``sharding.make_mesh()``: all of them);
     eval_images: (step, params) -> name -> uint8 [H, W, 3] images for TensorBoard at each
     evaluation (process 0; params are a single-device copy)."""
-    workdir = pathlib.Path(workdir)
-    settings = validate_config(config)
-    with locks.locked(workdir, "workdir", enabled=sharding.is_main_process()):
-        return _train(config, settings, workdir, dataset, mesh, eval_images)
+    images = None if eval_images is None else lambda _: eval_images
+    return run_lib.run(config, workdir, dataset, DMBNTask(mesh), images)
 
 
-def _train(
-    config, settings: Settings, workdir: pathlib.Path, dataset, mesh, eval_images
-) -> TrainResult:
-    specs = settings.model.specs
-    mesh = sharding.make_mesh() if mesh is None else mesh
-    sharding.check_batch_size(settings.sampler.batch_size, mesh)
-    resuming = ckpt_lib.check_resume_config(workdir, config)
-    dataset = input_pipeline.open_dataset(dataset)
-    input_pipeline.check_dataset(dataset, specs, (config.data.train_split, config.data.eval_split))
-    check_fits(settings, dataset, config.data.train_split, mesh)
-    where = placement(config, dataset, specs, mesh)
-    train_data, lengths = input_pipeline.load_split(
-        dataset, config.data.train_split, specs, mesh, where
-    )
-    eval_data, cond = load_eval_split(
-        dataset, config.data.eval_split, specs, config.eval, int(config.eval.max_episodes)
-    )
-    # This process's training episodes: the constant-prediction level of the collapse check.
-    watch = collapse_detector(
-        config.train, constant_prediction_errors(train_data, eval_data, specs)
-    )
+class DMBNTask(run_lib.Task):
+    """DMBN training (run.Task): the fused sample-and-step on a device-resident training
+    split, or host-gathered batches (config.data.on_device)."""
 
-    logging.info("training on %s; training split %s", sharding.describe(mesh), PLACED[where])
-    trainer = programs(settings, mesh)
-    ckpt = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
-    state = sharding.replicate(initial_state(config, trainer), mesh)
-    resumed = None
-    if resuming and ckpt.latest_step() is not None:
-        state = sharding.replicate(ckpt.restore(state), mesh)
-        resumed = int(state.step)
-        if jax.process_count() == 1:
-            ckpt.set_aside_damaged()
-    log_start(workdir, resumed)
-    if sharding.is_main_process():
-        ckpt_lib.save_config(workdir, config)
-        ckpt_lib.record_dataset(workdir, dataset.path)
+    seeds_per_device = 1  # stacked seeds a device holds (a seed study: more)
 
-    on_device = where != "host"
-    if on_device:
-        data = input_pipeline.place_dataset(train_data, lengths, mesh, where)
-    else:
-        data = train_data
-    logger = MetricLogger(
-        workdir, enabled=sharding.is_main_process(), start_step=int(jax.device_get(state.step))
-    )
-    logger.write_hparams(config, metrics=hparam_metrics(config))
-    images = None
-    if eval_images is not None:
-        images = lambda step, params: eval_images(step, sharding.local_copy(params))  # noqa: E731
-    try:
-        state, final, initial = _loop(
-            config,
-            trainer,
-            ckpt,
-            logger,
-            state,
-            data,
-            on_device,
-            eval_data,
-            cond,
-            mesh,
-            images,
-            watch,
-        )
-        warnings = [] if watch is None else list(watch.warnings)
-        return TrainResult(state, final, initial, workdir, warnings)
-    finally:
-        logger.close()
-        ckpt.close()
+    def __init__(self, mesh: jax.sharding.Mesh | None = None):
+        self.mesh = mesh
+
+    def validate(self, config):
+        self.settings = validate_config(config)
+        self.mesh = sharding.make_mesh() if self.mesh is None else self.mesh
+        sharding.check_batch_size(self.settings.sampler.batch_size, self.mesh)
+        return self.settings.model.specs
+
+    def load(self, config, dataset: Dataset):
+        settings, mesh, split = self.settings, self.mesh, config.data.train_split
+        specs = settings.model.specs
+        check_fits(settings, dataset, split, mesh, self.seeds_per_device)
+        where = placement(config, dataset, specs, mesh)
+        local, lengths = input_pipeline.load_split(dataset, split, specs, mesh, where)
+        self.on_device = where != "host"
+        self.data = local
+        if self.on_device:
+            self.data = input_pipeline.place_dataset(local, lengths, mesh, where)
+        logging.info("training on %s; training split %s", sharding.describe(mesh), PLACED[where])
+        self.programs = programs(settings, mesh)
+        self.config = config
+        return local
+
+    def init(self, config) -> TrainState:
+        return sharding.replicate(initial_state(config, self.programs), self.mesh)
+
+    def stack(self, states):
+        return sharding.replicate(states[0], self.mesh)
+
+    def step(self, state, step: int):
+        if self.on_device:
+            return self.programs.fused_step(state, self.data)
+        return self.programs.batch_step(state, self._host_batch(state, step))
+
+    def _host_batch(self, state, step: int):
+        """The step's global batch gathered on the host (this process's rows of it)."""
+        data, trainer, mesh = self.data, self.programs, self.mesh
+        batch_size = trainer.settings.sampler.batch_size
+        key = jax.random.fold_in(state.rng, step)
+        idx = sample_indices_jit(key, data.lengths, tmax=data.t.shape[1], cfg=trainer.sampler_cfg)
+        rows = sharding.process_batch_rows(batch_size, mesh)
+        idx = jax.tree.map(lambda x: x[rows], jax.device_get(idx))
+        return sharding.global_batch(gather_batch(data, idx, trainer.names), batch_size, mesh)
+
+    def evaluate(self, params, eval_data, cond) -> dict[str, float]:
+        return evaluate(self.programs, params, eval_data, cond, self.config)
 
 
 def evaluate(programs: ModelPrograms, params, eval_data, cond, config) -> dict[str, float]:
@@ -271,41 +241,3 @@ def evaluate(programs: ModelPrograms, params, eval_data, cond, config) -> dict[s
         int(config.eval.chunk_episodes),
         loss_key=LOSS_KEY,
     )
-
-
-def hparam_metrics(config) -> list[str]:
-    """The scalars TensorBoard's HParams dashboard shows beside the config."""
-    return sorted({"val/loss", f"val/{config.eval.best_metric}"})
-
-
-def _loop(
-    config, trainer, ckpt, logger, state, data, on_device, eval_data, cond, mesh, images, watch
-):
-    """The training loop (loop.run_loop); returns (state, last val metrics, step-0 or None)."""
-    names = trainer.names
-    batch_size = trainer.settings.sampler.batch_size
-    rows = sharding.process_batch_rows(batch_size, mesh)  # this process's rows of each batch
-
-    def host_batch(state, step: int):
-        key = jax.random.fold_in(state.rng, step)
-        idx = sample_indices_jit(key, data.lengths, tmax=data.t.shape[1], cfg=trainer.sampler_cfg)
-        idx = jax.tree.map(lambda x: x[rows], jax.device_get(idx))
-        return sharding.global_batch(gather_batch(data, idx, names), batch_size, mesh)
-
-    def train_step(state, step: int):
-        if on_device:
-            return trainer.fused_step(state, data)
-        return trainer.batch_step(state, host_batch(state, step))
-
-    hooks = run_hooks(
-        train_step,
-        check=lambda step, metrics: check_metrics(step, metrics, ckpt, "nll_"),
-        evaluate=lambda params: evaluate(trainer, params, eval_data, cond, config),
-        best_value=lambda m: float(sharding.broadcast_from_main(m[config.eval.best_metric])),
-        ckpt=ckpt,
-        logger=logger,
-        main=sharding.is_main_process(),
-        images=images,
-        watch=watch,
-    )
-    return run_loop(config, state, int(state.step), int(config.train.steps), hooks)

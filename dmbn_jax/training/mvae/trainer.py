@@ -1,11 +1,10 @@
 """`train_and_evaluate(config, workdir, dataset)` for the MVAE baseline (config.model.name =
 'mvae'); the network is dmbn_jax/baselines/mvae.py.
 
-Same conventions as DMBN training (dmbn_jax/training/dmbn/trainer.py), on the shared training
-infrastructure: config checks, then the workdir's config (resume), then the (already resolved)
-dataset, and only then compile; TensorBoard + JSONL metrics, the last N
-checkpoints plus the best by validation loss, automatic resume, a non-finite step stops the run
-with the state unchanged.
+`MVAETask` in the one training setup shared with DMBN (training/run.py): config checks, then
+the workdir's config (resume), then the (already resolved) dataset, and only then compile;
+TensorBoard + JSONL metrics, the last N checkpoints plus the best by validation loss,
+automatic resume, a non-finite step stops the run with the state unchanged.
 
 The run's "params" (what checkpoints and `restore` hold) are {'net': Flax params, 'stats':
 global min/max per modality}; the optimizer leaves 'stats' untouched.
@@ -24,7 +23,6 @@ from __future__ import annotations
 
 import math
 import os
-import pathlib
 from collections.abc import Callable
 
 import jax
@@ -36,20 +34,16 @@ from absl import logging
 
 from dmbn_jax.baselines import mvae
 from dmbn_jax.data import Dataset
-from dmbn_jax.io import locks
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training import config_checks as checks
 from dmbn_jax.training import input_pipeline
+from dmbn_jax.training import run as run_lib
 from dmbn_jax.training.evaluate import (
     condition_sets,
     evaluate_trajectories,
-    load_eval_split,
     squared_error,
     validate_eval,
 )
-from dmbn_jax.training.logging import MetricLogger
-from dmbn_jax.training.loop import check_metrics, run_hooks, run_loop
-from dmbn_jax.training.reporting import log_start
 from dmbn_jax.training.train_state import TrainResult, TrainState, create_train_state
 from dmbn_jax.training.types import TrajectoryData
 
@@ -314,52 +308,10 @@ def train_and_evaluate(
     eval_images: Callable | None = None,
 ) -> TrainResult:
     """Train the MVAE per `config` in `workdir` (resuming if it holds a run) on `dataset` (a
-    directory or a loaded Dataset). See module doc. eval_images: (step, params) -> name ->
-    uint8 [H, W, 3] images for TensorBoard at each evaluation."""
-    workdir = pathlib.Path(workdir)
-    specs = validate_config(config)
-    with locks.locked(workdir, "workdir"):
-        return _train(config, specs, workdir, dataset, eval_images)
-
-
-def _train(config, specs, workdir: pathlib.Path, dataset, eval_images) -> TrainResult:
-    spec_map = {s.name: s for s in specs}
-    resuming = ckpt_lib.check_resume_config(workdir, config)
-    dataset = input_pipeline.open_dataset(dataset)
-    splits = (config.data.train_split, config.data.eval_split)
-    input_pipeline.check_dataset(dataset, spec_map, splits)
-    train_data, _ = input_pipeline.load_trajectories(dataset, config.data.train_split, spec_map)
-    eval_data, cond = load_eval_split(
-        dataset, config.data.eval_split, spec_map, config.eval, int(config.eval.max_episodes)
-    )
-    pair_ep, pair_t = pair_index(train_data.lengths)
-    if resuming:  # train.steps = 0: the length follows the data (epochs)
-        ckpt_lib.check_not_past(workdir, total_steps(config.train, pair_ep.size), config)
-    mask = np.arange(train_data.t.shape[1])[None, :] < np.asarray(train_data.lengths)[:, None]
-    stats = mvae.compute_stats(specs, train_data.arrays, mask)
-
-    model = build(config)
-    ckpt = ckpt_lib.Checkpointer(workdir, keep=int(config.train.keep_checkpoints))
-    state = initial_state(model, config, stats)
-    resumed = None
-    if resuming and ckpt.latest_step() is not None:
-        state = ckpt.restore(state)
-        resumed = int(state.step)
-        ckpt.set_aside_damaged()
-    device = jax.devices()[0]
-    logging.info("training the MVAE on 1 device (%s)", device.platform)
-    log_start(workdir, resumed)
-    ckpt_lib.save_config(workdir, config)
-    ckpt_lib.record_dataset(workdir, dataset.path)
-
-    run = _Run(config, model, ckpt, pair_ep, pair_t, train_data, eval_data, cond)
-    logger = MetricLogger(workdir, start_step=int(state.step))
-    logger.write_hparams(config, metrics=sorted({"val/loss", f"val/{config.eval.best_metric}"}))
-    try:
-        return run.loop(state, logger, workdir, eval_images)
-    finally:
-        logger.close()
-        ckpt.close()
+    directory or a loaded Dataset): `run.run` with an `MVAETask`. eval_images: (step, params)
+    -> name -> uint8 [H, W, 3] images for TensorBoard at each evaluation."""
+    images = None if eval_images is None else lambda _: eval_images
+    return run_lib.run(config, workdir, dataset, MVAETask(), images)
 
 
 def total_steps(train_config, num_pairs: int) -> int:
@@ -369,15 +321,27 @@ def total_steps(train_config, num_pairs: int) -> int:
     return int(train_config.num_epochs) * math.ceil(num_pairs / int(train_config.batch_size))
 
 
-class _Run:
-    """The compiled pieces and data of one run; `loop` trains."""
+class MVAETask(run_lib.Task):
+    """MVAE training (run.Task) on one device: the compiled steps and the training pairs."""
 
-    def __init__(self, config, model, ckpt, pair_ep, pair_t, train_data, eval_data, cond):
-        self.config, self.model, self.ckpt = config, model, ckpt
+    collapse_check = False
+    loss_prefix, loss_name = "mse_", "MVAE loss"
+
+    def validate(self, config):
+        self.specs = validate_config(config)
+        return {s.name: s for s in self.specs}
+
+    def load(self, config, dataset: Dataset) -> TrajectoryData:
+        spec_map = {s.name: s for s in self.specs}
+        train_data, _ = input_pipeline.load_trajectories(dataset, config.data.train_split, spec_map)
+        pair_ep, pair_t = pair_index(train_data.lengths)
+        mask = np.arange(train_data.t.shape[1])[None, :] < np.asarray(train_data.lengths)[:, None]
+        self.stats = mvae.compute_stats(self.specs, train_data.arrays, mask)
+        self.model = model = build(config)
         self.names = tuple(s.name for s in model.specs)
-        self.eval_data, self.cond = eval_data, cond
         self.fused, self.batch_step, self.slots = make_steps(model, config, pair_ep.size)
         self.eval_chunk = make_eval_chunk(model, config)
+        self.chunk_episodes = int(config.eval.chunk_episodes)
         self.total = total_steps(config.train, pair_ep.size)
         self.on_device = input_pipeline.fits_on_device(
             train_data,
@@ -389,6 +353,14 @@ class _Run:
             self.pair_ep, self.pair_t = jax.device_put(pair_ep), jax.device_put(pair_t)
         else:
             self.data, self.pair_ep, self.pair_t = train_data, pair_ep, pair_t
+        logging.info("training the MVAE on 1 device (%s)", jax.devices()[0].platform)
+        return train_data
+
+    def total_steps(self, config) -> int:
+        return self.total
+
+    def init(self, config) -> TrainState:
+        return initial_state(self.model, config, self.stats)
 
     def step(self, state, step: int):
         del step  # the batch follows state.step (slots), on the host and on the device
@@ -398,20 +370,5 @@ class _Run:
         x_t, x_t1 = gather_steps(self.data, self.pair_ep[idx], self.pair_t[idx], self.names)
         return self.batch_step(state, jax.device_put(x_t), jax.device_put(x_t1))
 
-    def evaluate(self, params) -> dict:
-        chunk = int(self.config.eval.chunk_episodes)
-        return evaluate(self.eval_chunk, params, self.eval_data, self.cond, chunk)
-
-    def loop(self, state, logger, workdir, images=None) -> TrainResult:
-        metric = self.config.eval.best_metric
-        hooks = run_hooks(
-            self.step,
-            check=lambda step, m: check_metrics(step, m, self.ckpt, "mse_", "MVAE loss"),
-            evaluate=self.evaluate,
-            best_value=lambda m: float(m[metric]),
-            ckpt=self.ckpt,
-            logger=logger,
-            images=images,
-        )
-        state, final, initial = run_loop(self.config, state, int(state.step), self.total, hooks)
-        return TrainResult(state, final, initial, workdir)
+    def evaluate(self, params, eval_data, cond) -> dict:
+        return evaluate(self.eval_chunk, params, eval_data, cond, self.chunk_episodes)

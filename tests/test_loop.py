@@ -8,10 +8,10 @@ import pytest
 
 from dmbn_jax.training.loop import (
     CollapseDetector,
+    LoopHooks,
     NonFiniteLossError,
     check_metrics,
     collapse_detector,
-    run_hooks,
     run_loop,
 )
 
@@ -69,14 +69,18 @@ def hooks(checked, store, bad_step=None):
         checked.append(i)
         return check_metrics(i, metrics, Store(latest=3), "nll_")
 
-    return run_hooks(
-        step,
-        check=check,
-        evaluate=lambda params: {"val": -params},
-        best_value=lambda m: m["val"],
-        ckpt=store,
-        logger=store,
-    )
+    def log(i, metrics, rate):
+        store.write(i, {**metrics, "steps_per_s": rate}, "train")
+
+    def evaluate(state, i, record):  # as training/run.py: logged, best kept after step 0
+        metrics = {"val": -state.params}
+        if record:
+            store.write(i, metrics, "val")
+            if i > 0:
+                store.save_best(i, state.params, metrics["val"])
+        return metrics
+
+    return LoopHooks(step, check, log, evaluate, store.save)
 
 
 def test_run_loop_cadence_and_late_checks():

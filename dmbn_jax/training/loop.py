@@ -1,5 +1,4 @@
-"""The training loop shared by DMBN (training/dmbn/trainer.py) and the MVAE
-(training/mvae/trainer.py).
+"""The training loop of every training (training/run.py builds its hooks).
 
 Each step's metrics are checked one step late, so the host never stalls the device; a log,
 evaluation or checkpoint boundary checks at once. A non-finite step raises NonFiniteLossError
@@ -182,40 +181,6 @@ class LoopHooks:
     loss: Callable = dataclasses.field(default=lambda metrics: metrics.get("loss"))
     main: bool = True
     watch: Callable = dataclasses.field(default=lambda split, step, metrics: None)
-
-
-def run_hooks(
-    step, check, evaluate, best_value, ckpt, logger, main: bool = True, images=None, watch=None
-) -> LoopHooks:
-    """LoopHooks of one run: metrics to ``logger``, checkpoints to ``ckpt`` (a Checkpointer).
-
-    evaluate: params -> validation metrics; best_value: those metrics -> the float the best
-    checkpoint is chosen by (the same on every process); images: (step, params) -> name ->
-    uint8 [H, W, 3], logged to TensorBoard at each recorded evaluation by the main process
-    (drawn by the caller: training draws nothing itself); watch: see LoopHooks.
-    """
-
-    def log(step, metrics, rate):
-        logger.write(step, {**metrics, "steps_per_s": rate}, split="train")
-
-    evaluate = announce_first_call(evaluate, "the evaluation")
-
-    def evaluate_state(state, step, record):
-        start = time.perf_counter()
-        metrics = evaluate(state.params)
-        took = time.perf_counter() - start
-        if "loss" in metrics:
-            logging.info("step %d: validation loss %.6g (%.1f s)", step, metrics["loss"], took)
-        if record:
-            logger.write(step, metrics, split="val")
-            if images is not None and main:
-                logger.write_images(step, images(step, state.params))
-            if step > 0:
-                ckpt.save_best(step, state.params, best_value(metrics))
-        return metrics
-
-    hooks = LoopHooks(step, check, log, evaluate_state, ckpt.save, main=main)
-    return hooks if watch is None else dataclasses.replace(hooks, watch=watch)
 
 
 def _out_of_time(began: float, limit: float) -> bool:

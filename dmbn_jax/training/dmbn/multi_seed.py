@@ -48,7 +48,7 @@ from dmbn_jax.io.atomic import write_text_atomic
 from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training import run as run_lib
 from dmbn_jax.training.dmbn.settings import validate_config
-from dmbn_jax.training.dmbn.trainer import DMBNTask, check_fits, placement, train_and_evaluate
+from dmbn_jax.training.dmbn.trainer import DMBNTask, placement, train_and_evaluate
 from dmbn_jax.training.loop import NonFiniteLossError
 from dmbn_jax.training.train_state import TrainState
 
@@ -192,11 +192,7 @@ class SeedStudyTask(DMBNTask):
         )
 
     def load(self, config, dataset: Dataset):
-        specs = self.settings.model.specs
-        check_fits(
-            self.settings, dataset, config.data.train_split, self.mesh, self.seeds_per_device
-        )
-        if placement(config, dataset, specs, self.mesh) == "host":
+        if placement(config, dataset, self.settings.model.specs, self.mesh) == "host":
             raise ValueError(
                 "a seed study needs the training split on the devices (config.data.on_device "
                 "'always', 'sharded' or 'auto' with enough device memory); train the seeds one "

@@ -202,6 +202,7 @@ class DMBNTask(run_lib.Task):
             self.data = input_pipeline.place_dataset(local, lengths, mesh, where)
         logging.info("training on %s; training split %s", sharding.describe(mesh), PLACED[where])
         self.programs = programs(settings, mesh)
+        self.rows = sharding.process_batch_rows(settings.sampler.batch_size, mesh)
         self.config = config
         return local
 
@@ -217,13 +218,12 @@ class DMBNTask(run_lib.Task):
         return self.programs.batch_step(state, self._host_batch(state, step))
 
     def _host_batch(self, state, step: int):
-        """The step's global batch gathered on the host (this process's rows of it)."""
+        """The step's global batch, this process's rows of it gathered on the host."""
         data, trainer, mesh = self.data, self.programs, self.mesh
         batch_size = trainer.settings.sampler.batch_size
         key = jax.random.fold_in(state.rng, step)
         idx = sample_indices_jit(key, data.lengths, tmax=data.t.shape[1], cfg=trainer.sampler_cfg)
-        rows = sharding.process_batch_rows(batch_size, mesh)
-        idx = jax.tree.map(lambda x: x[rows], jax.device_get(idx))
+        idx = jax.tree.map(lambda x: x[self.rows], jax.device_get(idx))
         return sharding.global_batch(gather_batch(data, idx, trainer.names), batch_size, mesh)
 
     def evaluate(self, params, eval_data, cond) -> dict[str, float]:

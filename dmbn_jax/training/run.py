@@ -23,7 +23,7 @@ import dataclasses
 import os
 import pathlib
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -54,32 +54,23 @@ class Task:
     """What one kind of training supplies to `run`; the defaults are those of a run of one
     member. A task object serves one call of `run` (``load`` keeps the data and programs).
 
-    validate(config) -> the modalities by name that the dataset must hold, after every config
-    check (ValueError 'invalid config: ...'); load(config, dataset) -> this process's training
-    split as host TrajectoryData (the collapse check's constant level), after checking what a
-    step needs of the dataset (before loading anything); init(member config) -> its step-0
-    state; step(state, step index) -> (state, device metrics); evaluate(params, eval_data,
-    cond) -> one member's validation metrics.
+    A task defines validate(config) -> the modalities by name that the dataset must hold,
+    after every config check (ValueError 'invalid config: ...'); load(config, dataset) -> this
+    process's training split as host TrajectoryData (the collapse check's constant level),
+    after checking what a step needs of the dataset (before loading anything); init(member
+    config) -> its step-0 state; step(state, step index) -> (state, device metrics);
+    evaluate(params, eval_data, cond) -> one member's validation metrics.
     """
 
     collapse_check = True  # warn when validation errors reach a constant prediction's
     loss_prefix = "nll_"  # per-modality losses, named when a step is not finite
     loss_name = "loss"
 
-    def validate(self, config: ml_collections.ConfigDict) -> Mapping[str, Any]:
-        raise NotImplementedError
-
     def members(self, config, workdir: pathlib.Path) -> tuple[Member, ...]:
         return (Member(config, workdir),)
 
-    def load(self, config, dataset: Dataset):
-        raise NotImplementedError
-
     def total_steps(self, config) -> int:
         return int(config.train.steps)
-
-    def init(self, config):
-        raise NotImplementedError
 
     def stack(self, states: Sequence):
         """The members' states -> the state the loop trains."""
@@ -89,15 +80,9 @@ class Task:
         """Member ``index``'s part of the loop's state (or of its params)."""
         return tree
 
-    def step(self, state, step: int):
-        raise NotImplementedError
-
     def check(self, step: int, metrics, ckpts: Sequence) -> dict[int, dict]:
         """Member index -> host metrics; NonFiniteLossError if the step was not finite."""
         return {0: check_metrics(step, metrics, ckpts[0], self.loss_prefix, self.loss_name)}
-
-    def evaluate(self, params, eval_data, cond) -> dict[str, float]:
-        raise NotImplementedError
 
     def result(self, workdir, state, final: dict, initial: dict | None, warnings: list):
         """What `run` returns; final, initial: member index -> validation metrics (initial:
@@ -242,15 +227,9 @@ def _hooks(task, members, ckpts, loggers, eval_split, images, detectors, eval_co
             params = task.take(state.params, i)
             began = time.perf_counter()
             metrics = evaluate(params)
-            took = time.perf_counter() - began
             if "loss" in metrics:
-                logging.info(
-                    "%sstep %d: validation loss %.6g (%.1f s)",
-                    member.prefix,
-                    step,
-                    metrics["loss"],
-                    took,
-                )
+                took = (member.prefix, step, metrics["loss"], time.perf_counter() - began)
+                logging.info("%sstep %d: validation loss %.6g (%.1f s)", *took)
             if record:
                 logger.write(step, metrics, split="val")
                 if images is not None and main:

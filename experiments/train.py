@@ -22,6 +22,7 @@ from absl import app, flags
 
 from dmbn_jax.analysis.comparison import validation_summary
 from dmbn_jax.figures.quickstart import FIGURE_NAME
+from dmbn_jax.training import config_checks as checks
 from dmbn_jax.training import sharding
 from experiments import console, datasets, entry, runtime_flags, trainers
 
@@ -47,6 +48,9 @@ app.call_after_init(console.setup)  # plain progress lines; orbax's INFO hidden
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    config = _CONFIG.value
+    if trainers.model_name(config) == "dmbn":  # the MVAE's 0 means: train.epochs
+        checks.int_at_least(config.train, "steps", 1, "train")
     _JOIN()  # before any other JAX call; a no-op for a single process
     _CACHE()
     start = time.perf_counter()
@@ -59,7 +63,6 @@ def main(argv: list[str]) -> None:
     for step, _, message in getattr(result, "collapse_warnings", []):
         print(f"WARNING: training may have collapsed at step {step}: {message}")
     table = None
-    config = _CONFIG.value
     if trainers.model_name(config) == "dmbn" and metrics:
         # Whole-trajectory errors on the validation split beside the retrieval baselines.
         dataset = datasets.resolve_dataset(config.data, _WORKDIR.value)  # reuses the import

@@ -132,7 +132,9 @@ def validate_config(config: ml_collections.ConfigDict) -> Settings:
     checks.require_sections(config, SECTIONS)
     model = model_config(config)
     train = config.train
-    checks.int_at_least(train, "steps", 1, "train")
+    # 0: initialise and save step 0 only (the latent study's untrained snapshot); the train
+    # command refuses it, as a run of 0 steps trains nothing
+    checks.int_at_least(train, "steps", 0, "train")
     for key in LOOP_KEYS:
         checks.int_at_least(train, key, 1, "train")
     collapse = float(train.get("collapse_grad_norm", 0.0) or 0.0)

@@ -186,6 +186,7 @@ def test_resume_detects_corrupt_episode(tmp_path):
     w = DatasetWriter(path, source="sim")
     for ep in _episodes(2):
         w.add(ep)
+    del w  # killed: never closed
     f = path / "episodes/000001/joint.npy"
     data = bytearray(f.read_bytes())
     data[-1] ^= 1

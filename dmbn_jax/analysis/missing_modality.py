@@ -105,10 +105,13 @@ def subset_order(actions: list[str], seed: int) -> np.ndarray:
     return np.asarray(order, np.int64)
 
 
-def write_subset(dataset, path: pathlib.Path, train: np.ndarray, eval_split: str):
+def write_subset(
+    dataset, path: pathlib.Path, train: np.ndarray, eval_split: str, lock: bool = True
+):
     """A dataset with the source's episodes `train` (split 'train') and its `eval_split`.
 
     An existing one is reused if it holds exactly these episodes of this source, else an error.
+    lock: take the lock of `path` while writing (False: the caller holds it).
     """
     evals = np.asarray(dataset.split_indices(eval_split))
     wanted = [int(i) for i in train] + [int(i) for i in evals]
@@ -122,7 +125,8 @@ def write_subset(dataset, path: pathlib.Path, train: np.ndarray, eval_split: str
                 "another --workdir"
             )
         return sub
-    with DatasetWriter(path, source=f"subset of {dataset.path}", atomic=True) as writer:
+    source = f"subset of {dataset.path}"
+    with DatasetWriter(path, source=source, atomic=True, lock=lock) as writer:
         for i in wanted:
             ep = dataset.episode(i)
             arrays = {k: np.asarray(v) for k, v in ep.arrays.items()}
@@ -274,7 +278,7 @@ def _subset(dataset, path: pathlib.Path, train: np.ndarray, eval_split: str):
     while True:
         try:
             with locks.locked(path, "dataset"):
-                return write_subset(dataset, path, train, eval_split)
+                return write_subset(dataset, path, train, eval_split, lock=False)
         except locks.WorkdirInUseError:
             time.sleep(1.0)
 

@@ -30,6 +30,7 @@ import pathlib
 import re
 import shutil
 import uuid
+import weakref
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -137,6 +138,9 @@ class DatasetWriter:
         self._closed = False
         self._replace = bool(overwrite)  # an existing dataset may be swapped out at close()
         self._lock = locks.acquire(self.path, "dataset") if lock else None
+        # A writer dropped without close() (its collection cut off) frees the lock as a killed
+        # process's is freed; close()/abort() run it at once, so it never frees a later holder.
+        self._release = weakref.finalize(self, locks.release, self._lock)
         try:
             self._open(overwrite, resume, atomic)
         except BaseException:  # e.g. a full disk: leave nothing half-made behind
@@ -144,7 +148,7 @@ class DatasetWriter:
                 shutil.rmtree(self._staging, ignore_errors=True)
             elif self._created:
                 shutil.rmtree(self.path, ignore_errors=True)
-            locks.release(self._lock)
+            self._release()
             raise
 
     def _open(self, overwrite: bool, resume: bool, atomic: bool) -> None:
@@ -372,7 +376,7 @@ class DatasetWriter:
 
     def _finish(self) -> None:
         self._closed = True
-        locks.release(self._lock)
+        self._release()
 
     def abort(self) -> None:
         """Stop without finishing: drop a staging dir (old data stay) or leave a resumable one."""

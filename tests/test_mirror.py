@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 
 from dmbn_jax.mirror import execution as mirror  # isort: skip (envs.render picks the GL backend first)
+import recorded_trajectories
+from recorded_trajectories import held
+
 from dmbn_jax.mirror import scenarios as mirror_scenarios
 from dmbn_jax.mirror.execution import Response
 from envs.rollout import plan_episodes, rollout_c
@@ -88,43 +91,22 @@ def test_grasp_and_push_mappings():
 
 # ------------------------------------------------------------- recorded trajectories
 
-LIBRARY = [("push", a) for a in (0, 90, 180, 270)] + [("grasp", a) for a in (0, 90, 180, 270)]
 # Queries lie within 45 degrees of a library angle on the same side of 180 degrees: across it
 # the arm swings the other way round (envs/actions.py), so 170 and 190 look nothing alike.
 QUERIES = [("push", 100), ("grasp", 150), ("push", 345), ("grasp", 75), ("push", 240)]
-
-
-def _held(arrays, length: int | None = None) -> np.ndarray:
-    """Episodes of different lengths stacked [B, T, ...], each holding its last frame (as a
-    rollout does past an episode's end)."""
-    length = length or max(len(a) for a in arrays)
-    return np.stack([np.concatenate([a, np.repeat(a[-1:], length - len(a), 0)]) for a in arrays])
-
-
-def _simulate(items):
-    scen = [mirror_scenarios.Scenario(f"{a}{t}", "default", "self", a, D(t)) for a, t in items]
-    return mirror_scenarios.simulate(scen, IMAGE)
 
 
 @pytest.fixture(scope="module")
 def recorded():
     """Our robot's own recorded pushes and grasps: a library at 4 angles each, and queries
     at other angles."""
-    lib_obs, queries = _simulate(LIBRARY), _simulate(QUERIES)
-    lib = mirror.Library(
-        images=_held([o.images for o in lib_obs]),
-        lengths=np.array([len(o.images) for o in lib_obs]),
-        actions=tuple(a for a, _ in LIBRARY),
-        thetas=np.array([D(t) for _, t in LIBRARY]),
-        indices=np.arange(len(LIBRARY)),
-    )
-    return lib, queries
+    return recorded_trajectories.recorded(QUERIES, IMAGE)
 
 
 def test_image_judge_classifies_recorded_trajectories(recorded):
     lib, queries = recorded
     lengths = [len(q.images) for q in queries]
-    idx, dist = mirror.nearest(_held([q.images for q in queries]), lib, lengths)
+    idx, dist = mirror.nearest(held([q.images for q in queries]), lib, lengths)
     for q, i in zip(queries, idx, strict=True):
         r = lib.response(int(i))
         assert r.action == q.scenario.action, (q.key, str(r))
@@ -138,7 +120,7 @@ def test_image_judge_classifies_recorded_trajectories(recorded):
 
 def test_joint_judge_executes_recorded_trajectories(recorded):
     _, queries = recorded
-    runs = mirror.Executor(IMAGE).run(_held([q.joint for q in queries]))
+    runs = mirror.Executor(IMAGE).run(held([q.joint for q in queries]))
     for q, ex in zip(queries, runs, strict=True):
         assert ex.response is not None, q.key
         assert ex.response.action == q.scenario.action, (q.key, ex.effect)
@@ -149,7 +131,7 @@ def test_joint_judge_executes_recorded_trajectories(recorded):
 
 def test_disturbed_fires_on_noise_images(recorded):
     lib, queries = recorded
-    images = _held([q.images for q in queries])
+    images = held([q.images for q in queries])
     _, clean = mirror.nearest(images, lib)
     threshold = mirror.disturbed_threshold(clean)
     noise = np.random.default_rng(0).uniform(size=images.shape).astype(np.float32)
@@ -163,7 +145,7 @@ def test_disturbed_fires_on_noise_images(recorded):
 def test_trajectory_distance_is_the_mean_per_frame_mse_in_normalised_time(recorded):
     lib, queries = recorded
     q = queries[0]
-    pred = _held([q.images], lib.images.shape[1] + 5).astype(np.float32) / 255.0
+    pred = held([q.images], lib.images.shape[1] + 5).astype(np.float32) / 255.0
     d = mirror.trajectory_distances(pred, lib, np.array([len(q.images)]), chunk=3)
     phases = np.linspace(0, 1, mirror.PHASES)
     at = lambda x, n: x[np.rint(phases * (n - 1)).astype(int)].astype(np.float32)

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from dmbn_jax.mirror import execution  # isort: skip (envs.render picks the GL backend first)
+import recorded_trajectories
+
 from dmbn_jax.mirror import chance as mirror_chance
 from dmbn_jax.mirror import gate as mirror_gate
 from dmbn_jax.mirror import scenarios as mirror_scenarios
@@ -18,31 +20,12 @@ from dmbn_jax.mirror.execution import Response
 
 IMAGE = 32
 D = math.radians
-LIBRARY = [("push", a) for a in (0, 90, 180, 270)] + [("grasp", a) for a in (0, 90, 180, 270)]
 QUERIES = [("push", 100), ("grasp", 75)]
-
-
-def _held(arrays, length: int | None = None) -> np.ndarray:
-    length = length or max(len(a) for a in arrays)
-    return np.stack([np.concatenate([a, np.repeat(a[-1:], length - len(a), 0)]) for a in arrays])
-
-
-def _simulate(items):
-    scen = [mirror_scenarios.Scenario(f"{a}{t}", "default", "self", a, D(t)) for a, t in items]
-    return mirror_scenarios.simulate(scen, IMAGE)
 
 
 @pytest.fixture(scope="module")
 def recorded():
-    lib_obs, queries = _simulate(LIBRARY), _simulate(QUERIES)
-    lib = execution.Library(
-        images=_held([o.images for o in lib_obs]),
-        lengths=np.array([len(o.images) for o in lib_obs]),
-        actions=tuple(a for a, _ in LIBRARY),
-        thetas=np.array([D(t) for _, t in LIBRARY]),
-        indices=np.arange(len(LIBRARY)),
-    )
-    return lib, queries
+    return recorded_trajectories.recorded(QUERIES, IMAGE)
 
 
 def _mean_trajectory(lib: execution.Library, length: int) -> np.ndarray:

@@ -8,7 +8,8 @@ python -m experiments.mirror_gate_curve --config=experiments/configs/mirror.py:s
 Collects <workdir>/data if it is not there, trains <workdir>/curve/steps_<n>/<kind>/seed_<s>
 (config.seeds), gates each run on its own test episodes, writes
 <workdir>/curve/shards/<name>.json and prints the curve of every finished point
-(<workdir>/curve/gate_curve.{csv,md}); --report: only print it.
+(<workdir>/curve/gate_curve.{csv,md}; each test episode's verdicts in
+gate_curve_episodes.{csv,md}); --report: only print it.
 """
 
 from __future__ import annotations
@@ -66,8 +67,8 @@ class Point:
         train.update(steps=n, eval_every=every, checkpoint_every=min(every, 1000), log_every=every)
         root = self.workdir / CURVE_DIR / f"steps_{n}"
         model = mirror_setup.train_seed(config, root, self.dataset, kind, seed)
-        gate, _ = mirror_study.gate_unit(kind, seed, model, self.ctx())
-        return mirror_gate.gate_curve_row(n, gate)
+        gate, episodes, _ = mirror_study.gate_unit(kind, seed, model, self.ctx())
+        return mirror_gate.gate_curve_row(n, gate) | {"episodes": episodes}
 
 
 def main(argv: list[str]) -> None:
@@ -90,7 +91,15 @@ def main(argv: list[str]) -> None:
         dataset = mirror_setup.training_dataset(config, workdir, data)
         shards.run_shards(root, mine, Point(config, workdir, dataset))
     found, missing = shards.read_shards(root, every)
-    rows = [dict(d["result"], seconds=round(d["seconds"])) for d in found.values()]
+    rows, episodes = [], []
+    for d in found.values():
+        result = dict(d["result"])
+        # points written before the per-episode gate have no episodes
+        episodes += [{"step": result["step"]} | e for e in result.pop("episodes", ())]
+        rows.append(result | {"seconds": round(d["seconds"])})
+    if episodes:
+        write_text_atomic(root / "gate_curve_episodes.csv", csv_text(episodes))
+        write_text_atomic(root / "gate_curve_episodes.md", markdown_table(episodes))
     if rows:
         write_text_atomic(root / "gate_curve.csv", csv_text(rows))
         print(write_text_atomic(root / "gate_curve.md", markdown_table(rows)).read_text())

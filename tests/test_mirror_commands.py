@@ -59,6 +59,11 @@ def test_exp_mirror_writes_table1_and_figures(workdir, capsys):
     # baseline (not gated) says nothing: uninformative.
     gate = read_csv(out / "gate.csv")
     assert len(gate) == 4 and {g["gate"] for g in gate} == {"failed"}
+    episodes = read_csv(out / "gate_episodes.csv")  # each own test episode of each seed
+    assert len(episodes) == sum(int(g["test_episodes"]) for g in gate)
+    assert sum(e["action_right"] == "True" for e in episodes) == sum(
+        int(g["action_right"]) for g in gate
+    )
     for r in table1:
         if r["model"] == BASELINE:
             assert int(r["uninformative"]) + int(r["fail (disturbed)"]) == 1
@@ -190,8 +195,8 @@ def test_merged_shards_give_the_tables_of_one_process(workdir):
     from experiments import mirror_merge, mirror_shard
 
     out = workdir / "results" / "mirror"
-    tables = ("gate", "tab_my-table", "chance", "summary", "judgements", "imitation",
-              "calibration")  # fmt: skip
+    tables = ("gate", "gate_episodes", "tab_my-table", "chance", "summary", "judgements",
+              "imitation", "calibration")  # fmt: skip
     one = {t: (out / f"{t}.csv").read_text() for t in tables}
     for part in ("0/2", "1/2"):
         with flagsaver.flagsaver(shard=part):
@@ -229,4 +234,6 @@ def test_gate_curve_points_are_shards(workdir, capsys):
         ("2", "image + joint", "0", "failed")
     ]
     assert rows[0]["action_right"].endswith("/2")
+    episodes = read_csv(workdir / "curve" / "gate_curve_episodes.csv")
+    assert [e["step"] for e in episodes] == ["2", "2"]
     assert (workdir / "curve" / "steps_2" / "image_joint" / "seed_0").is_dir()

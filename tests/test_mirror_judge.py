@@ -156,6 +156,16 @@ def test_gate_passes_only_what_imagines_its_own_actions():
     assert row["failed_on"] == "executed"
     row = mirror_gate.gate_row("m", 0, actions, thetas, near, dist, mean, lib, None)
     assert row["gate"] == mirror_gate.PASSED and row["executed_action_right"] == "-"
+    # per episode: which ones failed, and how
+    eps = mirror_gate.gate_episodes(actions, off, near, dist, mean, lib, none)
+    assert [e["angle_right"] for e in eps] == [False] * 3 + [True] * 7
+    assert all(e["action_right"] and e["informative"] for e in eps)
+    assert {e["executed_response"] for e in eps} == {"none"}
+    assert not any(e["executed_right"] for e in eps)
+    assert (
+        "executed_response"
+        not in mirror_gate.gate_episodes(actions, thetas, near, dist, mean, lib, None)[0]
+    )
 
 
 def test_time_cue_control_changes_the_conditioning_time_and_nothing_else(monkeypatch):

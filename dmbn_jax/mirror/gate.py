@@ -36,6 +36,48 @@ GATE_RULES = {
 }
 
 
+def gate_episodes(
+    true_actions: Sequence[str],
+    true_thetas: np.ndarray,
+    nearest: np.ndarray,
+    distances: np.ndarray,
+    mean_distances: np.ndarray,
+    lib: Library,
+    executed: Sequence[Executed] | None,
+) -> list[dict]:
+    """The gate's verdict on each of N test episodes (the arguments as `gate_row`'s): what the
+    image judge and the executed joints make of its prediction, beside the truth, so a failed
+    gate shows which actions and angles the model does not know."""
+    if not len(true_actions):
+        raise ValueError("the gate needs at least one test episode")
+    informative = execution.informative(distances, mean_distances)
+    out = []
+    for i, (a, t) in enumerate(zip(true_actions, true_thetas, strict=True)):
+        r = lib.response(int(nearest[i]))
+        action = r.action == a
+        row = {
+            "episode": i,
+            "action": a,
+            "theta_deg": round(math.degrees(float(t)), 1),
+            "image_response": str(r),
+            "action_right": bool(action),
+            "angle_right": bool(
+                action and float(execution.angle_between(r.theta, t)) <= GATE_ANGLE_TOLERANCE
+            ),
+            "distance": float(distances[i]),
+            "mean_distance": float(mean_distances[i]),
+            "informative": bool(informative[i]),
+        }
+        if executed is not None:
+            e = executed[i]
+            row["executed_response"] = str(e.response or "none")
+            row["executed_right"] = bool(
+                e.response is not None and e.response.action == execution.repertoire_action(a)
+            )
+        out.append(row)
+    return out
+
+
 def gate_row(
     label: str,
     seed,
@@ -46,27 +88,25 @@ def gate_row(
     mean_distances: np.ndarray,
     lib: Library,
     executed: Sequence[Executed] | None,
+    episodes: Sequence[dict] | None = None,
 ) -> dict:
     """The gate of one model and seed on N test episodes: true_actions / true_thetas (rad, our
     frame) of the episodes; nearest (library positions) and distances of its predictions;
     mean_distances: the training-mean prediction's nearest distances for the same episodes;
-    executed: its executed imagined joints (None: a model without joints)."""
-    n = len(true_actions)
-    if not n:
-        raise ValueError("the gate needs at least one test episode")
-    responses = [lib.response(int(i)) for i in nearest]
-    action = [r.action == a for r, a in zip(responses, true_actions, strict=True)]
-    angle = [
-        ok and float(execution.angle_between(r.theta, t)) <= GATE_ANGLE_TOLERANCE
-        for ok, r, t in zip(action, responses, true_thetas, strict=True)
-    ]
-    informative = execution.informative(distances, mean_distances)
-    counts = {"action": sum(action), "angle": sum(angle), "informative": int(informative.sum())}
-    if executed is not None:
-        counts["executed"] = sum(
-            e.response is not None and e.response.action == execution.repertoire_action(a)
-            for e, a in zip(executed, true_actions, strict=True)
+    executed: its executed imagined joints (None: a model without joints); episodes: their
+    `gate_episodes` rows, if already made."""
+    if episodes is None:
+        episodes = gate_episodes(
+            true_actions, true_thetas, nearest, distances, mean_distances, lib, executed
         )
+    n = len(episodes)
+    counts = {
+        "action": sum(e["action_right"] for e in episodes),
+        "angle": sum(e["angle_right"] for e in episodes),
+        "informative": sum(e["informative"] for e in episodes),
+    }
+    if executed is not None:
+        counts["executed"] = sum(e["executed_right"] for e in episodes)
     failed = [k for k, c in counts.items() if c < GATE[k] * n - 1e-9]
     return {
         "model": label,

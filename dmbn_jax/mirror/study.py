@@ -443,6 +443,33 @@ def summary_rows(rows: Sequence[Mapping]) -> list[dict]:
     return out
 
 
+def failed_gate_rows(rows: Sequence[Mapping]) -> list[dict]:
+    """A diagnostic, never an answer: verdict counts per scenario, model and judge (all
+    angles) over the predictions of the seeds that FAILED the gate, i.e. what a model that does
+    not know its own actions makes of the scenes (which Table 1 counts as not answerable)."""
+    out = []
+    failed = [r for r in rows if r["gate"] == mirror_gate.FAILED]
+    for name in dict.fromkeys(r["scenario"] for r in failed):
+        for kind in KINDS:
+            mine = [r for r in failed if r["kind"] == kind and r["scenario"] == name]
+            for judge in JUDGES:
+                if not mine or (judge == "joints" and not _has_joints(mine)):
+                    continue
+                out.append(
+                    {
+                        "scenario": name,
+                        "model": LABELS[kind],
+                        "judge": JUDGES[judge],
+                        "seeds": len({r["seed"] for r in mine}),
+                        "predictions": len(mine),
+                        **_count(mine, judge),
+                        "image responses": _responses(mine) if judge == "images" else "-",
+                        "note": "diagnostic: the gate failed, not an answer",
+                    }
+                )
+    return out
+
+
 def _p(count: int, n: int, rate: float) -> float:
     return mirror_chance.binomial_tail(count, n, rate) if n else math.nan
 
@@ -535,16 +562,20 @@ def _same(a: Mapping, b: Mapping) -> bool:
     return a["image_action"] == b["image_action"] and diff <= execution.ANGLE_TOLERANCE
 
 
-def controls_rows(rows: Sequence[Mapping]) -> list[dict]:
+def controls_rows(rows: Sequence[Mapping], failed: bool = False) -> list[dict]:
     """Per control scenario (control_of set) and model, at the paper's angle, over the seeds that
-    passed the gate: its image responses beside those of the scenario it controls, and in how
-    many seeds they are the same (a time-cue control whose responses stay the same follows the
-    image; one whose responses change follows the time)."""
+    passed the gate (failed: only those that failed it, a diagnostic): its image responses
+    beside those of the scenario it controls, and in how many seeds they are the same (a
+    time-cue control whose responses stay the same follows the image; one whose responses
+    change follows the time)."""
     out = []
     paper = [r for r in rows if r["paper_angle"]]
+    if failed:
+        paper = [r for r in paper if r["gate"] == mirror_gate.FAILED]
     for name in dict.fromkeys(r["scenario"] for r in paper if r["control_of"]):
         for kind in KINDS:
-            mine = _answerable([r for r in paper if r["scenario"] == name and r["kind"] == kind])
+            mine = [r for r in paper if r["scenario"] == name and r["kind"] == kind]
+            mine = mine if failed else _answerable(mine)
             base_name = next((r["control_of"] for r in mine), "")
             base = {r["seed"]: r for r in paper if r["scenario"] == base_name and r["kind"] == kind}
             pairs = [(r, base[r["seed"]]) for r in mine if r["seed"] in base]
@@ -633,9 +664,12 @@ def make_context(
     )  # fmt: skip
 
 
-def gate_unit(kind: str, seed: int, model: Model, ctx: Context) -> tuple[dict, Calibration]:
-    """The gate of one model kind and seed on its own test episodes (mirror_gate.gate_row) and
-    its calibration."""
+def gate_unit(
+    kind: str, seed: int, model: Model, ctx: Context
+) -> tuple[dict, list[dict], Calibration]:
+    """The gate of one model kind and seed on its own test episodes (mirror_gate.gate_row), its
+    verdict per episode (mirror_gate.gate_episodes, labelled with the model, seed and dataset
+    episode) and its calibration."""
     if model.specs["image"].shape != ctx.specs["image"].shape:
         raise ValueError(
             f"the {kind} model's images {model.specs['image'].shape} != the study's "
@@ -644,9 +678,7 @@ def gate_unit(kind: str, seed: int, model: Model, ctx: Context) -> tuple[dict, C
     cal = calibrate(model, ctx.calib, ctx.lib, ctx.options.chunk)
     executed = None if cal.joints is None else ctx.executor.run(cal.joints)
     idx = ctx.calib.indices
-    gate = mirror_gate.gate_row(
-        LABELS[kind],
-        seed,
+    args = (
         [ctx.dataset.actions[int(e)] for e in idx],
         np.asarray(ctx.dataset.thetas, np.float64)[idx],
         cal.nearest,
@@ -655,23 +687,30 @@ def gate_unit(kind: str, seed: int, model: Model, ctx: Context) -> tuple[dict, C
         ctx.lib,
         executed,
     )
-    return gate, cal
+    episodes = mirror_gate.gate_episodes(*args)
+    gate = mirror_gate.gate_row(LABELS[kind], seed, *args, episodes=episodes)
+    labelled = [
+        {"model": LABELS[kind], "seed": seed} | e | {"episode": int(idx[e["episode"]])}
+        for e in episodes
+    ]
+    return gate, labelled, cal
 
 
 def judge_unit(
     kind: str, seed: int, model: Model, ctx: Context, keep: bool = False
 ) -> tuple[dict, list[Judged]]:
     """One model kind and seed: calibrated and gated on its own test episodes, then every
-    observation judged. Returns ({'rows', 'calibration', 'gate'}: JSON-able, what `compose`
-    reads) and the Judged (with predictions when keep, for figures)."""
-    gate, cal = gate_unit(kind, seed, model, ctx)
+    observation judged. Returns ({'rows', 'calibration', 'gate', 'gate_episodes'}: JSON-able,
+    what `compose` reads) and the Judged (with predictions when keep, for figures)."""
+    gate, episodes, cal = gate_unit(kind, seed, model, ctx)
     judged = judge_model(
         kind, seed, model, ctx.observations, ctx.lib, cal.threshold, ctx.mean_observed,
         ctx.executor, ctx.options, keep,
     )  # fmt: skip
     rows = [judgement_row(j, ctx.lib, gate["gate"], ctx.chance[i]) for i, j in enumerate(judged)]
     calibration = calibration_row(LABELS[kind], seed, cal, ctx)
-    return {"rows": rows, "calibration": calibration, "gate": gate}, judged
+    unit = {"rows": rows, "calibration": calibration, "gate": gate, "gate_episodes": episodes}
+    return unit, judged
 
 
 def baseline_unit(ctx: Context) -> tuple[dict, list[Judged]]:
@@ -712,6 +751,9 @@ def compose(units: Sequence[Mapping], out: ResultsDir) -> str:
     gates = [u["gate"] for u in units if u["gate"] is not None]
     if gates:
         out.write_table("gate", gates)
+    episodes = [e for u in units for e in u.get("gate_episodes") or ()]
+    if episodes:  # shard files written before the per-episode gate have none
+        out.write_table("gate_episodes", episodes)
     out.write_table("chance", chance_rows(rows))
     table1 = table1_rows(rows)
     md = out.write_table(TABLE1, table1) if table1 else "(no scenario is a Table 1 case)\n"
@@ -719,6 +761,13 @@ def compose(units: Sequence[Mapping], out: ResultsDir) -> str:
     controls = controls_rows(rows)
     if controls:
         out.write_table("controls", controls)
+    # what the seeds that failed the gate make of the scenes: a diagnostic, not Table 1
+    for name, table in (
+        ("diagnostic_failed_gate", failed_gate_rows(rows)),
+        ("diagnostic_failed_gate_controls", controls_rows(rows, failed=True)),
+    ):
+        if table:
+            out.write_table(name, table)
     return md
 
 

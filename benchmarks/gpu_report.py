@@ -17,7 +17,10 @@ writes OUT/gpu_report.md (refused if it exists, unless --overwrite) with, in thi
    stds to the host beside uint8 image means only, with the MB each moves);
 4. a profile of the first bf16 setting's step: device time by kernel, each kernel with the
    HLO instruction of its name (shape and source op, from an XLA dump of part 2);
-5. the 100-episode collection, cold and warm (benchmarks/collect_speed.py), if MuJoCo
+5. seeds sharing the GPU: 1, 2 and 4 processes of the paper model's train step at once
+   (benchmarks/seed_sharing.py: steps/s per process and in all, the wall time of 10 seeds
+   relative to one);
+5b. the 100-episode collection, cold and warm (benchmarks/collect_speed.py), if MuJoCo
    imports;
 6. a short paper-config training run (experiments/configs/dmbn.py, fixed steps) with its
    validation errors;
@@ -53,7 +56,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 REPORT = "gpu_report.md"
 BT = [sys.executable, "-m", "benchmarks.train_speed", "--devices=1"]
 S2D = ["--upsample_convs=s2d", "--encoder_stems=s2d"]
-PARTS = ("train", "query", "profile", "collect", "run", "quality")
+PARTS = ("train", "query", "profile", "seeds", "collect", "run", "quality")
 _ABSL_INFO = re.compile(r"^I\d{4} ")
 
 
@@ -343,6 +346,18 @@ def main(argv: list[str]) -> None:
             env,
             lambda out: hlo_of_kernels(out, dump),
         )
+    if "seeds" in parts:
+        # fmt: off
+        report.part(
+            "Seeds sharing the GPU (paper model, bf16, B=32 K=4: the mirror study's setting)",
+            [sys.executable, "-m", "benchmarks.seed_sharing", f"--model={args.model}",
+             f"--image_size={args.image_size}", "--procs=1,2,4", "--setting=32x4",
+             "--steps=200"],
+            150,
+            env,
+            lambda out: "\n".join(ln for ln in out.splitlines() if ln.startswith(("|", "set"))),
+        )
+        # fmt: on
     data = collection(report, env, scratch) if "collect" in parts else ""
     if "run" in parts:
         train_run(report, env, scratch, data, args.run_steps)

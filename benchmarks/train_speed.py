@@ -36,8 +36,11 @@ Device counts on CPU: XLA_FLAGS=--xla_force_host_platform_device_count=4 ... --d
 from __future__ import annotations
 
 import math
+import os
+import pathlib
 import re
 import statistics
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -98,6 +101,13 @@ _NUM_SETS = runtime_flags.define_int_list(
     "num_sets", ["1", "16"], "Conditioning sets per query call."
 )
 _REPEATS = flags.DEFINE_integer("repeats", 5, "Timed query calls per setting.")
+_BARRIER = flags.DEFINE_string(
+    "barrier",
+    "",
+    "DIR:N - after each setting's compile and warm-up step, wait until N processes have reached "
+    "it (a file each in DIR), so that processes sharing one device time their steps together "
+    "(benchmarks/seed_sharing.py).",
+)
 _PROFILE_DIR = flags.DEFINE_string(
     "profile_dir",
     "",
@@ -289,6 +299,23 @@ FLOPS_HEADER = (
 )
 
 
+def wait_at_barrier(name: str, timeout_s: float = 600.0) -> None:
+    """--barrier=DIR:N: mark this process as ready for setting `name`, then wait until N are."""
+    if not _BARRIER.value:
+        return
+    folder, _, count = _BARRIER.value.rpartition(":")
+    if not folder or not count.isdigit() or int(count) < 1:
+        raise ValueError(f"--barrier must be DIR:N (N >= 1), got {_BARRIER.value!r}")
+    root = pathlib.Path(folder) / name
+    root.mkdir(parents=True, exist_ok=True)
+    (root / str(os.getpid())).touch()
+    deadline = time.monotonic() + timeout_s
+    while len(list(root.iterdir())) < int(count):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"--barrier: fewer than {count} processes reached {root}")
+        time.sleep(0.05)
+
+
 def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devices: int):
     """Train-step numbers on the first ``devices`` devices, K = k: dict with step seconds,
     flops and bytes (whole step, all devices), kernels and the 16-bit op count."""
@@ -304,6 +331,8 @@ def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devic
     # cost analysis misses the convolutions on a GPU (cuDNN custom calls count 0 FLOPs there).
     flops = step_flops(lowered, lambda: compiled)
     state, metrics = compiled(state, data)  # a warm-up step
+    jax.block_until_ready(metrics)
+    wait_at_barrier(f"B{batch_size}_K{k}_{config.model.dtype}_dev{devices}")
 
     def steps():
         nonlocal state, metrics

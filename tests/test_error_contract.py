@@ -56,6 +56,7 @@ BAD_INPUTS = {
     "benchmarks.memory": (["--batch_sizes=some"], "batch_sizes"),
     "benchmarks.query_speed": (["--size=huge"], "size"),
     "benchmarks.train_speed": (["--batch_sizes=some"], "batch_sizes"),
+    "benchmarks.seed_sharing": (["--procs=some"], "--procs"),
     "benchmarks.gpu_report": (["--out_dir={tmp}/g", "--parts=fly"], "--parts"),
     "benchmarks.profile_summary": ([f"--trace={MISSING}"], MISSING),
 }  # fmt: skip

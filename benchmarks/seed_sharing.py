@@ -1,0 +1,119 @@
+"""Seeds sharing one device: P training processes of the paper model at once against one alone.
+
+    python -m benchmarks.seed_sharing [--procs=1,2,3,4] [--setting=32x4] [--steps=200]
+        [--dtype=bfloat16] [--image_size=128] [--model=paper] [--seeds=10]
+
+For each P of --procs, starts P processes of benchmarks/train_speed.py (one setting, one
+device) that compile and warm up on their own, then time their steps together (its --barrier),
+and prints one table: per-process step ms, steps/s per process and in all, the aggregate's
+speed-up over one process, and the wall time of --seeds seeds of equal length run P at a time,
+relative to one seed alone (the target: 10 paper-model seeds in <= 3x one seed's wall time),
+with GFLOP per target sample (XLA's cost analysis of the lowered step) beside.
+
+Processes share the device's memory on demand (XLA_PYTHON_CLIENT_PREALLOCATE=false). On a CPU
+the processes share its cores: the code path is checked, not the GPU's scaling. CPU smoke:
+python -m benchmarks.seed_sharing --model=tiny --image_size=16 --procs=1,2 --steps=3
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+from absl import app, flags
+
+from experiments import entry, runtime_flags
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+HEADER = (
+    "| processes | step ms (each, median) | steps/s per process | steps/s in all | speed-up "
+    "| wall of {n} seeds / one seed | GFLOP per target |\n" + "| --- " * 7 + "|"
+)
+
+
+_PROCS = runtime_flags.define_int_list("procs", ["1", "2", "3", "4"], "Process counts.")
+_SETTING = flags.DEFINE_string("setting", "32x4", "BxK of the train step.")
+_STEPS = flags.DEFINE_integer("steps", 200, "Steps per timed run.")
+_DTYPE = flags.DEFINE_string("dtype", "bfloat16", "config.model.dtype.")
+_IMAGE_SIZE = flags.DEFINE_integer("image_size", 128, "Image size.")
+_MODEL = flags.DEFINE_string("model", "paper", "train_speed --model (paper, quickstart, tiny).")
+_SEEDS = flags.DEFINE_integer("seeds", 10, "Seeds of the wall-time column.")
+_TIMEOUT = flags.DEFINE_float("timeout_s", 400.0, "Seconds per process count.")
+
+
+def check_flags() -> None:
+    if min(int(p) for p in _PROCS.value) < 1 or _STEPS.value < 1 or _SEEDS.value < 1:
+        raise ValueError("--procs, --steps and --seeds must be >= 1")
+
+
+def train_cells(out: str) -> list[str]:
+    """The cells of the train row train_speed printed ('  train | k | dtype | ...')."""
+    rows = [ln for ln in out.splitlines() if ln.startswith("  train |")]
+    if not rows:
+        raise RuntimeError("train_speed printed no train row")
+    return [c.strip() for c in rows[-1].split("|")[1:-1]]
+
+
+def run_together(procs: int) -> list[list[str]]:
+    """P train_speed processes at once, released together after their warm-up."""
+    barrier = tempfile.mkdtemp(prefix="dmbn_barrier_")
+    cmd = [sys.executable, "-m", "benchmarks.train_speed", f"--model={_MODEL.value}",
+           f"--image_size={_IMAGE_SIZE.value}", f"--dtypes={_DTYPE.value}", "--devices=1",
+           f"--settings={_SETTING.value}", "--num_sets=", f"--steps={_STEPS.value}",
+           f"--barrier={barrier}:{procs}"]  # fmt: skip
+    env = {**os.environ, "XLA_PYTHON_CLIENT_PREALLOCATE": "false"}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH")) if p)
+    running = [
+        subprocess.Popen(
+            cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )  # fmt: skip
+        for _ in range(procs)
+    ]
+    cells = []
+    for p in running:
+        out, err = p.communicate(timeout=_TIMEOUT.value)
+        if p.returncode:
+            raise RuntimeError(f"train_speed failed ({p.returncode}): {err.strip()[-400:]}")
+        cells.append(train_cells(out))
+    return cells
+
+
+def table(results: dict[int, list[list[str]]], seeds: int) -> str:
+    """The Markdown table (train_row's columns: 5 = step ms, 8 = GFLOP per target)."""
+    lines = [HEADER.format(n=seeds)]
+    single = None
+    for procs, cells in results.items():
+        ms = sorted(float(c[5]) for c in cells)
+        per = [1e3 / m for m in ms]
+        total = sum(per)
+        single = single or (total if procs == 1 else None)
+        speedup = total / single if single else math.nan
+        # seeds run P at a time: ceil(n / P) rounds of one seed at the per-process rate
+        wall = math.ceil(seeds / procs) * (single / (total / procs)) if single else math.nan
+        lines.append(
+            f"| {procs} | {', '.join(f'{m:.2f}' for m in ms)} | {total / procs:.1f} "
+            f"| {total:.1f} | {speedup:.2f} | {wall:.2f} | {cells[0][8]} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    check_flags()
+    procs = sorted({int(p) for p in _PROCS.value} | {1})  # one process alone: the baseline
+    results = {}
+    for p in procs:
+        results[p] = run_together(p)
+        print(f"  {p} processes: {[c[5] for c in results[p]]} ms per step", flush=True)
+    print(f"\nsetting {_SETTING.value}, {_DTYPE.value}, {_MODEL.value} model, "
+          f"image {_IMAGE_SIZE.value}")  # fmt: skip
+    print(table(results, _SEEDS.value))
+
+
+if __name__ == "__main__":
+    entry.run(main)

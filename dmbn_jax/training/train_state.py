@@ -35,7 +35,7 @@ class TrainResult:
     collapse_warnings: list = dataclasses.field(default_factory=list)
 
 
-LR_SCHEDULES = ("constant", "cosine")
+LR_SCHEDULES = ("constant", "cosine", "late_cosine")
 
 
 def learning_rate_schedule(
@@ -44,18 +44,27 @@ def learning_rate_schedule(
     warmup_steps: int = 0,
     total_steps: int = 1,
     final_lr_fraction: float = 0.0,
+    decay_fraction: float = 1.0 / 3.0,
 ) -> optax.Schedule:
     """lr per step: linear warm-up from 0 over ``warmup_steps`` (0 = none), then constant
-    ('constant', the paper) or a cosine decay to ``final_lr_fraction`` x lr at ``total_steps``
-    ('cosine')."""
+    ('constant', the paper), a cosine decay to ``final_lr_fraction`` x lr at ``total_steps``
+    ('cosine'), or constant and then that cosine decay over the last ``decay_fraction`` of
+    ``total_steps`` ('late_cosine': a constant-lr run's curve up to there, ending decayed)."""
     lr = float(learning_rate)
     if kind not in LR_SCHEDULES:
         raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {kind!r}")
+    if not 0.0 < decay_fraction <= 1.0:
+        raise ValueError(f"decay_fraction must be in (0, 1]: {decay_fraction}")
+    rest = max(int(total_steps) - int(warmup_steps), 1)
     if kind == "constant":
         after = optax.constant_schedule(lr)
+    elif kind == "cosine":
+        after = optax.cosine_decay_schedule(lr, rest, alpha=float(final_lr_fraction))
     else:
-        decay = max(int(total_steps) - int(warmup_steps), 1)
-        after = optax.cosine_decay_schedule(lr, decay, alpha=float(final_lr_fraction))
+        decay = max(round(decay_fraction * int(total_steps)), 1)
+        hold = max(rest - decay, 0)
+        tail = optax.cosine_decay_schedule(lr, decay, alpha=float(final_lr_fraction))
+        after = optax.join_schedules([optax.constant_schedule(lr), tail], [hold])
     if warmup_steps <= 0:
         return after
     ramp = optax.linear_schedule(0.0, lr, int(warmup_steps))

@@ -65,8 +65,9 @@ def get_config(variant: str = "") -> ml_collections.ConfigDict:
     config.train.num_targets = 4  # target times per trajectory (paper: 1)
     config.train.obs_max = 5
     config.train.learning_rate = 3e-4  # the paper: 1e-4, constant
-    # 'constant' (paper) | 'cosine': decay to final_lr_fraction x lr at train.steps; both after
-    # a linear warm-up over warmup_steps (0 = none).
+    # 'constant' (paper) | 'cosine': decay to final_lr_fraction x lr at train.steps |
+    # 'late_cosine': constant, then that decay over the last third of the run (a config may
+    # set train.decay_fraction); all after a linear warm-up over warmup_steps (0 = none).
     config.train.lr_schedule = "cosine"
     config.train.warmup_steps = 1_000
     config.train.final_lr_fraction = 0.0

@@ -32,9 +32,10 @@ class StepConfig:
 
     learning_rate: Adam's (the peak of the schedule); grad_clip_norm: global-norm clipping
     (0 = off); debug_nan_step >= 0: NaN targets of ``debug_nan_modality`` at that step (tests
-    the non-finite guard). lr_schedule 'constant' (the paper) or 'cosine' (decay to
-    final_lr_fraction x lr at total_steps), after a linear warm-up of warmup_steps (0 = none);
-    total_steps matters only for 'cosine' (else 0, so runs of other lengths share programs).
+    the non-finite guard). lr_schedule 'constant' (the paper), 'cosine' (decay to
+    final_lr_fraction x lr at total_steps) or 'late_cosine' (constant, then that decay over the
+    last decay_fraction of the run), after a linear warm-up of warmup_steps (0 = none);
+    total_steps matters only for the decays (else 0, so runs of other lengths share programs).
     """
 
     learning_rate: float
@@ -45,6 +46,7 @@ class StepConfig:
     warmup_steps: int = 0
     final_lr_fraction: float = 0.0
     total_steps: int = 0
+    decay_fraction: float = 1.0 / 3.0
 
     def __post_init__(self):
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
@@ -57,6 +59,8 @@ class StepConfig:
             raise ValueError(f"warmup_steps must be >= 0: {self.warmup_steps}")
         if not 0.0 <= self.final_lr_fraction <= 1.0:
             raise ValueError(f"final_lr_fraction must be in [0, 1]: {self.final_lr_fraction}")
+        if not 0.0 < self.decay_fraction <= 1.0:
+            raise ValueError(f"decay_fraction must be in (0, 1]: {self.decay_fraction}")
 
     def schedule(self):
         """The optax learning-rate schedule (a float when constant without warm-up)."""
@@ -68,6 +72,7 @@ class StepConfig:
             self.warmup_steps,
             self.total_steps,
             self.final_lr_fraction,
+            self.decay_fraction,
         )
 
 
@@ -121,7 +126,8 @@ def step_config(train: ml_collections.ConfigDict, names: tuple[str, ...]) -> Ste
             lr_schedule=schedule,
             warmup_steps=int(train.get("warmup_steps", 0) or 0),
             final_lr_fraction=float(train.get("final_lr_fraction", 0.0) or 0.0),
-            total_steps=int(train.steps) if schedule == "cosine" else 0,
+            total_steps=int(train.steps) if schedule != "constant" else 0,
+            decay_fraction=float(train.get("decay_fraction", 1.0 / 3.0) or 1.0 / 3.0),
         ),
         prefix="train.",
     )

@@ -61,6 +61,9 @@ def test_exp_mirror_writes_table1_and_figures(workdir, capsys):
     assert len(gate) == 4 and {g["gate"] for g in gate} == {"failed"}
     episodes = read_csv(out / "gate_episodes.csv")  # each own test episode of each seed
     assert len(episodes) == sum(int(g["test_episodes"]) for g in gate)
+    joints = [g for g in gate if g["model"] == "image + joint"]
+    assert all(g["retrieved_joints_executed_right"] != "-" for g in joints)
+    assert {g["retrieved_joints_executed_right"] for g in gate if g not in joints} == {"-"}
     assert sum(e["action_right"] == "True" for e in episodes) == sum(
         int(g["action_right"]) for g in gate
     )

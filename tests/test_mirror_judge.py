@@ -156,6 +156,14 @@ def test_gate_passes_only_what_imagines_its_own_actions():
     assert row["failed_on"] == "executed"
     row = mirror_gate.gate_row("m", 0, actions, thetas, near, dist, mean, lib, None)
     assert row["gate"] == mirror_gate.PASSED and row["executed_action_right"] == "-"
+    # the retrieval baseline's executed joints: counted beside, never a criterion
+    row = mirror_gate.gate_row(
+        "m", 0, actions, thetas, near, dist, mean, lib, executed,
+        episodes=mirror_gate.gate_episodes(
+            actions, thetas, near, dist, mean, lib, executed, retrieved=none
+        ),
+    )  # fmt: skip
+    assert row["gate"] == mirror_gate.PASSED and row["retrieved_joints_executed_right"] == 0
     # per episode: which ones failed, and how
     eps = mirror_gate.gate_episodes(actions, off, near, dist, mean, lib, none)
     assert [e["angle_right"] for e in eps] == [False] * 3 + [True] * 7

@@ -44,10 +44,12 @@ def gate_episodes(
     mean_distances: np.ndarray,
     lib: Library,
     executed: Sequence[Executed] | None,
+    retrieved: Sequence[Executed] | None = None,
 ) -> list[dict]:
     """The gate's verdict on each of N test episodes (the arguments as `gate_row`'s): what the
     image judge and the executed joints make of its prediction, beside the truth, so a failed
-    gate shows which actions and angles the model does not know."""
+    gate shows which actions and angles the model does not know. retrieved: the executed joints
+    of the training trajectories the image judge retrieved (the retrieval baseline), if any."""
     if not len(true_actions):
         raise ValueError("the gate needs at least one test episode")
     informative = execution.informative(distances, mean_distances)
@@ -69,13 +71,17 @@ def gate_episodes(
             "informative": bool(informative[i]),
         }
         if executed is not None:
-            e = executed[i]
-            row["executed_response"] = str(e.response or "none")
-            row["executed_right"] = bool(
-                e.response is not None and e.response.action == execution.repertoire_action(a)
-            )
+            row["executed_response"] = str(executed[i].response or "none")
+            row["executed_right"] = _performs(executed[i], a)
+        if retrieved is not None:
+            row["retrieved_executed_response"] = str(retrieved[i].response or "none")
+            row["retrieved_executed_right"] = _performs(retrieved[i], a)
         out.append(row)
     return out
+
+
+def _performs(e: Executed, action: str) -> bool:
+    return e.response is not None and e.response.action == execution.repertoire_action(action)
 
 
 def gate_row(
@@ -108,6 +114,7 @@ def gate_row(
     if executed is not None:
         counts["executed"] = sum(e["executed_right"] for e in episodes)
     failed = [k for k, c in counts.items() if c < GATE[k] * n - 1e-9]
+    retrieved = [e["retrieved_executed_right"] for e in episodes if "retrieved_executed_right" in e]
     return {
         "model": label,
         "seed": seed,
@@ -115,6 +122,8 @@ def gate_row(
         "action_right": counts["action"],
         "angle_within_30deg": counts["angle"],
         "executed_action_right": counts.get("executed", "-"),
+        # not a criterion: the same judge on the retrieved training trajectories' joints
+        "retrieved_joints_executed_right": sum(retrieved) if retrieved else "-",
         "informative": counts["informative"],
         "gate": FAILED if failed else PASSED,
         "failed_on": ", ".join(failed) if failed else "-",
@@ -126,8 +135,10 @@ def gate_curve_row(step: int, row: dict) -> dict:
     steps)."""
     n = row["test_episodes"]
     out = {"step": int(step), "model": row["model"], "seed": row["seed"]}
-    for key in ("action_right", "angle_within_30deg", "executed_action_right", "informative"):
-        v = row[key]
+    keys = ("action_right", "angle_within_30deg", "executed_action_right", "informative",
+            "retrieved_joints_executed_right")  # fmt: skip
+    for key in keys:
+        v = row.get(key, "-")
         out[key] = v if v == "-" else f"{v}/{n}"
     out["gate"] = row["gate"]
     return out

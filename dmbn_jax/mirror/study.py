@@ -639,6 +639,7 @@ class Context:
     mean_calib: np.ndarray
     chance: tuple[dict, ...]
     options: Options
+    lib_joints: np.ndarray | None = None  # [N, T, 7] the library's joints, held past each end
 
 
 def make_context(
@@ -658,10 +659,24 @@ def make_context(
     d_obs = mean_distances(dataset, specs, train_split, lib, lengths) if lengths else np.zeros(0)
     d_cal = mean_distances(dataset, specs, train_split, lib, calib.data.lengths)
     chance = tuple(mirror_chance.chance_rates(o.expected) for o in observations)
+    joints = None
+    if "joint" in specs:
+        data, _ = load_trajectories(dataset, train_split, {"joint": specs["joint"]})
+        joints = hold_last(np.asarray(data.arrays["joint"]), np.asarray(data.lengths))
     return Context(
         dataset, specs, train_split, lib, calib, executor, observations, d_obs, d_cal, chance,
-        options,
+        options, joints,
     )  # fmt: skip
+
+
+def retrieved_joints(ctx: Context, nearest: np.ndarray, steps: int) -> np.ndarray:
+    """[N, steps, 7]: the joints of library trajectories `nearest`, cut or held to `steps`."""
+    if ctx.lib_joints is None:
+        raise ValueError("the study's context has no joints")
+    j = ctx.lib_joints[np.asarray(nearest, np.int64)]
+    if j.shape[1] >= steps:
+        return j[:, :steps]
+    return np.concatenate([j, np.repeat(j[:, -1:], steps - j.shape[1], axis=1)], axis=1)
 
 
 def gate_unit(
@@ -676,7 +691,11 @@ def gate_unit(
             f"{ctx.specs['image'].shape}"
         )
     cal = calibrate(model, ctx.calib, ctx.lib, ctx.options.chunk)
-    executed = None if cal.joints is None else ctx.executor.run(cal.joints)
+    executed = retrieved = None
+    if cal.joints is not None:
+        executed = ctx.executor.run(cal.joints)
+        # the baseline: the joints of the training trajectory the image judge retrieved
+        retrieved = ctx.executor.run(retrieved_joints(ctx, cal.nearest, cal.joints.shape[1]))
     idx = ctx.calib.indices
     args = (
         [ctx.dataset.actions[int(e)] for e in idx],
@@ -687,7 +706,7 @@ def gate_unit(
         ctx.lib,
         executed,
     )
-    episodes = mirror_gate.gate_episodes(*args)
+    episodes = mirror_gate.gate_episodes(*args, retrieved=retrieved)
     gate = mirror_gate.gate_row(LABELS[kind], seed, *args, episodes=episodes)
     labelled = [
         {"model": LABELS[kind], "seed": seed} | e | {"episode": int(idx[e["episode"]])}

@@ -25,6 +25,7 @@ from absl import flags
 from dmbn_jax.analysis.models import Model, Trainable, load_model, model_kind
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, load_dataset
+from dmbn_jax.training import checkpoint as ckpt_lib
 from experiments import datasets, runtime_flags, trainers
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -186,6 +187,15 @@ def train_final(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -
     result = trainers.train(config, workdir)
     kind = model_kind(config)
     return Model(kind, config, jax.device_get(result.state.params), pathlib.Path(workdir))
+
+
+def model_config(common: Common, kind: str, dataset: Dataset) -> ml_collections.ConfigDict:
+    """The config of the run ``get_model`` returns (the given run's, else the one trained
+    here), read before any training."""
+    workdir = given_workdir(common, kind)
+    if workdir is not None:
+        return ckpt_lib.load_config(workdir)
+    return run_config(common, kind, source=str(dataset.path))
 
 
 def get_model(common: Common, kind: str, dataset: Dataset) -> Model:

@@ -12,12 +12,22 @@ Without trained runs it trains a DMBN and an MVAE on the data's training split (
 
 Writes <workdir>/results/horizon/{by_step,overall,summary}.{csv,md}, horizon.png, info.json and
 prints the summary. Shared flags: experiments/cli.py.
+
+As shards (dmbn_jax/io/shards.py; one per model kind, which trains or restores its run and scores
+it, the DMBN's shard the retrieval baselines too; files <workdir>/horizon/shards/):
+
+python -m experiments.exp_horizon --workdir=W --shard=0/2   # the DMBN's shard (1/2: the MVAE's)
+python -m experiments.exp_horizon --workdir=W --list        # the shards and their state
+python -m experiments.exp_horizon --workdir=W --merge       # the tables, from any shards
+
+Without --shard / --merge the command runs every shard in this process, then merges (a rerun
+skips the finished shards). docs/results/sweep_shards.md gives a SLURM array and GPU calls.
 """
 
 from absl import app, flags
 
 from dmbn_jax.analysis import horizon
-from experiments import cli, console, entry
+from experiments import cli, console, entry, shard_flags
 
 _CONDITION = flags.DEFINE_string(
     "condition", "all", "Observed at the conditioning step: 'all' or one modality (e.g. image)."
@@ -35,13 +45,20 @@ def main(argv: list[str]) -> None:
         **cli.eval_options(), condition=_CONDITION.value, metric=_METRIC.value
     )
     common = cli.common_from_flags()
-    with cli.results_dir(common, horizon.NAME) as out:
+    shard_flags.checked_part()  # a bad --shard fails here, before any work
+
+    def plan() -> horizon.Plan:
         kinds = ("dmbn", "mvae")
         dataset = cli.resolve_dataset(common, kinds, (options.split_or(horizon.SPLIT),))
-        models = [cli.get_model(common, k, dataset) for k in kinds]
-        table = horizon.run(models, dataset, options, out)
-    print(table)
-    print(f"results in {out.final}")
+        configs = {k: cli.model_config(common, k, dataset) for k in kinds}
+
+        def get(kind: str):
+            return cli.get_model(common, kind, dataset)
+
+        root = common.workdir / horizon.NAME
+        return horizon.prepare(configs, get, dataset, options, root, common.checkpoint)
+
+    shard_flags.run_sweep("exp_horizon", horizon, common, plan)
 
 
 if __name__ == "__main__":

@@ -72,34 +72,14 @@ def main(argv: list[str]) -> None:
     cli.refuse_given_runs(
         common, "exp_missing_modality", ("dmbn", "mvae"), "trains one run per size and seed"
     )
-    if shard_flags.MERGE.value and (shard_flags.LIST.value or shard_flags.given()):
-        raise ValueError("--merge runs no shard: give it without --shard / --list")
-    index, count = shard_flags.part()  # a bad --shard fails here, before any work
-    if shard_flags.LIST.value or shard_flags.given():
+    shard_flags.checked_part()  # a bad --shard fails here, before any work
+
+    def plan() -> missing_modality.Sweep:
         dataset = cli.resolve_dataset(common)
-        plan = _plan(common, options, dataset)
-        if shard_flags.LIST.value:
-            shard_flags.print_list(plan.root, missing_modality.study_shards(plan))
-            return
-        status = missing_modality.run_shards(plan, index, count)
-        done = sum(v == "done" for v in status.values())
-        print(f"exp_missing_modality: {done} of {len(status)} shards run here, "
-              f"{len(status) - done} skipped")  # fmt: skip
-        return
-    with cli.results_dir(common, missing_modality.NAME) as out:
-        plan = _plan(common, options, cli.resolve_dataset(common))
-        if not shard_flags.MERGE.value:
-            missing_modality.run_shards(plan)
-        table, missing = missing_modality.merge(plan, out)
-    print(table)
-    if missing:
-        print(f"exp_missing_modality: {len(missing)} shards missing: {', '.join(missing)}")
-    print(f"results in {out.final}")
+        trainable = cli.trainable(common, options.trained, dataset, missing_modality.RUNS)
+        return missing_modality.prepare(trainable, dataset, options)
 
-
-def _plan(common, options, dataset) -> missing_modality.Sweep:
-    trainable = cli.trainable(common, options.trained, dataset, missing_modality.RUNS)
-    return missing_modality.prepare(trainable, dataset, options)
+    shard_flags.run_sweep("exp_missing_modality", missing_modality, common, plan)
 
 
 if __name__ == "__main__":

@@ -16,8 +16,6 @@ points' trainer (``Trainable``).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import pathlib
 import time
 from collections.abc import Mapping, Sequence
@@ -25,7 +23,7 @@ from collections.abc import Mapping, Sequence
 import ml_collections
 import numpy as np
 
-from dmbn_jax.analysis import metrics
+from dmbn_jax.analysis import metrics, sweep_shards
 from dmbn_jax.analysis.comparison import RETRIEVAL_KINDS, retrieval_models
 from dmbn_jax.analysis.eval_sets import (
     IMAGE_ONLY,
@@ -182,24 +180,17 @@ def prepare(trainable: Trainable, dataset: Dataset, options: Options) -> Sweep:
 
 
 def fingerprint(sweep: Sweep) -> str:
-    """A short hash of what every shard's rows depend on but its name does not say (configs,
-    data, evaluation): shard files of another sweep in the same folder are refused. Machine
-    paths are left out (the data by its episodes' actions and splits), so that shards of
-    machines with other folders merge."""
-    o, d = sweep.options, sweep.dataset
-    configs = {k: c.to_dict() for k, c in sweep.configs.items()}
-    for c in configs.values():
-        c["data"].pop("source", None)
-    parts = {
-        "configs": configs,
-        "data": {"actions": list(d.actions), "splits": {k: list(v) for k, v in d.splits.items()}},
-        "split": sweep.split,
-        "max_episodes": o.max_episodes,
-        "chunk_episodes": o.chunk_episodes,
-        "retrieval": list(o.retrieval),
-    }
-    text = json.dumps(parts, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:12]
+    """The hash of the sweep's configs, data and evaluation (sweep_shards.fingerprint): shard
+    files of another sweep in the same folder are refused."""
+    o = sweep.options
+    return sweep_shards.fingerprint(
+        sweep.configs,
+        sweep.dataset,
+        split=sweep.split,
+        max_episodes=o.max_episodes,
+        chunk_episodes=o.chunk_episodes,
+        retrieval=list(o.retrieval),
+    )
 
 
 def study_shards(sweep: Sweep) -> list[Shard]:

@@ -16,8 +16,10 @@ exist and names the missing ones.
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -26,6 +28,8 @@ import socket
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
+
+import numpy as np
 
 from dmbn_jax.io import locks
 from dmbn_jax.io.atomic import write_json_atomic
@@ -46,6 +50,25 @@ class Shard:
         ok = self.name and all(c.isalnum() or c in "_-." for c in self.name)
         if not ok or self.name.startswith("."):
             raise ValueError(f"a shard name must be letters, digits, '_-.': {self.name!r}")
+
+
+def fingerprint(parts: Mapping[str, Any]) -> str:
+    """A short hash of what a study's shard results depend on (put in every shard's spec, so
+    that shard files of another config are refused)."""
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def pack_array(array: np.ndarray) -> dict:
+    """A numpy array as JSON, exactly: {"dtype", "shape", "base64"} of its bytes."""
+    a = np.ascontiguousarray(array)
+    raw = base64.b64encode(a.tobytes()).decode("ascii")
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "base64": raw}
+
+
+def unpack_array(packed: Mapping[str, Any]) -> np.ndarray:
+    raw = base64.b64decode(packed["base64"])
+    return np.frombuffer(raw, np.dtype(packed["dtype"])).reshape(packed["shape"]).copy()
 
 
 def parse_part(text: str) -> tuple[int, int]:

@@ -7,8 +7,9 @@ python -m experiments.exp_long_term --workdir=runs/exp_tiny \
 Writes <workdir>/results/long_term/{errors.csv,errors.md,episode_*.png,info.json} and prints the
 table. Shared flags: experiments/cli.py.
 
-As shards (dmbn_jax/io/shards.py): the study trains one DMBN, so it is one shard ('dmbn': train or
-restore, score it and the retrieval baselines, keep the drawn frames; <workdir>/long_term/shards/):
+As shards (dmbn_jax/io/shards.py): the study trains one DMBN, so it is one shard (dmbn-e<drawn
+episodes>-f<frames>: train or restore the run, score it and the retrieval baselines, keep the
+drawn frames; <workdir>/long_term/shards/):
 
 python -m experiments.exp_long_term --workdir=W --shard=0/1   # the shard, no results folder
 python -m experiments.exp_long_term --workdir=W --list        # its state

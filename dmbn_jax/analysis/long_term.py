@@ -106,19 +106,22 @@ def prepare(
 
 
 def study_shards(plan: Plan) -> list[Shard]:
-    """One shard: the study trains one DMBN (it scores the retrieval baselines too)."""
+    """One shard: the study trains one DMBN (its shard scores the retrieval baselines too). The
+    episodes drawn and their frames are in its name, not its hash: a rerun asking for other
+    figures runs a new shard on the same run (restored, not trained again)."""
     o = plan.options
     key = sweep_shards.fingerprint(
         {"dmbn": plan.config},
         plan.dataset,
         split=plan.split,
-        shown=list(plan.shown),
-        num_frames=o.num_frames,
         max_episodes=o.max_episodes,
         chunk_episodes=o.chunk_episodes,
         checkpoint=plan.checkpoint,
     )
-    return [Shard("dmbn", {"kind": "dmbn", "config": key})]
+    shown = list(plan.shown)
+    name = f"dmbn-e{'.'.join(map(str, shown))}-f{o.num_frames}"
+    spec = {"kind": "dmbn", "episodes": shown, "num_frames": o.num_frames, "config": key}
+    return [Shard(name, spec)]
 
 
 def score(plan: Plan, shard: Shard) -> dict:
@@ -169,9 +172,9 @@ def compose(
     plan: Plan, results: Mapping[str, Mapping], out: ResultsDir, missing: Sequence[str] = ()
 ) -> str:
     """The table, figures and info from the shard's result; returns the Markdown table."""
-    if "dmbn" not in results:
+    if not results:
         raise ValueError("no finished shard with rows to merge")
-    result = results["dmbn"]
+    (result,) = results.values()
     md_rows = result["md_rows"]
     columns = list(dict.fromkeys(k for r in md_rows for k in r))
     md_rows = [{c: r.get(c, "–") for c in columns} for r in md_rows]

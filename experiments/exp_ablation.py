@@ -18,12 +18,22 @@ Trains every variant of config.ablation (experiments/configs/ablation.py) under
 image just before contact, and writes <workdir>/results/ablation/{ablation.csv,ablation.md,
 info.json}: val and test errors beside pixel-NN and latent-NN retrieval and the training mean.
 Shared flags: experiments/cli.py.
+
+As shards (dmbn_jax/io/shards.py; one per variant, named by it, which trains and scores it, the
+recipe's shard the retrieval baselines and the training mean too; <workdir>/ablation/shards/):
+
+python -m experiments.exp_ablation --config=...:paper --workdir=W --shard=0/3   # every 3rd
+python -m experiments.exp_ablation --config=...:paper --workdir=W --list        # their state
+python -m experiments.exp_ablation --config=...:paper --workdir=W --merge       # the table
+
+Without --shard / --merge the command runs every shard in this process, then merges (a rerun
+skips the finished shards). docs/results/sweep_shards.md gives a SLURM array and GPU calls.
 """
 
 from absl import app, flags
 
 from dmbn_jax.analysis import ablation
-from experiments import cli, console, entry
+from experiments import cli, console, entry, shard_flags
 
 _VARIANTS = flags.DEFINE_list("variants", [], "Variants to train (default: the config's).")
 
@@ -39,15 +49,17 @@ def main(argv: list[str]) -> None:
     cli.refuse_given_runs(common, "exp_ablation", ("dmbn", "mvae"), "trains its variants")
     if "ablation" not in common.config:
         raise ValueError("--config has no 'ablation' section (use configs/experiments.py)")
+    shard_flags.checked_part()  # a bad --shard fails here, before any work
     variants = common.config.ablation
-    with cli.results_dir(common, ablation.NAME) as out:
+
+    def plan() -> ablation.Plan:
         dataset = cli.resolve_dataset(common)
         trainable = cli.trainable(common, ("dmbn",), dataset, ablation.RUNS)
         if common.train_steps is None and int(variants.get("train_steps", 0)) > 0:
             trainable.configs["dmbn"].train.steps = int(variants.train_steps)
-        table = ablation.run(trainable, variants, dataset, options, out)
-    print(table)
-    print(f"results in {out.final}")
+        return ablation.prepare(trainable, variants, dataset, options, common.checkpoint)
+
+    shard_flags.run_sweep("exp_ablation", ablation, common, plan)
 
 
 if __name__ == "__main__":

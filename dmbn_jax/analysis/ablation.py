@@ -13,18 +13,23 @@ prediction: the level a collapsed model sits at). Columns: validation and test M
 the row beats pixel-NN, and whether a variant sits at the constant level on validation.
 Choose on validation; the test columns are reported, never used to choose.
 Outputs under ``<workdir>/results/ablation/``: ``ablation.csv/.md``, ``info.json``.
+
+As shards (dmbn_jax/io/shards.py; dmbn_jax/analysis/sweep_shards.py): one per variant (its
+training and its per-episode errors; the recipe's also the retrieval baselines' and the training
+mean's), files ``<workdir>/ablation/shards/``; ``merge`` makes the table from them.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+import pathlib
+from collections.abc import Mapping, Sequence
 
 import ml_collections
 import numpy as np
 
-from dmbn_jax.analysis import metrics
+from dmbn_jax.analysis import metrics, sweep_shards
 from dmbn_jax.analysis.comparison import retrieval_models
 from dmbn_jax.analysis.eval_sets import (
     IMAGE_ONLY,
@@ -37,6 +42,9 @@ from dmbn_jax.analysis.eval_sets import (
 from dmbn_jax.analysis.models import Model, Trainable
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset
+from dmbn_jax.io import shards
+from dmbn_jax.io.shards import Shard
+from dmbn_jax.model.modalities import modality_specs_from_config
 from dmbn_jax.training.evaluate import constant_prediction_errors
 from dmbn_jax.training.input_pipeline import load_trajectories
 
@@ -111,15 +119,37 @@ def _episode_errors(model: Model, ev: EvalSet, chunk: int) -> dict[str, np.ndarr
     return {k: err.per_episode(k) for k in KEYS}
 
 
-def run(
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A checked ablation: the variants' configs in table order ('recipe' first), the trainer,
+    the data, options, splits; runs and shard files under ``root`` (``trainable.runs_dir``)."""
+
+    trainable: Trainable
+    ablation: ml_collections.ConfigDict
+    configs: Mapping[str, ml_collections.ConfigDict]
+    dataset: Dataset
+    options: Options
+    split: str
+    checkpoint: str = "best"
+
+    @property
+    def root(self) -> pathlib.Path:
+        return pathlib.Path(self.trainable.runs_dir)
+
+    @property
+    def base(self) -> ml_collections.ConfigDict:
+        return self.trainable.configs["dmbn"]
+
+
+def prepare(
     trainable: Trainable,
     ablation: ml_collections.ConfigDict,
     dataset: Dataset,
     options: Options,
-    out: ResultsDir,
-) -> str:
-    """Train the variants of ``ablation`` (overrides of ``trainable.configs['dmbn']``, or reuse
-    them), evaluate on val and test, write the table to ``out``; returns its Markdown."""
+    checkpoint: str = "best",
+) -> Plan:
+    """The variants of ``ablation`` (overrides of ``trainable.configs['dmbn']``), checked before
+    any training."""
     split = options.split_or("test")
     base = trainable.configs["dmbn"]
     names = selected_variants(ablation, base, options.variants)
@@ -127,35 +157,124 @@ def run(
         if s not in dataset.splits:
             raise ValueError(f"{dataset.path} has no split {s!r}: {sorted(dataset.splits)}")
     configs = {n: apply_overrides(base, ablation.overrides[n]) for n in names}
-    models = {n: trainable.train(c, trainable.runs_dir / n) for n, c in configs.items()}
-    specs = models["recipe"].specs
-    sets = {
-        s: load_eval_set(dataset, name, specs, base.eval, options.max_episodes)
-        for s, name in (("val", base.data.eval_split), ("test", split))
-    }
-    train, _ = load_trajectories(dataset, base.data.train_split, specs)
-    constant = {s: _constant_levels(train, ev, specs) for s, ev in sets.items()}
-    baselines = retrieval_models(dataset, base.data.train_split, models["recipe"])
+    return Plan(trainable, ablation, configs, dataset, options, split, checkpoint)
+
+
+def study_shards(plan: Plan) -> list[Shard]:
+    """One shard per variant (a training each); the recipe's also scores the retrieval
+    baselines (latent-NN: the recipe's encodings) and the training mean. Each spec hashes its
+    own variant's config only: asking for more variants later keeps the finished shards."""
+    o, base = plan.options, plan.base
+    out = []
+    for name, config in plan.configs.items():
+        key = sweep_shards.fingerprint(
+            {name: config},
+            plan.dataset,
+            splits=[base.data.train_split, base.data.eval_split, plan.split],
+            max_episodes=o.max_episodes,
+            chunk_episodes=o.chunk_episodes,
+            checkpoint=plan.checkpoint,
+        )
+        out.append(Shard(name, {"variant": name, "config": key}))
+    return out
+
+
+class Worker:
+    """Runs one variant's shard (``__call__`` -> {"errors": {label: {set: {key: per-episode
+    errors}}}, and for the recipe "constant"}); the evaluation sets are loaded once per
+    process."""
+
+    def __init__(self, plan: Plan):
+        self.plan = plan
+        self._sets: dict[str, EvalSet] = {}
+
+    def sets(self) -> dict[str, EvalSet]:
+        if not self._sets:
+            p, base = self.plan, self.plan.base
+            specs = modality_specs_from_config(p.configs["recipe"].model)
+            for s, name in (("val", base.data.eval_split), ("test", p.split)):
+                self._sets[s] = load_eval_set(
+                    p.dataset, name, specs, base.eval, p.options.max_episodes
+                )
+        return self._sets
+
+    def __call__(self, shard: Shard) -> dict:
+        p, base = self.plan, self.plan.base
+        name = shard.spec["variant"]
+        model = p.trainable.train(p.configs[name], p.root / name)
+        models = [(name, model)]
+        result: dict = {}
+        if name == "recipe":
+            baselines = retrieval_models(p.dataset, base.data.train_split, model)
+            models += [(b.label, b) for b in baselines]
+            train, _ = load_trajectories(p.dataset, base.data.train_split, model.specs)
+            result["constant"] = {
+                s: _constant_levels(train, ev, model.specs) for s, ev in self.sets().items()
+            }
+        chunk = p.options.chunk_episodes
+        result["errors"] = {
+            label: {
+                s: {k: v.tolist() for k, v in _episode_errors(m, ev, chunk).items()}
+                for s, ev in self.sets().items()
+            }
+            for label, m in models
+        }
+        return result
+
+
+def compose(
+    plan: Plan, results: Mapping[str, Mapping], out: ResultsDir, missing: Sequence[str] = ()
+) -> str:
+    """The table and info from shard results (variant -> a shard file's result), rows in the
+    one-process order (the variants, the retrieval baselines, the training mean); returns the
+    table's Markdown. The recipe's shard is needed (the baselines and wins are in it)."""
+    if "recipe" not in results:
+        raise ValueError("the recipe's shard (retrieval baselines, training mean) is not finished")
+    trained = [n for n in plan.configs if n in results]
     errors = {
-        label: {s: _episode_errors(m, ev, options.chunk_episodes) for s, ev in sets.items()}
-        for label, m in [*models.items(), *((b.label, b) for b in baselines)]
+        label: {s: {k: np.asarray(v) for k, v in per.items()} for s, per in err.items()}
+        for n in trained
+        for label, err in results[n]["errors"].items()
     }
-    rows = _rows(errors, ablation, set(models), constant)
+    order = [*trained, *(label for label in results["recipe"]["errors"] if label != "recipe")]
+    errors = {label: errors[label] for label in order}
+    rows = _rows(errors, plan.ablation, set(trained), results["recipe"]["constant"])
     md = out.write_table("ablation", rows, md_rows=_markdown(rows))
+    base = plan.base
     out.write_json(
         "info.json",
         {
             "experiment": "ablation of the DMBN recipe",
-            "dataset": str(dataset.path),
-            "splits": {"val": base.data.eval_split, "test": split},
+            "dataset": str(plan.dataset.path),
+            "splits": {"val": base.data.eval_split, "test": plan.split},
             "condition": "image only, one step just before contact",
-            "variants": {n: list(ablation.overrides[n]) for n in names},
-            "runs_dir": str(trainable.runs_dir),
-            "steps": {n: int(c.train.steps) for n, c in configs.items()},
+            "variants": {n: list(plan.ablation.overrides[n]) for n in plan.configs},
+            "runs_dir": str(plan.root),
+            "steps": {n: int(c.train.steps) for n, c in plan.configs.items()},
             "units": "image MSE per pixel value in [0, 1]; joint MSE per value (rad)",
+            "shards_missing": list(missing),
         },
     )
     return md
+
+
+def run_shards(plan: Plan, index: int = 0, count: int = 1) -> dict[str, str]:
+    """Run the index-th of count parts of the ablation's shards (files under <root>/shards)."""
+    mine = shards.part(study_shards(plan), index, count)
+    return shards.run_shards(plan.root, mine, Worker(plan))
+
+
+def merge(plan: Plan, out: ResultsDir) -> tuple[str, list[str]]:
+    """(table Markdown, names of the missing shards) from the finished shard files."""
+    found, missing = shards.read_shards(plan.root, study_shards(plan))
+    results = {name: data["result"] for name, data in found.items()}
+    return compose(plan, results, out, missing), missing
+
+
+def run(plan: Plan, out: ResultsDir) -> str:
+    """Every shard in this process (a rerun skips finished ones), then the merge."""
+    run_shards(plan)
+    return merge(plan, out)[0]
 
 
 def _constant_levels(train, ev: EvalSet, specs) -> dict[str, float]:

@@ -115,19 +115,22 @@ def prepare(
 
 
 def study_shards(plan: Plan) -> list[Shard]:
-    """One shard per model kind: it trains (or restores) its run and scores it; the DMBN's
-    shard also scores the retrieval baselines over its training split."""
+    """One shard per model kind, '<kind>-<condition>': it trains (or restores) its run and
+    scores it; the DMBN's shard also scores the retrieval baselines over its training split.
+    The condition is in the name, not the hash: a rerun with another one scores the same runs."""
     o = plan.options
     key = sweep_shards.fingerprint(
         plan.configs,
         plan.dataset,
         split=plan.split,
-        condition=o.condition,
         max_episodes=o.max_episodes,
         chunk_episodes=o.chunk_episodes,
         checkpoint=plan.checkpoint,
     )
-    return [Shard(kind, {"kind": kind, "config": key}) for kind in plan.configs]
+    return [
+        Shard(f"{kind}-{o.condition}", {"kind": kind, "condition": o.condition, "config": key})
+        for kind in plan.configs
+    ]
 
 
 def score(plan: Plan, shard: Shard) -> dict:
@@ -190,9 +193,9 @@ def _curves(by_step: list[dict], metric: str) -> dict:
 def compose(
     plan: Plan, results: Mapping[str, Mapping], out: ResultsDir, missing: Sequence[str] = ()
 ) -> str:
-    """The study's tables, figure and info from shard results (kind -> a shard file's result),
+    """The study's tables, figure and info from shard results (shard name -> a shard file's result),
     rows in the one-process order (the kinds, then retrieval); returns the summary Markdown."""
-    units = [results[k] for k in plan.configs if k in results]
+    units = [results[s.name] for s in study_shards(plan) if s.name in results]
     if not units:
         raise ValueError("no finished shard with rows to merge")
     models = {label: m for u in units for label, m in u["models"].items()}

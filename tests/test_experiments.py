@@ -8,6 +8,8 @@ folder) lets the many short trainings share compiled steps.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import pathlib
 import shutil
@@ -138,6 +140,30 @@ def test_long_term_writes_and_matches_training_eval(tmp_path, dataset_dir, runs,
     assert [p.name for p in out.glob("*.png")] == ["episode_0009_grasp.png"]
 
 
+def test_long_term_shard_merges_to_the_one_process_study(tmp_path, dataset_dir, runs, capsys):
+    """5.1 is one shard (one DMBN): run as two parts (--shard=0/2 runs it, 1/2 nothing), then
+    --merge: the one-process table, info and figures byte for byte."""
+    from experiments import exp_long_term
+
+    def study(workdir, **flag_values):
+        kwargs = dict(dmbn_workdir=str(runs["dmbn"]), data=dataset_dir, num_frames=4)
+        run_command(exp_long_term, workdir=str(workdir), **kwargs, **flag_values)
+
+    study(tmp_path / "one")
+    for part in ("0/2", "1/2"):
+        study(tmp_path / "parts", shard=part)
+    assert "0 of 0 shards run here" in capsys.readouterr().out
+    study(tmp_path / "parts", merge=True)  # the shard file and the data (the true frames)
+    assert "pixel-NN" in capsys.readouterr().out
+    one, merged = (results(tmp_path / w, "long_term") for w in ("one", "parts"))
+    figures = sorted(p.name for p in one.glob("*.png"))
+    assert figures == ["episode_0008_push.png", "episode_0009_grasp.png"]
+    assert sorted(p.name for p in merged.glob("*.png")) == figures
+    assert_same_results(one, merged, ["errors.csv", "errors.md", *figures])
+    shards_dir = tmp_path / "parts" / "long_term" / "shards"
+    assert [p.name for p in shards_dir.glob("*.json")] == ["dmbn-e1.0-f4.json"]  # grasp, push
+
+
 def test_train_summary_has_the_retrieval_rows(runs):
     from dmbn_jax.analysis.comparison import validation_summary
     from dmbn_jax.analysis.models import load_model
@@ -154,12 +180,21 @@ def test_train_summary_has_the_retrieval_rows(runs):
     assert "image_mse < pixel-NN" in md.splitlines()[0]
 
 
-def test_horizon_trains_and_compares(tmp_path, dataset_dir, runs):
-    from dmbn_jax.data import load_dataset
+@pytest.fixture(scope="module")
+def horizon_run(tmp_path_factory, dataset_dir) -> pathlib.Path:
+    """The workdir of the 5.3 study run in one process (no trained runs given: it trains both
+    into <workdir>/{dmbn,mvae})."""
     from experiments import exp_horizon
 
-    # No trained runs given: the command trains both into <workdir>/{dmbn,mvae}.
-    run_command(exp_horizon, workdir=str(tmp_path), data=dataset_dir)
+    workdir = tmp_path_factory.mktemp("horizon")
+    run_command(exp_horizon, workdir=str(workdir), data=dataset_dir)
+    return workdir
+
+
+def test_horizon_trains_and_compares(horizon_run, dataset_dir):
+    from dmbn_jax.data import load_dataset
+
+    tmp_path = horizon_run
     for kind in ("dmbn", "mvae"):
         assert (tmp_path / kind / "checkpoints").is_dir()
     out = results(tmp_path, "horizon")
@@ -199,6 +234,47 @@ def test_horizon_trains_and_compares(tmp_path, dataset_dir, runs):
         for m in ("DMBN", "MVAE", "pixel-NN", "latent-NN")
         for n, k in (("image", "mse"), ("image", "mae_255"), ("joint", "mse"), ("joint", "mae"))
     }
+
+
+def assert_same_results(one: pathlib.Path, merged: pathlib.Path, tables, paths=()) -> dict:
+    """The merged results equal the one-process ones: ``tables`` byte for byte, info.json but
+    for the keys ``paths`` (the runs' folders) and its empty 'shards_missing'; returns the
+    merged info."""
+    for name in tables:
+        assert (merged / name).read_bytes() == (one / name).read_bytes(), name
+    info = [json.loads((d / "info.json").read_text()) for d in (one, merged)]
+    for i in info:
+        for key in paths:
+            i.pop(key)
+    assert info[0] == info[1] and info[1]["shards_missing"] == []
+    return info[1]
+
+
+def test_horizon_shards_merge_to_the_one_process_study(tmp_path, dataset_dir, horizon_run, capsys):
+    """5.3 as two parts (--shard=0/2: the DMBN with the retrieval baselines, --shard=1/2: the
+    MVAE), then --merge: the one-process study's tables byte for byte."""
+    from experiments import exp_horizon
+
+    def study(**flag_values):
+        run_command(exp_horizon, workdir=str(tmp_path), data=dataset_dir, **flag_values)
+
+    study(shard="0/2")
+    assert not (tmp_path / "results").exists() and not (tmp_path / "mvae").exists()
+    capsys.readouterr()
+    study(list=True)
+    assert capsys.readouterr().out.splitlines() == ["dmbn-all: finished", "mvae-all: missing"]
+    study(shard="1/2")
+    capsys.readouterr()
+    study(merge=True)
+    printed = capsys.readouterr().out
+    assert "pixel-NN" in printed and "MVAE" in printed  # retrieval and MVAE beside DMBN
+    tables = [f"{t}.{e}" for t in ("by_step", "overall", "summary") for e in ("csv", "md")]
+    one, merged = (results(w, "horizon") for w in (horizon_run, tmp_path))
+    assert_same_results(one, merged, tables, paths=("models",))
+    study(condition="image", shard="0/2")  # another condition: a new shard on the same run
+    assert (tmp_path / "horizon" / "shards" / "dmbn-image.json").is_file()
+    with pytest.raises(ValueError, match="of another study"):
+        study(train_steps=4, shard="0/2")
 
 
 @pytest.fixture(scope="module")
@@ -340,27 +416,66 @@ def test_missing_modality_sweep_from_config_or_flags():
     assert (min(small.sizes), max(small.sizes)) == (10, 80)  # the paper's range, kept
 
 
-def test_ablation_table(tmp_path, dataset_dir, capsys):
+ABLATION_VARIANTS = ["std_authors", "targets_all", "loss_sum"]
+
+
+@pytest.fixture(scope="module")
+def ablation_run(tmp_path_factory, dataset_dir) -> tuple[pathlib.Path, str]:
+    """(workdir, printed output) of the tiny ablation run in one process."""
     from experiments import exp_ablation
 
+    workdir = tmp_path_factory.mktemp("ablation")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        run_command(
+            exp_ablation, variants=ABLATION_VARIANTS, workdir=str(workdir), data=dataset_dir
+        )
+    return workdir, printed.getvalue()
+
+
+def test_ablation_table(ablation_run, dataset_dir):
+    from experiments import exp_ablation
+
+    tmp_path, printed = ablation_run
     kwargs = dict(workdir=str(tmp_path), data=dataset_dir)
     # targets_all is the recipe's own setting: left out (no run, no row)
-    run_command(exp_ablation, variants=["std_authors", "targets_all", "loss_sum"], **kwargs)
     out = results(tmp_path, "ablation")
     rows = read_csv(out / "ablation.csv")
     names = [r["variant"] for r in rows]
     assert names == ["recipe", "std_authors", "pixel-NN", "latent-NN", "training mean"]
-    assert sorted(p.name for p in (tmp_path / "ablation").iterdir()) == ["recipe", "std_authors"]
+    runs = sorted(p.name for p in (tmp_path / "ablation").iterdir())
+    assert runs == ["recipe", "shards", "std_authors"]  # the runs, and the shard files
     for r in rows:
         for col in ("val image", "val joint", "test image", "test joint"):
             assert np.isfinite(float(r[col])), (r["variant"], col)
     assert rows[0]["test image < pixel-NN"] in {"0", "1", "2"}
-    printed = capsys.readouterr().out
     assert "pixel-NN" in printed and "latent-NN" in printed and "training mean" in printed
     info = json.loads((out / "info.json").read_text())
     assert info["variants"]["std_authors"] == ['model.std_param="authors"']
     with pytest.raises(ValueError, match="unknown variants"):
         run_command(exp_ablation, variants=["nope"], overwrite=True, **kwargs)
+
+
+def test_ablation_shards_merge_to_the_one_process_table(tmp_path, dataset_dir, ablation_run):
+    """The ablation as two parts (--shard=0/2: the recipe with the baselines and the training
+    mean, --shard=1/2: std_authors), then --merge: the one-process table byte for byte; asking
+    for fewer variants later reuses the finished shards."""
+    from experiments import exp_ablation
+
+    def study(**flag_values):
+        run_command(exp_ablation, workdir=str(tmp_path), data=dataset_dir, **flag_values)
+
+    study(variants=ABLATION_VARIANTS, shard="0/2")
+    assert not (tmp_path / "results").exists()
+    with pytest.raises(ValueError, match="recipe's shard"):  # the baselines' rows are in it
+        run_command(exp_ablation, workdir=str(tmp_path / "w"), data=dataset_dir, merge=True)
+    study(variants=ABLATION_VARIANTS, shard="1/2")
+    study(variants=ABLATION_VARIANTS, merge=True)
+    one, merged = (results(w, "ablation") for w in (ablation_run[0], tmp_path))
+    assert_same_results(one, merged, ("ablation.csv", "ablation.md"), paths=("runs_dir",))
+    study(variants=["recipe"], merge=True, overwrite=True)  # the recipe's shard alone
+    rows = read_csv(merged / "ablation.csv")
+    assert [r["variant"] for r in rows] == ["recipe", "pixel-NN", "latent-NN", "training mean"]
 
 
 def test_latent_snapshots(tmp_path, dataset_dir):

@@ -23,7 +23,8 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 MISSING = "/nonexistent/dmbn"  # no such path on any machine we run on
 TINY = "--config=experiments/configs/experiments.py:tiny"
 
-# module -> (bad arguments, a word the error line names); "{tmp}" is a fresh empty folder.
+# module -> (bad arguments, a word the error line names); "{tmp}" is a fresh empty folder. A
+# second case of a command is keyed "<module>:<what>" (e.g. a flag every sweep shares).
 BAD_INPUTS = {
     "experiments.train": ([f"--config=experiments/configs/tiny.py:{MISSING}", "--workdir={tmp}/w"], "does not exist"),
     "experiments.seed_study": (["--config=experiments/configs/tiny.py:x", "--workdir={tmp}/w", "--seeds=a"], "seeds"),
@@ -36,6 +37,11 @@ BAD_INPUTS = {
     "experiments.exp_latent": ([TINY, "--workdir={tmp}/w", f"--data={MISSING}"], MISSING),
     "experiments.exp_tsne_all": ([TINY, "--workdir={tmp}/w", f"--dmbn_workdir={MISSING}"], MISSING),
     "experiments.exp_ablation": ([TINY, "--workdir={tmp}/w", f"--data={MISSING}"], MISSING),
+    "experiments.exp_missing_modality:shard": ([TINY, "--workdir={tmp}/w", "--shard=2/2"], "--shard"),
+    "experiments.exp_horizon:shard": ([TINY, "--workdir={tmp}/w", "--shard=1"], "--shard"),
+    "experiments.exp_long_term:shard": ([TINY, "--workdir={tmp}/w", "--shard=0/0"], "--shard"),
+    "experiments.exp_ablation:shard": ([TINY, "--workdir={tmp}/w", "--shard=a/b"], "--shard"),
+    "experiments.exp_horizon:merge": ([TINY, "--workdir={tmp}/w", "--merge", "--list"], "--merge"),
     "experiments.exp_mirror": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.exp_template_matching": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.exp_generalization": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
@@ -65,7 +71,8 @@ FORK_PROGRAM = r"""
 import json, os, runpy, sys, traceback
 import absl.app, flax, jax, matplotlib, ml_collections, numpy, optax, orbax.checkpoint  # noqa
 out = {}
-for module, args in json.loads(sys.argv[1]).items():
+for case, args in json.loads(sys.argv[1]).items():
+    module = case.split(":")[0]
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:
@@ -87,7 +94,7 @@ for module, args in json.loads(sys.argv[1]).items():
     os.close(w)
     with os.fdopen(r) as f:
         text = f.read()
-    out[module] = [os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]), text]
+    out[case] = [os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]), text]
 print(json.dumps(out))
 """
 
@@ -103,7 +110,8 @@ def _every_command() -> list[str]:
 
 
 def test_the_table_names_every_command():
-    assert sorted(BAD_INPUTS) == sorted(_every_command())
+    assert sorted(k for k in BAD_INPUTS if ":" not in k) == sorted(_every_command())
+    assert {k.split(":")[0] for k in BAD_INPUTS} == set(_every_command())
 
 
 @pytest.fixture(scope="module")

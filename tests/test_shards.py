@@ -64,3 +64,15 @@ def test_a_failed_shard_leaves_nothing_and_another_studys_file_is_refused(tmp_pa
         shards.read_shards(tmp_path, other)
     with pytest.raises(ValueError, match="repeated"):
         shards.run_shards(tmp_path, STUDY[:1] * 2, lambda s: {}, log=lambda m: None)
+
+
+def test_packed_arrays_come_back_exactly_and_the_fingerprint_follows_its_parts():
+    import numpy as np
+
+    a = np.random.default_rng(0).random((3, 4, 2)).astype(np.float32)
+    packed = shards.decode(shards.encode(shards.pack_array(a)))
+    back = shards.unpack_array(packed)
+    assert back.dtype == a.dtype and back.shape == a.shape and back.tobytes() == a.tobytes()
+    key = shards.fingerprint({"a": 1, "b": [2, 3]})
+    assert key == shards.fingerprint({"b": [2, 3], "a": 1})  # key order does not matter
+    assert key != shards.fingerprint({"a": 1, "b": [2, 4]}) and len(key) == 12

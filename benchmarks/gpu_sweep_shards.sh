@@ -1,13 +1,19 @@
 #!/usr/bin/env bash
-# A paper-size sweep in short GPU calls (today: 5.2, experiments/exp_missing_modality.py): each
-# call imports the published data on its own machine (nothing outlives a call), runs its shards of
-# the sweep (one per model kind, training-set size and seed) in DMBN_SWEEP_PROCS processes at once
-# on the one GPU, and leaves the shard files and a log per process in <out dir> (shards.tgz:
-# <workdir>/missing_modality/shards/*.json). Untar the calls' shards.tgz into one workdir here and
-# merge: python -m experiments.exp_missing_modality --workdir=<it> --merge (same --config flags).
+# A paper-size sweep in short GPU calls: each call imports the published data on its own machine
+# (nothing outlives a call), runs its shards of the sweep in DMBN_SWEEP_PROCS processes at once on
+# the one GPU, and leaves the shard files and a log per process in <out dir> (shards.tgz:
+# <workdir>/<sweep>/shards/*.json). Untar the calls' shards.tgz into <workdir>/<sweep> here and
+# merge: python -m experiments.exp_<sweep> --workdir=<workdir> --merge (same --config flags).
 #
-#   PYTHONPATH=$PWD MUJOCO_GL=egl DMBN_SWEEP_PROCS=3 bash benchmarks/gpu_sweep_shards.sh \
-#       <data2020 dir> <out dir> <size> <call c> <calls C> [--config.* ...]
+# DMBN_SWEEP picks the sweep (default missing_modality), its shards:
+#   missing_modality  5.2  one per model kind, training-set size and seed (30 at paper size)
+#   horizon           5.3  one per model kind (dmbn-all, mvae-all: 2)
+#   long_term         5.1  one (its one DMBN)
+#   ablation          the ablation, one per variant (9 at paper size)
+#
+#   PYTHONPATH=$PWD MUJOCO_GL=egl DMBN_SWEEP=horizon DMBN_SWEEP_PROCS=2 \
+#     bash benchmarks/gpu_sweep_shards.sh <data2020 dir> <out dir> <size> <call c> <calls C> \
+#     [--config.* / command flags ...]
 #
 # Call c of C runs shards (c*P + k)/(C*P) for k < P (P = DMBN_SWEEP_PROCS), one process each:
 # every shard runs in exactly one call. size 'paper' also sets bfloat16 for the DMBN.
@@ -23,6 +29,15 @@ fi
 DATA=$1 OUT=$2 SIZE=$3 CALL=$4 CALLS=$5
 shift 5
 PY=${PYTHON:-python3}
+SWEEP=${DMBN_SWEEP:-missing_modality}
+case $SWEEP in
+  missing_modality | horizon | long_term | ablation) ;;
+  *)
+    echo "error: DMBN_SWEEP must be missing_modality, horizon, long_term or ablation, got '$SWEEP'" >&2
+    exit 2
+    ;;
+esac
+CMD=experiments.exp_$SWEEP
 PROCS=${DMBN_SWEEP_PROCS:-1}
 BUDGET=${DMBN_SWEEP_BUDGET_S:-520}  # s from the start to the packing (a 9-minute call)
 if [[ ! -d "$DATA" ]]; then
@@ -54,22 +69,22 @@ fi
 flags+=("$@")
 LOG="$OUT/gpu_sweep_shards.log"
 began=$(date +%s)
-echo "call $CALL of $CALLS, $PROCS processes, flags: ${flags[*]}" | tee "$LOG"
+echo "$SWEEP: call $CALL of $CALLS, $PROCS processes, flags: ${flags[*]}" | tee "$LOG"
 # --list imports the published data into <workdir>/data once, before the processes start.
-"$PY" -m experiments.exp_missing_modality "${flags[@]}" --list >> "$LOG" 2>&1
+"$PY" -m "$CMD" "${flags[@]}" --list >> "$LOG" 2>&1
 echo "data ready in $(( $(date +%s) - began )) s" | tee -a "$LOG"
 left=$(( BUDGET - ($(date +%s) - began) ))
 if (( left < 30 )); then echo "error: no time left for the shards" | tee -a "$LOG"; exit 1; fi
 pids=()
 n=$(( CALLS * PROCS ))
 for (( k = 0; k < PROCS; k++ )); do
-  timeout "$left" "$PY" -m experiments.exp_missing_modality "${flags[@]}" \
+  timeout "$left" "$PY" -m "$CMD" "${flags[@]}" \
     --shard="$(( CALL * PROCS + k ))/$n" > "$OUT/shard_$k.log" 2>&1 &
   pids+=($!)
 done
 status=0
 for pid in "${pids[@]}"; do wait "$pid" || status=$?; done
 echo "shards done in $(( $(date +%s) - began )) s (exit $status)" | tee -a "$LOG"
-grep -h "^shard \|^exp_missing_modality" "$OUT"/shard_*.log | tee -a "$LOG" || true
-tar czf "$OUT/shards.tgz" -C "$WORK/missing_modality" shards
+grep -h "^shard \|^exp_$SWEEP" "$OUT"/shard_*.log | tee -a "$LOG" || true
+tar czf "$OUT/shards.tgz" -C "$WORK/$SWEEP" shards
 exit "$status"

@@ -53,6 +53,7 @@ def test_mirror_script_refuses_a_bad_process_count(tmp_path, procs):
         (("/nonexistent/data2020", "out", "tiny", "0", "2"), {}, "does not exist"),
         ((".", "out", "tiny", "2", "2"), {}, "<call> must be"),
         ((".", "out", "tiny", "0", "2"), {"DMBN_SWEEP_PROCS": "two"}, "DMBN_SWEEP_PROCS"),
+        ((".", "out", "tiny", "0", "1"), {"DMBN_SWEEP": "mirror"}, "DMBN_SWEEP must be"),
     ],
 )
 def test_sweep_shards_script_refuses_bad_arguments(tmp_path, args, env, message):

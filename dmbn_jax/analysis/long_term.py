@@ -181,7 +181,8 @@ def compose(
     md = out.write_table("errors", result["rows"], md_rows=md_rows)
     specs = modality_specs_from_config(plan.config.model)
     # the true frames: the split's first episodes, up to the last one drawn
-    ev = load_eval_set(plan.dataset, plan.split, specs, plan.config.eval, max(plan.shown) + 1)
+    first = max(plan.shown, default=0) + 1
+    ev = load_eval_set(plan.dataset, plan.split, specs, plan.config.eval, first)
     for fig_data in result["figures"]:
         pos, steps = int(fig_data["position"]), list(fig_data["steps"])
         length, cond = int(ev.data.lengths[pos]), int(result["conditioning_steps"][pos])

@@ -229,6 +229,9 @@ def test_horizon_trains_and_compares(horizon_run, dataset_dir):
     assert at_c[("MVAE", "image")] < 1e-6 and at_c[("MVAE", "joint")] < 1e-6
     assert at_c[("DMBN", "image")] > 1e-4
     overall = read_csv(out / "overall.csv")
+    order = ["DMBN", "MVAE", "pixel-NN", "latent-NN"]  # the trained models, then retrieval
+    assert list(dict.fromkeys(r["model"] for r in overall)) == order
+    assert list(dict.fromkeys(r["model"] for r in rows)) == order
     assert {(r["model"], r["modality"], r["metric"]) for r in overall} == {
         (m, n, k)
         for m in ("DMBN", "MVAE", "pixel-NN", "latent-NN")

@@ -198,7 +198,10 @@ def compose(
     units = [results[s.name] for s in study_shards(plan) if s.name in results]
     if not units:
         raise ValueError("no finished shard with rows to merge")
-    models = {label: m for u in units for label, m in u["models"].items()}
+    # the trained models (each shard's first), then the retrieval baselines of the DMBN's shard
+    labels = [next(iter(u["models"])) for u in units]
+    labels += [k for u in units for k in u["models"] if k not in labels]
+    models = {k: next(u["models"][k] for u in units if k in u["models"]) for k in labels}
     by_step = [r for m in models.values() for r in m["by_step"]]
     overall = [r for m in models.values() for r in m["overall"]]
     metric = plan.options.metric

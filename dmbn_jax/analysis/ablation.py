@@ -153,6 +153,8 @@ def prepare(
     split = options.split_or("test")
     base = trainable.configs["dmbn"]
     names = selected_variants(ablation, base, options.variants)
+    if shards.SHARDS_DIR in names:  # a variant's run folder is runs_dir/<name>
+        raise ValueError(f"a variant cannot be named {shards.SHARDS_DIR!r} (the shard files)")
     for s in (base.data.train_split, base.data.eval_split, split):
         if s not in dataset.splits:
             raise ValueError(f"{dataset.path} has no split {s!r}: {sorted(dataset.splits)}")

@@ -101,6 +101,9 @@ _NUM_SETS = runtime_flags.define_int_list(
     "num_sets", ["1", "16"], "Conditioning sets per query call."
 )
 _REPEATS = flags.DEFINE_integer("repeats", 5, "Timed query calls per setting.")
+_FLAT = flags.DEFINE_bool(
+    "flat_optimizer", False, "config.train.flat_optimizer: Adam on one raveled vector."
+)
 _BARRIER = flags.DEFINE_string(
     "barrier",
     "",
@@ -126,6 +129,7 @@ def model_config(dtype: str, upsample_conv: str, stem: str = "direct") -> ml_col
         config.model.modalities.image.shape = (_IMAGE_SIZE.value, _IMAGE_SIZE.value, 3)
     else:
         config = tiny_train_config("unused", image_size=_IMAGE_SIZE.value)
+    config.train.flat_optimizer = _FLAT.value
     config.model.dtype = dtype
     config.model.upsample_conv = upsample_conv
     config.model.encoder_stem = stem

@@ -137,6 +137,19 @@ def test_host_resident_data_gives_the_same_run(dataset, full_run, tmp_path):
     assert _params_equal(result.state.params, full_run.state.params)
 
 
+def test_flat_optimizer_trains_the_same_run(dataset, full_run, tmp_path):
+    """Adam on one raveled vector (fewer kernels per step): the same parameters, to float
+    rounding; a tree-layout run does not resume as a flat one (a config mismatch)."""
+    result = train_and_evaluate(_config(dataset, flat_optimizer=True), tmp_path)
+    for x, y in zip(
+        jax.tree.leaves(result.state.params), jax.tree.leaves(full_run.state.params), strict=True
+    ):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    assert jax.tree.leaves(result.state.opt_state)[1].ndim == 1  # mu: one vector
+    with pytest.raises(ValueError):
+        train_and_evaluate(_config(dataset, steps=30, flat_optimizer=True), full_run.workdir)
+
+
 def test_nan_stops_training_and_keeps_last_good_checkpoint(dataset, tmp_path):
     config = _config(dataset, debug_nan_step=13, debug_nan_modality="joint")
     with pytest.raises(NonFiniteLossError, match=r"step 13 in modalities \['joint'\]"):

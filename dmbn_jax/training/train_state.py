@@ -72,15 +72,18 @@ def learning_rate_schedule(
 
 
 def make_optimizer(
-    learning_rate: float | optax.Schedule, grad_clip_norm: float = 0.0
+    learning_rate: float | optax.Schedule, grad_clip_norm: float = 0.0, flat: bool = False
 ) -> optax.GradientTransformation:
     """Adam (the DMBN paper: lr 1e-4, constant; a schedule: learning_rate_schedule), with
-    optional global-norm clipping (0 = off)."""
+    optional global-norm clipping (0 = off). flat: Adam on all parameters raveled into one vector
+    (optax.flatten): the same arithmetic in a few large kernels instead of a few per parameter
+    leaf, for small steps (B=1) whose time goes to launching kernels; its state is one vector,
+    so a checkpoint restores only into the layout it was saved with."""
     lr = learning_rate if callable(learning_rate) else float(learning_rate)
     tx = optax.adam(lr)
     if grad_clip_norm > 0:
         tx = optax.chain(optax.clip_by_global_norm(float(grad_clip_norm)), tx)
-    return tx
+    return optax.flatten(tx) if flat else tx
 
 
 def create_train_state(

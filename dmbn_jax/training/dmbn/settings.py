@@ -47,6 +47,7 @@ class StepConfig:
     final_lr_fraction: float = 0.0
     total_steps: int = 0
     decay_fraction: float = 1.0 / 3.0
+    flat_optimizer: bool = False  # make_optimizer(flat=...): a config may set train.flat_optimizer
 
     def __post_init__(self):
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
@@ -128,6 +129,7 @@ def step_config(train: ml_collections.ConfigDict, names: tuple[str, ...]) -> Ste
             final_lr_fraction=float(train.get("final_lr_fraction", 0.0) or 0.0),
             total_steps=int(train.steps) if schedule != "constant" else 0,
             decay_fraction=float(train.get("decay_fraction", 1.0 / 3.0) or 1.0 / 3.0),
+            flat_optimizer=bool(train.get("flat_optimizer", False)),
         ),
         prefix="train.",
     )

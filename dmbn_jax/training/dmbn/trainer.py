@@ -111,7 +111,7 @@ def programs(settings: Settings, mesh: jax.sharding.Mesh | None) -> Programs:
     return Programs(
         **{f.name: getattr(base, f.name) for f in dataclasses.fields(ModelPrograms)},
         settings=settings,
-        tx=make_optimizer(step.schedule(), step.grad_clip_norm),
+        tx=make_optimizer(step.schedule(), step.grad_clip_norm, step.flat_optimizer),
         fused_step=make_sample_and_step(model, specs, sampler, *nan, mesh),
         batch_step=make_batch_step(model, specs, sampler, *nan, mesh),
         fused_step_fn=make_sample_and_step_fn(model, specs, sampler, *nan, mesh),

@@ -23,8 +23,7 @@ import pathlib
 
 from absl import app, flags
 
-from dmbn_jax.analysis.comparison import compare_models
-from dmbn_jax.analysis.eval_sets import IMAGE_ONLY, load_eval_set
+from dmbn_jax.analysis.comparison import split_mse
 from dmbn_jax.analysis.models import load_model
 from dmbn_jax.data import load_dataset
 from experiments import console, datasets, entry, runtime_flags, trainers
@@ -74,10 +73,7 @@ def run_config(config, source: str):
 
 def score(workdir: pathlib.Path, dataset, split: str) -> dict[str, float]:
     """Image and joint MSE of the model in `workdir` on `dataset`'s `split`, image only."""
-    model = load_model(workdir)
-    ev = load_eval_set(dataset, split, model.specs, model.config.eval)
-    rows, _ = compare_models([model], ev, {"image only": IMAGE_ONLY})
-    return {k: float(rows[0][k]) for k in TARGETS} | {"episodes": ev.num_episodes}
+    return split_mse(load_model(workdir), dataset, split)
 
 
 def format_gap(scores: dict[str, dict[str, dict[str, float]]]) -> str:

@@ -130,6 +130,19 @@ def compare_models(
     return rows, md
 
 
+GAP_METRICS = ("image_mse", "joint_mse")
+
+
+def split_mse(model: Model, dataset, split: str = "test") -> dict[str, float]:
+    """Image and joint MSE (episode means; joint nan for a model without joints) of `model` on
+    `dataset`'s `split`, conditioned on one image as its training's evaluation is
+    (config.eval), with `compare_models`: how a model is scored on its own data and on another
+    world's (the domain gap), and the number of episodes."""
+    ev = load_eval_set(dataset, split, model.specs, model.config.eval)
+    rows, _ = compare_models([model], ev, {"image only": IMAGE_ONLY})
+    return {k: float(rows[0].get(k, np.nan)) for k in GAP_METRICS} | {"episodes": ev.num_episodes}
+
+
 def with_retrieval(models: list[Model], dataset, train_split: str) -> list[Model]:
     """``models`` followed by the retrieval baselines over ``train_split`` (latent-NN from the
     first DMBN among ``models``; pixel-NN at the first model's modalities and image size)."""

@@ -13,6 +13,7 @@ twin's calibration measured it (envs.scene.SceneConfig().self_base).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
@@ -23,6 +24,30 @@ from envs.calibration import read_folders
 from envs.execute import object_effect
 
 PUBLISHED_ACTIONS = {"move": "push", "grasp": "grasp"}
+FOLDERS = {ours: folder for folder, ours in PUBLISHED_ACTIONS.items()}  # our label -> its folder
+
+
+@dataclasses.dataclass(frozen=True)
+class Labels:
+    """The action and angle (rad, the robot's frame; nan: none) of every episode of a dataset,
+    in its order: what the judge's library and the gate read as the truth."""
+
+    actions: tuple[str, ...]
+    thetas: np.ndarray
+
+    def __post_init__(self):
+        if len(self.actions) != len(self.thetas):
+            raise ValueError("labels: actions and thetas differ in length")
+
+    @classmethod
+    def of(cls, dataset) -> Labels:
+        """The dataset's own labels (our collection records each episode's action and angle)."""
+        return cls(tuple(dataset.actions), np.asarray(dataset.thetas, np.float64))
+
+    def unlabelled(self, indices) -> np.ndarray:
+        """The episodes among `indices` without an angle."""
+        idx = np.asarray(indices, np.int64)
+        return idx[np.isnan(self.thetas[idx])]
 
 
 def push_angle(object_pos: np.ndarray, base_yaw: float) -> float:
@@ -63,3 +88,24 @@ def published_labels(src: str | os.PathLike, half_height: float, base_yaw: float
         deg = math.degrees(float(execution.wrap(theta))) if not math.isnan(theta) else math.nan
         rows.append({"demo": f.demo, "folder": f.action, "action": action, "angle_deg": deg})
     return rows
+
+
+def dataset_labels(dataset, half_height: float, base_yaw: float) -> Labels:
+    """`Labels` of the imported published data (dmbn_jax/data/reference_import.py: its
+    'ee_pose' and 'object_pos' are the endpoint and object tracks), by `episode_label`."""
+    missing = sorted({"ee_pose", "object_pos"} - set(dataset.modalities))
+    if missing:
+        raise ValueError(
+            f"{dataset.path} lacks {missing}: the published source needs the imported published "
+            "data (experiments/import_reference.py)"
+        )
+    actions, thetas = [], []
+    for i in range(dataset.num_episodes):
+        e = dataset.episode(i)
+        folder = e.info.get("source_action", FOLDERS.get(e.action, e.action))
+        action, theta = episode_label(
+            folder, e.arrays["ee_pose"], e.arrays["object_pos"], half_height, base_yaw
+        )
+        actions.append(action)
+        thetas.append(theta)
+    return Labels(tuple(actions), np.asarray(thetas, np.float64))

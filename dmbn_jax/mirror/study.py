@@ -32,6 +32,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from dmbn_jax.analysis.comparison import split_mse
 from dmbn_jax.analysis.eval_sets import IMAGE_ONLY, EvalSet, load_eval_set
 from dmbn_jax.analysis.models import Model, predict_trajectories
 from dmbn_jax.analysis.results import ResultsDir
@@ -41,6 +42,7 @@ from dmbn_jax.mirror import execution
 from dmbn_jax.mirror import gate as mirror_gate
 from dmbn_jax.mirror.execution import Executed, Executor, Library, Response
 from dmbn_jax.mirror.figures import scenario_figure
+from dmbn_jax.mirror.labels import Labels
 from dmbn_jax.mirror.scenarios import Observation
 from dmbn_jax.training.input_pipeline import downsample_images, load_trajectories
 from dmbn_jax.training.types import TrajectoryData
@@ -114,16 +116,24 @@ class Judged:
 # ----------------------------------------------------------------------------- inputs
 
 
-def library(dataset: Dataset, specs, split: str = "train") -> Library:
-    """The training trajectories at the model's image size (`Library`)."""
+def library(
+    dataset: Dataset, specs, split: str = "train", labels: Labels | None = None
+) -> Library:
+    """The training trajectories at the model's image size (`Library`), labelled by `labels`
+    (default: the dataset's own); an episode without an angle (labels.unlabelled) is left out,
+    as the judge cannot name its response."""
+    labels = Labels.of(dataset) if labels is None else labels
     data, _ = load_trajectories(dataset, split, {"image": specs["image"]})
-    idx = np.asarray(dataset.split_indices(split))
+    idx = np.asarray(dataset.split_indices(split), np.int64)
+    keep = np.isfinite(labels.thetas[idx])
+    if not keep.any():
+        raise ValueError(f"no {split} episode of {dataset.path} has an angle: no library")
     return Library(
-        images=np.asarray(data.arrays["image"]),
-        lengths=np.asarray(data.lengths),
-        actions=tuple(dataset.actions[int(i)] for i in idx),
-        thetas=np.asarray(dataset.thetas, np.float64)[idx],
-        indices=idx.astype(np.int64),
+        images=np.asarray(data.arrays["image"])[keep],
+        lengths=np.asarray(data.lengths)[keep],
+        actions=tuple(labels.actions[int(i)] for i in idx[keep]),
+        thetas=labels.thetas[idx[keep]],
+        indices=idx[keep],
     )
 
 
@@ -219,16 +229,16 @@ def calibrate(model: Model, calib: EvalSet, lib: Library, chunk: int) -> Calibra
 
 
 def own_actions_recognised(
-    cal: Calibration, calib: EvalSet, dataset: Dataset, lib: Library
+    cal: Calibration, calib: EvalSet, labels: Labels, lib: Library
 ) -> tuple[int, int]:
     """(right action, right action and angle within ANGLE_TOLERANCE) of the image judge on the
     model's predictions of its own test episodes (from the step before contact)."""
     action = angle = 0
     for i, e in enumerate(calib.indices):
         r = lib.response(int(cal.nearest[i]))
-        if r.action == dataset.actions[int(e)]:
+        if r.action == labels.actions[int(e)]:
             action += 1
-            diff = execution.angle_between(r.theta, float(dataset.thetas[int(e)]))
+            diff = execution.angle_between(r.theta, float(labels.thetas[int(e)]))
             angle += int(diff <= execution.ANGLE_TOLERANCE)
     return action, angle
 
@@ -626,7 +636,9 @@ def chance_rows(rows: Sequence[Mapping]) -> list[dict]:
 class Context:
     """What every unit of the study shares: the library, the calibration episodes, the
     executor, the observations, the training-mean prediction's nearest distances for the
-    observations [O] and the calibration episodes [N], and each observation's chance rates."""
+    observations [O] and the calibration episodes [N], and each observation's chance rates;
+    labels: the dataset's truth (actions, angles); gap: name -> dataset whose test split every
+    model is also scored on (the domain gap; empty: none), the training dataset first."""
 
     dataset: Dataset
     specs: Mapping
@@ -639,6 +651,13 @@ class Context:
     mean_calib: np.ndarray
     chance: tuple[dict, ...]
     options: Options
+    labels: Labels
+    gap: Mapping[str, Dataset] = dataclasses.field(default_factory=dict)
+
+    @property
+    def left_out(self) -> np.ndarray:
+        """The training episodes without an angle, left out of the library."""
+        return self.labels.unlabelled(self.dataset.split_indices(self.train_split))
 
 
 def make_context(
@@ -648,10 +667,18 @@ def make_context(
     train_split: str,
     observations: Sequence[Observation],
     options: Options,
+    labels: Labels | None = None,
+    gap: Mapping[str, Dataset] | None = None,
 ) -> Context:
     """The shared inputs, from the image + joint model's specs and eval config (its
-    conditioning rule calibrates both models)."""
-    lib = library(dataset, specs, train_split)
+    conditioning rule calibrates both models); labels: the truth of the dataset's episodes
+    (default: its own); gap: see `Context`."""
+    labels = Labels.of(dataset) if labels is None else labels
+    if len(labels.actions) != dataset.num_episodes:
+        raise ValueError(
+            f"{len(labels.actions)} labels for {dataset.num_episodes} episodes ({dataset.path})"
+        )
+    lib = library(dataset, specs, train_split, labels)
     calib = load_eval_set(dataset, "test", specs, eval_config)
     executor = Executor(specs["image"].shape[0], options.physics)
     lengths = [len(o.images) for o in observations]
@@ -660,7 +687,7 @@ def make_context(
     chance = tuple(mirror_chance.chance_rates(o.expected) for o in observations)
     return Context(
         dataset, specs, train_split, lib, calib, executor, observations, d_obs, d_cal, chance,
-        options,
+        options, labels, dict(gap or {}),
     )  # fmt: skip
 
 
@@ -679,8 +706,8 @@ def gate_unit(
     executed = None if cal.joints is None else ctx.executor.run(cal.joints)
     idx = ctx.calib.indices
     args = (
-        [ctx.dataset.actions[int(e)] for e in idx],
-        np.asarray(ctx.dataset.thetas, np.float64)[idx],
+        [ctx.labels.actions[int(e)] for e in idx],
+        ctx.labels.thetas[idx],
         cal.nearest,
         cal.distances[: ctx.calib.num_episodes],
         ctx.mean_calib,
@@ -710,7 +737,24 @@ def judge_unit(
     rows = [judgement_row(j, ctx.lib, gate["gate"], ctx.chance[i]) for i, j in enumerate(judged)]
     calibration = calibration_row(LABELS[kind], seed, cal, ctx)
     unit = {"rows": rows, "calibration": calibration, "gate": gate, "gate_episodes": episodes}
+    if ctx.gap:
+        unit["domain_gap"] = domain_gap_row(kind, seed, model, ctx.gap)
     return unit, judged
+
+
+def domain_gap_row(kind: str, seed: int, model: Model, gap: Mapping[str, Dataset]) -> dict:
+    """One model's image and joint MSE (comparison.split_mse) on the test split of each dataset
+    of `gap` (its training data's first), and the ratio of each other's to its own."""
+    scores = {name: split_mse(model, ds, "test") for name, ds in gap.items()}
+    own = next(iter(scores))
+    row: dict = {"model": LABELS[kind], "seed": seed}
+    for name, sc in scores.items():
+        row |= {f"{name} {k}": v for k, v in sc.items()}
+    for name, sc in scores.items():
+        for k in ("image_mse", "joint_mse"):
+            if name != own:
+                row[f"{k} {name} / {own}"] = sc[k] / max(scores[own][k], 1e-12)
+    return row
 
 
 def baseline_unit(ctx: Context) -> tuple[dict, list[Judged]]:
@@ -755,6 +799,9 @@ def compose(units: Sequence[Mapping], out: ResultsDir) -> str:
     if episodes:  # shard files written before the per-episode gate have none
         out.write_table("gate_episodes", episodes)
     out.write_table("chance", chance_rows(rows))
+    gap = [u["domain_gap"] for u in units if u.get("domain_gap")]
+    if gap:
+        out.write_table("domain_gap", gap)
     table1 = table1_rows(rows)
     md = out.write_table(TABLE1, table1) if table1 else "(no scenario is a Table 1 case)\n"
     out.write_table("imitation", imitation_rows(rows))
@@ -777,6 +824,12 @@ def info(ctx: Context, models: Mapping[str, Mapping]) -> dict:
         "experiment": "5.5 / 5.7 mirror responses, Table 1, executed imitation",
         "dataset": str(ctx.dataset.path),
         "training_trajectories": int(ctx.lib.images.shape[0]),
+        "training_trajectories_left_out": {
+            "episodes": [int(i) for i in ctx.left_out],
+            "why": "no angle in their labels (a push whose object did not move, a grasp whose "
+            "hand never came down to the object's top): the judge could not name them",
+        },
+        "domain_gap": {name: str(ds.path) for name, ds in ctx.gap.items()},
         "calibration": f"{ctx.calib.split} split, {ctx.calib.num_episodes} episodes x "
         f"{CALIBRATION_STEPS} conditioning steps",
         "thresholds": execution.THRESHOLDS,
@@ -796,11 +849,13 @@ def run(
     observations: Sequence[Observation],
     options: Options,
     out: ResultsDir,
+    labels: Labels | None = None,
+    gap: Mapping[str, Dataset] | None = None,
 ) -> str:
     """Judge every observation with every model and seed, write the tables and figures to
     ``out``; returns the Table 1 Markdown. models: kind ('image_joint' / 'image_only') ->
     seed -> Model; the image + joint model must be there (its conditioning rule calibrates
-    both)."""
+    both). labels, gap: see `make_context`."""
     if "image_joint" not in models:
         raise ValueError("the mirror study needs the image + joint model")
     unknown = sorted(set(models) - set(KINDS))
@@ -812,7 +867,7 @@ def run(
         raise ValueError(f"the models differ in image size: {sorted(sizes)}")
     ctx = make_context(
         dataset, first.specs, first.config.eval, first.config.data.train_split, observations,
-        options,
+        options, labels, gap,
     )  # fmt: skip
     units, judged = [], []
     for kind, seeds in models.items():
@@ -837,7 +892,7 @@ def calibration_row(
 ) -> dict:
     """One row of the calibration table (threshold: the model's own, default cal.threshold):
     its distances on its own test episodes beside the training-mean prediction's."""
-    action_ok, angle_ok = own_actions_recognised(cal, ctx.calib, ctx.dataset, ctx.lib)
+    action_ok, angle_ok = own_actions_recognised(cal, ctx.calib, ctx.labels, ctx.lib)
     return {
         "model": label,
         "seed": seed,

@@ -19,7 +19,7 @@ from experiments import entry, mirror_setup
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    config, workdir, data = mirror_setup.common("exp_generalization")
+    config, workdir, data = mirror_setup.common("exp_generalization", mirror_setup.TWIN_ONLY)
     g = config.generalization
     scenarios = generalization.generalization_scenarios(
         tuple(g.variants), int(g.episodes), int(g.seed)

@@ -18,7 +18,7 @@ from experiments import entry, mirror_setup
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    config, workdir, data = mirror_setup.common("exp_template_matching")
+    config, workdir, data = mirror_setup.common("exp_template_matching", mirror_setup.TWIN_ONLY)
     cases = mirror_setup.case_names(config)
     out = mirror_setup.results_dir(workdir, template_matching.NAME)
     with out:

@@ -74,7 +74,7 @@ class Point:
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    config, workdir, data = mirror_setup.common("mirror_gate_curve")
+    config, workdir, data = mirror_setup.common("mirror_gate_curve", mirror_setup.TWIN_ONLY)
     try:
         steps = [int(s) for s in _STEPS.value]
     except ValueError:

@@ -11,6 +11,11 @@ Collects <workdir>/data first if it is not there (run one shard process first, o
 `python -m experiments.mirror_train --kinds= ...`, before several start at once). The figures of
 the first seed (config.figure_seed) go to <workdir>/shards/figures/. docs/results/mirror_shards.md
 gives a SLURM array and the one-GPU commands.
+
+--config.source=published: the shards of the published source (named published-...; figures in
+<workdir>/shards/figures_published/), beside the twin's in the same workdir; each model shard
+also scores its model on the twin's test episodes (the domain gap). See
+docs/results/mirror_published_source.md.
 """
 
 from __future__ import annotations
@@ -51,9 +56,13 @@ class Worker:
             run = mirror_setup.kind_config(self.config, "image_joint", self.dataset)
             specs = validate_config(run).model.specs
             observations = mirror_setup.observations(self.config)
-            self._ctx = mirror_study.make_context(
-                self.dataset, specs, run.eval, run.data.train_split, observations, self.options
+            labels, gap = mirror_setup.truth(
+                self.config, self.workdir, self.dataset, "mirror_shard"
             )
+            self._ctx = mirror_study.make_context(
+                self.dataset, specs, run.eval, run.data.train_split, observations, self.options,
+                labels, gap,
+            )  # fmt: skip
         return self._ctx
 
     def __call__(self, shard: shards.Shard) -> dict:
@@ -70,7 +79,7 @@ class Worker:
         return unit
 
     def save_figures(self, judged, kind: str) -> None:
-        out = self.workdir / shards.SHARDS_DIR / FIGURES_DIR
+        out = figures_dir(self.config, self.workdir)
         out.mkdir(parents=True, exist_ok=True)
         figs = mirror_study.figures(judged, self.ctx.executor, self.options)
         for label, fig in figs.items():
@@ -78,8 +87,22 @@ class Worker:
                 fig.savefig(tmp, dpi=150)
 
 
+def figures_dir(config, workdir: pathlib.Path) -> pathlib.Path:
+    """<workdir>/shards/figures (the twin source), figures_<source> (another)."""
+    source = mirror_setup.source(config)
+    return (
+        workdir
+        / shards.SHARDS_DIR
+        / (FIGURES_DIR if source == "twin" else f"{FIGURES_DIR}_{source}")
+    )
+
+
 def study(config) -> list[shards.Shard]:
-    return mirror_shards.study_shards(config, mirror_setup.KINDS, parse_seeds(config.seeds))
+    """The shards of the config's source (mirror_shards.study_shards)."""
+    seeds = parse_seeds(config.seeds)
+    return mirror_shards.study_shards(
+        config, mirror_setup.KINDS, seeds, mirror_setup.source(config)
+    )
 
 
 def main(argv: list[str]) -> None:

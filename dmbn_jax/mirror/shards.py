@@ -1,7 +1,9 @@
 """The mirror study as shards (dmbn_jax/io/shards.py): one per model kind and seed, plus one
-for the training-mean baseline. A shard of a model trains its run, gates and judges it on the
-machine it runs on and keeps its rows (mirror_study.judge_unit); `compose` makes the study's
-tables from any set of them, the same tables the study writes in one process."""
+for the training-mean baseline, of one source of the robot's own experience (SOURCES: the
+twin's collection, or the published data; a shard's name starts with its source). A shard of a
+model trains its run, gates and judges it on the machine it runs on and keeps its rows
+(mirror_study.judge_unit); `compose` makes the study's tables from any set of them, the same
+tables the study writes in one process."""
 
 from __future__ import annotations
 
@@ -15,16 +17,26 @@ from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.io.shards import Shard
 from dmbn_jax.mirror import study as mirror_study
 
-SOURCES = ("twin",)  # the twin's own collection (the published data: not yet a source here)
+SOURCES = ("twin", "published")  # the twin's own collection; the published data (data2020)
 BASELINE = "mean"
 STUDY_KEYS = ("collect", "models", "scenarios", "physics")  # what a shard's result depends on
 
 
-def fingerprint(config: ml_collections.ConfigDict) -> str:
+def check_source(source: str) -> str:
+    if source not in SOURCES:
+        raise ValueError(f"unknown mirror source {source!r}; use one of {SOURCES}")
+    return source
+
+
+def fingerprint(config: ml_collections.ConfigDict, source: str = "twin") -> str:
     """A short hash of the parts of a mirror config every shard's result depends on (not the
-    seeds, not the figures): shard files of another config are refused, never merged."""
+    seeds, not the figures) and of its source: shard files of another config or source are
+    refused, never merged. (The twin's hash is the one from before there were sources, so its
+    shard files stay valid.)"""
     parts = {k: config[k].to_dict() if hasattr(config[k], "to_dict") else config[k]
              for k in STUDY_KEYS}  # fmt: skip
+    if check_source(source) != "twin":
+        parts["source"] = source
     text = json.dumps(parts, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
@@ -41,9 +53,7 @@ def study_shards(
 ) -> list[Shard]:
     """The baseline's shard, then kinds x seeds (seed-major, so that a part of the shards of
     several processes trains both kinds of the first seeds first)."""
-    if source not in SOURCES:
-        raise ValueError(f"unknown source {source!r}; use one of {SOURCES}")
-    key = fingerprint(config)
+    key = fingerprint(config, source)
     out = [Shard(shard_name(BASELINE, None, source), {"kind": BASELINE, "source": source,
                                                       "config": key})]  # fmt: skip
     for seed in seeds:

@@ -116,9 +116,7 @@ class Judged:
 # ----------------------------------------------------------------------------- inputs
 
 
-def library(
-    dataset: Dataset, specs, split: str = "train", labels: Labels | None = None
-) -> Library:
+def library(dataset: Dataset, specs, split: str = "train", labels: Labels | None = None) -> Library:
     """The training trajectories at the model's image size (`Library`), labelled by `labels`
     (default: the dataset's own); an episode without an angle (labels.unlabelled) is left out,
     as the judge cannot name its response."""

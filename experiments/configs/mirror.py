@@ -7,8 +7,12 @@ scenarios, in three sizes.
 --config=experiments/configs/mirror.py:tiny   a few episodes, a tiny model, 2 seeds, 2 scenarios
                                               (tests and smoke runs)
 
-Training data: our robot's own pushes and grasps at all angles in the default scene
-(``collect``, envs.collect). Models: ``models.image_joint`` (image + joint DMBN) and
+Training data (``source``): 'twin', our robot's own pushes and grasps at all angles in the
+default scene (``collect``, envs.collect); or 'published', the paper robot's own experience
+(data2020, imported from ``reference_src``: '' = $DMBN_REFERENCE_DATA or
+../shared/reference_data/data2020), its push angles from the object track and grasp angles from
+the endpoint track (dmbn_jax/mirror/labels.py); its models are also scored on the twin's test
+episodes (``collect``): the domain gap. Models: ``models.image_joint`` (image + joint DMBN) and
 ``models.image_only`` (configs/dmbn_image_only.py), each trained for every seed of ``seeds``
 at once (the vmapped seed study).
 
@@ -193,6 +197,8 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
     # the devices); 'vmap' | 'sequential' force it (dmbn_jax/training/dmbn/multi_seed.py: a
     # vmapped seed runs ~10x slower on an H200, ~5x on a CPU)
     c.seed_study = "auto"
+    c.source = "twin"  # 'twin' | 'published': whose experience the models train on
+    c.reference_src = ""  # the published data folder (source 'published'); '': the default
     c.collect = collect.get_config()  # 100 episodes: 50 pushes + 50 grasps, all angles
     c.collect.contact_sheet = False
     # The models imagine joint REFERENCES, which the judge executes: replayed as references, our

@@ -6,11 +6,13 @@ python -m experiments.mirror_train --config=experiments/configs/mirror.py:paper 
 python -m experiments.mirror_train ... --share=1/4   # every 4th of the (kind, seed) runs
 python -m experiments.mirror_train ... --kinds=      # only collect the data
 
-Collects <workdir>/data if it is not there (as exp_mirror does), then trains the runs of its
-share one after another (``mirror_setup.share``: the kinds x config.seeds runs dealt round-robin;
-default: all of them). Shares train at once on one --workdir once the data exists; a share
-writes its seeds' summary (<workdir>/<kind>/seed_study.json), so one run without --share after
-them restores every seed and writes the whole study's summary.
+Collects <workdir>/data if it is not there (as exp_mirror does; with --config.source=published:
+imports the published data into <workdir>/published/data and collects <workdir>/data, the twin
+episodes its domain gap is scored on), then trains the runs of its share one after another
+(``mirror_setup.share``: the kinds x config.seeds runs dealt round-robin; default: all of them).
+Shares train at once on one --workdir once the data exists; a share writes its seeds' summary
+(<workdir>/<kind>/seed_study.json), so one run without --share after them restores every seed
+and writes the whole study's summary.
 """
 
 from absl import app, flags
@@ -41,6 +43,8 @@ def main(argv: list[str]) -> None:
     if unknown:
         raise ValueError(f"--kinds: unknown models {unknown}; use some of {mirror_setup.KINDS}")
     dataset = mirror_setup.training_dataset(config, workdir, data)
+    if mirror_setup.source(config) != "twin":
+        mirror_setup.twin_collection(config, workdir)  # before several shard processes start
     for kind, seeds in runs.items():
         if kind in _KINDS.value:
             mirror_setup.train_kind(config, workdir, dataset, kind, seeds)

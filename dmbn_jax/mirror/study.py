@@ -116,18 +116,26 @@ class Judged:
 # ----------------------------------------------------------------------------- inputs
 
 
-def library(dataset: Dataset, specs, split: str = "train", labels: Labels | None = None) -> Library:
+def library(
+    dataset: Dataset,
+    specs,
+    split: str = "train",
+    labels: Labels | None = None,
+    data: TrajectoryData | None = None,
+) -> Library:
     """The training trajectories at the model's image size (`Library`), labelled by `labels`
     (default: the dataset's own); an episode without an angle (labels.unlabelled) is left out,
-    as the judge cannot name its response."""
+    as the judge cannot name its response. data: the split's trajectories, if already loaded."""
     labels = Labels.of(dataset) if labels is None else labels
-    data, _ = load_trajectories(dataset, split, {"image": specs["image"]})
+    if data is None:
+        data, _ = load_trajectories(dataset, split, {"image": specs["image"]})
     idx = np.asarray(dataset.split_indices(split), np.int64)
     keep = np.isfinite(labels.thetas[idx])
     if not keep.any():
         raise ValueError(f"no {split} episode of {dataset.path} has an angle: no library")
+    images = np.asarray(data.arrays["image"])
     return Library(
-        images=np.asarray(data.arrays["image"])[keep],
+        images=images if keep.all() else images[keep],
         lengths=np.asarray(data.lengths)[keep],
         actions=tuple(labels.actions[int(i)] for i in idx[keep]),
         thetas=labels.thetas[idx[keep]],
@@ -326,11 +334,19 @@ def judge_predictions(
     return out
 
 
-def mean_prediction(dataset: Dataset, specs, split: str, lengths: Sequence[int]) -> dict:
+def mean_prediction(
+    dataset: Dataset,
+    specs,
+    split: str,
+    lengths: Sequence[int],
+    data: TrajectoryData | None = None,
+) -> dict:
     """The baseline that ignores what it sees: the training trajectories' mean image and joint
     values at each normalised time (the model's clock), for observations of lengths [n]:
-    arrays [n, max(lengths), ...], each held past its length."""
-    data, _ = load_trajectories(dataset, split, specs)
+    arrays [n, max(lengths), ...], each held past its length. data: the split's trajectories
+    (image and joint), if already loaded."""
+    if data is None:
+        data, _ = load_trajectories(dataset, split, specs)
     train_lengths = np.asarray(data.lengths)
     lengths = np.asarray(lengths, np.int64)
     steps = int(lengths.max())
@@ -350,11 +366,14 @@ def mean_prediction(dataset: Dataset, specs, split: str, lengths: Sequence[int])
     return out
 
 
-def mean_distances(dataset: Dataset, specs, split: str, lib: Library, lengths) -> np.ndarray:
+def mean_distances(
+    dataset: Dataset, specs, split: str, lib: Library, lengths, data: TrajectoryData | None = None
+) -> np.ndarray:
     """The training-mean prediction's nearest-trajectory distance [n] for observations of
-    lengths [n] (what the uninformative and disturbed rules compare with)."""
+    lengths [n] (what the uninformative and disturbed rules compare with); data: as
+    `mean_prediction`'s."""
     lengths = np.asarray(lengths, np.int64)
-    pred = mean_prediction(dataset, specs, split, lengths)
+    pred = mean_prediction(dataset, specs, split, lengths, data)
     return execution.nearest(pred["image"], lib, lengths)[1]
 
 
@@ -636,7 +655,9 @@ class Context:
     executor, the observations, the training-mean prediction's nearest distances for the
     observations [O] and the calibration episodes [N], and each observation's chance rates;
     labels: the dataset's truth (actions, angles); gap: name -> dataset whose test split every
-    model is also scored on (the domain gap; empty: none), the training dataset first."""
+    model is also scored on (the domain gap; empty: none), the training dataset first; train:
+    the training trajectories at the model's sizes (loaded once: the library and the
+    training-mean prediction read them)."""
 
     dataset: Dataset
     specs: Mapping
@@ -650,7 +671,8 @@ class Context:
     chance: tuple[dict, ...]
     options: Options
     labels: Labels
-    gap: Mapping[str, Dataset] = dataclasses.field(default_factory=dict)
+    gap: Mapping[str, Dataset]
+    train: TrajectoryData
 
     @property
     def left_out(self) -> np.ndarray:
@@ -676,16 +698,18 @@ def make_context(
         raise ValueError(
             f"{len(labels.actions)} labels for {dataset.num_episodes} episodes ({dataset.path})"
         )
-    lib = library(dataset, specs, train_split, labels)
+    train, _ = load_trajectories(dataset, train_split, specs)
+    lib = library(dataset, specs, train_split, labels, train)
     calib = load_eval_set(dataset, "test", specs, eval_config)
     executor = Executor(specs["image"].shape[0], options.physics)
     lengths = [len(o.images) for o in observations]
-    d_obs = mean_distances(dataset, specs, train_split, lib, lengths) if lengths else np.zeros(0)
-    d_cal = mean_distances(dataset, specs, train_split, lib, calib.data.lengths)
+    args = (dataset, specs, train_split, lib)
+    d_obs = mean_distances(*args, lengths, train) if lengths else np.zeros(0)
+    d_cal = mean_distances(*args, calib.data.lengths, train)
     chance = tuple(mirror_chance.chance_rates(o.expected) for o in observations)
     return Context(
         dataset, specs, train_split, lib, calib, executor, observations, d_obs, d_cal, chance,
-        options, labels, dict(gap or {}),
+        options, labels, dict(gap or {}), train,
     )  # fmt: skip
 
 
@@ -761,14 +785,14 @@ def baseline_unit(ctx: Context) -> tuple[dict, list[Judged]]:
     mean-relative rules still apply, so it is uninformative). It is not gated (it would fail
     by construction): its rows show what the judge makes of a prediction that says nothing."""
     lengths = [len(o.images) for o in ctx.observations]
-    pred = mean_prediction(ctx.dataset, ctx.specs, ctx.train_split, lengths)
+    pred = mean_prediction(ctx.dataset, ctx.specs, ctx.train_split, lengths, ctx.train)
     judged = judge_predictions(
         "mean", 0, ctx.observations, pred, ctx.lib, math.inf, ctx.mean_observed, ctx.executor
     )
     gate = mirror_gate.BASELINE
     rows = [judgement_row(j, ctx.lib, gate, ctx.chance[i]) for i, j in enumerate(judged)]
     mean_cal = mean_prediction(
-        ctx.dataset, ctx.specs, ctx.train_split, np.asarray(ctx.calib.data.lengths)
+        ctx.dataset, ctx.specs, ctx.train_split, np.asarray(ctx.calib.data.lengths), ctx.train
     )
     near, dist = execution.nearest(mean_cal["image"], ctx.lib, ctx.calib.data.lengths)
     cal = Calibration(dist, near)

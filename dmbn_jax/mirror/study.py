@@ -673,6 +673,7 @@ class Context:
     labels: Labels
     gap: Mapping[str, Dataset]
     train: TrajectoryData
+    lib_joints: np.ndarray | None = None  # [N, T, 7] the library's joints, held past each end
 
     @property
     def left_out(self) -> np.ndarray:
@@ -707,10 +708,24 @@ def make_context(
     d_obs = mean_distances(*args, lengths, train) if lengths else np.zeros(0)
     d_cal = mean_distances(*args, calib.data.lengths, train)
     chance = tuple(mirror_chance.chance_rates(o.expected) for o in observations)
+    joints = None
+    if "joint" in specs:  # the library's trajectories (those with an angle), as lib.indices
+        keep = np.isin(dataset.split_indices(train_split), lib.indices)
+        joints = hold_last(np.asarray(train.arrays["joint"])[keep], np.asarray(train.lengths)[keep])
     return Context(
         dataset, specs, train_split, lib, calib, executor, observations, d_obs, d_cal, chance,
-        options, labels, dict(gap or {}), train,
+        options, labels, dict(gap or {}), train, joints,
     )  # fmt: skip
+
+
+def retrieved_joints(ctx: Context, nearest: np.ndarray, steps: int) -> np.ndarray:
+    """[N, steps, 7]: the joints of library trajectories `nearest`, cut or held to `steps`."""
+    if ctx.lib_joints is None:
+        raise ValueError("the study's context has no joints")
+    j = ctx.lib_joints[np.asarray(nearest, np.int64)]
+    if j.shape[1] >= steps:
+        return j[:, :steps]
+    return np.concatenate([j, np.repeat(j[:, -1:], steps - j.shape[1], axis=1)], axis=1)
 
 
 def gate_unit(
@@ -725,7 +740,11 @@ def gate_unit(
             f"{ctx.specs['image'].shape}"
         )
     cal = calibrate(model, ctx.calib, ctx.lib, ctx.options.chunk)
-    executed = None if cal.joints is None else ctx.executor.run(cal.joints)
+    executed = retrieved = None
+    if cal.joints is not None:
+        executed = ctx.executor.run(cal.joints)
+        # the baseline: the joints of the training trajectory the image judge retrieved
+        retrieved = ctx.executor.run(retrieved_joints(ctx, cal.nearest, cal.joints.shape[1]))
     idx = ctx.calib.indices
     args = (
         [ctx.labels.actions[int(e)] for e in idx],
@@ -736,7 +755,7 @@ def gate_unit(
         ctx.lib,
         executed,
     )
-    episodes = mirror_gate.gate_episodes(*args)
+    episodes = mirror_gate.gate_episodes(*args, retrieved=retrieved)
     gate = mirror_gate.gate_row(LABELS[kind], seed, *args, episodes=episodes)
     labelled = [
         {"model": LABELS[kind], "seed": seed} | e | {"episode": int(idx[e["episode"]])}

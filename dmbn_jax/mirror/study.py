@@ -32,6 +32,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from dmbn_jax.analysis.comparison import split_mse
 from dmbn_jax.analysis.eval_sets import IMAGE_ONLY, EvalSet, load_eval_set
 from dmbn_jax.analysis.models import Model, predict_trajectories
 from dmbn_jax.analysis.results import ResultsDir
@@ -41,6 +42,7 @@ from dmbn_jax.mirror import execution
 from dmbn_jax.mirror import gate as mirror_gate
 from dmbn_jax.mirror.execution import Executed, Executor, Library, Response
 from dmbn_jax.mirror.figures import scenario_figure
+from dmbn_jax.mirror.labels import Labels
 from dmbn_jax.mirror.scenarios import Observation
 from dmbn_jax.training.input_pipeline import downsample_images, load_trajectories
 from dmbn_jax.training.types import TrajectoryData
@@ -114,16 +116,30 @@ class Judged:
 # ----------------------------------------------------------------------------- inputs
 
 
-def library(dataset: Dataset, specs, split: str = "train") -> Library:
-    """The training trajectories at the model's image size (`Library`)."""
-    data, _ = load_trajectories(dataset, split, {"image": specs["image"]})
-    idx = np.asarray(dataset.split_indices(split))
+def library(
+    dataset: Dataset,
+    specs,
+    split: str = "train",
+    labels: Labels | None = None,
+    data: TrajectoryData | None = None,
+) -> Library:
+    """The training trajectories at the model's image size (`Library`), labelled by `labels`
+    (default: the dataset's own); an episode without an angle (labels.unlabelled) is left out,
+    as the judge cannot name its response. data: the split's trajectories, if already loaded."""
+    labels = Labels.of(dataset) if labels is None else labels
+    if data is None:
+        data, _ = load_trajectories(dataset, split, {"image": specs["image"]})
+    idx = np.asarray(dataset.split_indices(split), np.int64)
+    keep = np.isfinite(labels.thetas[idx])
+    if not keep.any():
+        raise ValueError(f"no {split} episode of {dataset.path} has an angle: no library")
+    images = np.asarray(data.arrays["image"])
     return Library(
-        images=np.asarray(data.arrays["image"]),
-        lengths=np.asarray(data.lengths),
-        actions=tuple(dataset.actions[int(i)] for i in idx),
-        thetas=np.asarray(dataset.thetas, np.float64)[idx],
-        indices=idx.astype(np.int64),
+        images=images if keep.all() else images[keep],
+        lengths=np.asarray(data.lengths)[keep],
+        actions=tuple(labels.actions[int(i)] for i in idx[keep]),
+        thetas=labels.thetas[idx[keep]],
+        indices=idx[keep],
     )
 
 
@@ -219,16 +235,16 @@ def calibrate(model: Model, calib: EvalSet, lib: Library, chunk: int) -> Calibra
 
 
 def own_actions_recognised(
-    cal: Calibration, calib: EvalSet, dataset: Dataset, lib: Library
+    cal: Calibration, calib: EvalSet, labels: Labels, lib: Library
 ) -> tuple[int, int]:
     """(right action, right action and angle within ANGLE_TOLERANCE) of the image judge on the
     model's predictions of its own test episodes (from the step before contact)."""
     action = angle = 0
     for i, e in enumerate(calib.indices):
         r = lib.response(int(cal.nearest[i]))
-        if r.action == dataset.actions[int(e)]:
+        if r.action == labels.actions[int(e)]:
             action += 1
-            diff = execution.angle_between(r.theta, float(dataset.thetas[int(e)]))
+            diff = execution.angle_between(r.theta, float(labels.thetas[int(e)]))
             angle += int(diff <= execution.ANGLE_TOLERANCE)
     return action, angle
 
@@ -318,11 +334,19 @@ def judge_predictions(
     return out
 
 
-def mean_prediction(dataset: Dataset, specs, split: str, lengths: Sequence[int]) -> dict:
+def mean_prediction(
+    dataset: Dataset,
+    specs,
+    split: str,
+    lengths: Sequence[int],
+    data: TrajectoryData | None = None,
+) -> dict:
     """The baseline that ignores what it sees: the training trajectories' mean image and joint
     values at each normalised time (the model's clock), for observations of lengths [n]:
-    arrays [n, max(lengths), ...], each held past its length."""
-    data, _ = load_trajectories(dataset, split, specs)
+    arrays [n, max(lengths), ...], each held past its length. data: the split's trajectories
+    (image and joint), if already loaded."""
+    if data is None:
+        data, _ = load_trajectories(dataset, split, specs)
     train_lengths = np.asarray(data.lengths)
     lengths = np.asarray(lengths, np.int64)
     steps = int(lengths.max())
@@ -342,11 +366,14 @@ def mean_prediction(dataset: Dataset, specs, split: str, lengths: Sequence[int])
     return out
 
 
-def mean_distances(dataset: Dataset, specs, split: str, lib: Library, lengths) -> np.ndarray:
+def mean_distances(
+    dataset: Dataset, specs, split: str, lib: Library, lengths, data: TrajectoryData | None = None
+) -> np.ndarray:
     """The training-mean prediction's nearest-trajectory distance [n] for observations of
-    lengths [n] (what the uninformative and disturbed rules compare with)."""
+    lengths [n] (what the uninformative and disturbed rules compare with); data: as
+    `mean_prediction`'s."""
     lengths = np.asarray(lengths, np.int64)
-    pred = mean_prediction(dataset, specs, split, lengths)
+    pred = mean_prediction(dataset, specs, split, lengths, data)
     return execution.nearest(pred["image"], lib, lengths)[1]
 
 
@@ -626,7 +653,11 @@ def chance_rows(rows: Sequence[Mapping]) -> list[dict]:
 class Context:
     """What every unit of the study shares: the library, the calibration episodes, the
     executor, the observations, the training-mean prediction's nearest distances for the
-    observations [O] and the calibration episodes [N], and each observation's chance rates."""
+    observations [O] and the calibration episodes [N], and each observation's chance rates;
+    labels: the dataset's truth (actions, angles); gap: name -> dataset whose test split every
+    model is also scored on (the domain gap; empty: none), the training dataset first; train:
+    the training trajectories at the model's sizes (loaded once: the library and the
+    training-mean prediction read them)."""
 
     dataset: Dataset
     specs: Mapping
@@ -639,7 +670,15 @@ class Context:
     mean_calib: np.ndarray
     chance: tuple[dict, ...]
     options: Options
+    labels: Labels
+    gap: Mapping[str, Dataset]
+    train: TrajectoryData
     lib_joints: np.ndarray | None = None  # [N, T, 7] the library's joints, held past each end
+
+    @property
+    def left_out(self) -> np.ndarray:
+        """The training episodes without an angle, left out of the library."""
+        return self.labels.unlabelled(self.dataset.split_indices(self.train_split))
 
 
 def make_context(
@@ -649,23 +688,33 @@ def make_context(
     train_split: str,
     observations: Sequence[Observation],
     options: Options,
+    labels: Labels | None = None,
+    gap: Mapping[str, Dataset] | None = None,
 ) -> Context:
     """The shared inputs, from the image + joint model's specs and eval config (its
-    conditioning rule calibrates both models)."""
-    lib = library(dataset, specs, train_split)
+    conditioning rule calibrates both models); labels: the truth of the dataset's episodes
+    (default: its own); gap: see `Context`."""
+    labels = Labels.of(dataset) if labels is None else labels
+    if len(labels.actions) != dataset.num_episodes:
+        raise ValueError(
+            f"{len(labels.actions)} labels for {dataset.num_episodes} episodes ({dataset.path})"
+        )
+    train, _ = load_trajectories(dataset, train_split, specs)
+    lib = library(dataset, specs, train_split, labels, train)
     calib = load_eval_set(dataset, "test", specs, eval_config)
     executor = Executor(specs["image"].shape[0], options.physics)
     lengths = [len(o.images) for o in observations]
-    d_obs = mean_distances(dataset, specs, train_split, lib, lengths) if lengths else np.zeros(0)
-    d_cal = mean_distances(dataset, specs, train_split, lib, calib.data.lengths)
+    args = (dataset, specs, train_split, lib)
+    d_obs = mean_distances(*args, lengths, train) if lengths else np.zeros(0)
+    d_cal = mean_distances(*args, calib.data.lengths, train)
     chance = tuple(mirror_chance.chance_rates(o.expected) for o in observations)
     joints = None
-    if "joint" in specs:
-        data, _ = load_trajectories(dataset, train_split, {"joint": specs["joint"]})
-        joints = hold_last(np.asarray(data.arrays["joint"]), np.asarray(data.lengths))
+    if "joint" in specs:  # the library's trajectories (those with an angle), as lib.indices
+        keep = np.isin(dataset.split_indices(train_split), lib.indices)
+        joints = hold_last(np.asarray(train.arrays["joint"])[keep], np.asarray(train.lengths)[keep])
     return Context(
         dataset, specs, train_split, lib, calib, executor, observations, d_obs, d_cal, chance,
-        options, joints,
+        options, labels, dict(gap or {}), train, joints,
     )  # fmt: skip
 
 
@@ -698,8 +747,8 @@ def gate_unit(
         retrieved = ctx.executor.run(retrieved_joints(ctx, cal.nearest, cal.joints.shape[1]))
     idx = ctx.calib.indices
     args = (
-        [ctx.dataset.actions[int(e)] for e in idx],
-        np.asarray(ctx.dataset.thetas, np.float64)[idx],
+        [ctx.labels.actions[int(e)] for e in idx],
+        ctx.labels.thetas[idx],
         cal.nearest,
         cal.distances[: ctx.calib.num_episodes],
         ctx.mean_calib,
@@ -729,7 +778,24 @@ def judge_unit(
     rows = [judgement_row(j, ctx.lib, gate["gate"], ctx.chance[i]) for i, j in enumerate(judged)]
     calibration = calibration_row(LABELS[kind], seed, cal, ctx)
     unit = {"rows": rows, "calibration": calibration, "gate": gate, "gate_episodes": episodes}
+    if ctx.gap:
+        unit["domain_gap"] = domain_gap_row(kind, seed, model, ctx.gap)
     return unit, judged
+
+
+def domain_gap_row(kind: str, seed: int, model: Model, gap: Mapping[str, Dataset]) -> dict:
+    """One model's image and joint MSE (comparison.split_mse) on the test split of each dataset
+    of `gap` (its training data's first), and the ratio of each other's to its own."""
+    scores = {name: split_mse(model, ds, "test") for name, ds in gap.items()}
+    own = next(iter(scores))
+    row: dict = {"model": LABELS[kind], "seed": seed}
+    for name, sc in scores.items():
+        row |= {f"{name} {k}": v for k, v in sc.items()}
+    for name, sc in scores.items():
+        for k in ("image_mse", "joint_mse"):
+            if name != own:
+                row[f"{k} {name} / {own}"] = sc[k] / max(scores[own][k], 1e-12)
+    return row
 
 
 def baseline_unit(ctx: Context) -> tuple[dict, list[Judged]]:
@@ -738,14 +804,14 @@ def baseline_unit(ctx: Context) -> tuple[dict, list[Judged]]:
     mean-relative rules still apply, so it is uninformative). It is not gated (it would fail
     by construction): its rows show what the judge makes of a prediction that says nothing."""
     lengths = [len(o.images) for o in ctx.observations]
-    pred = mean_prediction(ctx.dataset, ctx.specs, ctx.train_split, lengths)
+    pred = mean_prediction(ctx.dataset, ctx.specs, ctx.train_split, lengths, ctx.train)
     judged = judge_predictions(
         "mean", 0, ctx.observations, pred, ctx.lib, math.inf, ctx.mean_observed, ctx.executor
     )
     gate = mirror_gate.BASELINE
     rows = [judgement_row(j, ctx.lib, gate, ctx.chance[i]) for i, j in enumerate(judged)]
     mean_cal = mean_prediction(
-        ctx.dataset, ctx.specs, ctx.train_split, np.asarray(ctx.calib.data.lengths)
+        ctx.dataset, ctx.specs, ctx.train_split, np.asarray(ctx.calib.data.lengths), ctx.train
     )
     near, dist = execution.nearest(mean_cal["image"], ctx.lib, ctx.calib.data.lengths)
     cal = Calibration(dist, near)
@@ -774,6 +840,9 @@ def compose(units: Sequence[Mapping], out: ResultsDir) -> str:
     if episodes:  # shard files written before the per-episode gate have none
         out.write_table("gate_episodes", episodes)
     out.write_table("chance", chance_rows(rows))
+    gap = [u["domain_gap"] for u in units if u.get("domain_gap")]
+    if gap:
+        out.write_table("domain_gap", gap)
     table1 = table1_rows(rows)
     md = out.write_table(TABLE1, table1) if table1 else "(no scenario is a Table 1 case)\n"
     out.write_table("imitation", imitation_rows(rows))
@@ -796,6 +865,12 @@ def info(ctx: Context, models: Mapping[str, Mapping]) -> dict:
         "experiment": "5.5 / 5.7 mirror responses, Table 1, executed imitation",
         "dataset": str(ctx.dataset.path),
         "training_trajectories": int(ctx.lib.images.shape[0]),
+        "training_trajectories_left_out": {
+            "episodes": [int(i) for i in ctx.left_out],
+            "why": "no angle in their labels (a push whose object did not move, a grasp whose "
+            "hand never came down to the object's top): the judge could not name them",
+        },
+        "domain_gap": {name: str(ds.path) for name, ds in ctx.gap.items()},
         "calibration": f"{ctx.calib.split} split, {ctx.calib.num_episodes} episodes x "
         f"{CALIBRATION_STEPS} conditioning steps",
         "thresholds": execution.THRESHOLDS,
@@ -815,11 +890,13 @@ def run(
     observations: Sequence[Observation],
     options: Options,
     out: ResultsDir,
+    labels: Labels | None = None,
+    gap: Mapping[str, Dataset] | None = None,
 ) -> str:
     """Judge every observation with every model and seed, write the tables and figures to
     ``out``; returns the Table 1 Markdown. models: kind ('image_joint' / 'image_only') ->
     seed -> Model; the image + joint model must be there (its conditioning rule calibrates
-    both)."""
+    both). labels, gap: see `make_context`."""
     if "image_joint" not in models:
         raise ValueError("the mirror study needs the image + joint model")
     unknown = sorted(set(models) - set(KINDS))
@@ -831,7 +908,7 @@ def run(
         raise ValueError(f"the models differ in image size: {sorted(sizes)}")
     ctx = make_context(
         dataset, first.specs, first.config.eval, first.config.data.train_split, observations,
-        options,
+        options, labels, gap,
     )  # fmt: skip
     units, judged = [], []
     for kind, seeds in models.items():
@@ -856,7 +933,7 @@ def calibration_row(
 ) -> dict:
     """One row of the calibration table (threshold: the model's own, default cal.threshold):
     its distances on its own test episodes beside the training-mean prediction's."""
-    action_ok, angle_ok = own_actions_recognised(cal, ctx.calib, ctx.dataset, ctx.lib)
+    action_ok, angle_ok = own_actions_recognised(cal, ctx.calib, ctx.labels, ctx.lib)
     return {
         "model": label,
         "seed": seed,

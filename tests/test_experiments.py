@@ -317,7 +317,23 @@ def test_missing_modality_sweep(tmp_path, dataset_dir, runs, missing_modality_sw
     summary = read_csv(out / "summary.csv")
     mse = [r for r in summary if r["metric"] == "mse"]
     assert len(mse) == 4 * 4 * 2  # panels x models x sizes
-    assert "pixel-NN" in (out / "summary.md").read_text()
+    md = (out / "summary.md").read_text()
+    assert "pixel-NN" in md
+    # By how much DMBN wins or loses against the better retrieval, per panel and size.
+    ratio_row = next(line for line in md.splitlines() if line.startswith("| 3 "))
+    best = min(
+        float(r["mean"])
+        for r in mse
+        if r["panel"].startswith("(b)") and r["n_train"] == "3" and r["model"].endswith("-NN")
+    )
+    header = next(line for line in md.splitlines() if "(b) DMBN / best retrieval" in line)
+    cells = dict(zip(header.split("|"), ratio_row.split("|"), strict=True))
+    dmbn_b = next(
+        float(r["mean"])
+        for r in mse
+        if r["panel"].startswith("(b)") and r["n_train"] == "3" and r["model"] == "DMBN"
+    )
+    assert cells[" (b) DMBN / best retrieval "].strip() == f"{dmbn_b / best:.2g}x"
     assert {int(r["seeds"]) for r in summary} == {2}
     row = next(
         r

@@ -370,13 +370,21 @@ def summarize(runs: list[dict]) -> list[dict]:
 
 
 def pivot(summary: list[dict], options: Options, metric: str = "mse") -> list[dict]:
-    """Markdown view: one row per training-set size, one 'mean ± std' column per panel+model."""
+    """Markdown view: one row per training-set size, one 'mean ± std' column per panel+model,
+    and per panel DMBN's mean over the best retrieval mean ('0.4x' wins, '3.5x' loses by
+    that factor) where both were run."""
+    retrieval = {LABELS[k] for k in RETRIEVAL_KINDS}
     rows = []
     for n in sorted(options.sizes):
         row: dict = {"n_train": n}
-        for r in summary:
-            if r["n_train"] == n and r["metric"] == metric:
-                row[f"{r['panel'][:3]} {r['model']}"] = plus_minus(r["mean"], r["std"])
+        at_n = [r for r in summary if r["n_train"] == n and r["metric"] == metric]
+        for r in at_n:
+            row[f"{r['panel'][:3]} {r['model']}"] = plus_minus(r["mean"], r["std"])
+        for title, *_ in PANELS:
+            means = {r["model"]: r["mean"] for r in at_n if r["panel"] == title}
+            best = min((means[m] for m in retrieval if m in means), default=None)
+            if "DMBN" in means and best:
+                row[f"{title[:3]} DMBN / best retrieval"] = f"{means['DMBN'] / best:.2g}x"
         rows.append(row)
     return rows
 

@@ -30,6 +30,7 @@ HELP_FLAGS = {
                 "--compilation_cache_dir"],
     "import_reference": ["--src", "--out", "--overwrite"],
     "quickstart_figure": ["--workdir", "--out", "--split", "--episode"],
+    "convert_checkpoint": ["--workdir", "--flat_optimizer", "--out", "--overwrite"],
     "benchmarks.train_speed": ["--batch_sizes", "--devices"],
     "benchmarks.query_speed": ["--size", "--batch_sizes"],
     "benchmarks.collect_speed": ["--image_size", "--dataset_episodes"],
@@ -49,6 +50,7 @@ REQUIRED = {
     "collect": ["--workdir"],
     "import_reference": ["--src"],
     "quickstart_figure": ["--workdir"],
+    "convert_checkpoint": ["--workdir"],
     **{n: ["--workdir"] for n in HELP_FLAGS if n.startswith("exp_")},
 }
 
@@ -76,7 +78,8 @@ def _env_without_simulator(root: pathlib.Path) -> dict[str, str]:
 # Commands that start without the simulator (training on a dataset directory or the published
 # data, the importer, the paper's experiments): their --help runs with mujoco unimportable.
 NO_SIMULATOR = ["train", "seed_study", "import_reference", "quickstart_figure", "exp_long_term",
-                "exp_missing_modality", "exp_horizon", "exp_latent", "exp_tsne_all"]  # fmt: skip
+                "exp_missing_modality", "exp_horizon", "exp_latent", "exp_tsne_all",
+                "convert_checkpoint"]  # fmt: skip
 
 HELP_PROGRAM = r"""
 import json, os, runpy, sys, traceback

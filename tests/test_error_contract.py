@@ -31,6 +31,7 @@ BAD_INPUTS = {
     "experiments.collect": (["--workdir={tmp}/w", "--config.num_episodes=many"], "num_episodes"),
     "experiments.import_reference": ([f"--src={MISSING}", "--out={tmp}/w"], MISSING),
     "experiments.quickstart_figure": ([f"--workdir={MISSING}"], MISSING),
+    "experiments.convert_checkpoint": ([f"--workdir={MISSING}", "--flat_optimizer=true"], MISSING),
     "experiments.exp_long_term": ([TINY, "--workdir={tmp}/w", f"--dmbn_workdir={MISSING}"], MISSING),
     "experiments.exp_missing_modality": ([TINY, "--workdir={tmp}/w", f"--data={MISSING}"], MISSING),
     "experiments.exp_horizon": ([TINY, "--workdir={tmp}/w", f"--dmbn_workdir={MISSING}"], MISSING),

@@ -52,7 +52,7 @@ from dmbn_jax.data.schema import (
 )
 from dmbn_jax.data.splits import DEFAULT_FRACTIONS, make_splits, validate_splits
 from dmbn_jax.io import locks
-from dmbn_jax.io.atomic import OLD_TAG, TMP_TAG, clean_leftovers, sibling, write_json_atomic
+from dmbn_jax.io.atomic import TMP_TAG, clean_leftovers, replace_dir, sibling, write_json_atomic
 
 _EPISODE_DIR_RE = re.compile(r"^\d{6}$")
 _TMP_PREFIX = ".tmp-"
@@ -72,14 +72,7 @@ def _move_into_place(staging: pathlib.Path, path: pathlib.Path, replace: bool) -
             raise FileExistsError(
                 f"{path}: appeared while writing; the finished dataset is kept at {staging}"
             )
-        old = sibling(path, OLD_TAG)
-        os.rename(path, old)
-        try:
-            os.rename(staging, path)
-        except BaseException:
-            os.rename(old, path)
-            raise
-        shutil.rmtree(old)
+        replace_dir(staging, path)
         return
     try:
         os.rename(staging, path)  # replaces an empty directory too

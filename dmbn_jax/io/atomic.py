@@ -68,6 +68,22 @@ def atomic_path(path: str | os.PathLike) -> Iterator[pathlib.Path]:
     fsync_dir(path.parent)
 
 
+def replace_dir(staging: str | os.PathLike, path: str | os.PathLike) -> None:
+    """Swap the finished folder ``staging`` in for the existing folder ``path``: the old one is
+    renamed aside (``.<name>.old-<id>``), put back if the swap fails, and removed only after it
+    (a kill between the two renames: `clean_leftovers` puts it back)."""
+    staging, path = pathlib.Path(staging), pathlib.Path(path)
+    old = sibling(path, OLD_TAG)
+    os.rename(path, old)
+    try:
+        os.rename(staging, path)
+    except BaseException:
+        os.rename(old, path)
+        raise
+    fsync_dir(path.parent)
+    shutil.rmtree(old)
+
+
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> pathlib.Path:
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)

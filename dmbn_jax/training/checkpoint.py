@@ -64,6 +64,16 @@ RESUME_MUTABLE_KEYS = (
     "eval.chunk_episodes",
     "figure",
 )
+# Keys a config may leave out, with the value their absence means (options added after runs
+# were saved): a saved run and a resuming config agree whether they spell it or leave it out.
+RESUME_DEFAULTS = {"train.flat_optimizer": False}
+
+
+LAYOUT_HINT = (
+    "train.flat_optimizer changes the layout of the saved optimizer state: convert the run's "
+    "checkpoints to the other layout first (python -m experiments.convert_checkpoint "
+    "--workdir={workdir} --flat_optimizer=true|false).\n"
+)
 
 
 class CheckpointError(RuntimeError):
@@ -514,6 +524,19 @@ def config_differences(
     return diffs
 
 
+def with_resume_defaults(tree: dict) -> dict:
+    """A copy of a config dict with each RESUME_DEFAULTS key that it leaves out filled in."""
+    tree = json.loads(json.dumps(tree))
+    for dotted, value in RESUME_DEFAULTS.items():
+        *sections, key = dotted.split(".")
+        node = tree
+        for section in sections:
+            node = node.get(section) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.setdefault(key, value)
+    return tree
+
+
 def has_saved_run(workdir: str | os.PathLike) -> bool:
     """Whether a workdir holds anything a resume would continue (a checkpoint or best step)."""
     best = pathlib.Path(workdir) / BEST_DIR
@@ -540,21 +563,24 @@ def check_resume_config(
                 f"resumed: put its {CONFIG_NAME} back, or use another --workdir"
             )
         return False
-    old = _read_config_json(path)
+    old = with_resume_defaults(_read_config_json(path))
+    new = with_resume_defaults(config_to_dict(config))
     if not has_saved_run(workdir):
-        if config_differences(old, config_to_dict(config), ignore=RESUME_MUTABLE_KEYS):
+        if config_differences(old, new, ignore=RESUME_MUTABLE_KEYS):
             logging.warning(
                 "%s holds no checkpoint: starting afresh with the new config (its %s is replaced)",
                 workdir,
                 CONFIG_NAME,
             )
         return False
-    diffs = config_differences(old, config_to_dict(config), ignore=RESUME_MUTABLE_KEYS)
+    diffs = config_differences(old, new, ignore=RESUME_MUTABLE_KEYS)
     if diffs and not config.train.get("allow_config_change", False):
         shown = "\n  ".join(diffs[:20])
+        layout = any(d.startswith("train.flat_optimizer:") for d in diffs)
         raise ValueError(
             f"workdir {workdir} holds a run with a different config:\n  {shown}\n"
-            "Use another --workdir, or set --config.train.allow_config_change=True to resume "
+            + (LAYOUT_HINT.format(workdir=workdir) if layout else "")
+            + "Use another --workdir, or set --config.train.allow_config_change=True to resume "
             "with the new config anyway."
         )
     if total_steps is None and int(config.train.get("steps", 0) or 0) > 0:

@@ -20,6 +20,8 @@ from jax.flatten_util import ravel_pytree
 from learnable_data import write_learnable_dataset
 
 import dmbn_jax
+from dmbn_jax.io import locks
+from dmbn_jax.io.locks import WorkdirInUseError
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.dmbn import optimizer_layout as layout
 from dmbn_jax.training.dmbn.trainer import train_and_evaluate
@@ -192,6 +194,8 @@ def test_bad_input_is_one_error_before_any_work(runs, tmp_path):
     assert sorted(p.name for p in (root / "flat").iterdir()) == before
     with pytest.raises(ValueError, match="must not be inside"):
         layout.convert_workdir(root / "tree", True, out=root / "tree" / "flat")
+    with locks.locked(root / "tree"), pytest.raises(WorkdirInUseError):  # as while it trains
+        layout.convert_workdir(root / "tree", True, out=tmp_path / "out")
     assert not (tmp_path / "out").exists() and not (root / "tree" / "flat").exists()
 
 

@@ -67,8 +67,7 @@ RESUME_MUTABLE_KEYS = (
 # Keys a config may leave out, with the value their absence means (options added after runs
 # were saved): a saved run and a resuming config agree whether they spell it or leave it out.
 RESUME_DEFAULTS = {"train.flat_optimizer": False}
-
-
+# Said when a resume changes train.flat_optimizer (dmbn_jax/training/dmbn/optimizer_layout.py).
 LAYOUT_HINT = (
     "train.flat_optimizer changes the layout of the saved optimizer state: convert the run's "
     "checkpoints to the other layout first (python -m experiments.convert_checkpoint "
@@ -549,9 +548,9 @@ def check_resume_config(
     workdir: str | os.PathLike, config: ml_collections.ConfigDict, total_steps: int | None = None
 ) -> bool:
     """True if workdir holds a run to resume. ValueError if its config differs (unless
-    config.train.allow_config_change) in a key outside RESUME_MUTABLE_KEYS; ResumeError if it
-    was saved past ``total_steps`` (default config.train.steps when > 0) unless
-    config.train.allow_finished.
+    config.train.allow_config_change) in a key outside RESUME_MUTABLE_KEYS (a RESUME_DEFAULTS
+    key left out counts as its default); ResumeError if it was saved past ``total_steps``
+    (default config.train.steps when > 0) unless config.train.allow_finished.
 
     A config.json with no checkpoint beside it (a run that failed before its first save) binds
     nothing: the run starts afresh with the new config (a warning says so)."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from absl import app, flags
 
+from dmbn_jax.analysis.models import Model
 from dmbn_jax.analysis.results import csv_text, markdown_table
 from dmbn_jax.io import shards
 from dmbn_jax.io.atomic import write_text_atomic
@@ -26,7 +27,7 @@ from dmbn_jax.training.dmbn.multi_seed import parse_seeds
 from dmbn_jax.training.dmbn.settings import validate_config
 from experiments import entry, mirror_setup, shard_flags
 
-_STEPS = flags.DEFINE_list("steps", ["1500", "4000", "8000"], "Training steps of each point.")
+STEPS = flags.DEFINE_list("steps", ["1500", "4000", "8000"], "Training steps of each point.")
 _KINDS = flags.DEFINE_list("curve_kinds", ["image_joint"], "Models, of image_joint, image_only.")
 _REPORT = flags.DEFINE_bool("report", False, "Only print the curve of the finished points.")
 CURVE_DIR = "curve"
@@ -42,6 +43,17 @@ def curve_shards(config, steps, kinds) -> list[shards.Shard]:
         for s in parse_seeds(config.seeds)
         for kind in kinds
     ]
+
+
+def train_point(config, workdir, dataset, steps: int, kind: str, seed: int) -> Model:
+    """The curve's run of `steps` training steps (its own schedule) of model `kind` and `seed`,
+    trained (or reused) into <workdir>/curve/steps_<steps>/<kind>/seed_<seed> and loaded."""
+    config = config.copy_and_resolve_references()
+    train = config.models[kind].train
+    every = max(steps // 2, 1)
+    train.update(steps=steps, eval_every=every, checkpoint_every=min(every, 1000), log_every=every)
+    root = workdir / CURVE_DIR / f"steps_{steps}"
+    return mirror_setup.train_seed(config, root, dataset, kind, seed)
 
 
 class Point:
@@ -61,12 +73,7 @@ class Point:
 
     def __call__(self, shard: shards.Shard) -> dict:
         n, kind, seed = shard.spec["steps"], shard.spec["kind"], shard.spec["seed"]
-        config = self.config.copy_and_resolve_references()
-        train = config.models[kind].train
-        every = max(n // 2, 1)
-        train.update(steps=n, eval_every=every, checkpoint_every=min(every, 1000), log_every=every)
-        root = self.workdir / CURVE_DIR / f"steps_{n}"
-        model = mirror_setup.train_seed(config, root, self.dataset, kind, seed)
+        model = train_point(self.config, self.workdir, self.dataset, n, kind, seed)
         gate, episodes, _ = mirror_study.gate_unit(kind, seed, model, self.ctx())
         return mirror_gate.gate_curve_row(n, gate) | {"episodes": episodes}
 
@@ -76,9 +83,9 @@ def main(argv: list[str]) -> None:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     config, workdir, data = mirror_setup.common("mirror_gate_curve", mirror_setup.TWIN_ONLY)
     try:
-        steps = [int(s) for s in _STEPS.value]
+        steps = [int(s) for s in STEPS.value]
     except ValueError:
-        raise ValueError(f"--steps must be integers, got {_STEPS.value}") from None
+        raise ValueError(f"--steps must be integers, got {STEPS.value}") from None
     if not steps or min(steps) < 1:
         raise ValueError(f"--steps must be positive, got {steps}")
     unknown = sorted(set(_KINDS.value) - set(mirror_setup.KINDS))

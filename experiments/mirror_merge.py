@@ -46,7 +46,7 @@ def main(argv: list[str]) -> None:
                     n: {"seconds": d["seconds"], "host": d["host"]} for n, d in found.items()
                 },  # fmt: skip
                 "shards_missing": missing,
-                "thresholds": execution.THRESHOLDS,
+                "thresholds": execution.rules(mirror_setup.hand_rule(config)),
                 "gate": mirror_gate.GATE_RULES,
             },
         )

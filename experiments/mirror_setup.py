@@ -29,6 +29,7 @@ from dmbn_jax.mirror import labels as mirror_labels
 from dmbn_jax.mirror import scenarios as mirror_scenarios
 from dmbn_jax.mirror import shards as mirror_shards
 from dmbn_jax.mirror import study as mirror_study
+from dmbn_jax.mirror.execution import HandRule
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.dmbn.multi_seed import (
     STUDY_MODES,
@@ -100,6 +101,16 @@ def check_config(
     mirror_scenarios.scenarios_from_config(config.scenarios)
     if config.physics not in ("c", "mjx"):
         raise ValueError(f"config.physics must be 'c' or 'mjx', got {config.physics!r}")
+    hand_rule(config)
+
+
+def hand_rule(config: ml_collections.ConfigDict) -> HandRule:
+    """The executions' hand rule (config.execution; the default where a config has none);
+    ValueError naming the bad key."""
+    try:
+        return HandRule.of(config.get("execution"))
+    except ValueError as e:
+        raise ValueError(f"config.execution: {e}") from None
 
 
 def training_dataset(
@@ -288,6 +299,7 @@ def study_options(config: ml_collections.ConfigDict) -> mirror_study.Options:
         figure_seed=None if int(config.figure_seed) < 0 else int(config.figure_seed),
         num_frames=int(config.num_frames),
         physics=str(config.physics),
+        hand=hand_rule(config),
     )
 
 

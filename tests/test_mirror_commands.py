@@ -5,7 +5,10 @@ models trained by the first command are reused by the others (same --workdir).""
 from __future__ import annotations
 
 import json
+import os
 import pathlib
+import subprocess
+import sys
 
 import pytest
 from absl import flags
@@ -133,6 +136,38 @@ def test_a_bad_mirror_setting_is_refused_before_work(tmp_path, field, value, mat
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize(
+    "hand, threshold, match",
+    [("claw", 0.5, "config.execution: unknown hand rule"),
+     ("gripper", 1.5, r"config.execution: hand threshold must be a fraction in \(0, 1\)")],
+)  # fmt: skip
+def test_a_bad_hand_rule_is_refused_before_work(tmp_path, hand, threshold, match):
+    from experiments import mirror_setup
+
+    config = mirror_config.get_config("tiny")
+    config.execution.update(hand=hand, hand_threshold=threshold)
+    with pytest.raises(ValueError, match=match):
+        mirror_setup.check_config(config, "exp_mirror")
+    assert not any(tmp_path.iterdir())
+
+
+def test_only_a_hand_rule_other_than_the_default_enters_the_fingerprint():
+    from dmbn_jax.mirror import shards as mirror_shards
+
+    config = mirror_config.get_config("small")
+    key = mirror_shards.fingerprint(config)
+    config.execution.hand_threshold = 0.3  # unused by 'reference'
+    assert mirror_shards.fingerprint(config) == key
+    del config["execution"]  # a config from before the hand rule: the same results
+    assert mirror_shards.fingerprint(config) == key
+    keys = set()
+    for t in (0.25, 0.5):
+        config = mirror_config.get_config("small")
+        config.execution.update(hand="gripper", hand_threshold=t)
+        keys.add(mirror_shards.fingerprint(config))
+    assert len(keys) == 2 and key not in keys
+
+
 def test_share_deals_the_runs_round_robin():
     from experiments import mirror_setup, mirror_train
 
@@ -240,3 +275,56 @@ def test_gate_curve_points_are_shards(workdir, capsys):
     episodes = read_csv(workdir / "curve" / "gate_curve_episodes.csv")
     assert [e["step"] for e in episodes] == ["2", "2"]
     assert (workdir / "curve" / "steps_2" / "image_joint" / "seed_0").is_dir()
+
+
+def test_the_hand_rule_is_chosen_on_val_then_read_on_test(workdir, capsys):
+    """Every rule's executed counts on val, the choice, then test for the chosen rule and the
+    default; the gate's rows state the rule (the gate curve's run of --steps is reused)."""
+    from experiments import mirror_hand_rule
+
+    config = mirror_config.get_config("tiny")
+    config.seeds = "0"
+    with flagsaver.flagsaver(config=config, workdir=str(workdir), steps=["2"], thresholds=["0.5"]):
+        mirror_hand_rule.main(["prog"])
+    out = workdir / "results" / "hand_rule"
+    choice = read_csv(out / "choice.csv")
+    rules = [
+        "reference (the hand command as given)",
+        "gripper (closed from 50 % of the way to closed)",
+    ]
+    assert [(r["split"], r["hand_rule"], r["seed"]) for r in choice] == [
+        ("val", h, "0") for h in rules
+    ]
+    assert all(
+        int(r[k]) <= int(r["episodes"])
+        for r in choice
+        for k in ("recorded", "retrieved", "imagined", "mean")
+    )
+    info = json.loads((out / "info.json").read_text())
+    chosen = info["chosen"]["stated"]
+    assert chosen in rules and "chosen on val: " + chosen in capsys.readouterr().out
+    test = read_csv(out / "test.csv")
+    assert {r["split"] for r in test} == {"test"} and chosen in {r["hand_rule"] for r in test}
+    gate = read_csv(out / "gate.csv")
+    assert [r["hand_rule"] for r in gate] == [r["hand_rule"] for r in test]
+    assert info["thresholds"]["execution_hand_rule"] == chosen
+    assert read_csv(out / "gate_val.csv")[0]["val_episodes"] == choice[0]["episodes"]
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [(["--thresholds=0.25,1.5"], "--thresholds: hand threshold must be a fraction in (0, 1)"),
+     (["--config.execution.hand=claw"], "config.execution: unknown hand rule 'claw'"),
+     (["--choose_on=test"], "--choose_on must be a split other than test")],
+)  # fmt: skip
+def test_a_bad_hand_rule_command_is_refused_in_one_line_before_any_work(tmp_path, args, match):
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    work = tmp_path / "w"
+    cmd = [sys.executable, "-m", "experiments.mirror_hand_rule", f"--workdir={work}",
+           "--config=experiments/configs/mirror.py:tiny", "--steps=2", *args]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(repo), "MUJOCO_GL": "egl"}
+    proc = subprocess.run(cmd, cwd=repo, env=env, capture_output=True, text=True)
+    lines = [line for line in (proc.stdout + proc.stderr).splitlines() if line.strip()]
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0], lines
+    assert not work.exists()

@@ -17,6 +17,7 @@ from dmbn_jax.mirror import chance as mirror_chance
 from dmbn_jax.mirror import gate as mirror_gate
 from dmbn_jax.mirror import scenarios as mirror_scenarios
 from dmbn_jax.mirror.execution import Response
+from envs.robot import HAND_CLOSED
 
 IMAGE = 32
 D = math.radians
@@ -240,3 +241,54 @@ def test_the_controls_are_valid_scenarios():
     assert visible.cond == pull.cond and visible.expected == pull.expected
     assert np.abs(visible.object_pos - pull.object_pos).max() < 0.01
     assert np.abs(visible.images[0].astype(float) - pull.images[0]).mean() > 5  # our arm shows
+
+
+def test_the_gripper_rule_closes_a_creeping_hand_and_keeps_it_closed():
+    rng = np.random.default_rng(0)
+    joints = rng.normal(size=(2, 12, 7))
+    # the hand creeps 10 % of the way to closed per frame up to 60 %, then opens a little
+    creep = -0.01 * np.r_[0, 0, 0, 0, 1, 2, 3, 4, 5, 6, 6, 5]
+    joints[:, :, 6] = creep
+    given = joints.copy()
+    assert np.array_equal(execution.HandRule().apply(joints), joints)  # 'reference': as given
+    out = execution.HandRule("gripper", 0.25).apply(joints)
+    assert np.array_equal(joints, given)  # not changed in place
+    assert np.array_equal(out[..., :6], joints[..., :6])  # the arm as given
+    # as given up to the first frame 25 % of the way (-0.03), closed from there to the end
+    assert np.allclose(out[:, :6, 6], creep[:6]) and np.all(out[:, 6:, 6] == HAND_CLOSED)
+    # a threshold the command never reaches leaves it as given
+    assert np.array_equal(execution.HandRule("gripper", 0.75).apply(joints), joints)
+    assert str(execution.HandRule("gripper", 0.25)) == (
+        "gripper (closed from 25 % of the way to closed)"
+    )
+
+
+@pytest.mark.parametrize(
+    "hand, threshold, match",
+    [("claw", 0.5, "unknown hand rule 'claw'"), ("gripper", 0.0, r"fraction in \(0, 1\)"),
+     ("gripper", 1.0, "fraction in"), ("gripper", -0.2, "fraction in"),
+     ("gripper", math.nan, "fraction in"), ("reference", 1.5, "fraction in")],
+)  # fmt: skip
+def test_a_bad_hand_rule_is_refused(hand, threshold, match):
+    with pytest.raises(ValueError, match=match):
+        execution.HandRule.of({"hand": hand, "hand_threshold": threshold})
+    assert execution.HandRule.of(None) == execution.HandRule()
+
+
+def test_the_gate_states_its_hand_rule():
+    actions, thetas = ["push", "grasp"], np.zeros(2)
+    lib = _Lib([Response(a, 0.0) for a in actions])
+    near, dist, mean = np.arange(2), np.full(2, 0.005), np.full(2, 0.01)
+    executed = [type("E", (), {"response": Response(a, 0.0)})() for a in actions]
+    rule = str(execution.HandRule("gripper", 0.4))
+    row = mirror_gate.gate_row(
+        "m", 0, actions, thetas, near, dist, mean, lib, executed, hand=rule
+    )  # fmt: skip
+    assert row["hand_rule"] == rule == "gripper (closed from 40 % of the way to closed)"
+    assert mirror_gate.gate_curve_row(100, row)["hand_rule"] == rule
+    assert mirror_gate.gate_row("m", 0, actions, thetas, near, dist, mean, lib, None)[
+        "hand_rule"
+    ] == "-"  # fmt: skip
+    val = mirror_gate.gate_row("m", 0, actions, thetas, near, dist, mean, lib, None, split="val")
+    assert val["val_episodes"] == 2 and "test_episodes" not in val
+    assert execution.rules(execution.HandRule("gripper", 0.4))["execution_hand_rule"] == rule

@@ -4,7 +4,9 @@ The paper judged by eye; here every imagined trajectory is judged by stated crit
 (`THRESHOLDS`, written beside every result):
 
 - From the joints (image + joint model): the predicted joint trajectory is EXECUTED on our robot
-  in the default scene (position references, contact physics; envs/execute.py). The object
+  in the default scene (position references, contact physics; envs/execute.py), its hand
+  commanded by a stated rule (`HandRule`: the reference as given, or our hand as a gripper that
+  closes past a threshold and stays closed), the same for every joint source. The object
   rose more than LIFT_THRESHOLD: a grasp, its angle the direction in which the hand approached
   the object (where it first came down past the object's top + APPROACH_ABOVE_TOP); otherwise
   it travelled more than MOVE_THRESHOLD on the table: a push, its angle the direction of
@@ -35,6 +37,7 @@ agents' base yaws in the built scene (`expected_responses`).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
@@ -45,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.execute import execute, object_effect
+from envs.robot import HAND_CLOSED
 from envs.scene import SceneConfig, SceneInfo, build_scene, config_from_mapping
 
 LIFT_THRESHOLD = 0.15  # m: the executed object's final rise above which the action is a grasp
@@ -78,6 +82,66 @@ THRESHOLDS = {
     "imitation_min_effect_m": IMITATION_MIN_EFFECT,
     "imitation_angle_tolerance_deg": math.degrees(IMITATION_ANGLE_TOLERANCE),
 }
+
+
+HAND_RULES = ("reference", "gripper")
+
+
+@dataclasses.dataclass(frozen=True)
+class HandRule:
+    """How the executor commands the hand (the 7th joint value: 0 open .. HAND_CLOSED closed).
+
+    'reference': as given, like the arm's joints (the default). 'gripper': our hand as the
+    scripted collector commands it (envs/actions.py): open, a grasp's cage part-way (61 % of the
+    way to closed), then closed to the end of the episode; no push or grasp ever reopens it.
+    So the reference is kept until it first comes `threshold` (a fraction in (0, 1)) of the way
+    from open to closed, and from that frame on the hand is commanded fully closed: a hand
+    command that stops part way (a mean over closing times) still grips, one that never gets
+    there stays as given. threshold is unused by 'reference'.
+    """
+
+    name: str = "reference"
+    threshold: float = 0.5
+
+    def __post_init__(self):
+        if self.name not in HAND_RULES:
+            raise ValueError(f"unknown hand rule {self.name!r}; use one of {HAND_RULES}")
+        t = float(self.threshold)
+        if not (math.isfinite(t) and 0.0 < t < 1.0):
+            raise ValueError(f"hand threshold must be a fraction in (0, 1), got {self.threshold!r}")
+
+    @classmethod
+    def of(cls, execution: Mapping[str, Any] | None) -> HandRule:
+        """The rule of a mirror config's `execution` part (hand, hand_threshold; None or
+        missing keys: the default)."""
+        e = dict(execution or {})
+        return cls(str(e.get("hand", cls.name)), float(e.get("hand_threshold", cls.threshold)))
+
+    @property
+    def is_default(self) -> bool:
+        return self.name == "reference"
+
+    def __str__(self) -> str:
+        if self.is_default:
+            return "reference (the hand command as given)"
+        return f"gripper (closed from {100 * self.threshold:g} % of the way to closed)"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"hand": self.name} | ({} if self.is_default else {"hand_threshold": self.threshold})
+
+    def apply(self, joints: np.ndarray) -> np.ndarray:
+        """joints [..., T, 7] (the hand last) -> the references the executor replays."""
+        out = np.array(joints, np.float64)
+        if self.is_default:
+            return out
+        closed = out[..., -1] / HAND_CLOSED >= self.threshold  # [..., T]
+        out[..., -1] = np.where(np.cumsum(closed, axis=-1) > 0, HAND_CLOSED, out[..., -1])
+        return out
+
+
+def rules(hand: HandRule) -> dict[str, Any]:
+    """THRESHOLDS and the hand rule: every stated rule of a judged result."""
+    return THRESHOLDS | {"execution_hand_rule": str(hand)}
 
 
 def scene_config(
@@ -345,20 +409,29 @@ class Executor:
     """Executes joint trajectories on our robot in the default scene and reads the outcome.
 
     image_size: of the scene's renderer only (physics does not depend on it); physics: 'c'
-    (C MuJoCo, float64) or 'mjx'.
+    (C MuJoCo, float64) or 'mjx'; hand: how the hand is commanded (`HandRule`), the same for
+    every trajectory it runs.
     """
 
-    def __init__(self, image_size: int = 64, physics: str = "c"):
+    def __init__(self, image_size: int = 64, physics: str = "c", hand: HandRule = HandRule()):
         self.model, self.info = build_scene(scene_config("default", image_size))
         self.physics = physics
+        self.hand = hand
+
+    def with_hand(self, hand: HandRule) -> Executor:
+        """The same executor (scene, physics) with another hand rule."""
+        other = copy.copy(self)
+        other.hand = hand
+        return other
 
     @property
     def scene(self) -> SceneInfo:
         return self.info
 
     def run(self, joints: np.ndarray) -> list[Executed]:
-        """joints [B, T, 7] (raw units: radians + hand opening) -> one Executed each."""
-        out = execute(self.model, self.info, joints, "self", self.physics)
+        """joints [B, T, 7] (raw units: radians + hand opening) -> one Executed each (the hand
+        commanded by self.hand)."""
+        out = execute(self.model, self.info, self.hand.apply(joints), "self", self.physics)
         me = self.info.agents["self"]
         results = []
         for b in range(len(joints)):

@@ -5,7 +5,8 @@ w_joint = 0), that it imagines its own actions:
 - the image judge (nearest training trajectory) names the action in >= GATE['action'] of them,
   and the action with the angle within GATE_ANGLE_TOLERANCE in >= GATE['angle'];
 - executed on our robot, the imagined joints perform that action in >= GATE['executed']
-  (image + joint model; a model without joints has no such criterion);
+  (image + joint model; a model without joints has no such criterion), the hand commanded by
+  the study's stated rule (execution.HandRule, written in every gate row);
 - the predictions are informative (execution.informative: nearer their nearest training trajectory
   than (1 - UNINFORMATIVE_MARGIN) x the training-mean prediction's) in >= GATE['informative'].
 
@@ -72,15 +73,16 @@ def gate_episodes(
         }
         if executed is not None:
             row["executed_response"] = str(executed[i].response or "none")
-            row["executed_right"] = _performs(executed[i], a)
+            row["executed_right"] = performs(executed[i], a)
         if retrieved is not None:
             row["retrieved_executed_response"] = str(retrieved[i].response or "none")
-            row["retrieved_executed_right"] = _performs(retrieved[i], a)
+            row["retrieved_executed_right"] = performs(retrieved[i], a)
         out.append(row)
     return out
 
 
-def _performs(e: Executed, action: str) -> bool:
+def performs(e: Executed, action: str) -> bool:
+    """Whether an execution performs `action` (of any agent: our repertoire's equivalent)."""
     return e.response is not None and e.response.action == execution.repertoire_action(action)
 
 
@@ -95,12 +97,16 @@ def gate_row(
     lib: Library,
     executed: Sequence[Executed] | None,
     episodes: Sequence[dict] | None = None,
+    hand: str | None = None,
+    split: str = "test",
 ) -> dict:
     """The gate of one model and seed on N test episodes: true_actions / true_thetas (rad, our
     frame) of the episodes; nearest (library positions) and distances of its predictions;
     mean_distances: the training-mean prediction's nearest distances for the same episodes;
     executed: its executed imagined joints (None: a model without joints); episodes: their
-    `gate_episodes` rows, if already made."""
+    `gate_episodes` rows, if already made; hand: the executions' hand rule, as stated
+    (execution.HandRule; None: none executed); split: the episodes' (a row of another split
+    than test counts '<split>_episodes': it is no gate of the study)."""
     if episodes is None:
         episodes = gate_episodes(
             true_actions, true_thetas, nearest, distances, mean_distances, lib, executed
@@ -118,12 +124,13 @@ def gate_row(
     return {
         "model": label,
         "seed": seed,
-        "test_episodes": n,
+        f"{split}_episodes": n,
         "action_right": counts["action"],
         "angle_within_30deg": counts["angle"],
         "executed_action_right": counts.get("executed", "-"),
         # not a criterion: the same judge on the retrieved training trajectories' joints
         "retrieved_joints_executed_right": sum(retrieved) if retrieved else "-",
+        "hand_rule": hand or "-",
         "informative": counts["informative"],
         "gate": FAILED if failed else PASSED,
         "failed_on": ", ".join(failed) if failed else "-",
@@ -140,5 +147,6 @@ def gate_curve_row(step: int, row: dict) -> dict:
     for key in keys:
         v = row.get(key, "-")
         out[key] = v if v == "-" else f"{v}/{n}"
+    out["hand_rule"] = row.get("hand_rule", "-")
     out["gate"] = row["gate"]
     return out

@@ -98,7 +98,7 @@ def run(
     size = first.specs["image"].shape[0]
     lib = library(dataset, first.specs, first.config.data.train_split)
     calib = calibration_set(dataset, first)
-    executor = execution.Executor(size, options.physics)
+    executor = execution.Executor(size, options.physics, options.hand)
     split = first.config.data.train_split
     lengths = [len(o.images) for o in observations]
     mean_d = mean_distances(dataset, first.specs, split, lib, lengths)
@@ -140,7 +140,7 @@ def run(
             "episodes": {v: ev.num_episodes for v, ev in sets.items()},
             "default": f"{calib.split} split of the training data, {calib.num_episodes} episodes",
             "conditioning": "one image just before contact (w_image = 1, w_joint = 0)",
-            "thresholds": execution.THRESHOLDS,
+            "thresholds": execution.rules(executor.hand),
         },
     )
     return md

@@ -16,6 +16,7 @@ import ml_collections
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.io.shards import Shard
 from dmbn_jax.mirror import study as mirror_study
+from dmbn_jax.mirror.execution import HandRule
 
 SOURCES = ("twin", "published")  # the twin's own collection; the published data (data2020)
 BASELINE = "mean"
@@ -32,11 +33,14 @@ def fingerprint(config: ml_collections.ConfigDict, source: str = "twin") -> str:
     """A short hash of the parts of a mirror config every shard's result depends on (not the
     seeds, not the figures) and of its source: shard files of another config or source are
     refused, never merged. (The twin's hash is the one from before there were sources, so its
-    shard files stay valid.)"""
+    shard files stay valid; likewise the default hand rule adds nothing.)"""
     parts = {k: config[k].to_dict() if hasattr(config[k], "to_dict") else config[k]
              for k in STUDY_KEYS}  # fmt: skip
     if check_source(source) != "twin":
         parts["source"] = source
+    hand = HandRule.of(config.get("execution"))
+    if not hand.is_default:
+        parts["execution"] = hand.to_dict()
     text = json.dumps(parts, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 

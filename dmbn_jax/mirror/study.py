@@ -40,7 +40,7 @@ from dmbn_jax.data import Dataset, normalised_time
 from dmbn_jax.mirror import chance as mirror_chance
 from dmbn_jax.mirror import execution
 from dmbn_jax.mirror import gate as mirror_gate
-from dmbn_jax.mirror.execution import Executed, Executor, Library, Response
+from dmbn_jax.mirror.execution import Executed, Executor, HandRule, Library, Response
 from dmbn_jax.mirror.figures import scenario_figure
 from dmbn_jax.mirror.labels import Labels
 from dmbn_jax.mirror.scenarios import Observation
@@ -69,11 +69,13 @@ PAPER_TABLE1 = {  # Table 1 (tab:my-table): (success, fail) over 10 training ses
 class Options:
     """figure_seed: the seed whose predictions the figures show (None: the first);
     num_frames: frames per strip in the figures; physics: of the executions ('c' | 'mjx');
-    chunk: observations per prediction call."""
+    hand: how the executions command the hand (execution.HandRule); chunk: observations per
+    prediction call."""
 
     figure_seed: int | None = None
     num_frames: int = 6
     physics: str = "c"
+    hand: HandRule = HandRule()
     chunk: int = 16
 
     def __post_init__(self):
@@ -690,10 +692,12 @@ def make_context(
     options: Options,
     labels: Labels | None = None,
     gap: Mapping[str, Dataset] | None = None,
+    calib_split: str = "test",
 ) -> Context:
     """The shared inputs, from the image + joint model's specs and eval config (its
     conditioning rule calibrates both models); labels: the truth of the dataset's episodes
-    (default: its own); gap: see `Context`."""
+    (default: its own); gap: see `Context`; calib_split: the split of the episodes the models
+    are gated and calibrated on (the study's: test; val to choose a rule of the study)."""
     labels = Labels.of(dataset) if labels is None else labels
     if len(labels.actions) != dataset.num_episodes:
         raise ValueError(
@@ -701,8 +705,8 @@ def make_context(
         )
     train, _ = load_trajectories(dataset, train_split, specs)
     lib = library(dataset, specs, train_split, labels, train)
-    calib = load_eval_set(dataset, "test", specs, eval_config)
-    executor = Executor(specs["image"].shape[0], options.physics)
+    calib = load_eval_set(dataset, calib_split, specs, eval_config)
+    executor = Executor(specs["image"].shape[0], options.physics, options.hand)
     lengths = [len(o.images) for o in observations]
     args = (dataset, specs, train_split, lib)
     d_obs = mean_distances(*args, lengths, train) if lengths else np.zeros(0)
@@ -728,18 +732,32 @@ def retrieved_joints(ctx: Context, nearest: np.ndarray, steps: int) -> np.ndarra
     return np.concatenate([j, np.repeat(j[:, -1:], steps - j.shape[1], axis=1)], axis=1)
 
 
+def joint_baselines(ctx: Context) -> dict[str, np.ndarray]:
+    """The joints the executed criterion is read beside, for the calibration episodes [N, T, 7]
+    (held past each end): 'recorded', their own recorded references (what the collector
+    commanded), and 'mean', the training-mean prediction's (`mean_prediction`)."""
+    if "joint" not in ctx.specs:
+        raise ValueError("the study's context has no joints")
+    data = ctx.calib.data
+    lengths = np.asarray(data.lengths)
+    mean = mean_prediction(ctx.dataset, ctx.specs, ctx.train_split, lengths, ctx.train)
+    return {"recorded": hold_last(np.asarray(data.arrays["joint"]), lengths), "mean": mean["joint"]}
+
+
 def gate_unit(
-    kind: str, seed: int, model: Model, ctx: Context
+    kind: str, seed: int, model: Model, ctx: Context, cal: Calibration | None = None
 ) -> tuple[dict, list[dict], Calibration]:
-    """The gate of one model kind and seed on its own test episodes (mirror_gate.gate_row), its
-    verdict per episode (mirror_gate.gate_episodes, labelled with the model, seed and dataset
-    episode) and its calibration."""
+    """The gate of one model kind and seed on its own test episodes (ctx.calib;
+    mirror_gate.gate_row), its verdict per episode (mirror_gate.gate_episodes, labelled with the
+    model, seed and dataset episode) and its calibration (cal: this model's on ctx.calib, if
+    already made: the gate of another hand rule needs no new predictions)."""
     if model.specs["image"].shape != ctx.specs["image"].shape:
         raise ValueError(
             f"the {kind} model's images {model.specs['image'].shape} != the study's "
             f"{ctx.specs['image'].shape}"
         )
-    cal = calibrate(model, ctx.calib, ctx.lib, ctx.options.chunk)
+    if cal is None:
+        cal = calibrate(model, ctx.calib, ctx.lib, ctx.options.chunk)
     executed = retrieved = None
     if cal.joints is not None:
         executed = ctx.executor.run(cal.joints)
@@ -756,7 +774,10 @@ def gate_unit(
         executed,
     )
     episodes = mirror_gate.gate_episodes(*args, retrieved=retrieved)
-    gate = mirror_gate.gate_row(LABELS[kind], seed, *args, episodes=episodes)
+    hand = None if cal.joints is None else str(ctx.executor.hand)
+    gate = mirror_gate.gate_row(
+        LABELS[kind], seed, *args, episodes=episodes, hand=hand, split=ctx.calib.split
+    )
     labelled = [
         {"model": LABELS[kind], "seed": seed} | e | {"episode": int(idx[e["episode"]])}
         for e in episodes
@@ -873,7 +894,7 @@ def info(ctx: Context, models: Mapping[str, Mapping]) -> dict:
         "domain_gap": {name: str(ds.path) for name, ds in ctx.gap.items()},
         "calibration": f"{ctx.calib.split} split, {ctx.calib.num_episodes} episodes x "
         f"{CALIBRATION_STEPS} conditioning steps",
-        "thresholds": execution.THRESHOLDS,
+        "thresholds": execution.rules(ctx.executor.hand),
         "gate": mirror_gate.GATE_RULES,
         "chance": "a uniformly random response (action uniform over "
         f"{list(execution.REPERTOIRE)} x angle uniform), through the same verdict "

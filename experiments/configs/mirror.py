@@ -218,6 +218,11 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
         c.scenarios[name] = control
     c.generalization = generalization()
     c.physics = "c"  # executions of imagined joints: C MuJoCo (float64), or 'mjx'
+    # How every execution (imagined, retrieved, recorded, mean joints) commands the hand
+    # (dmbn_jax/mirror/execution.py HandRule): 'reference', the hand command as given; or
+    # 'gripper', closed from the first frame it comes hand_threshold (a fraction in (0, 1)) of
+    # the way from open to closed (to be chosen on val: experiments/mirror_hand_rule.py).
+    c.execution = ml_collections.ConfigDict({"hand": "reference", "hand_threshold": 0.5})
     c.figure_seed = -1  # -1: the first seed
     c.num_frames = 6
     if size == "tiny":

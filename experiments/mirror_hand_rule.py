@@ -21,9 +21,11 @@ collected if it is not there), then:
 3. only then reads the test split: the same counts for the chosen rule and for 'reference', and
    the gate's full rows (gate.py) under each.
 
-Writes <workdir>/results/hand_rule/: choice (the counts on --choose_on), test, gate (the gate's
-rows on test), gate_<choose_on>, episodes (every rule's per-episode verdicts), .csv and .md,
-and info.json (refused if there, unless --overwrite).
+--chosen=<rule> reads test for a rule chosen before (e.g. on another seed's val) instead.
+
+Writes <workdir>/results/hand_rule_steps<n>_seeds<s>/: choice (the counts on --choose_on),
+test, gate (the gate's rows on test), gate_<choose_on>, episodes (every rule's per-episode
+verdicts), .csv and .md, and info.json (refused if there, unless --overwrite).
 """
 
 from __future__ import annotations
@@ -46,6 +48,12 @@ _THRESHOLDS = flags.DEFINE_list(
     "thresholds", ["0.1", "0.25", "0.5", "0.75"], "Gripper thresholds (fractions in (0, 1))."
 )
 _CHOOSE_ON = flags.DEFINE_string("choose_on", "val", "The split the rule is chosen on (not test).")
+_CHOSEN = flags.DEFINE_string(
+    "chosen",
+    "",
+    "A rule chosen before (another run's choice): 'reference' or a gripper "
+    "threshold; the --choose_on counts are still printed. '': choose here.",
+)
 KIND = "image_joint"
 NAME = "hand_rule"
 CHOICE_RULE = (
@@ -78,6 +86,20 @@ def candidate_rules(thresholds: Sequence[str]) -> list[HandRule]:
         return [HandRule()] + [HandRule("gripper", t) for t in values]
     except ValueError as e:
         raise ValueError(f"--thresholds: {e}") from None
+
+
+def given_rule(text: str) -> HandRule | None:
+    """--chosen: None (choose here), 'reference' or a gripper threshold."""
+    if not text:
+        return None
+    if text == HandRule.name:
+        return HandRule()
+    try:
+        return HandRule("gripper", float(text))
+    except ValueError as e:
+        raise ValueError(
+            f"--chosen must be '', 'reference' or a threshold in (0, 1): {e}"
+        ) from None
 
 
 def rule_rows(
@@ -136,13 +158,17 @@ def main(argv: list[str]) -> None:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     config, workdir, data = mirror_setup.common("mirror_hand_rule", mirror_setup.TWIN_ONLY)
     rules = candidate_rules(_THRESHOLDS.value)
+    given = given_rule(_CHOSEN.value)
+    if given is not None and given not in rules:
+        rules.append(given)
     split = _CHOOSE_ON.value
     splits = sorted(config.collect.splits.keys())
     if split == "test" or split not in splits:
         raise ValueError(f"--choose_on must be a split other than test of {splits}, got {split!r}")
     steps = point_steps(mirror_gate_curve.STEPS.value)
     seeds = parse_seeds(config.seeds)
-    out = mirror_setup.results_dir(workdir, NAME)
+    seed_names = "-".join(str(s) for s in seeds)
+    out = mirror_setup.results_dir(workdir, f"{NAME}_steps{steps}_seeds{seed_names}")
     with out:
         dataset = mirror_setup.training_dataset(config, workdir, data)
         models = {s: mirror_gate_curve.train_point(config, workdir, dataset, steps, KIND, s)
@@ -157,9 +183,13 @@ def main(argv: list[str]) -> None:
             )  # fmt: skip
 
         rows, gates, episodes = rule_rows(context(split), models, rules)
-        chosen = choose(rows, rules)
         print(out.write_table("choice", rows))
-        print(f"mirror_hand_rule: chosen on {split}: {chosen} ({CHOICE_RULE})\n")
+        own = choose(rows, rules)
+        print(f"mirror_hand_rule: chosen on {split}: {own} ({CHOICE_RULE})")
+        chosen = own if given is None else given
+        if given is not None:
+            print(f"mirror_hand_rule: read on test: {given} (given: --chosen)")
+        print()
         # the test split is read only now, for the chosen rule and the default beside it
         on_test = [chosen] if chosen.is_default else [HandRule(), chosen]
         test, test_gates, test_episodes = rule_rows(context("test"), models, on_test)
@@ -174,7 +204,8 @@ def main(argv: list[str]) -> None:
                 "dataset": str(dataset.path),
                 "steps": steps,
                 "seeds": list(seeds),
-                "chosen_on": split,
+                "chosen_on": split if given is None else "given (--chosen)",
+                f"choice_on_{split}": own.to_dict() | {"stated": str(own)},
                 "choice_rule": CHOICE_RULE,
                 "candidates": [str(r) for r in rules],
                 "chosen": chosen.to_dict() | {"stated": str(chosen)},

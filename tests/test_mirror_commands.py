@@ -286,7 +286,7 @@ def test_the_hand_rule_is_chosen_on_val_then_read_on_test(workdir, capsys):
     config.seeds = "0"
     with flagsaver.flagsaver(config=config, workdir=str(workdir), steps=["2"], thresholds=["0.5"]):
         mirror_hand_rule.main(["prog"])
-    out = workdir / "results" / "hand_rule"
+    out = workdir / "results" / "hand_rule_steps2_seeds0"
     choice = read_csv(out / "choice.csv")
     rules = [
         "reference (the hand command as given)",
@@ -315,7 +315,8 @@ def test_the_hand_rule_is_chosen_on_val_then_read_on_test(workdir, capsys):
     "args, match",
     [(["--thresholds=0.25,1.5"], "--thresholds: hand threshold must be a fraction in (0, 1)"),
      (["--config.execution.hand=claw"], "config.execution: unknown hand rule 'claw'"),
-     (["--choose_on=test"], "--choose_on must be a split other than test")],
+     (["--choose_on=test"], "--choose_on must be a split other than test"),
+     (["--chosen=1"], "--chosen must be '', 'reference' or a threshold in (0, 1)")],
 )  # fmt: skip
 def test_a_bad_hand_rule_command_is_refused_in_one_line_before_any_work(tmp_path, args, match):
     repo = pathlib.Path(__file__).resolve().parents[1]

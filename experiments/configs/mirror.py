@@ -221,7 +221,8 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
     # How every execution (imagined, retrieved, recorded, mean joints) commands the hand
     # (dmbn_jax/mirror/execution.py HandRule): 'reference', the hand command as given; or
     # 'gripper', closed from the first frame it comes hand_threshold (a fraction in (0, 1)) of
-    # the way from open to closed (to be chosen on val: experiments/mirror_hand_rule.py).
+    # the way from open to closed; 0.5: chosen on the small model's val episodes (seed 0,
+    # experiments/mirror_hand_rule.py; docs/results/mirror_hand_rule.md: no gain on test).
     c.execution = ml_collections.ConfigDict({"hand": "reference", "hand_threshold": 0.5})
     c.figure_seed = -1  # -1: the first seed
     c.num_frames = 6

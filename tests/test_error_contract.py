@@ -48,6 +48,10 @@ BAD_INPUTS = {
     "experiments.exp_generalization": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.mirror_gate_curve": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.mirror_merge": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
+    "experiments.mirror_hand_rule": (
+        ["--config=experiments/configs/mirror.py:tiny", "--workdir={tmp}/w", "--choose_on=test"],
+        "--choose_on",
+    ),
     "experiments.mirror_shard": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.learning_curve": (
         ["--config=experiments/configs/quickstart.py", "--workdir={tmp}/w", "--points=0"],

@@ -31,8 +31,9 @@ def _small(config: ml_collections.ConfigDict) -> None:
     # and its recipe, at the 2,500 steps this study's hour was measured with.
     d.model = quickstart.quickstart_model_config(64)
     q = quickstart.get_config().train
-    for key in ("batch_size", "num_targets", "learning_rate", "lr_schedule"):
+    for key in ("batch_size", "num_targets", "learning_rate"):
         d.train[key] = q[key]
+    d.train.lr_schedule = "constant"  # measured so; the quickstart's late decay is not, here
     d.train.steps = 2_500
     d.train.update(warmup_steps=q.warmup_steps, eval_every=1_250, checkpoint_every=1_250)
     config.ablation.train_steps = 1_500  # its 9 variants in about an hour on 2 CPU cores

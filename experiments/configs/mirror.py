@@ -134,8 +134,8 @@ def generalization() -> ml_collections.ConfigDict:
     return g
 
 
-RECIPE_KEYS = ("batch_size", "num_targets", "learning_rate", "lr_schedule", "warmup_steps",
-               "final_lr_fraction", "target_sampling")  # fmt: skip
+RECIPE_KEYS = ("batch_size", "num_targets", "learning_rate", "warmup_steps", "final_lr_fraction",
+               "target_sampling")  # fmt: skip
 
 
 def _small_model(config: ml_collections.ConfigDict) -> None:
@@ -145,6 +145,9 @@ def _small_model(config: ml_collections.ConfigDict) -> None:
     for key in RECIPE_KEYS:
         if key in recipe:
             config.train[key] = recipe[key]
+    # Not the quickstart's lr schedule: the mirror's CPU-scale results (gate curves, hand rule,
+    # published source) were measured with a constant lr; the late decay is unmeasured there.
+    config.train.lr_schedule = "constant"
     # The authors' image std makes this model collapse to black frames on our data; the free
     # softplus std learns (docs/results/collapse.md). A recipe with a better std is kept.
     if config.model.std_param == "authors":

@@ -10,9 +10,11 @@ mean aggregation, blending, Gaussian NLL) with three stages instead of six and f
 channels; ``quickstart_model_config(64)`` is the earlier 64x64 model (four stages).
 
 The CPU recipe (chosen on validation with experiments/learning_curve.py; the measurements:
-docs/results/cpu_recipe.md, docs/results/recipe.md): B 8 x K 4, a constant lr 1e-3, 6,000
-steps, the 'fused' convolution path, image std fixed at 1 (``std_param='fixed'``, an MSE) and
-the image NLL averaged over pixel positions (the authors' reduction).
+docs/results/cpu_recipe.md, docs/results/cpu_recipe_late_decay.md, docs/results/recipe.md):
+B 8 x K 4, lr 1e-3 constant for two thirds of 18,000 steps then a cosine decay to 0
+(``lr_schedule='late_cosine'``), the 'fused' convolution path, image std fixed at 1
+(``std_param='fixed'``, an MSE) and the image NLL averaged over pixel positions (the authors'
+reduction).
 Writes <workdir>/quickstart.png: a validation episode conditioned on one image before contact.
 """
 
@@ -68,14 +70,16 @@ def quickstart_model_config(image_size: int = IMAGE_SIZE) -> ml_collections.Conf
 def get_config() -> ml_collections.ConfigDict:
     config = dmbn.get_config()
     config.model = quickstart_model_config()
-    # The CPU recipe (docs/results/cpu_recipe.md): 32x32 images, B 8 x K 4, a constant lr
-    # 1e-3 (it beat warm-up + cosine in 3/3 seeds at 1,500 steps), 6,000 steps: about 3 min of
-    # training on 2 unloaded cores (~33 steps/s), the evaluations and the data aside.
-    config.train.steps = 6000
+    # The CPU recipe (docs/results/cpu_recipe_late_decay.md): 32x32 images, B 8 x K 4, lr 1e-3
+    # (a constant lr beat warm-up + cosine in 3/3 seeds at 1,500 steps), decayed over the last
+    # third (a constant lr left the last point noisy), 18,000 steps: about 6-7 min of training
+    # on 2 unloaded cores (~45 steps/s), the evaluations and the data aside. 6,000 constant
+    # steps lost to pixel-NN on images in 2/2 seeds; these 18,000 win the mean in 2/3.
+    config.train.steps = 18000
     config.train.batch_size = 8
     config.train.num_targets = 4
     config.train.learning_rate = 1e-3
-    config.train.update(lr_schedule="constant", warmup_steps=0, final_lr_fraction=0.0)
+    config.train.update(lr_schedule="late_cosine", warmup_steps=0, final_lr_fraction=0.0)
     config.train.log_every = 100
     config.train.eval_every = 1500
     config.train.checkpoint_every = 1500

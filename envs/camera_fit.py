@@ -6,6 +6,7 @@ The method's pieces are in envs/calibration.py."""
 from envs import replay  # first: it picks the GL backend before anything imports mujoco
 
 # isort: on
+import dataclasses
 import json
 import math
 import pathlib
@@ -76,6 +77,51 @@ def fit_camera_and_size(
         cam = fit.camera
         r, h, stats = cal.fit_object_size(cam, lifted[sub], masks[sub])
     return fit, r, h, stats
+
+
+@dataclasses.dataclass(frozen=True)
+class TableProblem:
+    """What the camera fit sees of the training folders: the base pose, the object's base-frame
+    points, centroids and masks, the table's border pixels, the image size."""
+
+    base: cal.BasePose
+    points: np.ndarray
+    pixels: np.ndarray
+    masks: np.ndarray
+    borders: dict
+    size: int
+
+
+def table_problem(folders) -> TableProblem:
+    joints = np.concatenate([f.joint[:, :6] for f in folders])
+    ends = np.concatenate([f.endpoint[:, :3] for f in folders])
+    base = cal.fit_base_pose(joints, ends)
+    pts, pix, masks = object_points(folders, base)
+    table_frac = np.mean([cal.table_mask(f.images).mean(0) for f in folders], axis=0)
+    size = folders[0].images.shape[1]
+    return TableProblem(base, pts, pix, masks, cal.table_borders(table_frac > 0.3), size)
+
+
+def table_camera(problem: TableProblem, lift: float = 0.0, fovy=None, init=None) -> dict:
+    """Scene overrides (camera_pos / xyaxes / fovy, object radius / half height) of the camera
+    fitted to the object's centroids and the table's edges alone (`fit_camera_and_size`), the
+    object raised by `lift`; fovy: held at this value (None: fitted too), init: a start
+    (cal.Camera). Adds the fit's median centroid and table residuals (px)."""
+    p = problem
+    fit, r, h, _ = fit_camera_and_size(
+        p.points, p.pixels, p.masks, p.borders, p.size, lift, fovy, init, 3 if init is None else 2
+    )
+    cam = fit.camera
+    return {
+        "camera_pos": tuple(float(v) for v in cam.pos),
+        "camera_xyaxes": tuple(float(v) for v in cam.xyaxes()),
+        "camera_fovy": float(cam.fovy_deg),
+        "object_radius": float(r),
+        "object_half_height": float(h),
+        "centroid_median_px": fit.median_px,
+        "table_median_px": float(np.median(fit.table_residuals)),
+        "camera": cam,
+    }
 
 
 def scene_from(base, cam, r, h, lift, resting_z, table, near, start, previous: dict) -> dict:

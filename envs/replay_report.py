@@ -12,6 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from envs import calibration as cal
+from envs import robot
 from envs.contact_sheet import frame_indices, grid
 from envs.render import RenderSettings, StateRenderer
 from envs.scene import build_scene, load_calibration, scene_config
@@ -94,13 +95,19 @@ def replay_report(
     every: int = 1,
     figure_episodes: Sequence[str] = (),
     demos: set[int] | None = None,
+    overrides: dict | None = None,
+    lift: float | None = None,
+    arm_shape: robot.ArmShape = robot.ARM_SHAPE,
 ) -> tuple[dict[str, dict], np.ndarray]:
     """(table, figure) of the replay of the published episodes at ``src`` (``demos``, default
     all; every ``every``-th row): demos -> ``summarize`` of its episodes and
     ``replay.pixel_summary`` of its frames ('train (0-39)', 'held out' where there are any,
-    'all'), and the ``figure`` [H, W, 3] uint8 of the ``figure_episodes`` ('<demo>/<action>')."""
-    base, lift = published_base()
-    model, info = build_scene(scene_config("default"))
+    'all'), and the ``figure`` [H, W, 3] uint8 of the ``figure_episodes`` ('<demo>/<action>').
+    overrides: scene_config fields (e.g. another camera), lift: the object's lift (default the
+    calibrated one), arm_shape: the arm's link sizes."""
+    base, calibrated_lift = published_base()
+    lift = calibrated_lift if lift is None else lift
+    model, info = build_scene(scene_config("default", **(overrides or {})), arm_shape)
     rows, drawn = {"train": [], "held_out": []}, {}
     comparisons = {"train": [], "held_out": []}
     with StateRenderer(model, info.camera, RenderSettings(128, 128)) as renderer:

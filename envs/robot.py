@@ -31,6 +31,7 @@ collides capsules with planes, capsules and cylinders); the cylinders drawn are 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -50,13 +51,41 @@ ARM_ARMATURE = (2.0, 2.0, 1.0, 0.3, 0.3, 0.3)
 ARM_KP = (6000.0, 6000.0, 3000.0, 800.0, 800.0, 800.0)
 
 # Link geometry (metres): lateral offsets of the UR5's tubes along the joint axes (UR5 URDF:
-# shoulder 0.13585, elbow -0.1197, their sum + the wrist's 0.093 = d4), radii of the joint
-# housings and tubes (UR5e proportions, mujoco_menagerie).
+# shoulder 0.13585, elbow -0.1197, their sum + the wrist's 0.093 = d4).
 SHOULDER_OFFSET = 0.13585  # upper arm tube from the base axis, along the shoulder-lift axis
 FOREARM_OFFSET = SHOULDER_OFFSET - 0.1197  # forearm tube, along the elbow axis
-HOUSING_RADIUS = (0.06, 0.06, 0.055, 0.04, 0.04, 0.04)  # joints 1..6 (wrists: the published look)
-UPPER_ARM_RADIUS = 0.05
-FOREARM_RADIUS = 0.038
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmShape:
+    """Sizes of the arm's drawn and colliding shapes (metres): not its kinematics (the joints
+    stay where UR5_D / UR5_A put them). housing_radius: joints 1..6; housing_length: each
+    housing's span along its axis, scaled about the span's centre (1 = the span `_link_geoms`
+    draws); the tubes' radii. The defaults: UR5e proportions (mujoco_menagerie); the scenes
+    use ARM_SHAPE."""
+
+    housing_radius: tuple[float, ...] = (0.06, 0.06, 0.055, 0.04, 0.04, 0.04)
+    housing_length: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    upper_arm_radius: float = 0.05
+    forearm_radius: float = 0.038
+
+    def __post_init__(self):
+        for name in ("housing_radius", "housing_length"):
+            v = getattr(self, name)
+            if len(v) != 6 or not all(0 < x < 1.5 for x in v):
+                raise ValueError(f"ArmShape.{name} must be 6 numbers in (0, 1.5), got {v!r}")
+        if not (0 < self.upper_arm_radius < 0.2 and 0 < self.forearm_radius < 0.2):
+            raise ValueError("ArmShape tube radii must be in (0, 0.2) m")
+
+
+# The shapes every scene is built with: ArmShape() (UR5e proportions, mujoco_menagerie) with
+# the shoulder and elbow housings 8 % wider and the elbow and wrist housings 8 % longer, as the
+# coordinate search by the published replay's robot IoU picked them at the calibrated camera
+# (`python -m experiments.arm_shape --search=current`, docs/results/twin_arm_shape.md).
+ARM_SHAPE = ArmShape(
+    housing_radius=(0.0648, 0.0648, 0.0594, 0.04, 0.04, 0.04),
+    housing_length=(1.0, 1.0, 1.08, 1.08, 1.08, 1.08),
+)
 
 # Hand geometry (metres, flange frame): a palm block, three fingers hinged at its front edge
 # (a thumb on +x, a pair on -x above / below the tool axis), each two rigid segments bent inward,
@@ -233,13 +262,15 @@ def _col(name: str, cls: str, fromto, radius: float) -> str:
     )
 
 
-def _housing(axis_from, axis_to, radius: float) -> str:
+def _housing(axis_from, axis_to, radius: float, length: float = 1.0) -> str:
     """A joint housing: dark cylinder between two points on its axis, blue caps at both ends.
 
     (Rounded housings with one cap, as the published ones look, were measured against these on
     the published replay and lost: robot IoU 0.755-0.760 against 0.773, see
     docs/results/twin.md.)"""
     p, q = np.asarray(axis_from, float), np.asarray(axis_to, float)
+    mid, half = (p + q) / 2, (q - p) / 2 * length  # `length` scales the span about its centre
+    p, q = mid - half, mid + half
     u = (q - p) / np.linalg.norm(q - p)
     cap = 0.02
     return (
@@ -316,42 +347,46 @@ def hand_body_xml(prefix: str, cls: str) -> str:
     return "".join(parts)
 
 
-def _link_geoms(prefix: str, cls: str) -> list[str]:
+def _link_geoms(prefix: str, cls: str, shape: ArmShape) -> list[str]:
     """Visual and collision geoms of links 1..6, each in the body frame of its joint."""
-    d, a, r = UR5_D, UR5_A, HOUSING_RADIUS
+    d, a, r, n = UR5_D, UR5_A, shape.housing_radius, shape.housing_length
     s, f = SHOULDER_OFFSET, FOREARM_OFFSET
+    upper, fore = shape.upper_arm_radius, shape.forearm_radius
     static, arm = f"{cls}_static", f"{cls}_arm"
     col = lambda i, k, fromto, radius, c=arm: _col(f"{prefix}link_{i}_col{k}", c, fromto, radius)
     return [
         # 1: shoulder pan housing, vertical, up to the shoulder-lift axis.
-        _housing((0, 0, 0.0), (0, 0, d[0] + r[1] * 0.9), r[0])
+        _housing((0, 0, 0.0), (0, 0, d[0] + r[1] * 0.9), r[0], n[0])
         + col(1, 0, (0, 0, 0.075, 0, 0, d[0]), r[0], static),
         # 2: shoulder-lift housing along its axis, upper arm tube at the lateral offset.
-        _housing((0, 0, -r[1] * 0.9), (0, 0, s + r[1] * 0.9), r[1])
-        + _vis("cylinder", (0, 0, s, a[1], 0, s), UPPER_ARM_RADIUS, GREY)
+        _housing((0, 0, -r[1] * 0.9), (0, 0, s + r[1] * 0.9), r[1], n[1])
+        + _vis("cylinder", (0, 0, s, a[1], 0, s), upper, GREY)
         + col(2, 0, (0, 0, 0.0, 0, 0, s), r[1], static)
-        + col(2, 1, (-0.05, 0, s, a[1] + 0.05, 0, s), UPPER_ARM_RADIUS),
+        + col(2, 1, (-0.05, 0, s, a[1] + 0.05, 0, s), upper),
         # 3: elbow housing spanning both tube offsets, forearm tube.
-        _housing((0, 0, f - 0.3 * r[2]), (0, 0, s + 0.6 * r[2]), r[2])
-        + _vis("cylinder", (0, 0, f, a[2], 0, f), FOREARM_RADIUS, GREY)
+        _housing((0, 0, f - 0.3 * r[2]), (0, 0, s + 0.6 * r[2]), r[2], n[2])
+        + _vis("cylinder", (0, 0, f, a[2], 0, f), fore, GREY)
         + col(3, 0, (0, 0, f, 0, 0, s), r[2])
-        + col(3, 1, (-0.05, 0, f, a[2] + 0.05, 0, f), FOREARM_RADIUS),
+        + col(3, 1, (-0.05, 0, f, a[2] + 0.05, 0, f), fore),
         # 4: wrist 1 housing along its axis, from the forearm to the wrist-2 axis.
-        _housing((0, 0, f - r[3]), (0, 0, d[3] + r[3]), r[3])
+        _housing((0, 0, f - r[3]), (0, 0, d[3] + r[3]), r[3], n[3])
         + col(4, 0, (0, 0, f, 0, 0, d[3]), r[3]),
         # 5: wrist 2 housing along its axis, up to the wrist-3 axis.
-        _housing((0, 0, -r[4]), (0, 0, d[4] + r[4] * 0.3), r[4])
+        _housing((0, 0, -r[4]), (0, 0, d[4] + r[4] * 0.3), r[4], n[4])
         + col(5, 0, (0, 0, 0.0, 0, 0, d[4]), r[4]),
         # 6: wrist 3 housing along the tool axis, up to the flange.
-        _housing((0, 0, -r[5] * 0.6), (0, 0, d[5]), r[5])
+        _housing((0, 0, -r[5] * 0.6), (0, 0, d[5]), r[5], n[5])
         + col(6, 0, (0, 0, 0.0, 0, 0, d[5]), r[5]),
     ]
 
 
-def arm_xml(prefix: str, base_pos, base_yaw: float, cls: str = "self") -> str:
+def arm_xml(
+    prefix: str, base_pos, base_yaw: float, cls: str = "self", shape: ArmShape = ARM_SHAPE
+) -> str:
     """Worldbody fragment: UR5 on its base at `base_pos` (on the table), facing `base_yaw`.
 
-    At zero base yaw the DH base frame is the world's (x forward, z up). cls: collision class.
+    At zero base yaw the DH base frame is the world's (x forward, z up). cls: collision class;
+    shape: the links' sizes.
     """
     d, a, alpha = UR5_D, UR5_A, UR5_ALPHA
     body = (
@@ -359,7 +394,7 @@ def arm_xml(prefix: str, base_pos, base_yaw: float, cls: str = "self") -> str:
         + _vis("cylinder", (0, 0, 0, 0, 0, 0.012), 0.075, BLUE)
         + _vis("cylinder", (0, 0, 0.012, 0, 0, 0.03), 0.07, DARK_GREY)
     )
-    link_geoms = _link_geoms(prefix, cls)
+    link_geoms = _link_geoms(prefix, cls, shape)
     link_len = (d[0], abs(a[1]), abs(a[2]), d[3], d[4], d[5])
     pos, frame = (0.0, 0.0, 0.0), np.array([1.0, 0, 0, 0])
     for i, joint in enumerate(ARM_JOINTS):
@@ -382,13 +417,13 @@ def arm_xml(prefix: str, base_pos, base_yaw: float, cls: str = "self") -> str:
     return body + hand + "</body>" * len(ARM_JOINTS) + "</body>"
 
 
-def base_only_xml(prefix: str, base_pos, base_yaw: float) -> str:
+def base_only_xml(prefix: str, base_pos, base_yaw: float, shape: ArmShape = ARM_SHAPE) -> str:
     """Worldbody fragment: the robot's base and shoulder column alone (no arm links)."""
     return (
         f'<body name="{prefix}base" pos="{_f(base_pos)}" quat="{_f(yaw_quat(base_yaw))}">'
         + _vis("cylinder", (0, 0, 0, 0, 0, 0.012), 0.075, BLUE)
         + _vis("cylinder", (0, 0, 0.012, 0, 0, 0.03), 0.07, DARK_GREY)
-        + _housing((0, 0, 0.03), (0, 0, UR5_D[0] + 0.054), HOUSING_RADIUS[0])
+        + _housing((0, 0, 0.03), (0, 0, UR5_D[0] + 0.054), shape.housing_radius[0])
         + "</body>"
     )
 

@@ -334,22 +334,22 @@ def tcp_pose(config: SceneConfig, base, joints) -> tuple[np.ndarray, float]:
     return rot @ local + base_position(config, base), float(math.atan2(tool[1], tool[0]))
 
 
-def _robot_xml(config: SceneConfig) -> tuple[str, str, str]:
+def _robot_xml(config: SceneConfig, shape: robot.ArmShape) -> tuple[str, str, str]:
     """(worldbody, actuator, equality) fragments of both agents."""
     bodies = robot.arm_xml(
-        "self_", base_position(config, config.self_base), config.self_base[2], "self"
+        "self_", base_position(config, config.self_base), config.self_base[2], "self", shape
     )
     acts = robot.arm_actuator_xml("self_")
     eqs = robot.hand_equality_xml("self_")
     kind, base = config.other_kind, config.other_base
     if kind == "arm":
-        bodies += robot.arm_xml("other_", base_position(config, base), base[2], "other")
+        bodies += robot.arm_xml("other_", base_position(config, base), base[2], "other", shape)
         acts += robot.arm_actuator_xml("other_")
     elif kind in ("hand", "hand_base"):
         tcp, yaw = tcp_pose(config, base, config.start_pose)
         bodies += robot.floating_hand_xml("other_", tcp, yaw, "other")
         if kind == "hand_base":
-            bodies += robot.base_only_xml("other_", base_position(config, base), base[2])
+            bodies += robot.base_only_xml("other_", base_position(config, base), base[2], shape)
         acts += robot.floating_actuator_xml("other_")
     if config.has_other:
         eqs += robot.hand_equality_xml("other_")
@@ -364,12 +364,12 @@ def _camera_world(config: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
     return pos, axes.ravel()
 
 
-def scene_xml(config: SceneConfig) -> str:
-    """MJCF text of the scene."""
+def scene_xml(config: SceneConfig, arm_shape: robot.ArmShape = robot.ARM_SHAPE) -> str:
+    """MJCF text of the scene; arm_shape: the arms' link sizes (robot.ArmShape)."""
     validate_config(config)
     scale = object_scale(config)
     radius, half_h = config.object_radius * scale, config.object_half_height * scale
-    bodies, acts, eqs = _robot_xml(config)
+    bodies, acts, eqs = _robot_xml(config, arm_shape)
     x0, x1, y0, y1 = config.table_extent
     cam_pos, cam_axes = _camera_world(config)
     table_ct, table_ca = robot.collision_bits("table")
@@ -446,14 +446,17 @@ def _agent_info(model: mujoco.MjModel, config: SceneConfig, name: str, idle: boo
     )
 
 
-def build_scene(config: SceneConfig | None = None) -> tuple[mujoco.MjModel, SceneInfo]:
-    """Compiles the scene. Returns (model, info); info.qpos0 is the start state.
+def build_scene(
+    config: SceneConfig | None = None, arm_shape: robot.ArmShape = robot.ARM_SHAPE
+) -> tuple[mujoco.MjModel, SceneInfo]:
+    """Compiles the scene (the arms' link sizes: arm_shape). Returns (model, info); info.qpos0
+    is the start state.
 
     Our robot starts in its start pose, or waits in its idle pose when another agent is there
     (the other agent then starts in the start pose). Raises ValueError for bad config values.
     """
     config = config or SceneConfig()
-    model = mujoco.MjModel.from_xml_string(scene_xml(config))
+    model = mujoco.MjModel.from_xml_string(scene_xml(config, arm_shape))
     agents = {"self": _agent_info(model, config, "self", idle=config.has_other)}
     if config.has_other:
         agents["other"] = _agent_info(model, config, "other", idle=False)

@@ -8,8 +8,9 @@ Fits the table-only camera (the object's centroids and the table's edges, fovy f
 `camera_fit.table_camera` on the training demos 0-39, a few minutes), replays the published
 joints of --demos (every --every-th row) at it and at assets/calibration.json's camera, and
 prints `arm_shape.diagnose` / `part_shifts` for both; then the median robot IoU at cameras
-refitted to the table with fovy held at each of --fovys (the IoU-vs-fov curve), for the
-arm shapes in the scene (`robot.ARM_SHAPE`) and the one the last search found. --search runs
+refitted to the table (the object at the calibrated lift) with fovy free and held at each of
+--fovys (the IoU-vs-fov curve), for the arm shapes in the scene (`robot.ARM_SHAPE`), the
+earlier ones (`robot.ArmShape()`) and the one --search found (if any). --search runs
 `arm_shape.search_shape` scored at that camera on the training demos among --demos.
 """
 
@@ -103,8 +104,13 @@ def main(argv: list[str]) -> None:
             "diagnosis": d,
             "shifts": {k: v | {"shift": list(v["shift"])} for k, v in shifts.items()},
         }
+    # the object's lift does not move the table-only fovy (it raises the table and the object
+    # together: the camera follows); the curve uses the calibrated lift
+    lift = cameras["calibrated"]["lift"]
+    cam = camera_fit.table_camera(problem, lift, None, table["camera"]) | {"lift": lift}
+    cameras["table-only, calibrated lift"] = cam
     for k in fovys:
-        cam = camera_fit.table_camera(problem, 0.0, k, table["camera"]) | {"lift": 0.0}
+        cam = camera_fit.table_camera(problem, lift, k, table["camera"]) | {"lift": lift}
         cameras[f"table, fovy {k:g}"] = cam
         print(
             f"fovy {k:g}: centroid median {cam['centroid_median_px']:.3f} px,"
@@ -114,19 +120,21 @@ def main(argv: list[str]) -> None:
     if _SEARCH.value != "none":
         cam = cameras["table-only" if _SEARCH.value == "table" else "calibrated"]
         train = [f for f in folders if f.demo in TRAIN]
-        shape, best = arm_shape.search_shape(lambda s: median_iou(cam, train, s))
+        shape, best = arm_shape.search_shape(lambda s: median_iou(cam, train, s), robot.ArmShape())
         print(f"searched at the {_SEARCH.value} camera: {shape} (IoU {best:.4f})")
         record["searched"] = {
             "camera": _SEARCH.value,
             "shape": dataclasses.asdict(shape),
             "iou": best,
         }
-    shapes = {"scene": robot.ARM_SHAPE} | ({"searched": shape} if _SEARCH.value != "none" else {})
+    shapes = {"before": robot.ArmShape(), "scene": robot.ARM_SHAPE}
+    if _SEARCH.value != "none":
+        shapes["searched"] = shape
     curve = {
         s: {c: median_iou(cam, folders, sh) for c, cam in cameras.items()}
         for s, sh in shapes.items()
     }
-    print("median robot IoU by camera (table-refitted cameras: lift 0)")
+    print(f"median robot IoU by camera (table-only: lift 0; the others: lift {lift:.4f})")
     for s, row in curve.items():
         print(
             f"  {s:<9}"

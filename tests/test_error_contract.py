@@ -60,6 +60,7 @@ BAD_INPUTS = {
     "experiments.mirror_train": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
     "experiments.calibrate_camera": ([f"--src={MISSING}", "--out={tmp}/c.json"], MISSING),
     "experiments.replay_reference": ([f"--src={MISSING}", "--workdir={tmp}/w"], MISSING),
+    "experiments.arm_shape": ([f"--src={MISSING}"], MISSING),
     "experiments.domain_gap": (["--config=experiments/configs/tiny.py:x", "--workdir={tmp}/w", "--twin_episodes=4"], "--twin_episodes"),
     "experiments.explore": (["--workdir={tmp}/w", "--episodes=a,b"], "--workdir"),
     "benchmarks.batch_quality": (["--workdir={tmp}/w", "--settings=big"], "BxK"),

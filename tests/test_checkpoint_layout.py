@@ -8,14 +8,16 @@ agrees only to that), C is bit for bit A, and old (tree) runs restore as before.
 """
 
 import json
+import pathlib
 import shutil
+import subprocess
+import sys
 
 import jax
 import numpy as np
 import optax
 import pytest
 from absl import flags
-from absl.testing import flagsaver
 from jax.flatten_util import ravel_pytree
 from learnable_data import write_learnable_dataset
 
@@ -27,6 +29,8 @@ from dmbn_jax.training.dmbn import optimizer_layout as layout
 from dmbn_jax.training.dmbn.trainer import train_and_evaluate
 from dmbn_jax.training.logging import read_jsonl
 from experiments.configs.tiny import tiny_train_config
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -148,31 +152,32 @@ def test_old_tree_runs_restore_and_resume_as_before(runs, dataset):
         ckpt_lib.check_resume_config(root / "tree", _config(dataset, 20, flat=True))
 
 
-def test_the_command_converts_in_place(runs, dataset, tmp_path, capsys):
-    from experiments import convert_checkpoint
+def _command(*args: str) -> subprocess.CompletedProcess:
+    """The command in its own process (its absl flags would clash with other commands' in the
+    test process)."""
+    return subprocess.run(
+        [sys.executable, "-m", "experiments.convert_checkpoint", *args],
+        cwd=REPO, capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
 
+
+def test_the_command_converts_in_place(runs, dataset, tmp_path):
     root, s = runs
     work = tmp_path / "run"
     shutil.copytree(root / "tree", work)
     log = (work / "metrics.jsonl").read_text()
-    with flagsaver.flagsaver(workdir=str(work), flat_optimizer=True, out=None):
-        convert_checkpoint.main(["prog"])
-    assert "steps 10, 20 in the flat layout" in capsys.readouterr().out
+    done = _command(f"--workdir={work}", "--flat_optimizer=true")
+    assert done.returncode == 0, done.stderr
+    assert "steps 10, 20 in the flat layout" in done.stdout
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no staging left beside it
     assert (work / "metrics.jsonl").read_text() == log
     assert layout.is_flat(ckpt_lib.load_config(work))
     adam = _restore(dataset, work, 20, True).opt_state[0]
     assert _same(adam.mu, ravel_pytree(s["a20"].opt_state[0].mu)[0])
-    with (
-        flagsaver.flagsaver(workdir=str(work), flat_optimizer=True, out=None),
-        pytest.raises(ValueError, match="already in the flat layout"),
-    ):
-        convert_checkpoint.main(["prog"])
-    with (
-        flagsaver.flagsaver(workdir=str(work), flat_optimizer=False, out=str(root / "flat")),
-        pytest.raises(FileExistsError, match="--overwrite"),
-    ):
-        convert_checkpoint.main(["prog"])
+    again = _command(f"--workdir={work}", "--flat_optimizer=true")
+    assert again.returncode == 2 and "already in the flat layout" in again.stderr
+    taken = _command(f"--workdir={work}", "--flat_optimizer=false", f"--out={root / 'flat'}")
+    assert taken.returncode == 2 and "--overwrite" in taken.stderr
 
 
 def test_bad_input_is_one_error_before_any_work(runs, tmp_path):

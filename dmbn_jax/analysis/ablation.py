@@ -262,15 +262,14 @@ def compose(
 
 def run_shards(plan: Plan, index: int = 0, count: int = 1) -> dict[str, str]:
     """Run the index-th of count parts of the ablation's shards (files under <root>/shards)."""
-    mine = shards.part(study_shards(plan), index, count)
-    return shards.run_shards(plan.root, mine, Worker(plan))
+    return sweep_shards.run_part(plan.root, study_shards(plan), Worker(plan), index, count)
 
 
 def merge(plan: Plan, out: ResultsDir) -> tuple[str, list[str]]:
     """(table Markdown, names of the missing shards) from the finished shard files."""
-    found, missing = shards.read_shards(plan.root, study_shards(plan))
-    results = {name: data["result"] for name, data in found.items()}
-    return compose(plan, results, out, missing), missing
+    return sweep_shards.merge(
+        plan.root, study_shards(plan), lambda results, missing: compose(plan, results, out, missing)
+    )
 
 
 def run(plan: Plan, out: ResultsDir) -> str:

@@ -38,7 +38,7 @@ from dmbn_jax.analysis.models import LABELS, Trainable
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, DatasetWriter, Episode, load_dataset
 from dmbn_jax.figures.plots import missing_modality_figure
-from dmbn_jax.io import locks, shards
+from dmbn_jax.io import locks
 from dmbn_jax.io.shards import Shard
 
 NAME = "missing_modality"
@@ -316,15 +316,16 @@ def compose(
 
 def run_shards(sweep: Sweep, index: int = 0, count: int = 1) -> dict[str, str]:
     """Run the index-th of count parts of the sweep's shards (files under <runs_dir>/shards)."""
-    mine = shards.part(study_shards(sweep), index, count)
-    return shards.run_shards(sweep.root, mine, Worker(sweep))
+    return sweep_shards.run_part(sweep.root, study_shards(sweep), Worker(sweep), index, count)
 
 
 def merge(sweep: Sweep, out: ResultsDir) -> tuple[str, list[str]]:
     """(summary Markdown, names of the missing shards) from the finished shard files."""
-    found, missing = shards.read_shards(sweep.root, study_shards(sweep))
-    results = {name: data["result"] for name, data in found.items()}
-    return compose(sweep, results, out, missing), missing
+    return sweep_shards.merge(
+        sweep.root,
+        study_shards(sweep),
+        lambda results, missing: compose(sweep, results, out, missing),
+    )
 
 
 def run(trainable: Trainable, dataset: Dataset, options: Options, out: ResultsDir) -> str:

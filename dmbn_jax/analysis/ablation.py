@@ -272,12 +272,6 @@ def merge(plan: Plan, out: ResultsDir) -> tuple[str, list[str]]:
     )
 
 
-def run(plan: Plan, out: ResultsDir) -> str:
-    """Every shard in this process (a rerun skips finished ones), then the merge."""
-    run_shards(plan)
-    return merge(plan, out)[0]
-
-
 def _constant_levels(train, ev: EvalSet, specs) -> dict[str, float]:
     """KEYS -> the error of predicting the training mean at every step of ``ev``."""
     levels = constant_prediction_errors(train, ev.data, specs)

@@ -241,12 +241,6 @@ def merge(plan: Plan, out: ResultsDir) -> tuple[str, list[str]]:
     )
 
 
-def run(plan: Plan, out: ResultsDir) -> str:
-    """Every shard in this process (a rerun skips finished ones), then the merge."""
-    run_shards(plan)
-    return merge(plan, out)[0]
-
-
 def summary_table(by_step: list[dict], metric: str) -> list[dict]:
     """Rows: selected prediction steps; columns: '<model> <modality>' error at that step."""
     rows = [r for r in by_step if r["metric"] == metric and r["direction"] == "both"]

@@ -231,9 +231,3 @@ def merge(plan: Plan, out: ResultsDir) -> tuple[str, list[str]]:
     return sweep_shards.merge(
         plan.root, study_shards(plan), lambda results, missing: compose(plan, results, out, missing)
     )
-
-
-def run(plan: Plan, out: ResultsDir) -> str:
-    """Every shard in this process (a rerun skips finished ones), then the merge."""
-    run_shards(plan)
-    return merge(plan, out)[0]

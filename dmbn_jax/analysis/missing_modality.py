@@ -328,16 +328,6 @@ def merge(sweep: Sweep, out: ResultsDir) -> tuple[str, list[str]]:
     )
 
 
-def run(trainable: Trainable, dataset: Dataset, options: Options, out: ResultsDir) -> str:
-    """Train the sweep of ``trainable.configs`` on subsets of ``dataset`` (or reuse it),
-    evaluate, write results to ``out``: every shard in this process, then their merge; returns
-    the summary Markdown."""
-    sweep = prepare(trainable, dataset, options)
-    run_shards(sweep)
-    md, _ = merge(sweep, out)
-    return md
-
-
 def summarize(runs: list[dict]) -> list[dict]:
     """Mean and std over seeds per (panel, model, n_train), for every metric of the panels."""
     out = []

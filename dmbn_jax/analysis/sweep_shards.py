@@ -4,7 +4,8 @@ that every shard spec carries, running a part of a sweep's shards and merging th
 A sweep module (missing_modality, horizon, long_term, ablation) gives the same four functions:
 ``prepare(...) -> plan`` (checked before any work; ``plan.root`` holds ``shards/``),
 ``study_shards(plan)``, ``run_shards(plan, index, count)`` and ``merge(plan, out) -> (summary
-Markdown, missing shard names)``; the one-process run is every shard, then the merge.
+Markdown, missing shard names)``; a one-process run is every shard, then the merge (the
+commands' shard flags).
 """
 
 from __future__ import annotations

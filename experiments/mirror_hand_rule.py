@@ -36,7 +36,7 @@ from collections.abc import Mapping, Sequence
 from absl import app, flags
 
 from dmbn_jax.analysis.models import Model
-from dmbn_jax.mirror import execution
+from dmbn_jax.mirror import execution, hand_choice
 from dmbn_jax.mirror import gate as mirror_gate
 from dmbn_jax.mirror import study as mirror_study
 from dmbn_jax.mirror.execution import HandRule
@@ -56,11 +56,7 @@ _CHOSEN = flags.DEFINE_string(
 )
 KIND = "image_joint"
 NAME = "hand_rule"
-CHOICE_RULE = (
-    "the most imagined joints executed right (summed over the seeds) among the rules under "
-    "which the recorded joints execute right at least as often as under 'reference'; ties: "
-    "'reference', then the threshold nearest 0.5, then the lower"
-)
+CHOICE_RULE = hand_choice.CHOICE_RULE
 
 
 def point_steps(values: Sequence[str]) -> int:
@@ -80,10 +76,8 @@ def candidate_rules(thresholds: Sequence[str]) -> list[HandRule]:
         values = [float(t) for t in thresholds]
     except ValueError:
         raise ValueError(f"--thresholds must be numbers, got {list(thresholds)}") from None
-    if not values or len(set(values)) != len(values):
-        raise ValueError(f"--thresholds must be distinct numbers, got {list(thresholds)}")
     try:
-        return [HandRule()] + [HandRule("gripper", t) for t in values]
+        return list(hand_choice.candidate_rules(values))
     except ValueError as e:
         raise ValueError(f"--thresholds: {e}") from None
 
@@ -138,25 +132,15 @@ def rule_rows(
     return rows, gates, episodes
 
 
-def choose(rows: Sequence[Mapping], rules: Sequence[HandRule]) -> HandRule:
-    """The rule CHOICE_RULE picks from count rows (`rule_rows`) of one split."""
-    by = {str(r): r for r in rules}
-    total = {name: sum(row["imagined"] for row in rows if row["hand_rule"] == name) for name in by}
-    recorded = {name: min(row["recorded"] for row in rows if row["hand_rule"] == name)
-                for name in by}  # fmt: skip
-    floor = recorded[str(HandRule())]
-    eligible = [r for r in rules if recorded[str(r)] >= floor]
-
-    def key(r: HandRule) -> tuple:
-        return (-total[str(r)], not r.is_default, abs(r.threshold - 0.5), r.threshold)
-
-    return min(eligible, key=key)
-
-
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     config, workdir, data = mirror_setup.common("mirror_hand_rule", mirror_setup.TWIN_ONLY)
+    if mirror_setup.hand_choice(config) is not None:
+        raise ValueError(
+            "--config.execution.hand=val: this command chooses the rule itself (for the seeds "
+            "together); give 'reference'"
+        )
     rules = candidate_rules(_THRESHOLDS.value)
     given = given_rule(_CHOSEN.value)
     if given is not None and given not in rules:
@@ -184,7 +168,7 @@ def main(argv: list[str]) -> None:
 
         rows, gates, episodes = rule_rows(context(split), models, rules)
         print(out.write_table("choice", rows))
-        own = choose(rows, rules)
+        own = hand_choice.choose(rows, rules)
         print(f"mirror_hand_rule: chosen on {split}: {own} ({CHOICE_RULE})")
         chosen = own if given is None else given
         if given is not None:

@@ -16,9 +16,9 @@ import shutil
 from absl import app
 
 from dmbn_jax.io import shards
-from dmbn_jax.mirror import execution
 from dmbn_jax.mirror import gate as mirror_gate
 from dmbn_jax.mirror import shards as mirror_shards
+from dmbn_jax.mirror import study as mirror_study
 from experiments import entry, mirror_setup, mirror_shard
 
 
@@ -46,7 +46,7 @@ def main(argv: list[str]) -> None:
                     n: {"seconds": d["seconds"], "host": d["host"]} for n, d in found.items()
                 },  # fmt: skip
                 "shards_missing": missing,
-                "thresholds": execution.rules(mirror_setup.hand_rule(config)),
+                "thresholds": mirror_study.stated_rules(mirror_setup.study_options(config)),
                 "gate": mirror_gate.GATE_RULES,
             },
         )

@@ -30,6 +30,8 @@ from dmbn_jax.mirror import scenarios as mirror_scenarios
 from dmbn_jax.mirror import shards as mirror_shards
 from dmbn_jax.mirror import study as mirror_study
 from dmbn_jax.mirror.execution import HandRule
+from dmbn_jax.mirror.hand_choice import MODE as HAND_CHOICE_MODE
+from dmbn_jax.mirror.hand_choice import HandChoice
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.dmbn.multi_seed import (
     STUDY_MODES,
@@ -102,13 +104,34 @@ def check_config(
     if config.physics not in ("c", "mjx"):
         raise ValueError(f"config.physics must be 'c' or 'mjx', got {config.physics!r}")
     hand_rule(config)
+    hand_choice(config)
+
+
+def hand_choice(config: ml_collections.ConfigDict) -> HandChoice | None:
+    """config.execution.hand = 'val': each image + joint model's rule chosen on its own val
+    episodes among config.execution.candidates (dmbn_jax/mirror/hand_choice.py); else None.
+    ValueError naming the bad key."""
+    execution = config.get("execution")
+    try:
+        choice = HandChoice.of(execution)
+    except ValueError as e:
+        raise ValueError(f"config.execution: {e}") from None
+    if choice is not None and choice.split not in config.collect.splits:
+        raise ValueError(
+            f"config.execution.hand={choice.split!r}: the collection has no such split"
+        )
+    return choice
 
 
 def hand_rule(config: ml_collections.ConfigDict) -> HandRule:
-    """The executions' hand rule (config.execution; the default where a config has none);
-    ValueError naming the bad key."""
+    """The executions' hand rule (config.execution; the default where a config has none, and
+    the training-mean baseline's where each model's is chosen: `hand_choice`); ValueError naming
+    the bad key."""
+    execution = dict(config.get("execution") or {})
+    if execution.get("hand") == HAND_CHOICE_MODE:
+        execution = {}
     try:
-        return HandRule.of(config.get("execution"))
+        return HandRule.of(execution)
     except ValueError as e:
         raise ValueError(f"config.execution: {e}") from None
 
@@ -300,6 +323,7 @@ def study_options(config: ml_collections.ConfigDict) -> mirror_study.Options:
         num_frames=int(config.num_frames),
         physics=str(config.physics),
         hand=hand_rule(config),
+        hand_choice=hand_choice(config),
     )
 
 

@@ -168,6 +168,80 @@ def test_only_a_hand_rule_other_than_the_default_enters_the_fingerprint():
     assert len(keys) == 2 and key not in keys
 
 
+def test_a_hand_rule_chosen_on_val_enters_the_fingerprint_and_is_checked():
+    from dmbn_jax.mirror import shards as mirror_shards
+    from experiments import mirror_setup
+
+    config = mirror_config.get_config("small")
+    key = mirror_shards.fingerprint(config)
+    config.execution.hand = "val"
+    chosen = mirror_shards.fingerprint(config)
+    config.execution.candidates = "0.5"
+    assert len({key, chosen, mirror_shards.fingerprint(config)}) == 3
+    assert mirror_setup.hand_rule(config).is_default  # the training-mean baseline's rule
+    assert [str(r) for r in mirror_setup.hand_choice(config).candidates] == [
+        "reference (the hand command as given)",
+        "gripper (closed from 50 % of the way to closed)",
+    ]
+    for candidates, match in (("0.5,1.5", r"fraction in \(0, 1\)"), ("0.5,0.5", "distinct")):
+        config.execution.candidates = candidates
+        with pytest.raises(ValueError, match="config.execution: candidates .*" + match):
+            mirror_setup.hand_choice(config)
+
+
+def test_each_model_has_its_hand_rule_chosen_on_its_own_val_episodes(workdir):
+    """execution.hand = 'val': every image + joint seed's imagined val joints executed under
+    each candidate rule, one rule chosen per seed by the stated rule, and that seed's gate (on
+    test) executed under it; the image-only model and the baseline are untouched."""
+    from dmbn_jax.analysis.results import ResultsDir
+    from dmbn_jax.data import load_dataset
+    from dmbn_jax.mirror import hand_choice
+    from dmbn_jax.mirror import study as mirror_study
+    from experiments import mirror_setup
+
+    config = mirror_config.get_config("tiny")
+    config.execution.update(hand="val", candidates="0.5")
+    dataset = load_dataset(workdir / "data" / "dataset")
+    models = mirror_setup.train_models(config, workdir, dataset)  # the trained ones, only read
+    options = mirror_setup.study_options(config)
+    with ResultsDir(workdir, "mirror_hand_val") as out:
+        mirror_study.run(models, dataset, mirror_setup.observations(config), options, out)
+    res = workdir / "results" / "mirror_hand_val"
+    choice = read_csv(res / "hand_choice.csv")
+    assert [(r["seed"], r["split"]) for r in choice] == [(s, "val") for s in "0011"]
+    assert all(int(r[k]) <= int(r["episodes"]) for r in choice for k in ("imagined", "recorded"))
+    chosen = {r["seed"]: r["hand_rule"] for r in choice if r["chosen"] == "True"}
+    assert sorted(chosen) == ["0", "1"]
+    for seed in ("0", "1"):
+        rows = [r for r in choice if r["seed"] == seed]
+        counts = [{k: int(r[k]) for k in ("imagined", "recorded")} | {"hand_rule": r["hand_rule"]}
+                  for r in rows]  # fmt: skip
+        rules = hand_choice.candidate_rules([0.5])
+        assert chosen[seed] == str(hand_choice.choose(counts, rules))
+    gate = read_csv(res / "gate.csv")
+    assert {g["seed"]: g["hand_rule"] for g in gate if g["model"] == "image + joint"} == chosen
+    assert {g["hand_rule"] for g in gate if g["model"] == "image only"} == {"-"}
+    info = json.loads((res / "info.json").read_text())
+    assert info["thresholds"]["execution_hand_rule"].startswith("chosen per model and seed on")
+
+
+def test_the_hand_choice_keeps_the_recorded_joints_and_breaks_ties_towards_reference():
+    from dmbn_jax.mirror.hand_choice import candidate_rules, choose
+
+    rules = candidate_rules([0.25, 0.5, 0.75])
+    names = [str(r) for r in rules]
+
+    def rows(imagined, recorded):
+        return [{"hand_rule": n, "imagined": i, "recorded": r}
+                for n, i, r in zip(names, imagined, recorded, strict=True)]  # fmt: skip
+
+    assert choose(rows([3, 4, 5, 5], [10] * 4), rules) is rules[2]  # a tie: nearest 0.5
+    assert choose(rows([3, 3, 3, 3], [10] * 4), rules).is_default  # a tie: reference
+    assert choose(rows([3, 9, 4, 5], [10, 8, 10, 10]), rules) is rules[3]  # 0.25 breaks recorded
+    with pytest.raises(ValueError, match="distinct"):
+        candidate_rules([])
+
+
 def test_share_deals_the_runs_round_robin():
     from experiments import mirror_setup, mirror_train
 
@@ -316,6 +390,7 @@ def test_the_hand_rule_is_chosen_on_val_then_read_on_test(workdir, capsys):
     [(["--thresholds=0.25,1.5"], "--thresholds: hand threshold must be a fraction in (0, 1)"),
      (["--config.execution.hand=claw"], "config.execution: unknown hand rule 'claw'"),
      (["--choose_on=test"], "--choose_on must be a split other than test"),
+     (["--config.execution.hand=val"], "this command chooses the rule itself"),
      (["--chosen=1"], "--chosen must be '', 'reference' or a threshold in (0, 1)")],
 )  # fmt: skip
 def test_a_bad_hand_rule_command_is_refused_in_one_line_before_any_work(tmp_path, args, match):

@@ -17,6 +17,7 @@ from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.io.shards import Shard
 from dmbn_jax.mirror import study as mirror_study
 from dmbn_jax.mirror.execution import HandRule
+from dmbn_jax.mirror.hand_choice import HandChoice
 
 SOURCES = ("twin", "published")  # the twin's own collection; the published data (data2020)
 BASELINE = "mean"
@@ -38,8 +39,10 @@ def fingerprint(config: ml_collections.ConfigDict, source: str = "twin") -> str:
              for k in STUDY_KEYS}  # fmt: skip
     if check_source(source) != "twin":
         parts["source"] = source
-    hand = HandRule.of(config.get("execution"))
-    if not hand.is_default:
+    choice = HandChoice.of(config.get("execution"))
+    if choice is not None:
+        parts["execution"] = choice.to_dict()
+    elif not (hand := HandRule.of(config.get("execution"))).is_default:
         parts["execution"] = hand.to_dict()
     text = json.dumps(parts, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:12]

@@ -38,7 +38,7 @@ from dmbn_jax.analysis.models import Model, predict_trajectories
 from dmbn_jax.analysis.results import ResultsDir
 from dmbn_jax.data import Dataset, normalised_time
 from dmbn_jax.mirror import chance as mirror_chance
-from dmbn_jax.mirror import execution
+from dmbn_jax.mirror import execution, hand_choice
 from dmbn_jax.mirror import gate as mirror_gate
 from dmbn_jax.mirror.execution import Executed, Executor, HandRule, Library, Response
 from dmbn_jax.mirror.figures import scenario_figure
@@ -69,14 +69,16 @@ PAPER_TABLE1 = {  # Table 1 (tab:my-table): (success, fail) over 10 training ses
 class Options:
     """figure_seed: the seed whose predictions the figures show (None: the first);
     num_frames: frames per strip in the figures; physics: of the executions ('c' | 'mjx');
-    hand: how the executions command the hand (execution.HandRule); chunk: observations per
-    prediction call."""
+    hand: how the executions command the hand (execution.HandRule); hand_choice: if given, each
+    model with joints has its rule chosen on its own val episodes instead (hand_choice.py;
+    `hand` stays the training-mean baseline's); chunk: observations per prediction call."""
 
     figure_seed: int | None = None
     num_frames: int = 6
     physics: str = "c"
     hand: HandRule = HandRule()
     chunk: int = 16
+    hand_choice: hand_choice.HandChoice | None = None
 
     def __post_init__(self):
         if self.num_frames < 2 or self.chunk < 1:
@@ -659,7 +661,9 @@ class Context:
     labels: the dataset's truth (actions, angles); gap: name -> dataset whose test split every
     model is also scored on (the domain gap; empty: none), the training dataset first; train:
     the training trajectories at the model's sizes (loaded once: the library and the
-    training-mean prediction read them)."""
+    training-mean prediction read them); choice: the same context on the episodes a model's
+    hand rule is chosen on (options.hand_choice: calib and mean_calib of that split, no
+    observations), else None."""
 
     dataset: Dataset
     specs: Mapping
@@ -676,6 +680,7 @@ class Context:
     gap: Mapping[str, Dataset]
     train: TrajectoryData
     lib_joints: np.ndarray | None = None  # [N, T, 7] the library's joints, held past each end
+    choice: Context | None = None
 
     @property
     def left_out(self) -> np.ndarray:
@@ -716,10 +721,22 @@ def make_context(
     if "joint" in specs:  # the library's trajectories (those with an angle), as lib.indices
         keep = np.isin(dataset.split_indices(train_split), lib.indices)
         joints = hold_last(np.asarray(train.arrays["joint"])[keep], np.asarray(train.lengths)[keep])
-    return Context(
+    ctx = Context(
         dataset, specs, train_split, lib, calib, executor, observations, d_obs, d_cal, chance,
         options, labels, dict(gap or {}), train, joints,
     )  # fmt: skip
+    if options.hand_choice is None or "joint" not in specs:
+        return ctx
+    split = options.hand_choice.split
+    if split == calib_split:
+        raise ValueError(f"the hand rule must be chosen on another split than {calib_split!r}")
+    chosen_on = load_eval_set(dataset, split, specs, eval_config)
+    d_choice = mean_distances(*args, chosen_on.data.lengths, train)
+    choice = dataclasses.replace(
+        ctx, calib=chosen_on, mean_calib=d_choice, observations=(), mean_observed=np.zeros(0),
+        chance=(),
+    )  # fmt: skip
+    return dataclasses.replace(ctx, choice=choice)
 
 
 def retrieved_joints(ctx: Context, nearest: np.ndarray, steps: int) -> np.ndarray:
@@ -742,6 +759,27 @@ def joint_baselines(ctx: Context) -> dict[str, np.ndarray]:
     lengths = np.asarray(data.lengths)
     mean = mean_prediction(ctx.dataset, ctx.specs, ctx.train_split, lengths, ctx.train)
     return {"recorded": hold_last(np.asarray(data.arrays["joint"]), lengths), "mean": mean["joint"]}
+
+
+def choose_hand(seed: int, model: Model, ctx: Context) -> tuple[HandRule, list[dict]]:
+    """The hand rule of one image + joint model, chosen on ctx.choice's episodes
+    (hand_choice.choose among ctx.options.hand_choice.candidates), and the count rows it was
+    chosen from: per rule, how many episodes' imagined, recorded and training-mean joints
+    perform the episode's action when executed."""
+    vctx, rules = ctx.choice, ctx.options.hand_choice.candidates
+    cal = calibrate(model, vctx.calib, vctx.lib, vctx.options.chunk)
+    actions = [vctx.labels.actions[int(e)] for e in vctx.calib.indices]
+    joints = {"imagined": cal.joints} | joint_baselines(vctx)
+    rows = [
+        {"model": LABELS["image_joint"], "seed": seed, "split": vctx.calib.split,
+         "hand_rule": str(r), "episodes": len(actions)}
+        | hand_choice.count_row(vctx.executor, r, joints, actions)
+        for r in rules
+    ]  # fmt: skip
+    chosen = hand_choice.choose(rows, rules)
+    for row in rows:
+        row["chosen"] = row["hand_rule"] == str(chosen)
+    return chosen, rows
 
 
 def gate_unit(
@@ -790,7 +828,12 @@ def judge_unit(
 ) -> tuple[dict, list[Judged]]:
     """One model kind and seed: calibrated and gated on its own test episodes, then every
     observation judged. Returns ({'rows', 'calibration', 'gate', 'gate_episodes'}: JSON-able,
-    what `compose` reads) and the Judged (with predictions when keep, for figures)."""
+    what `compose` reads; 'hand_choice' too where the model's hand rule was chosen on its own
+    val episodes) and the Judged (with predictions when keep, for figures)."""
+    choice = None
+    if ctx.choice is not None and "joint" in model.specs:
+        rule, choice = choose_hand(seed, model, ctx)
+        ctx = dataclasses.replace(ctx, executor=ctx.executor.with_hand(rule))
     gate, episodes, cal = gate_unit(kind, seed, model, ctx)
     judged = judge_model(
         kind, seed, model, ctx.observations, ctx.lib, cal.threshold, ctx.mean_observed,
@@ -799,6 +842,8 @@ def judge_unit(
     rows = [judgement_row(j, ctx.lib, gate["gate"], ctx.chance[i]) for i, j in enumerate(judged)]
     calibration = calibration_row(LABELS[kind], seed, cal, ctx)
     unit = {"rows": rows, "calibration": calibration, "gate": gate, "gate_episodes": episodes}
+    if choice is not None:
+        unit["hand_choice"] = choice
     if ctx.gap:
         unit["domain_gap"] = domain_gap_row(kind, seed, model, ctx.gap)
     return unit, judged
@@ -861,6 +906,9 @@ def compose(units: Sequence[Mapping], out: ResultsDir) -> str:
     if episodes:  # shard files written before the per-episode gate have none
         out.write_table("gate_episodes", episodes)
     out.write_table("chance", chance_rows(rows))
+    choices = [c for u in units for c in u.get("hand_choice") or ()]
+    if choices:
+        out.write_table("hand_choice", choices)
     gap = [u["domain_gap"] for u in units if u.get("domain_gap")]
     if gap:
         out.write_table("domain_gap", gap)
@@ -880,6 +928,17 @@ def compose(units: Sequence[Mapping], out: ResultsDir) -> str:
     return md
 
 
+def stated_rules(options: Options) -> dict:
+    """execution.rules of the study's hand rule, or of its per-model choice."""
+    rules = execution.rules(options.hand)
+    if options.hand_choice is not None:
+        rules["execution_hand_rule"] = (
+            f"{options.hand_choice} ({hand_choice.CHOICE_RULE}); the training-mean baseline: "
+            f"{options.hand}"
+        )
+    return rules
+
+
 def info(ctx: Context, models: Mapping[str, Mapping]) -> dict:
     """The study's info.json: data, calibration, every rule stated."""
     return {
@@ -894,7 +953,7 @@ def info(ctx: Context, models: Mapping[str, Mapping]) -> dict:
         "domain_gap": {name: str(ds.path) for name, ds in ctx.gap.items()},
         "calibration": f"{ctx.calib.split} split, {ctx.calib.num_episodes} episodes x "
         f"{CALIBRATION_STEPS} conditioning steps",
-        "thresholds": execution.rules(ctx.executor.hand),
+        "thresholds": stated_rules(ctx.options),
         "gate": mirror_gate.GATE_RULES,
         "chance": "a uniformly random response (action uniform over "
         f"{list(execution.REPERTOIRE)} x angle uniform), through the same verdict "

@@ -209,9 +209,11 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
     # measured opening stops at the object): 0/8 recorded grasps lift, 8/8 from references.
     c.collect.joint_source = "reference"
     c.collect.image_size = 128 if size == "paper" else 64
-    # paper: 10k steps x 32 trajectories x 4 targets = 1.3M target samples (the paper: 1M steps
-    # at batch 1); small: what 2 x 10 seeds of the small model take in ~1 h of 2 CPU cores.
-    steps = {"paper": 10_000, "small": 1_500, "tiny": 3}[size]
+    # paper: the validated 50k-step recipe (6.4M target samples; the paper: 1M steps at batch 1),
+    # where the gate's image criteria first pass (docs/results/mirror_paper.md; one model shard
+    # per 9-minute GPU call); small: what 2 x 10 seeds of the small model take in ~1 h of 2 CPU
+    # cores.
+    steps = {"paper": 50_000, "small": 1_500, "tiny": 3}[size]
     joint = _training(size, steps)
     c.models = ml_collections.ConfigDict(
         {"image_joint": joint, "image_only": dmbn_image_only.image_only(joint)}
@@ -226,7 +228,12 @@ def get_config(size: str = "paper") -> ml_collections.ConfigDict:
     # 'gripper', closed from the first frame it comes hand_threshold (a fraction in (0, 1)) of
     # the way from open to closed; 0.5: chosen on the small model's val episodes (seed 0,
     # experiments/mirror_hand_rule.py; docs/results/mirror_hand_rule.md: no gain on test).
-    c.execution = ml_collections.ConfigDict({"hand": "reference", "hand_threshold": 0.5})
+    # 'val': each image + joint model's rule chosen on its own val episodes, among 'reference'
+    # and 'gripper' at each of `candidates` (dmbn_jax/mirror/hand_choice.py); the training-mean
+    # baseline keeps 'reference'.
+    c.execution = ml_collections.ConfigDict(
+        {"hand": "reference", "hand_threshold": 0.5, "candidates": "0.1,0.25,0.5,0.75"}
+    )
     c.figure_seed = -1  # -1: the first seed
     c.num_frames = 6
     if size == "tiny":

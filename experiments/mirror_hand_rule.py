@@ -109,9 +109,7 @@ def rule_rows(
     rows, gates, episodes = [], [], []
     for rule in rules:
         c = dataclasses.replace(ctx, executor=ctx.executor.with_hand(rule))
-        base = {k: sum(mirror_gate.performs(e, a) for e, a in zip(c.executor.run(j), actions,
-                                                                   strict=True))
-                for k, j in baselines.items()}  # fmt: skip
+        base = hand_choice.count_row(ctx.executor, rule, baselines, actions)
         for seed, model in sorted(models.items()):
             gate, eps, _ = mirror_study.gate_unit(KIND, seed, model, c, cals[seed])
             rows.append(

@@ -176,7 +176,8 @@ def _training(size: str, steps: int) -> ml_collections.ConfigDict:
     config.data.source = ""  # the collected dataset (set by the command)
     config.train.steps = steps
     # Observation times jittered by U(-j, j) in training (a model that cannot read the action
-    # from the time an image was seen at); 0: the paper's exact times.
+    # from the time an image was seen at); 0: the paper's exact times (0.1 measured at small:
+    # the verdict follows the image either way; docs/results/mirror_time_jitter.md).
     config.train.time_jitter = 0.0
     config.train.update(log_every=max(steps // 10, 1), progress=False)
     # One evaluation (for the best checkpoint) half-way and one at the end (tiny: at the end).

@@ -102,7 +102,7 @@ def rule_rows(
     """(count rows, gate rows, per-episode gate rows) of every rule on ctx.calib's episodes:
     one count row per rule and seed (recorded, retrieved, imagined, mean: executed right)."""
     split = ctx.calib.split
-    actions = [ctx.labels.actions[int(e)] for e in ctx.calib.indices]
+    actions = mirror_study.calib_actions(ctx)
     cals = {s: mirror_study.calibrate(m, ctx.calib, ctx.lib, ctx.options.chunk)
             for s, m in models.items()}  # fmt: skip
     baselines = mirror_study.joint_baselines(ctx)

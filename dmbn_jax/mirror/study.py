@@ -663,7 +663,9 @@ class Context:
     the training trajectories at the model's sizes (loaded once: the library and the
     training-mean prediction read them); choice: the same context on the episodes a model's
     hand rule is chosen on (options.hand_choice: calib and mean_calib of that split, no
-    observations), else None."""
+    observations), else None; baseline_counts (on a choice context): candidate rule -> how many
+    of its episodes' recorded and training-mean joints execute right (the same for every
+    model, so counted once)."""
 
     dataset: Dataset
     specs: Mapping
@@ -681,6 +683,7 @@ class Context:
     train: TrajectoryData
     lib_joints: np.ndarray | None = None  # [N, T, 7] the library's joints, held past each end
     choice: Context | None = None
+    baseline_counts: Mapping[str, Mapping[str, int]] | None = None
 
     @property
     def left_out(self) -> np.ndarray:
@@ -736,7 +739,15 @@ def make_context(
         ctx, calib=chosen_on, mean_calib=d_choice, observations=(), mean_observed=np.zeros(0),
         chance=(),
     )  # fmt: skip
-    return dataclasses.replace(ctx, choice=choice)
+    baselines, actions = joint_baselines(choice), calib_actions(choice)
+    counts = {str(r): hand_choice.count_row(executor, r, baselines, actions)
+              for r in options.hand_choice.candidates}  # fmt: skip
+    return dataclasses.replace(ctx, choice=dataclasses.replace(choice, baseline_counts=counts))
+
+
+def calib_actions(ctx: Context) -> list[str]:
+    """The true action of each of ctx.calib's episodes."""
+    return [ctx.labels.actions[int(e)] for e in ctx.calib.indices]
 
 
 def retrieved_joints(ctx: Context, nearest: np.ndarray, steps: int) -> np.ndarray:
@@ -768,12 +779,13 @@ def choose_hand(seed: int, model: Model, ctx: Context) -> tuple[HandRule, list[d
     perform the episode's action when executed."""
     vctx, rules = ctx.choice, ctx.options.hand_choice.candidates
     cal = calibrate(model, vctx.calib, vctx.lib, vctx.options.chunk)
-    actions = [vctx.labels.actions[int(e)] for e in vctx.calib.indices]
-    joints = {"imagined": cal.joints} | joint_baselines(vctx)
+    actions = calib_actions(vctx)
+    imagined = {"imagined": cal.joints}
     rows = [
         {"model": LABELS["image_joint"], "seed": seed, "split": vctx.calib.split,
          "hand_rule": str(r), "episodes": len(actions)}
-        | hand_choice.count_row(vctx.executor, r, joints, actions)
+        | hand_choice.count_row(vctx.executor, r, imagined, actions)
+        | vctx.baseline_counts[str(r)]
         for r in rules
     ]  # fmt: skip
     chosen = hand_choice.choose(rows, rules)
@@ -803,7 +815,7 @@ def gate_unit(
         retrieved = ctx.executor.run(retrieved_joints(ctx, cal.nearest, cal.joints.shape[1]))
     idx = ctx.calib.indices
     args = (
-        [ctx.labels.actions[int(e)] for e in idx],
+        calib_actions(ctx),
         ctx.labels.thetas[idx],
         cal.nearest,
         cal.distances[: ctx.calib.num_episodes],

@@ -1,7 +1,9 @@
-"""Seeds sharing one device: P training processes of the paper model at once against one alone.
+"""Seeds sharing one device: P training processes of the paper model at once against one alone,
+and S seeds in one program (one vmapped step of their stacked states) per conv op.
 
     python -m benchmarks.seed_sharing [--procs=1,2,3,4] [--setting=32x4] [--steps=200]
         [--dtype=bfloat16] [--image_size=128] [--model=paper] [--seeds=10]
+        [--program_seeds=1,2,4,10] [--conv_ops=xla,gemm]
 
 For each P of --procs, starts P processes of benchmarks/train_speed.py (one setting, one
 device) that compile and warm up on their own, then time their steps together (its --barrier),
@@ -10,9 +12,15 @@ speed-up over one process, and the wall time of --seeds seeds of equal length ru
 relative to one seed alone (the target: 10 paper-model seeds in <= 3x one seed's wall time),
 with GFLOP per target sample (XLA's cost analysis of the lowered step) beside.
 
+The second table (``--program_seeds``, '' for none) comes from one train_speed process
+(``--seeds``): per conv op (config.model.conv_op: 'xla' vmapped is a grouped convolution,
+'gemm' a batched matmul) and S, the vmapped step's ms, seed-steps/s, the speed-up over one
+'xla' seed alone and the wall time of --seeds seeds run S at a time relative to one seed alone.
+
 Processes share the device's memory on demand (XLA_PYTHON_CLIENT_PREALLOCATE=false). On a CPU
 the processes share its cores: the code path is checked, not the GPU's scaling. CPU smoke:
-python -m benchmarks.seed_sharing --model=tiny --image_size=16 --procs=1,2 --steps=3
+python -m benchmarks.seed_sharing --model=tiny --image_size=16 --procs=1,2 --steps=3 \
+    --program_seeds=1,2
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -43,6 +52,14 @@ _IMAGE_SIZE = flags.DEFINE_integer("image_size", 128, "Image size.")
 _MODEL = flags.DEFINE_string("model", "paper", "train_speed --model (paper, quickstart, tiny).")
 _SEEDS = flags.DEFINE_integer("seeds", 10, "Seeds of the wall-time column.")
 _TIMEOUT = flags.DEFINE_float("timeout_s", 400.0, "Seconds per process count.")
+_PROGRAM_SEEDS = runtime_flags.define_int_list(
+    "program_seeds", ["1", "2", "4", "10"], "Seeds in one program ('': no such table)."
+)
+_CONV_OPS = flags.DEFINE_list("conv_ops", ["xla", "gemm"], "config.model.conv_op values.")
+PROGRAM_HEADER = (
+    "| conv op | seeds in one program | step ms | seed-steps/s | speed-up | wall of {n} seeds "
+    "/ one seed | GFLOP per target |\n" + "| --- " * 7 + "|"
+)
 
 
 def check_flags() -> None:
@@ -58,15 +75,24 @@ def train_cells(out: str) -> list[str]:
     return [c.strip() for c in rows[-1].split("|")[1:-1]]
 
 
+def train_speed_cmd(*extra: str) -> list[str]:
+    return [sys.executable, "-m", "benchmarks.train_speed", f"--model={_MODEL.value}",
+            f"--image_size={_IMAGE_SIZE.value}", f"--dtypes={_DTYPE.value}", "--devices=1",
+            f"--settings={_SETTING.value}", "--num_sets=", f"--steps={_STEPS.value}",
+            *extra]  # fmt: skip
+
+
+def child_env() -> dict:
+    env = {**os.environ, "XLA_PYTHON_CLIENT_PREALLOCATE": "false"}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH")) if p)
+    return env
+
+
 def run_together(procs: int) -> list[list[str]]:
     """P train_speed processes at once, released together after their warm-up."""
     barrier = tempfile.mkdtemp(prefix="dmbn_barrier_")
-    cmd = [sys.executable, "-m", "benchmarks.train_speed", f"--model={_MODEL.value}",
-           f"--image_size={_IMAGE_SIZE.value}", f"--dtypes={_DTYPE.value}", "--devices=1",
-           f"--settings={_SETTING.value}", "--num_sets=", f"--steps={_STEPS.value}",
-           f"--barrier={barrier}:{procs}"]  # fmt: skip
-    env = {**os.environ, "XLA_PYTHON_CLIENT_PREALLOCATE": "false"}
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH")) if p)
+    cmd = train_speed_cmd(f"--barrier={barrier}:{procs}")
+    env = child_env()
     running = [
         subprocess.Popen(
             cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -101,6 +127,41 @@ def table(results: dict[int, list[list[str]]], seeds: int) -> str:
     return "\n".join(lines)
 
 
+def run_program_seeds() -> list[list[str]]:
+    """One train_speed process: every conv op x seeds-in-one-program count; its train rows."""
+    counts = sorted({int(n) for n in _PROGRAM_SEEDS.value})
+    cmd = train_speed_cmd(f"--seeds={','.join(map(str, counts))}",
+                          f"--conv_ops={','.join(_CONV_OPS.value)}")  # fmt: skip
+    limit = _TIMEOUT.value * len(_CONV_OPS.value)
+    done = subprocess.run(cmd, cwd=REPO, env=child_env(), capture_output=True, text=True,
+                          timeout=limit)  # fmt: skip
+    if done.returncode:
+        raise RuntimeError(f"train_speed failed ({done.returncode}): {done.stderr[-400:]}")
+    rows = [ln for ln in done.stdout.splitlines() if ln.startswith("  train |")]
+    return [[c.strip() for c in r.split("|")[1:-1]] for r in rows]
+
+
+def program_label(label: str) -> tuple[str, int]:
+    """train_speed's conv label ('s2d/s2d/gemm x4 seeds') -> (conv op, seeds)."""
+    conv, _, seeds = label.partition(" x")
+    parts = conv.split("/")
+    op = parts[2] if len(parts) > 2 else "xla"
+    return op, int(seeds.split()[0]) if seeds else 1
+
+
+def program_table(cells: list[list[str]], seeds: int, single_ms: float) -> str:
+    """The seeds-in-one-program table (cells: train_speed rows, 2 = label, 5 = step ms, 8 =
+    GFLOP/target; single_ms: one 'xla' seed alone, the one-process run of the first table)."""
+    runs = {program_label(c[2]): (float(c[5]), c[8]) for c in cells}
+    lines = [PROGRAM_HEADER.format(n=seeds)]
+    for (op, s), (ms, gflop) in sorted(runs.items()):
+        rate = 1e3 * s / ms
+        wall = math.ceil(seeds / s) * ms / single_ms
+        lines.append(f"| {op} | {s} | {ms:.2f} | {rate:.1f} | {rate * single_ms / 1e3:.2f} "
+                     f"| {wall:.2f} | {gflop} |")  # fmt: skip
+    return "\n".join(lines)
+
+
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
@@ -113,6 +174,10 @@ def main(argv: list[str]) -> None:
     print(f"\nsetting {_SETTING.value}, {_DTYPE.value}, {_MODEL.value} model, "
           f"image {_IMAGE_SIZE.value}")  # fmt: skip
     print(table(results, _SEEDS.value))
+    if _PROGRAM_SEEDS.value:
+        print("\nseeds in one program (one vmapped step), against one 'xla' seed alone:")
+        single_ms = statistics.median(float(c[5]) for c in results[1])
+        print(program_table(run_program_seeds(), _SEEDS.value, single_ms))
 
 
 if __name__ == "__main__":

@@ -3,7 +3,9 @@
 Prints two tables:
 - train: the fused sample+update step (dataset on device) per device count, compute dtype,
   decoder upsampling (config.model.upsample_conv) and encoder stem (config.model.encoder_stem),
-  batch size and targets per trajectory K:
+  conv op (config.model.conv_op, named when not 'xla'), seeds in one program (``--seeds``: S
+  seeds' states stacked and one vmapped step of them all, as a seed study runs them), batch
+  size and targets per trajectory K:
   step time (``--steps`` steps back to back, as the training loop runs them; the median of 3
   such runs) and target samples/s (= batch x K / step time; the batch is the global one,
   split over the devices, the dataset replicated on each); GFLOP per target sample from XLA's
@@ -54,6 +56,7 @@ from benchmarks.query_timing import host_bytes, time_calls
 from dmbn_jax import inference
 from dmbn_jax.model import count_params, paper_model_config
 from dmbn_jax.training import input_pipeline, sharding
+from dmbn_jax.training.dmbn import multi_seed
 from dmbn_jax.training.dmbn.sampler import packed_size
 from dmbn_jax.training.dmbn.train_step import make_sample_and_step_fn
 from dmbn_jax.training.dmbn.trainer import build_programs, initial_state
@@ -81,6 +84,15 @@ _UPSAMPLE = flags.DEFINE_list(
 )
 _STEMS = flags.DEFINE_list(
     "encoder_stems", ["s2d"], "config.model.encoder_stem values (direct, s2d)."
+)
+_CONV_OPS = flags.DEFINE_list(
+    "conv_ops", ["xla"], "config.model.conv_op values (xla, gemm: dmbn_jax/model/conv.py)."
+)
+_SEEDS = runtime_flags.define_int_list(
+    "seeds",
+    ["1"],
+    "Seeds in one program: S > 1 stacks S seeds' states and times one vmapped step of all "
+    "(training/dmbn/multi_seed.py); samples/s and GFLOP/target then count every seed's.",
 )
 _DEVICES = flags.DEFINE_list(
     "devices", ["1", "all"], "Device counts to train on (the first k devices; 'all': every one)."
@@ -119,7 +131,9 @@ _PROFILE_DIR = flags.DEFINE_string(
 )
 
 
-def model_config(dtype: str, upsample_conv: str, stem: str = "direct") -> ml_collections.ConfigDict:
+def model_config(
+    dtype: str, upsample_conv: str, stem: str = "direct", conv_op: str = "xla"
+) -> ml_collections.ConfigDict:
     if _MODEL.value == "paper":
         config = dmbn.get_config()
         config.model = paper_model_config(_IMAGE_SIZE.value)
@@ -133,6 +147,7 @@ def model_config(dtype: str, upsample_conv: str, stem: str = "direct") -> ml_col
     config.model.dtype = dtype
     config.model.upsample_conv = upsample_conv
     config.model.encoder_stem = stem
+    config.model.conv_op = conv_op
     return config
 
 
@@ -320,23 +335,36 @@ def wait_at_barrier(name: str, timeout_s: float = 600.0) -> None:
         time.sleep(0.05)
 
 
-def time_train(config, batch_size: int, k: int, host_data: TrajectoryData, devices: int):
-    """Train-step numbers on the first ``devices`` devices, K = k: dict with step seconds,
-    flops and bytes (whole step, all devices), kernels and the 16-bit op count."""
+def train_program(config, programs, mesh, seeds: int):
+    """(state, step): one seed's replicated state and the fused step, or ``seeds`` seeds'
+    stacked states and their vmapped step (the seed study's, multi_seed.py)."""
+    if seeds == 1:
+        return sharding.replicate(initial_state(config, programs), mesh), programs.fused_step
+    states = [initial_state(multi_seed.seed_config(config, s), programs) for s in range(seeds)]
+    step = multi_seed.make_seed_step(programs.fused_step_fn, mesh)
+    return multi_seed.stack_states(states, mesh), step
+
+
+def time_train(
+    config, batch_size: int, k: int, host_data: TrajectoryData, devices: int, seeds: int = 1
+):
+    """Train-step numbers on the first ``devices`` devices, K = k, ``seeds`` seeds in one
+    program: dict with step seconds, flops and bytes (whole step, all devices and seeds),
+    kernels and the 16-bit op count."""
     config.train.batch_size = batch_size
     config.train.num_targets = k
     mesh = sharding.make_mesh(devices=jax.devices()[:devices])
     programs = build_programs(config, mesh)
-    state = sharding.replicate(initial_state(config, programs), mesh)
+    state, step = train_program(config, programs, mesh, seeds)
     data = input_pipeline.place_dataset(host_data, host_data.lengths, mesh, "replicated")
-    lowered = programs.fused_step.lower(state, data)
+    lowered = step.lower(state, data)
     compiled = lowered.compile()  # the one compile, timed below
     # FLOPs of the lowered (unoptimised) HLO: the same on every backend. The compiled program's
     # cost analysis misses the convolutions on a GPU (cuDNN custom calls count 0 FLOPs there).
     flops = step_flops(lowered, lambda: compiled)
     state, metrics = compiled(state, data)  # a warm-up step
     jax.block_until_ready(metrics)
-    wait_at_barrier(f"B{batch_size}_K{k}_{config.model.dtype}_dev{devices}")
+    wait_at_barrier(f"B{batch_size}_K{k}_{config.model.dtype}_dev{devices}_S{seeds}")
 
     def steps():
         nonlocal state, metrics
@@ -421,14 +449,18 @@ TRAIN_HEADER = (
 )
 
 
-def train_row(k: int, dtype: str, conv: str, b: int, nt: int, r: dict, peak: float | None) -> str:
-    """One Markdown row of the train table (``peak``: one card's bf16 TFLOP/s, or None)."""
-    sps = b * nt / r["seconds"]
+def train_row(
+    k: int, dtype: str, conv: str, b: int, nt: int, r: dict, peak: float | None, seeds: int = 1
+) -> str:
+    """One Markdown row of the train table (``peak``: one card's bf16 TFLOP/s, or None;
+    ``seeds`` in one program: samples, FLOPs and bytes count all of theirs)."""
+    n = b * nt * seeds
+    sps = n / r["seconds"]
     tflops = r["flops"] / r["seconds"] / 1e12
     share = f"{100 * tflops / (peak * k):.1f}" if peak and math.isfinite(tflops) else "-"
-    gflop = f"{r['flops'] / (b * nt) / 1e9:.3f}" if math.isfinite(tflops) else "-"
+    gflop = f"{r['flops'] / n / 1e9:.3f}" if math.isfinite(tflops) else "-"
     tf = f"{tflops:.2f}" if math.isfinite(tflops) else "-"
-    mb = f"{r['bytes'] / (b * nt) / 1e6:.2f}" if math.isfinite(r["bytes"]) else "-"
+    mb = f"{r['bytes'] / n / 1e6:.2f}" if math.isfinite(r["bytes"]) else "-"
     return (
         f"| {k} | {dtype} | {conv} | {b} | {nt} | {r['seconds'] * 1e3:.2f} | {sps:.0f} "
         f"| {sps / k:.0f} | {gflop} | {mb} | {tf} | {share} "
@@ -450,20 +482,25 @@ def main(argv) -> None:
     train_rows, query_rows = [], []
     settings = train_settings()
     for dtype in _DTYPES.value:
-        for impl, stem in ((i, s) for i in _UPSAMPLE.value for s in _STEMS.value):
-            config = model_config(dtype, impl, stem)
-            conv = f"{impl}/{stem}"
+        variants = [
+            (i, s, o) for i in _UPSAMPLE.value for s in _STEMS.value for o in _CONV_OPS.value
+        ]
+        for impl, stem, op in variants:
+            config = model_config(dtype, impl, stem, op)
+            conv = f"{impl}/{stem}" + ("" if op == "xla" else f"/{op}")
             if data is None:
                 data = random_data(config, _EPISODES.value, _TMAX.value)
             if _FLOPS_ONLY.value:
                 train_rows += flops_rows(config, settings, data)
                 continue
             for k in device_counts():
-                for b, nt in settings:
+                for (b, nt), seeds in ((x, int(n)) for x in settings for n in _SEEDS.value):
                     if b % k:
                         print(f"  train {dtype} {conv} B={b} K={nt}: skipped (B % {k} != 0)")
                         continue
-                    row = train_row(k, dtype, conv, b, nt, time_train(config, b, nt, data, k), peak)
+                    label = conv if seeds == 1 else f"{conv} x{seeds} seeds"
+                    r = time_train(config, b, nt, data, k, seeds)
+                    row = train_row(k, dtype, label, b, nt, r, peak, seeds)
                     train_rows.append(row)
                     print(f"  train {row}", flush=True)  # partial results survive a timeout
             if not _NUM_SETS.value:

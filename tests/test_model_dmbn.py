@@ -402,14 +402,19 @@ def test_s2d_convs_equal_full_resolution_convs(shape):
     np.testing.assert_allclose(conv(x, s2d_upsample_kernel(kernel)), ref_up, atol=1e-5)
 
 
-@pytest.mark.parametrize("impl, stem", [("s2d", "direct"), ("fused", "s2d"), ("s2d", "s2d")])
-def test_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl, stem):
-    """Every upsample_conv / encoder_stem gives the fused/direct model's params and values."""
+@pytest.mark.parametrize(
+    "impl, stem, op",
+    [("s2d", "direct", "xla"), ("fused", "s2d", "xla"), ("s2d", "s2d", "xla"),
+     ("fused", "direct", "gemm"), ("s2d", "s2d", "gemm")],
+)  # fmt: skip
+def test_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl, stem, op):
+    """Every upsample_conv / encoder_stem / conv_op gives the fused/direct/xla model's params
+    and values."""
     cfg, _, variables, inputs = tiny
-    assert (cfg.upsample_conv, cfg.encoder_stem) == ("fused", "direct")
-    direct = _dmbn(
-        tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv=impl, encoder_stem=stem)
-    )
+    assert (cfg.upsample_conv, cfg.encoder_stem, cfg.get("conv_op")) == ("fused", "direct", None)
+    other = tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv=impl, encoder_stem=stem)
+    other.conv_op = op
+    direct = _dmbn(other)
     # Same init (names, shapes and values): checkpoints restore into either layout.
     _assert_same(_init(direct, inputs), variables)
     out_f, out_d = apply_jit(variables, *inputs), jax.jit(direct.apply)(variables, *inputs)
@@ -430,3 +435,32 @@ def test_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl, ste
         _dmbn(tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="bilinear"))
     with pytest.raises(ValueError, match="encoder_stem.*'s2d'.*'fft'"):
         _dmbn(tiny_model_config(image_size=SIZE, stages=STAGES, encoder_stem="fft"))
+    bad = tiny_model_config(image_size=SIZE, stages=STAGES)
+    bad.conv_op = "winograd"
+    with pytest.raises(ValueError, match="conv_op.*'gemm'.*'winograd'"):
+        _dmbn(bad)
+
+
+@pytest.mark.parametrize("op, grouped", [("xla", True), ("gemm", False)])
+def test_vmapped_seeds_grouped_convs_only_with_xla(tiny, op, grouped):
+    """Stacked parameters of 2 seeds, vmapped: the 'gemm' conv op keeps every convolution
+    ungrouped (batched matmuls), 'xla' turns them into grouped ones; both give each seed's
+    own gradient."""
+    _, _, _, inputs = tiny
+    cfg = tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="s2d", encoder_stem="s2d")
+    cfg.conv_op = op
+    model = _dmbn(cfg)
+    params = [_init(model, inputs, seed=s)["params"] for s in (0, 1)]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
+
+    def loss(p):
+        out = model.apply({"params": p}, *inputs)
+        return sum(jnp.sum(m) + jnp.sum(s) for m, s in out.values())
+
+    vgrad = jax.jit(jax.vmap(jax.grad(loss)))
+    hlo = vgrad.lower(stacked).as_text()
+    assert ("feature_group_count" in hlo or "batch_group_count" in hlo) == grouped
+    got = vgrad(stacked)
+    for i, p in enumerate(params):
+        want = jax.jit(jax.grad(loss))(p)
+        _assert_close(jax.tree.map(lambda x: x[i], got), want, rtol=1e-4, atol=1e-5)

@@ -25,6 +25,10 @@ Layout of ``config.model``:
 - ``encoder_stem`` ('direct' | 's2d', default 'direct' when absent): how the image encoder
   computes its first conv + pool ('direct': faster on CPUs; 's2d': on GPUs); same parameters
   and values, see ``dmbn_jax.model.encoders``.
+- ``conv_op`` ('xla' | 'gemm', default 'xla' when absent): how every convolution is computed
+  (``dmbn_jax.model.conv``: XLA's convolution, or stacked windows and one matrix product,
+  which a vmapped seed axis turns into a batched matmul instead of a grouped convolution);
+  same parameters and values.
 - ``modalities``: ConfigDict name -> modality config with fields
   ``shape`` (per-step shape), ``kind`` ('image' | 'vector'), ``loss_weight``,
   ``scale`` (vector: scalar or per-last-axis multiplier applied by ``to_model_units``;
@@ -44,6 +48,7 @@ from typing import Any
 import jax.numpy as jnp
 import ml_collections
 
+from dmbn_jax.model.conv import CONV_OPS
 from dmbn_jax.model.modalities import STD_PARAMS, ModalitySpec, modality_specs_from_config
 
 PAPER_IMAGE_ENCODER = (32, 64, 64, 128, 128, 256)
@@ -82,7 +87,7 @@ class DMBNConfig:
     latent_dim: size of every R^m and of R; decoder_dense: width of the Dense on [R, t];
     modalities: ModalitySpecs in model order (sorted names: the columns of ``w`` and ``p``);
     shared_dense: one decoder Dense for all modalities (authors) or one each; std_param,
-    dtype, upsample_conv, encoder_stem: see the module doc.
+    dtype, upsample_conv, encoder_stem, conv_op: see the module doc.
     """
 
     latent_dim: int
@@ -93,6 +98,7 @@ class DMBNConfig:
     dtype: str = "float32"
     upsample_conv: str = "fused"
     encoder_stem: str = "direct"
+    conv_op: str = "xla"
 
     def __post_init__(self) -> None:
         _positive_int("latent_dim", self.latent_dim)
@@ -103,6 +109,7 @@ class DMBNConfig:
         _one_of("dtype", self.dtype, MODEL_DTYPES)
         _one_of("upsample_conv", self.upsample_conv, UPSAMPLE_CONVS)
         _one_of("encoder_stem", self.encoder_stem, ENCODER_STEMS)
+        _one_of("conv_op", self.conv_op, CONV_OPS)
         if not isinstance(self.modalities, tuple) or not self.modalities:
             raise ValueError("model modalities must be a non-empty tuple of ModalitySpecs")
         if not all(isinstance(s, ModalitySpec) for s in self.modalities):
@@ -114,7 +121,7 @@ class DMBNConfig:
     @classmethod
     def from_config(cls, model_config: ml_collections.ConfigDict | Mapping) -> "DMBNConfig":
         """The typed config of a ``config.model`` ConfigDict (a run's or an old workdir's JSON:
-        absent dtype / upsample_conv / encoder_stem take their old defaults, a removed
+        absent dtype / upsample_conv / encoder_stem / conv_op take their old defaults, a removed
         upsample_conv its replacement, ``OLD_UPSAMPLE_CONVS``)."""
         if isinstance(model_config, DMBNConfig):
             return model_config
@@ -131,6 +138,7 @@ class DMBNConfig:
             if isinstance(upsample, str)
             else upsample,
             encoder_stem=get("encoder_stem", "direct"),
+            conv_op=get("conv_op", "xla"),
         )
 
     @property

@@ -43,11 +43,11 @@ with any.
 from typing import Any
 
 import flax.linen as nn
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dmbn_jax.model.encoders import KERNEL_INIT, S2DConv, layer_kwargs
+from dmbn_jax.model.conv import conv
+from dmbn_jax.model.encoders import KERNEL_INIT, S2DConv, conv3x3, layer_kwargs
 from dmbn_jax.model.modalities import ModalitySpec
 from dmbn_jax.model.s2d import (
     conv3x3_same,
@@ -101,21 +101,17 @@ def phase_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
     return k.transpose(0, 1, 4, 2, 3, 5).reshape(2, 2, i, 4 * o)
 
 
-def upsample_conv(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
+def upsample_conv(x: jnp.ndarray, kernel: jnp.ndarray, op: str = "xla") -> jnp.ndarray:
     """conv3x3_same(upsample2x(x), kernel) without the upsampled tensor (bias not included).
 
-    x: [B, H, W, I], kernel: [3, 3, I, O] (same dtype) -> [B, 2H, 2W, O].
+    x: [B, H, W, I], kernel: [3, 3, I, O] (same dtype) -> [B, 2H, 2W, O]; op: how the conv is
+    computed (dmbn_jax.model.conv).
     """
     b, h, w, _ = x.shape
     o = kernel.shape[-1]
     xp = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
-    y = jax.lax.conv_general_dilated(
-        xp,
-        phase_kernel(kernel).astype(x.dtype),
-        (1, 1),
-        "VALID",
-        dimension_numbers=("NHWC", "HWIO", "NHWC"),
-    ).reshape(b, h + 1, w + 1, 2, 2, o)
+    k = phase_kernel(kernel).astype(x.dtype)
+    y = conv(xp, k, "VALID", op).reshape(b, h + 1, w + 1, 2, 2, o)
     # Phase (a, b) of output pixel (i, j) is window (i + a, j + b) of the 2x2 conv.
     rows = [jnp.stack([y[:, a : a + h, c : c + w, a, c] for c in (0, 1)], axis=3) for a in (0, 1)]
     return jnp.stack(rows, axis=2).reshape(
@@ -134,6 +130,7 @@ class UpsampleConv(nn.Module):
     features: int
     impl: str = "fused"
     dtype: Any = jnp.float32
+    conv_op: str = "xla"
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
@@ -142,13 +139,13 @@ class UpsampleConv(nn.Module):
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
         x = x.astype(self.dtype)
         if self.impl == "s2d":
-            y = conv3x3_same(x, s2d_upsample_kernel(kernel).astype(self.dtype))
+            y = conv3x3_same(x, s2d_upsample_kernel(kernel).astype(self.dtype), self.conv_op)
             return y + jnp.tile(bias, 4).astype(self.dtype)
         kernel = kernel.astype(self.dtype)
         y = (
-            conv3x3_same(upsample2x(x), kernel)
+            conv3x3_same(upsample2x(x), kernel, self.conv_op)
             if self.impl == "direct"
-            else upsample_conv(x, kernel)
+            else upsample_conv(x, kernel, self.conv_op)
         )
         return y + bias.astype(self.dtype)
 
@@ -161,6 +158,7 @@ class ImageDecoder(nn.Module):
     std_param: str
     dtype: Any = jnp.float32
     upsample_conv: str = "fused"
+    conv_op: str = "xla"
 
     @nn.compact
     def __call__(self, h: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -174,7 +172,7 @@ class ImageDecoder(nn.Module):
                 f"the start grid {h0}x{w0} of a {n}-stage image decoder"
             )
         x = h.reshape(h.shape[0], h0, w0, h.shape[-1] // (h0 * w0))
-        kw = layer_kwargs(self.dtype)
+        op = self.conv_op
         # (name, channels) per conv; convs 1..n each follow an upsampling (the n-th is the first
         # at full resolution). ReLU commutes with the upsampling, so it runs at low res.
         layers = [(f"up{i}", ch) for i, ch in enumerate(self.spec.decoder_features)]
@@ -184,11 +182,11 @@ class ImageDecoder(nn.Module):
         for i, (name, ch) in enumerate(layers):
             if 1 <= i <= n:
                 impl = "s2d" if s2d and i == n else ("direct" if s2d else self.upsample_conv)
-                x = UpsampleConv(ch, impl, self.dtype, name=name)(x)
+                x = UpsampleConv(ch, impl, self.dtype, op, name=name)(x)
             elif s2d and i > n:
-                x = S2DConv(ch, self.dtype, name=name)(x)
+                x = S2DConv(ch, self.dtype, op, name=name)(x)
             else:
-                x = nn.Conv(ch, (3, 3), padding="SAME", name=name, **kw)(x)
+                x = conv3x3(ch, name, self.dtype, op)(x)
             if name != "out":
                 x = nn.relu(x)
         x = depth_to_space(x) if s2d else x
@@ -218,11 +216,13 @@ class VectorDecoder(nn.Module):
 
 
 def make_decoder(
-    spec: ModalitySpec, std_param: str, dtype: Any = jnp.float32, upsample_conv: str = "fused"
+    spec: ModalitySpec,
+    std_param: str,
+    dtype: Any = jnp.float32,
+    upsample_conv: str = "fused",
+    conv_op: str = "xla",
 ) -> nn.Module:
     """The decoder head for ``spec.kind`` (unbound; named by the attribute it is assigned to)."""
     if spec.kind == "image":
-        return ImageDecoder(
-            spec=spec, std_param=std_param, dtype=dtype, upsample_conv=upsample_conv
-        )
+        return ImageDecoder(spec, std_param, dtype, upsample_conv, conv_op)
     return VectorDecoder(spec=spec, std_param=std_param, dtype=dtype)

@@ -76,11 +76,13 @@ class DMBN(nn.Module):
         self.std_param = self.config.std_param
         dtype = self.config.compute_dtype
         features = self.config.decoder_dense
-        stem = self.config.encoder_stem
-        self.encoders = {s.name: make_encoder(s, self.latent_dim, dtype, stem) for s in self.specs}
+        stem, op = self.config.encoder_stem, self.config.conv_op
+        self.encoders = {
+            s.name: make_encoder(s, self.latent_dim, dtype, stem, op) for s in self.specs
+        }
         upsample = self.config.upsample_conv
         self.decoders = {
-            s.name: make_decoder(s, self.std_param, dtype, upsample) for s in self.specs
+            s.name: make_decoder(s, self.std_param, dtype, upsample, op) for s in self.specs
         }
         if self.config.shared_dense:
             self.trunk = DecoderTrunk(features, dtype)

@@ -15,6 +15,7 @@ from typing import Any
 import flax.linen as nn
 import jax.numpy as jnp
 
+from dmbn_jax.model.conv import conv_general_dilated
 from dmbn_jax.model.modalities import ModalitySpec
 from dmbn_jax.model.s2d import conv3x3_same, s2d_kernel, space_to_depth
 
@@ -26,6 +27,13 @@ def layer_kwargs(dtype: Any) -> dict[str, Any]:
     return dict(kernel_init=KERNEL_INIT, dtype=dtype, param_dtype=jnp.float32)
 
 
+def conv3x3(features: int, name: str, dtype: Any, op: str) -> nn.Conv:
+    """An nn.Conv 3x3 'SAME' computed by ``op`` (dmbn_jax.model.conv)."""
+    kw = layer_kwargs(dtype)
+    return nn.Conv(features, (3, 3), padding="SAME", name=name,
+                   conv_general_dilated=conv_general_dilated(op), **kw)  # fmt: skip
+
+
 class S2DConv(nn.Module):
     """Conv3x3 'SAME' (nn.Conv's parameters and init) of a map in space-to-depth layout.
 
@@ -34,13 +42,15 @@ class S2DConv(nn.Module):
 
     features: int
     dtype: Any = jnp.float32
+    conv_op: str = "xla"
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
         shape = (3, 3, x.shape[-1] // 4, self.features)
         kernel = self.param("kernel", KERNEL_INIT, shape, jnp.float32)
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        y = conv3x3_same(x.astype(self.dtype), s2d_kernel(kernel).astype(self.dtype))
+        k = s2d_kernel(kernel).astype(self.dtype)
+        y = conv3x3_same(x.astype(self.dtype), k, self.conv_op)
         return y + jnp.tile(bias, 4).astype(self.dtype)
 
 
@@ -55,6 +65,7 @@ class ImageEncoder(nn.Module):
     latent_dim: int
     dtype: Any = jnp.float32
     stem: str = "direct"
+    conv_op: str = "xla"
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, t: jnp.ndarray) -> jnp.ndarray:
@@ -64,10 +75,11 @@ class ImageEncoder(nn.Module):
         for i, ch in enumerate(self.spec.encoder_features):
             if i == 0 and self.stem == "s2d":
                 # The 2x2 pooling windows are exactly the s2d phases: the pool is a max over them.
-                h = nn.relu(S2DConv(ch, self.dtype, name="conv0")(space_to_depth(h)))
+                conv0 = S2DConv(ch, self.dtype, self.conv_op, name="conv0")
+                h = nn.relu(conv0(space_to_depth(h)))
                 h = jnp.max(h.reshape(*h.shape[:3], 4, ch), axis=3)
                 continue
-            h = nn.Conv(ch, (3, 3), padding="SAME", name=f"conv{i}", **layer_kwargs(self.dtype))(h)
+            h = conv3x3(ch, f"conv{i}", self.dtype, self.conv_op)(h)
             h = nn.max_pool(nn.relu(h), (2, 2), strides=(2, 2))
         h = h.reshape(h.shape[0], -1)
         h = nn.Dense(self.latent_dim, name="out", **layer_kwargs(self.dtype))(h)
@@ -94,12 +106,19 @@ class VectorEncoder(nn.Module):
 
 
 def make_encoder(
-    spec: ModalitySpec, latent_dim: int, dtype: Any = jnp.float32, stem: str = "direct"
+    spec: ModalitySpec,
+    latent_dim: int,
+    dtype: Any = jnp.float32,
+    stem: str = "direct",
+    conv_op: str = "xla",
 ) -> nn.Module:
     """The encoder for ``spec.kind`` (unbound; named by the attribute it is assigned to).
 
-    stem ('direct' | 's2d'): how an image encoder computes its first conv + pool.
+    stem ('direct' | 's2d'): how an image encoder computes its first conv + pool; conv_op:
+    how its convs are computed (dmbn_jax.model.conv).
     """
     if spec.kind == "image":
-        return ImageEncoder(spec=spec, latent_dim=latent_dim, dtype=dtype, stem=stem)
+        return ImageEncoder(
+            spec=spec, latent_dim=latent_dim, dtype=dtype, stem=stem, conv_op=conv_op
+        )
     return VectorEncoder(spec=spec, latent_dim=latent_dim, dtype=dtype)

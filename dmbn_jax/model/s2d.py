@@ -9,9 +9,10 @@ itself is one reshape/transpose. Used by the image decoder's full-resolution lay
 image encoder's first stage (config.model.upsample_conv / encoder_stem = 's2d').
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
+
+from dmbn_jax.model.conv import conv
 
 
 def space_to_depth(x: jnp.ndarray) -> jnp.ndarray:
@@ -86,8 +87,6 @@ def s2d_upsample_kernel(kernel: jnp.ndarray) -> jnp.ndarray:
     return k.transpose(0, 1, 4, 2, 3, 5).reshape(3, 3, i, 4 * o)
 
 
-def conv3x3_same(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
-    """3x3 'SAME' (zero padded) convolution, NHWC x HWIO, no bias."""
-    return jax.lax.conv_general_dilated(
-        x, kernel, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")
-    )
+def conv3x3_same(x: jnp.ndarray, kernel: jnp.ndarray, op: str = "xla") -> jnp.ndarray:
+    """3x3 'SAME' (zero padded) convolution, NHWC x HWIO, no bias (``op``: model/conv.py)."""
+    return conv(x, kernel, "SAME", op)

@@ -84,6 +84,18 @@ def test_vmapped_study_equals_separate_runs(study, separate):
     assert _max_diff(separate[0].state.params, separate[3].state.params) > 1e-2
 
 
+def test_gemm_conv_study_equals_separate_runs(dataset, separate, tmp_path):
+    """config.model.conv_op='gemm' (ungrouped under the seed vmap): each seed is its separate
+    'xla' run up to float rounding, as the 'xla' study is."""
+    config = _config(dataset)
+    config.model.conv_op = "gemm"
+    study = train_seeds(config, tmp_path / "gemm", dataset, SEEDS)
+    for i, s in enumerate(SEEDS):
+        assert _max_diff(_seed_params(study.states.params, i), separate[s].state.params) < PARAM_TOL
+        for k, v in separate[s].eval_metrics.items():
+            assert study.eval_metrics[s][k] == pytest.approx(v, rel=1e-4, abs=1e-6), k
+
+
 def test_study_writes_one_train_workdir_per_seed(study):
     summary = json.loads((study.workdir / SUMMARY_NAME).read_text())
     assert summary["seeds"] == list(SEEDS)

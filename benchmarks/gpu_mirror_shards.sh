@@ -11,7 +11,12 @@
 # Call c of C runs shards (c*P + k)/(C*P) for k < P (P = DMBN_MIRROR_PROCS), one process each:
 # every shard runs in exactly one call. size 'paper' also sets bfloat16 for both models.
 # DMBN_MIRROR_BUDGET_S (default 520): the shards are stopped that many seconds after the start,
-# and what finished is packed.
+# and what finished is packed. A shard stopped before its shard file leaves its resumable run
+# in <out dir>/mirror_runs.tar.part* (experiments/mirror_pack.py, about 37 MB at paper size);
+# a later call of the same shards with DMBN_MIRROR_RESUME=<a carried folder of those parts>
+# unpacks them after the collection and resumes them (a 50k-step shard on an H100: two calls).
+# The workdir is the same path in every call (DMBN_MIRROR_WORKDIR, default /tmp/dmbn_mirror):
+# a run's config records its dataset's path.
 # CPU smoke (tiny, 2 calls x 3 processes): bash benchmarks/gpu_mirror_shards.sh /tmp/s tiny 0 2
 set -euo pipefail
 
@@ -35,7 +40,12 @@ if ! [[ $CALL =~ ^[0-9]+$ ]] || (( CALL >= CALLS )); then
   exit 2
 fi
 mkdir -p "$OUT"
-WORK=${DMBN_MIRROR_WORKDIR:-$(mktemp -d "${TMPDIR:-/tmp}/dmbn_mirror.XXXXXX")}
+WORK=${DMBN_MIRROR_WORKDIR:-${TMPDIR:-/tmp}/dmbn_mirror}
+RESUME=${DMBN_MIRROR_RESUME:-}
+if [[ -n $RESUME && ! -d $RESUME ]]; then
+  echo "error: DMBN_MIRROR_RESUME=$RESUME is not a folder" >&2
+  exit 2
+fi
 mkdir -p "$WORK"
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$WORK/jax_cache}
@@ -52,6 +62,13 @@ began=$(date +%s)
 echo "call $CALL of $CALLS, $PROCS processes, flags: ${flags[*]:1}" | tee "$LOG"
 "$PY" -m experiments.mirror_train "${flags[@]}" --kinds= >> "$LOG" 2>&1
 echo "collected in $(( $(date +%s) - began )) s" | tee -a "$LOG"
+if [[ -n $RESUME ]]; then  # the folder itself or its subfolders (an earlier call's runs_<k>)
+  for d in "$RESUME" "$RESUME"/*/; do
+    if [[ -f $d/mirror_runs.tar.part000 ]]; then
+      "$PY" -m experiments.mirror_pack "${flags[@]}" --unpack="$d" 2>&1 | tee -a "$LOG"
+    fi
+  done
+fi
 # The shards stop (SIGTERM: a checkpoint is saved, the shard file is not written) when the
 # call's budget runs out, so that what finished is always packed.
 left=$(( BUDGET - ($(date +%s) - began) ))
@@ -68,4 +85,10 @@ for pid in "${pids[@]}"; do wait "$pid" || status=$?; done
 echo "shards done in $(( $(date +%s) - began )) s (exit $status)" | tee -a "$LOG"
 grep -h "^shard \|^mirror_shard" "$OUT"/shard_*.log | tee -a "$LOG" || true
 tar czf "$OUT/shards.tgz" -C "$WORK" shards
+if (( status != 0 )); then  # carry the stopped shards' runs to the next call
+  for (( k = 0; k < PROCS; k++ )); do
+    "$PY" -m experiments.mirror_pack "${flags[@]}" --shard="$(( CALL * PROCS + k ))/$n" \
+      --out="$OUT/runs_$k" 2>&1 | tee -a "$LOG" || true
+  done
+fi
 exit "$status"

@@ -53,6 +53,11 @@ BAD_INPUTS = {
         "--choose_on",
     ),
     "experiments.mirror_shard": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
+    "experiments.mirror_pack": ([TINY, "--workdir={tmp}/w", "--out={tmp}/o"], "mirror.py"),
+    "experiments.mirror_pack:unpack": (
+        ["--config=experiments/configs/mirror.py:tiny", "--workdir={tmp}/w", f"--unpack={MISSING}"],
+        "mirror_runs.tar.partNNN",
+    ),
     "experiments.learning_curve": (
         ["--config=experiments/configs/quickstart.py", "--workdir={tmp}/w", "--points=0"],
         "--points",

@@ -330,6 +330,42 @@ def test_merged_shards_give_the_tables_of_one_process(workdir):
     assert info["shards_missing"] == ["twin-image_only-seed1"]
 
 
+def test_a_stopped_shard_is_carried_to_the_next_call(workdir, tmp_path, monkeypatch, capsys):
+    """mirror_pack packs the run of a part's model shard that has no shard file; unpacked into
+    the next call's workdir (beside its own collection), mirror_shard finishes that shard from
+    it without training again."""
+    import shutil
+
+    from experiments import mirror_pack, mirror_setup, mirror_shard
+
+    # Both calls use one workdir path (a run's config records its data's), as the GPU script.
+    call2 = tmp_path / "w"
+    shutil.copytree(workdir, call2, ignore=shutil.ignore_patterns("shards", "results"))
+    for cfg in call2.glob("*/seed_*/config.json"):  # as if trained in w: its data's path
+        cfg.write_text(cfg.read_text().replace(str(workdir), str(call2)))
+    with flagsaver.flagsaver(shard="3/5", out=str(tmp_path / "parts")):  # image + joint seed 1
+        run(mirror_pack, call2)
+    assert "image_joint/seed_1 at step 3" in capsys.readouterr().out
+    call1 = call2.rename(tmp_path / "call1")  # the first machine is gone ...
+    shutil.copytree(call1 / "data", call2 / "data")  # ... the next call collects the same data
+    with flagsaver.flagsaver(unpack=str(tmp_path / "parts")):
+        run(mirror_pack, call2)
+    assert sorted(p.name for p in call2.iterdir()) == ["data", "image_joint"]
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("the carried run was trained again")
+
+    monkeypatch.setattr(mirror_setup, "run_seed_study", no_training)
+    with flagsaver.flagsaver(shard="3/5"):
+        run(mirror_shard, call2)
+    assert (call2 / "shards" / "twin-image_joint-seed1.json").is_file()
+    with flagsaver.flagsaver(shard="3/5", out=str(tmp_path / "again")):  # finished: nothing
+        run(mirror_pack, call2)
+    assert "nothing packed" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="exactly one of --out"):
+        run(mirror_pack, call2)
+
+
 def test_gate_curve_points_are_shards(workdir, capsys):
     """The gate's curve: one point per (steps, kind, seed), each its own run, gated; a second
     call only reports."""

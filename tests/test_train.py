@@ -12,6 +12,7 @@ import pytest
 from learnable_data import write_learnable_dataset
 
 from dmbn_jax.data import load_dataset, reference_paths
+from dmbn_jax.io import chunks
 from dmbn_jax.model import vector_modality_config
 from dmbn_jax.training import checkpoint as ckpt_lib
 from dmbn_jax.training.dmbn.sampler import packed_size, sample_batch
@@ -117,6 +118,43 @@ def test_resume_continues_and_matches_uninterrupted(dataset, full_run, tmp_path)
     again = train_and_evaluate(_config(dataset, steps=20), tmp_path)
     assert int(again.state.step) == 20
     assert _params_equal(again.state.params, full_run.state.params)
+
+
+def test_resume_from_packed_parts_on_another_machine(dataset, full_run, tmp_path):
+    """A run stopped at 10 steps, its resume files packed into small parts and unpacked under
+    another root (the next GPU call's machine), resumes to the uninterrupted run's params."""
+    first, second = tmp_path / "call1", tmp_path / "call2"
+    train_and_evaluate(_config(dataset, steps=10), first / "run")
+    files = ckpt_lib.resume_files(first / "run")
+    assert not any("tensorboard" in str(f) for f in files)
+    parts = chunks.pack(files, first, tmp_path / "out", "runs", part_bytes=64 << 10)
+    assert len(parts) > 1 and all(p.stat().st_size <= 64 << 10 for p in parts)
+    with pytest.raises(FileExistsError, match="already holds"):
+        chunks.pack(files, first, tmp_path / "out", "runs")
+    names = chunks.unpack(tmp_path / "out", "runs", second)
+    assert sorted(names) == sorted(str(f.relative_to(first)) for f in files)
+    with pytest.raises(FileExistsError, match="exists"):  # never over what is there
+        chunks.unpack(tmp_path / "out", "runs", second)
+    resumed = train_and_evaluate(_config(dataset, steps=20), second / "run")
+    assert _params_equal(resumed.state.params, full_run.state.params)
+
+
+def test_unpack_refuses_members_outside_its_root(tmp_path):
+    import io
+    import tarfile
+
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        info = tarfile.TarInfo("../escape.txt")
+        info.size = 2
+        tar.addfile(info, io.BytesIO(b"hi"))
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / f"x{chunks.PART}000").write_bytes(buf.getvalue())
+    with pytest.raises(ValueError, match="escape.txt"):
+        chunks.unpack(tmp_path / "in", "x", tmp_path / "root")
+    assert not (tmp_path / "escape.txt").exists()
+    with pytest.raises(FileNotFoundError, match="no y.tar.partNNN"):
+        chunks.unpack(tmp_path / "in", "y", tmp_path / "root")
 
 
 def test_resume_refuses_a_different_config(dataset, full_run):

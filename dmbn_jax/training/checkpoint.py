@@ -42,6 +42,7 @@ from absl import logging
 
 from dmbn_jax.data.reader import DATASET_RECORD
 from dmbn_jax.io.atomic import write_json_atomic, write_text_atomic
+from dmbn_jax.training.logging import JSONL_NAME
 
 CHECKPOINT_DIR = "checkpoints"
 BEST_DIR = "best"
@@ -429,6 +430,25 @@ def saved_step(workdir: str | os.PathLike) -> int | None:
         return None
     steps = [int(p.name) for p in path.iterdir() if p.is_dir() and p.name.isdigit()]
     return max(steps) if steps else None
+
+
+def resume_files(workdir: str | os.PathLike) -> list[pathlib.Path]:
+    """The files a resume of ``workdir`` on another machine needs: config.json, dataset.json
+    and metrics.jsonl (where present) and every file of the newest saved step and of the newest
+    best step (not older steps, TensorBoard events or figures). [] without a checkpoint."""
+    workdir = pathlib.Path(workdir)
+    step = saved_step(workdir)
+    if step is None:
+        return []
+    files = [workdir / n for n in (CONFIG_NAME, DATASET_RECORD, JSONL_NAME)]
+    files = [f for f in files if f.is_file()]
+    steps = [workdir / CHECKPOINT_DIR / str(step)]
+    best = workdir / BEST_DIR
+    if best.is_dir() and (kept := [int(p.name) for p in best.iterdir() if p.name.isdigit()]):
+        steps.append(best / str(max(kept)))
+    for d in steps:
+        files += sorted(p for p in d.rglob("*") if p.is_file())
+    return files
 
 
 def has_checkpoint(workdir: str | os.PathLike) -> bool:

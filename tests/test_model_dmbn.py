@@ -463,4 +463,4 @@ def test_vmapped_seeds_grouped_convs_only_with_xla(tiny, op, grouped):
     got = vgrad(stacked)
     for i, p in enumerate(params):
         want = jax.jit(jax.grad(loss))(p)
-        _assert_close(jax.tree.map(lambda x: x[i], got), want, rtol=1e-4, atol=1e-5)
+        _assert_close(jax.tree.map(lambda x, i=i: x[i], got), want, rtol=1e-4, atol=1e-5)

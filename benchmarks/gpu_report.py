@@ -19,7 +19,7 @@ writes OUT/gpu_report.md (refused if it exists, unless --overwrite) with, in thi
    HLO instruction of its name (shape and source op, from an XLA dump of part 2);
 5. seeds sharing the GPU: 1, 2 and 4 processes of the paper model's train step at once
    (benchmarks/seed_sharing.py: steps/s per process and in all, the wall time of 10 seeds
-   relative to one);
+   relative to one), and 1 and 2 seeds in one vmapped program per conv op (xla, gemm);
 5b. the 100-episode collection, cold and warm (benchmarks/collect_speed.py), if MuJoCo
    imports;
 6. a short paper-config training run (experiments/configs/dmbn.py, fixed steps) with its
@@ -352,10 +352,19 @@ def main(argv: list[str]) -> None:
             "Seeds sharing the GPU (paper model, bf16, B=32 K=4: the mirror study's setting)",
             [sys.executable, "-m", "benchmarks.seed_sharing", f"--model={args.model}",
              f"--image_size={args.image_size}", "--procs=1,2,4", "--setting=32x4",
-             "--steps=200"],
+             "--steps=200", "--program_seeds="],
             150,
             env,
             lambda out: "\n".join(ln for ln in out.splitlines() if ln.startswith(("|", "set"))),
+        )
+        report.part(
+            "Seeds in one program (one vmapped step; conv op xla: grouped, gemm: batched matmuls)",
+            [sys.executable, "-m", "benchmarks.seed_sharing", f"--model={args.model}",
+             f"--image_size={args.image_size}", "--procs=1", "--setting=32x4", "--steps=50",
+             "--program_seeds=1,2", "--conv_ops=xla,gemm"],
+            240,
+            env,
+            lambda out: "\n".join(ln for ln in out.splitlines() if ln.startswith(("|", "seeds"))),
         )
         # fmt: on
     data = collection(report, env, scratch) if "collect" in parts else ""

@@ -53,7 +53,10 @@ _MODEL = flags.DEFINE_string("model", "paper", "train_speed --model (paper, quic
 _SEEDS = flags.DEFINE_integer("seeds", 10, "Seeds of the wall-time column.")
 _TIMEOUT = flags.DEFINE_float("timeout_s", 400.0, "Seconds per process count.")
 _PROGRAM_SEEDS = runtime_flags.define_int_list(
-    "program_seeds", ["1", "2", "4", "10"], "Seeds in one program ('': no such table)."
+    "program_seeds",
+    ["1", "2", "4"],
+    "Seeds in one program ('': no such table; 10 'gemm' "
+    "seeds of the paper model at 32x4 do not fit an H100).",
 )
 _CONV_OPS = flags.DEFINE_list("conv_ops", ["xla", "gemm"], "config.model.conv_op values.")
 PROGRAM_HEADER = (
@@ -135,8 +138,9 @@ def run_program_seeds() -> list[list[str]]:
     limit = _TIMEOUT.value * len(_CONV_OPS.value)
     done = subprocess.run(cmd, cwd=REPO, env=child_env(), capture_output=True, text=True,
                           timeout=limit)  # fmt: skip
-    if done.returncode:
-        raise RuntimeError(f"train_speed failed ({done.returncode}): {done.stderr[-400:]}")
+    if done.returncode:  # e.g. out of device memory at the largest S: keep the rows before it
+        tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["?"]
+        print(f"  train_speed stopped ({done.returncode}) after its last row: {tail[0][:300]}")
     rows = [ln for ln in done.stdout.splitlines() if ln.startswith("  train |")]
     return [[c.strip() for c in r.split("|")[1:-1]] for r in rows]
 

@@ -6,7 +6,9 @@
   rounding). Its reason is a seed axis: vmapped over stacked parameters (training/dmbn/
   multi_seed.py), 'xla' becomes a grouped convolution (and its kernel gradient a
   batch-grouped one), which runs far slower per seed on GPUs, while 'gemm' becomes a batched
-  matrix product (BUILD.md, "Seeds in one program").
+  matrix product: 4.8x the seed-steps/s of vmapped 'xla' on an H100. It moves 3.2x the bytes,
+  so one seed alone is faster with 'xla' (BUILD.md, "Seed studies";
+  docs/results/seeds_in_one_program.md); no default uses it.
 """
 
 from collections.abc import Callable, Sequence

@@ -7,7 +7,8 @@ python -m experiments.mirror_pack --config=... --workdir=W --shard=i/n --out=DIR
 python -m experiments.mirror_pack --config=... --workdir=W --unpack=DIR              # unpack
 
 Both calls need the same --workdir path (a run's config records its dataset's path) and the
-same collection (the collector is deterministic for one config and machine kind).
+same collection: the same config, and on a GPU the same kind of card (the MJX collection's
+bits across card kinds are not checked; the resume does not compare the data).
 benchmarks/gpu_mirror_shards.sh does both (DMBN_MIRROR_RESUME); docs/results/mirror_shards.md.
 """
 

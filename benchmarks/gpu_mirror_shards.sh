@@ -88,7 +88,7 @@ tar czf "$OUT/shards.tgz" -C "$WORK" shards
 if (( status != 0 )); then  # carry the stopped shards' runs to the next call
   for (( k = 0; k < PROCS; k++ )); do
     "$PY" -m experiments.mirror_pack "${flags[@]}" --shard="$(( CALL * PROCS + k ))/$n" \
-      --out="$OUT/runs_$k" 2>&1 | tee -a "$LOG" || true
+      --pack_dir="$OUT/runs_$k" 2>&1 | tee -a "$LOG" || true
   done
 fi
 exit "$status"

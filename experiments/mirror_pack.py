@@ -3,8 +3,8 @@ of every model shard of a part that has no shard file yet (its run's config, met
 checkpoint and best step: about 37 MB for the paper model) into parts of at most 15 MiB, and
 unpack them into the next call's workdir, where `mirror_shard` resumes them.
 
-python -m experiments.mirror_pack --config=... --workdir=W --shard=i/n --out=DIR     # pack
-python -m experiments.mirror_pack --config=... --workdir=W --unpack=DIR              # unpack
+python -m experiments.mirror_pack --config=... --workdir=W --shard=i/n --pack_dir=DIR   # pack
+python -m experiments.mirror_pack --config=... --workdir=W --unpack=DIR                # unpack
 
 Both calls need the same --workdir path (a run's config records its dataset's path) and the
 same collection: the same config, and on a GPU the same kind of card (the MJX collection's
@@ -26,7 +26,7 @@ from experiments import entry, mirror_setup, shard_flags
 from experiments.mirror_shard import study
 
 NAME = "mirror_runs"  # the parts are <dir>/mirror_runs.tar.partNNN
-_OUT = flags.DEFINE_string("out", "", "Pack into this folder (it must hold no parts yet).")
+_OUT = flags.DEFINE_string("pack_dir", "", "Pack into this folder (it must hold no parts yet).")
 _UNPACK = flags.DEFINE_string("unpack", "", "Unpack the parts in this folder into --workdir.")
 _PART_MIB = flags.DEFINE_integer("part_mib", 15, "Largest part, MiB.")
 
@@ -63,7 +63,7 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
     if bool(_OUT.value) == bool(_UNPACK.value):
-        raise ValueError("give exactly one of --out (pack) and --unpack")
+        raise ValueError("give exactly one of --pack_dir and --unpack")
     if _PART_MIB.value < 1:
         raise ValueError(f"--part_mib must be >= 1, got {_PART_MIB.value}")
     config, workdir, _ = mirror_setup.common("mirror_pack", reads_data=False)

@@ -53,7 +53,7 @@ BAD_INPUTS = {
         "--choose_on",
     ),
     "experiments.mirror_shard": ([TINY, "--workdir={tmp}/w"], "mirror.py"),
-    "experiments.mirror_pack": ([TINY, "--workdir={tmp}/w", "--out={tmp}/o"], "mirror.py"),
+    "experiments.mirror_pack": ([TINY, "--workdir={tmp}/w", "--pack_dir={tmp}/o"], "mirror.py"),
     "experiments.mirror_pack:unpack": (
         ["--config=experiments/configs/mirror.py:tiny", "--workdir={tmp}/w", f"--unpack={MISSING}"],
         "mirror_runs.tar.partNNN",

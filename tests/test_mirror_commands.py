@@ -343,7 +343,7 @@ def test_a_stopped_shard_is_carried_to_the_next_call(workdir, tmp_path, monkeypa
     shutil.copytree(workdir, call2, ignore=shutil.ignore_patterns("shards", "results"))
     for cfg in call2.glob("*/seed_*/config.json"):  # as if trained in w: its data's path
         cfg.write_text(cfg.read_text().replace(str(workdir), str(call2)))
-    with flagsaver.flagsaver(shard="3/5", out=str(tmp_path / "parts")):  # image + joint seed 1
+    with flagsaver.flagsaver(shard="3/5", pack_dir=str(tmp_path / "parts")):  # image + joint seed 1
         run(mirror_pack, call2)
     assert "image_joint/seed_1 at step 3" in capsys.readouterr().out
     call1 = call2.rename(tmp_path / "call1")  # the first machine is gone ...
@@ -359,10 +359,10 @@ def test_a_stopped_shard_is_carried_to_the_next_call(workdir, tmp_path, monkeypa
     with flagsaver.flagsaver(shard="3/5"):
         run(mirror_shard, call2)
     assert (call2 / "shards" / "twin-image_joint-seed1.json").is_file()
-    with flagsaver.flagsaver(shard="3/5", out=str(tmp_path / "again")):  # finished: nothing
+    with flagsaver.flagsaver(shard="3/5", pack_dir=str(tmp_path / "again")):  # finished: nothing
         run(mirror_pack, call2)
     assert "nothing packed" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="exactly one of --out"):
+    with pytest.raises(ValueError, match="exactly one of --pack_dir"):
         run(mirror_pack, call2)
 
 

@@ -443,24 +443,20 @@ def test_conv_impls_share_params_and_values(tiny, apply_jit, grad_jit, impl, ste
 
 @pytest.mark.parametrize("op, grouped", [("xla", True), ("gemm", False)])
 def test_vmapped_seeds_grouped_convs_only_with_xla(tiny, op, grouped):
-    """Stacked parameters of 2 seeds, vmapped: the 'gemm' conv op keeps every convolution
-    ungrouped (batched matmuls), 'xla' turns them into grouped ones; both give each seed's
-    own gradient."""
+    """Stacked parameters of 2 seeds, vmapped (lowered only): the 'gemm' conv op makes every
+    convolution a batched matmul, 'xla' turns them into grouped convolutions. That each
+    seed gets its own run: tests/test_seed_study.py."""
     _, _, _, inputs = tiny
     cfg = tiny_model_config(image_size=SIZE, stages=STAGES, upsample_conv="s2d", encoder_stem="s2d")
     cfg.conv_op = op
     model = _dmbn(cfg)
-    params = [_init(model, inputs, seed=s)["params"] for s in (0, 1)]
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *params)
+    params = jax.eval_shape(lambda: _init(model, inputs)["params"])
+    stacked = jax.tree.map(lambda x: jax.ShapeDtypeStruct((2, *x.shape), x.dtype), params)
 
     def loss(p):
         out = model.apply({"params": p}, *inputs)
         return sum(jnp.sum(m) + jnp.sum(s) for m, s in out.values())
 
-    vgrad = jax.jit(jax.vmap(jax.grad(loss)))
-    hlo = vgrad.lower(stacked).as_text()
+    hlo = jax.jit(jax.vmap(jax.grad(loss))).lower(stacked).as_text()
     assert ("feature_group_count" in hlo or "batch_group_count" in hlo) == grouped
-    got = vgrad(stacked)
-    for i, p in enumerate(params):
-        want = jax.jit(jax.grad(loss))(p)
-        _assert_close(jax.tree.map(lambda x, i=i: x[i], got), want, rtol=1e-4, atol=1e-5)
+    assert ("convolution" in hlo) == (op == "xla")  # 'gemm': no convolution at all

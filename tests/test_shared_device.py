@@ -83,14 +83,14 @@ def _validation(workdir: pathlib.Path) -> list[dict]:
 
 
 def test_the_seeds_in_one_program_table_reads_train_speed_rows():
-    """benchmarks/seed_sharing's second table from train_speed rows (label, step ms at 5,
+    """benchmarks/seed_sharing second table from train_speed rows (label, step ms at 5,
     GFLOP/target at 8): seed-steps/s, the speed-up over one 'xla' seed alone, the wall time."""
-    from benchmarks import seed_sharing
+    from benchmarks import seed_tables
 
-    assert seed_sharing.program_label("s2d/s2d") == ("xla", 1)
-    assert seed_sharing.program_label("s2d/s2d/gemm x4 seeds") == ("gemm", 4)
+    assert seed_tables.program_label("s2d/s2d") == ("xla", 1)
+    assert seed_tables.program_label("s2d/s2d/gemm x4 seeds") == ("gemm", 4)
     row = ["1", "bfloat16", "", "32", "4", "", "", "", "-"]
     cells = [row[:2] + ["s2d/s2d/gemm x2 seeds"] + row[3:5] + ["20.0"] + row[6:]]
-    table = seed_sharing.program_table(cells, seeds=10, single_ms=5.0).splitlines()
+    table = seed_tables.program_table(cells, seeds=10, single_ms=5.0).splitlines()
     # 2 seeds per 20 ms = 100 seed-steps/s, 0.5x of 200 alone; 5 rounds of 20 ms = 20x of 5 ms
     assert table[-1] == "| gemm | 2 | 20.00 | 100.0 | 0.50 | 20.00 | - |"

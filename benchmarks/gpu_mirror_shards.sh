@@ -12,9 +12,10 @@
 # every shard runs in exactly one call. size 'paper' also sets bfloat16 for both models.
 # DMBN_MIRROR_BUDGET_S (default 520): the shards are stopped that many seconds after the start,
 # and what finished is packed. A shard stopped before its shard file leaves its resumable run
-# in <out dir>/mirror_runs.tar.part* (experiments/mirror_pack.py, about 37 MB at paper size);
-# a later call of the same shards with DMBN_MIRROR_RESUME=<a carried folder of those parts>
-# unpacks them after the collection and resumes them (a 50k-step shard on an H100: two calls).
+# in <out dir>/runs_<k>/mirror_runs.tar.part* (experiments/mirror_pack.py, about 37 MB at paper
+# size); a later call of the same shards with DMBN_MIRROR_RESUME=<a carried folder holding
+# those parts, or runs_<k> folders of them> unpacks them after the collection and resumes them
+# (a 50k-step shard on an H100: two calls).
 # The workdir is the same path in every call (DMBN_MIRROR_WORKDIR, default /tmp/dmbn_mirror):
 # a run's config records its dataset's path.
 # CPU smoke (tiny, 2 calls x 3 processes): bash benchmarks/gpu_mirror_shards.sh /tmp/s tiny 0 2

@@ -34,7 +34,7 @@ import tempfile
 
 from absl import app, flags
 
-from benchmarks.seed_tables import program_table, table
+from benchmarks.seed_tables import program_table, table, train_rows
 from experiments import entry, runtime_flags
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -63,11 +63,11 @@ def check_flags() -> None:
 
 
 def train_cells(out: str) -> list[str]:
-    """The cells of the train row train_speed printed ('  train | k | dtype | ...')."""
-    rows = [ln for ln in out.splitlines() if ln.startswith("  train |")]
+    """The cells of the last train row train_speed printed."""
+    rows = train_rows(out)
     if not rows:
         raise RuntimeError("train_speed printed no train row")
-    return [c.strip() for c in rows[-1].split("|")[1:-1]]
+    return rows[-1]
 
 
 def train_speed_cmd(*extra: str) -> list[str]:
@@ -114,8 +114,7 @@ def run_program_seeds() -> list[list[str]]:
     if done.returncode:  # e.g. out of device memory at the largest S: keep the rows before it
         tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["?"]
         print(f"  train_speed stopped ({done.returncode}) after its last row: {tail[0][:300]}")
-    rows = [ln for ln in done.stdout.splitlines() if ln.startswith("  train |")]
-    return [[c.strip() for c in r.split("|")[1:-1]] for r in rows]
+    return train_rows(done.stdout)
 
 
 def main(argv: list[str]) -> None:

@@ -15,6 +15,12 @@ PROGRAM_HEADER = (
 )
 
 
+def train_rows(out: str) -> list[list[str]]:
+    """The cells of every train row train_speed printed ('  train | k | dtype | ...')."""
+    rows = [ln for ln in out.splitlines() if ln.startswith("  train |")]
+    return [[c.strip() for c in r.split("|")[1:-1]] for r in rows]
+
+
 def table(results: dict[int, list[list[str]]], seeds: int) -> str:
     """The Markdown table (train_row's columns: 5 = step ms, 8 = GFLOP per target)."""
     lines = [HEADER.format(n=seeds)]

@@ -35,6 +35,7 @@ import tempfile
 from absl import app, flags
 
 from benchmarks.seed_tables import program_table, table, train_rows
+from dmbn_jax.model.conv import CONV_OPS
 from experiments import entry, runtime_flags
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -58,8 +59,11 @@ _CONV_OPS = flags.DEFINE_list("conv_ops", ["xla", "gemm"], "config.model.conv_op
 
 
 def check_flags() -> None:
-    if min(int(p) for p in _PROCS.value) < 1 or _STEPS.value < 1 or _SEEDS.value < 1:
-        raise ValueError("--procs, --steps and --seeds must be >= 1")
+    counts = [int(p) for p in (*_PROCS.value, *_PROGRAM_SEEDS.value)]
+    if min(counts) < 1 or _STEPS.value < 1 or _SEEDS.value < 1:
+        raise ValueError("--procs, --program_seeds, --steps and --seeds must be >= 1")
+    if bad := [o for o in _CONV_OPS.value if o not in CONV_OPS]:
+        raise ValueError(f"--conv_ops: {bad} not in {CONV_OPS}")
 
 
 def train_cells(out: str) -> list[str]:

@@ -55,6 +55,7 @@ from absl import flags
 from benchmarks.query_timing import host_bytes, time_calls
 from dmbn_jax import inference
 from dmbn_jax.model import count_params, paper_model_config
+from dmbn_jax.model.conv import CONV_OPS
 from dmbn_jax.training import input_pipeline, sharding
 from dmbn_jax.training.dmbn import multi_seed
 from dmbn_jax.training.dmbn.sampler import packed_size
@@ -468,8 +469,17 @@ def train_row(
     )
 
 
+def check_flags() -> None:
+    """--seeds and --conv_ops, before any work (the model checks the other settings)."""
+    if min(int(n) for n in _SEEDS.value or ["1"]) < 1:
+        raise ValueError(f"--seeds must be counts >= 1, got {_SEEDS.value}")
+    if bad := [o for o in _CONV_OPS.value if o not in CONV_OPS]:
+        raise ValueError(f"--conv_ops: {bad} not in {CONV_OPS}")
+
+
 def main(argv) -> None:
     del argv
+    check_flags()
     device = jax.devices()[0]
     peak = bf16_peak_tflops(device.device_kind) if device.platform == "gpu" else None
     print(
